@@ -1,0 +1,201 @@
+"""Framing: frame encoder and the resynchronising stream decoder.
+
+Frame layout (little-endian; offsets in bytes)::
+
+    0  sync0        0xA5
+    1  sync1        0x5A
+    2  length       payload length, 0..MAX_PAYLOAD
+    3  type         MsgType
+    4  seq          u16, per direction, +1 per frame, wraps at 65536
+    6  header_check low byte of CRC-16 over bytes 2..5
+    7  payload      `length` bytes
+    7+length  crc   u16, CRC-16 over bytes 2 .. 6+length (header, header check and payload)
+
+CRC-16 is CRC-16/CCITT-FALSE (a.k.a. CRC-16/IBM-3740): polynomial 0x1021, init 0xFFFF, not
+reflected, no final XOR; check value 0x29B1 for b"123456789". ``binascii.crc_hqx`` computes it in C.
+
+The header check lets the decoder reject a false sync (0xA5 0x5A inside a payload or in line
+noise) before waiting for the length it claims, so a false sync cannot swallow real frames.
+On any failure the decoder moves one byte past the sync it tried and searches again.
+"""
+
+from __future__ import annotations
+
+import struct
+from binascii import crc_hqx
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from protocol.messages import DECODERS
+
+SYNC = b"\xa5\x5a"
+SYNC0 = SYNC[0]
+HEADER_SIZE = 7
+CRC_SIZE = 2
+FRAME_OVERHEAD = HEADER_SIZE + CRC_SIZE
+MAX_PAYLOAD = 200
+CRC_INIT = 0xFFFF
+CRC_CHECK_VALUE = 0x29B1
+
+_HEADER = struct.Struct("<2sBBH")  # sync, length, type, seq (header check appended separately)
+_HEAD_UNPACK = struct.Struct("<BBHB").unpack_from  # length, type, seq, header_check at offset 2
+
+
+def crc16(data: bytes | bytearray | memoryview, init: int = CRC_INIT) -> int:
+    """CRC-16/CCITT-FALSE of ``data``."""
+    return crc_hqx(data, init)
+
+
+def encode_frame(msg_type: int, seq: int, payload: bytes) -> bytes:
+    """One complete frame. Raises ValueError for a payload longer than MAX_PAYLOAD."""
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f"payload of {len(payload)} bytes exceeds MAX_PAYLOAD={MAX_PAYLOAD}")
+    head = _HEADER.pack(SYNC, len(payload), msg_type, seq & 0xFFFF)
+    head += bytes((crc_hqx(head[2:6], CRC_INIT) & 0xFF,))
+    body = head + payload
+    return body + struct.pack("<H", crc_hqx(body[2:], CRC_INIT))
+
+
+class FrameEncoder:
+    """Encodes messages for one direction, numbering frames with its own sequence counter."""
+
+    def __init__(self, first_seq: int = 0) -> None:
+        self.next_seq = first_seq & 0xFFFF
+        self.frames_encoded = 0
+
+    def encode(self, msg: Any) -> bytes:
+        """Frame ``msg`` (any registered message) with the next sequence number."""
+        frame = encode_frame(msg.TYPE, self.next_seq, msg.payload())
+        self.next_seq = (self.next_seq + 1) & 0xFFFF
+        self.frames_encoded += 1
+        return frame
+
+    @property
+    def last_seq(self) -> int:
+        return (self.next_seq - 1) & 0xFFFF
+
+
+@dataclass(slots=True)
+class DecoderCounters:
+    """What the stream decoder saw. Definitions (exact, tested):
+
+    frames_accepted: frames with a valid header check and CRC (known type or not).
+    crc_failures: a valid header whose frame CRC did not match.
+    header_failures: a sync whose header check byte did not match.
+    oversize_frames: a valid header claiming more than MAX_PAYLOAD bytes.
+    bytes_discarded: bytes that were not part of an accepted frame (garbage before a sync,
+        and one byte for every failed sync). Bytes still buffered are not counted.
+    seq_gaps: accepted frames whose sequence number was not the previous one + 1.
+    frames_lost: the number of frames those gaps skipped ((seq - expected) mod 65536).
+    unknown_types: accepted frames of a type this decoder does not know (skipped).
+    malformed: accepted frames of a known type whose payload was too short for its layout.
+    """
+
+    frames_accepted: int = 0
+    crc_failures: int = 0
+    header_failures: int = 0
+    oversize_frames: int = 0
+    bytes_discarded: int = 0
+    seq_gaps: int = 0
+    frames_lost: int = 0
+    unknown_types: int = 0
+    malformed: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class StreamDecoder:
+    """Turns a byte stream, fed in chunks of any size, into typed messages.
+
+    ``feed`` never raises on any input: whatever cannot be decoded is counted in ``counters``
+    and skipped. Messages come back in stream order.
+    """
+
+    def __init__(self, max_payload: int = MAX_PAYLOAD) -> None:
+        self._buf = bytearray()
+        self._max_payload = max_payload
+        self._expected_seq: int | None = None
+        self.counters = DecoderCounters()
+        self.last_seq: int | None = None
+
+    def reset_sequence(self) -> None:
+        """Forget the expected sequence number (after a reconnect, the peer starts afresh)."""
+        self._expected_seq = None
+
+    @property
+    def buffered(self) -> int:
+        return len(self._buf)
+
+    def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
+        """Append ``data`` and return every message now complete."""
+        buf = self._buf
+        buf += data
+        n = len(buf)
+        if n < HEADER_SIZE:
+            return []
+        view = bytes(buf)  # one copy per call: cheap indexing and slicing below
+        out: list[Any] = []
+        append = out.append
+        find = view.find
+        head_unpack = _HEAD_UNPACK
+        decoders = DECODERS
+        max_payload = self._max_payload
+        c = self.counters
+        expected = self._expected_seq
+        accepted = discarded = 0
+        pos = 0
+        while True:
+            i = find(SYNC, pos)
+            if i < 0:
+                # keep a trailing first sync byte: its partner may be in the next chunk
+                keep_from = n - 1 if n > pos and view[n - 1] == SYNC0 else n
+                discarded += keep_from - pos
+                pos = keep_from
+                break
+            if i != pos:
+                discarded += i - pos
+                pos = i
+            if n - i < HEADER_SIZE:
+                break
+            length, msg_type, seq, header_check = head_unpack(view, i + 2)
+            if crc_hqx(view[i + 2 : i + 6], 0xFFFF) & 0xFF != header_check:
+                c.header_failures += 1
+                discarded += 1
+                pos = i + 1
+                continue
+            if length > max_payload:
+                c.oversize_frames += 1
+                discarded += 1
+                pos = i + 1
+                continue
+            end = i + HEADER_SIZE + length + CRC_SIZE
+            if end > n:
+                break
+            if crc_hqx(view[i + 2 : end - 2], 0xFFFF) != view[end - 2] | (view[end - 1] << 8):
+                c.crc_failures += 1
+                discarded += 1
+                pos = i + 1
+                continue
+            accepted += 1
+            if expected is not None and seq != expected:
+                c.seq_gaps += 1
+                c.frames_lost += (seq - expected) & 0xFFFF
+            expected = (seq + 1) & 0xFFFF
+            self.last_seq = seq
+            decoder = decoders.get(msg_type)
+            if decoder is None:
+                c.unknown_types += 1
+            else:
+                msg = decoder(view, i + HEADER_SIZE, length)
+                if msg is None:
+                    c.malformed += 1
+                else:
+                    append(msg)
+            pos = end
+        if pos:
+            del buf[:pos]
+        c.frames_accepted += accepted
+        c.bytes_discarded += discarded
+        self._expected_seq = expected
+        return out

@@ -1,0 +1,567 @@
+"""Message types of the PC <-> OBC link: one immutable NamedTuple per message, with its codec.
+
+Fields hold the values exactly as they travel (integers in the units their names carry:
+``ref_mdeg`` is millidegrees, ``u_mv`` millivolts, ``current_ma`` milliamperes), so a decode is a
+single ``struct.unpack_from`` and ``decode(encode(m)) == m`` holds exactly. Properties give the
+engineering units (``ref_deg``, ``u_v``, ``current_a``). Layouts are little-endian and packed; see
+``protocol/SPEC.md`` for the C structs.
+
+Forward compatibility (minor versions): a receiver accepts a payload *longer* than the layout it
+knows and ignores the trailing bytes (a newer minor version appends fields only at the end);
+a payload shorter than the layout is malformed.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from enum import IntEnum, IntFlag
+from typing import Any, NamedTuple
+
+PROTOCOL_MAJOR = 1
+PROTOCOL_MINOR = 0
+
+MDEG_PER_DEG = 1000
+
+
+class MsgType(IntEnum):
+    """Message type byte. PC -> OBC in 0x01..0x7F, OBC -> PC in 0x80..0xFF."""
+
+    HELLO = 0x01
+    SETPOINT = 0x02
+    CONFIG = 0x03
+    GET_CONFIG = 0x04
+    ARM = 0x05
+    DISARM = 0x06
+    ESTOP = 0x07
+    HEARTBEAT = 0x08
+    WAVEFORM = 0x09
+    GET_COUNTERS = 0x0A
+
+    IDENT = 0x81
+    ACK = 0x82
+    NAK = 0x83
+    CONFIG_REPORT = 0x84
+    TELEMETRY = 0x85
+    TELEMETRY_FULL = 0x86
+    STATUS = 0x87
+    FAULT = 0x88
+    LINK_COUNTERS = 0x89
+
+
+class ControllerKind(IntEnum):
+    PID = 0  # eq. (16) of the paper
+    MPID = 1  # eqs. (17)-(18): the error replaced by sign(e) sqrt(|e|)
+
+
+class FeedbackSource(IntEnum):
+    ENCODER = 0  # motor side, through the gear model
+    POT = 1  # fin side (potentiometer)
+
+
+class TelemetryProfile(IntEnum):
+    STANDARD = 0  # TELEMETRY at 500 Hz, one control-loop sample per frame
+    FULL_RATE = 1  # TELEMETRY_FULL at 500 Hz, the four 2 kHz samples since the last frame
+
+
+class GearModel(IntEnum):
+    CONSTANT = 0  # N = N0
+    COS = 1  # N(alpha) = N0 / cos(alpha)  (eq. 14); fin angle = asin(theta_m / N0)
+
+
+class ObcState(IntEnum):
+    DISARMED = 0
+    ARMED = 1
+    ESTOP = 2  # latched: DISARM then ARM to leave it
+    FAULT = 3  # disarmed by a fault; ARM to leave it once the cause is gone
+
+
+class NakCode(IntEnum):
+    OUT_OF_RANGE = 1  # a value beyond its limit (detail: the value, in the field's wire unit)
+    NOT_ARMED = 2
+    BAD_CONFIG = 3  # detail: index of the offending CONFIG field
+    UNSUPPORTED = 4  # unknown enum value or capability not present
+    BUSY = 5
+    MALFORMED = 6  # payload too short for its type
+    VERSION = 7  # incompatible protocol major version (detail: the OBC's major)
+    LATCHED = 8  # e-stop latched: DISARM first
+
+
+class FaultCode(IntEnum):
+    WATCHDOG = 1  # no valid frame for the watchdog period (detail: ms since last frame)
+    LIMIT = 2  # fin at an end stop or beyond the travel limit (detail: fin mdeg)
+    SENSOR_DISAGREEMENT = 3  # encoder vs potentiometer (detail: difference in mdeg)
+    OVERRUN = 4  # control loop missed its deadline (detail: ticks late)
+    ESTOP = 5
+
+
+class StatusReason(IntEnum):
+    COMMAND = 0  # ARM/DISARM/ESTOP received
+    FAULT = 1
+    BOOT = 2
+
+
+class TelemetryFlag(IntFlag):
+    SATURATED = 0x01  # controller output at its limit (current at +-I_max)
+    RATE_LIMITED = 0x02  # motor at its speed limit
+    END_STOP = 0x04  # fin against a mechanical end stop
+    LATE_SETPOINT = 0x08  # a setpoint arrived after its tick (applied at once) since last frame
+    DRIVER_ENABLED = 0x10
+    WAVEFORM_ACTIVE = 0x20  # the on-OBC waveform generator supplies the reference
+
+
+class Capability(IntFlag):
+    FULL_RATE = 0x01
+    WAVEFORM = 0x02
+    MPID = 0x04
+    POT_FEEDBACK = 0x08
+    ENCODER_FEEDBACK = 0x10
+    LOCKSTEP = 0x20  # emulator: time advances only as far as the host allows
+
+
+class WaveformKind(IntEnum):
+    STOP = 0
+    SQUARE = 1
+    SINE = 2
+
+
+# --------------------------------------------------------------------------------------------
+# Registry
+
+
+MESSAGE_CLASSES: dict[int, type] = {}
+# (buffer, payload offset, payload length) -> message, or None when the payload is too short
+DECODERS: dict[int, Callable[[Any, int, int], Any]] = {}
+
+
+def _fixed_decoder(cls: type, layout: struct.Struct) -> Callable[[Any, int, int], Any]:
+    size = layout.size
+    unpack_from = layout.unpack_from
+    new = tuple.__new__
+
+    def decode(buf: Any, offset: int, length: int) -> Any:
+        if length < size:
+            return None
+        return new(cls, unpack_from(buf, offset))
+
+    return decode
+
+
+def _register(cls: type, decode: Callable[[Any, int, int], Any] | None = None) -> type:
+    msg_type = cls.TYPE  # type: ignore[attr-defined]
+    if msg_type in MESSAGE_CLASSES:
+        raise RuntimeError(f"message type 0x{msg_type:02X} registered twice")
+    MESSAGE_CLASSES[msg_type] = cls
+    DECODERS[msg_type] = decode or _fixed_decoder(cls, cls.LAYOUT)  # type: ignore[attr-defined]
+    return cls
+
+
+def decode_payload(msg_type: int, payload: bytes) -> Any:
+    """Decode one payload of a known type; raises ValueError if unknown or too short."""
+    decoder = DECODERS.get(msg_type)
+    if decoder is None:
+        raise ValueError(f"unknown message type 0x{msg_type:02X}")
+    msg = decoder(payload, 0, len(payload))
+    if msg is None:
+        raise ValueError(f"payload of {len(payload)} bytes too short for type 0x{msg_type:02X}")
+    return msg
+
+
+def _fixed_payload(self: Any) -> bytes:
+    return self.LAYOUT.pack(*self)
+
+
+def deg_to_mdeg(angle_deg: float) -> int:
+    """Quantise an angle to the wire's millidegree grid (round half away from zero)."""
+    scaled = angle_deg * MDEG_PER_DEG
+    return int(scaled + 0.5) if scaled >= 0 else -int(-scaled + 0.5)
+
+
+# --------------------------------------------------------------------------------------------
+# PC -> OBC
+
+
+class Hello(NamedTuple):
+    """Opens a session; the OBC answers IDENT (or NAK VERSION on a major mismatch)."""
+
+    proto_major: int = PROTOCOL_MAJOR
+    proto_minor: int = PROTOCOL_MINOR
+    reserved: int = 0
+
+    TYPE = MsgType.HELLO
+    LAYOUT = struct.Struct("<BBH")
+    payload = _fixed_payload
+
+
+class Setpoint(NamedTuple):
+    """Fin angle reference, applied at OBC tick ``apply_tick`` and held until the next one."""
+
+    apply_tick: int
+    ref_mdeg: int
+
+    TYPE = MsgType.SETPOINT
+    LAYOUT = struct.Struct("<Ih")
+    payload = _fixed_payload
+
+    @classmethod
+    def from_deg(cls, apply_tick: int, ref_deg: float) -> Setpoint:
+        return cls(apply_tick, deg_to_mdeg(ref_deg))
+
+    @property
+    def ref_deg(self) -> float:
+        return self.ref_mdeg / MDEG_PER_DEG
+
+
+_CONFIG_FORMAT = "BBBBffffHHHH"
+
+
+class Config(NamedTuple):
+    """Controller and safety configuration. Gains are continuous-time, on the error in fin
+    degrees with the output in volts: Kp V/deg, Ki V/(deg s), Kd V s/deg."""
+
+    controller: int = ControllerKind.PID
+    feedback: int = FeedbackSource.POT
+    telemetry_profile: int = TelemetryProfile.STANDARD
+    reserved: int = 0
+    kp_v_per_deg: float = 1.5
+    ki_v_per_deg_s: float = 0.1
+    kd_v_s_per_deg: float = 0.1
+    output_limit_v: float = 2.5
+    fin_limit_mdeg: int = 10_000  # |setpoint| above this is refused
+    watchdog_ms: int = 100  # 0 disables the watchdog
+    disagreement_limit_mdeg: int = 1_000  # |pot - encoder-side angle| that raises a FAULT
+    reserved2: int = 0
+
+    TYPE = MsgType.CONFIG
+    LAYOUT = struct.Struct("<" + _CONFIG_FORMAT)
+    payload = _fixed_payload
+
+    def config_hash(self) -> int:
+        """CRC-32 (binascii.crc32, the zlib/IEEE polynomial) of this CONFIG payload."""
+        import binascii
+
+        return binascii.crc32(self.LAYOUT.pack(*self))
+
+
+class GetConfig(NamedTuple):
+    TYPE = MsgType.GET_CONFIG
+    LAYOUT = struct.Struct("<")
+    payload = _fixed_payload
+
+
+class Arm(NamedTuple):
+    TYPE = MsgType.ARM
+    LAYOUT = struct.Struct("<")
+    payload = _fixed_payload
+
+
+class Disarm(NamedTuple):
+    TYPE = MsgType.DISARM
+    LAYOUT = struct.Struct("<")
+    payload = _fixed_payload
+
+
+class EStop(NamedTuple):
+    TYPE = MsgType.ESTOP
+    LAYOUT = struct.Struct("<")
+    payload = _fixed_payload
+
+
+class GetCounters(NamedTuple):
+    TYPE = MsgType.GET_COUNTERS
+    LAYOUT = struct.Struct("<")
+    payload = _fixed_payload
+
+
+class Heartbeat(NamedTuple):
+    """Keeps the OBC watchdog fed. ``lockstep_until_tick`` lets a lockstep emulator advance its
+    clock while no setpoints stream (0: no request); hardware ignores it."""
+
+    host_time_us: int = 0  # low 32 bits of the host's monotonic clock, microseconds
+    lockstep_until_tick: int = 0
+
+    TYPE = MsgType.HEARTBEAT
+    LAYOUT = struct.Struct("<II")
+    payload = _fixed_payload
+
+
+class Waveform(NamedTuple):
+    """On-OBC waveform generator: the OBC computes the reference itself from ``start_tick``.
+    Setpoints received while it runs are refused with NAK BUSY."""
+
+    kind: int = WaveformKind.STOP
+    reserved: int = 0
+    amplitude_mdeg: int = 0
+    offset_mdeg: int = 0
+    cycles: int = 0  # 0: until stopped
+    freq_mhz: int = 0  # millihertz
+    start_tick: int = 0
+
+    TYPE = MsgType.WAVEFORM
+    LAYOUT = struct.Struct("<BBhhHII")
+    payload = _fixed_payload
+
+
+# --------------------------------------------------------------------------------------------
+# OBC -> PC
+
+
+class Ident(NamedTuple):
+    """The OBC's identity and the scalings the PC needs to convert raw telemetry."""
+
+    proto_major: int
+    proto_minor: int
+    emulated: int  # 1: emulated OBC, 0: hardware
+    gear_model: int  # GearModel
+    firmware_id: bytes  # 8 bytes, NUL padded ASCII
+    fw_major: int
+    fw_minor: int
+    fw_patch: int
+    reserved: int
+    tick_rate_hz: int
+    telemetry_rate_hz: int
+    encoder_counts_per_rev: int
+    max_current_ma: int
+    gear_ratio: float  # N0, total ratio motor -> fin at alpha = 0
+    pot_deg_per_lsb: float
+    load_nm_per_lsb: float
+    fin_limit_mdeg: int
+    output_limit_mv: int
+    capabilities: int  # Capability bits
+
+    TYPE = MsgType.IDENT
+    LAYOUT = struct.Struct("<BBBB8sBBBBHHHHfffHHI")
+    payload = _fixed_payload
+
+    @property
+    def firmware_name(self) -> str:
+        return self.firmware_id.rstrip(b"\0").decode("ascii", "replace")
+
+    @property
+    def firmware_version(self) -> str:
+        return f"{self.fw_major}.{self.fw_minor}.{self.fw_patch}"
+
+
+class Ack(NamedTuple):
+    cmd_type: int
+    reserved: int
+    cmd_seq: int  # sequence number of the acknowledged frame
+
+    TYPE = MsgType.ACK
+    LAYOUT = struct.Struct("<BBH")
+    payload = _fixed_payload
+
+
+class Nak(NamedTuple):
+    cmd_type: int
+    code: int  # NakCode
+    cmd_seq: int
+    detail: int  # the offending value in its wire unit, or a field index (see NakCode)
+
+    TYPE = MsgType.NAK
+    LAYOUT = struct.Struct("<BBHi")
+    payload = _fixed_payload
+
+
+class ConfigReport(NamedTuple):
+    """The active configuration (CONFIG's fields in CONFIG's order) and its CRC-32 hash."""
+
+    controller: int
+    feedback: int
+    telemetry_profile: int
+    reserved: int
+    kp_v_per_deg: float
+    ki_v_per_deg_s: float
+    kd_v_s_per_deg: float
+    output_limit_v: float
+    fin_limit_mdeg: int
+    watchdog_ms: int
+    disagreement_limit_mdeg: int
+    reserved2: int
+    config_hash: int
+
+    TYPE = MsgType.CONFIG_REPORT
+    LAYOUT = struct.Struct("<" + _CONFIG_FORMAT + "I")
+    payload = _fixed_payload
+
+    @classmethod
+    def of(cls, config: Config) -> ConfigReport:
+        return cls(*config, config.config_hash())
+
+    def config(self) -> Config:
+        return Config(*self[: len(Config._fields)])
+
+
+class Telemetry(NamedTuple):
+    """Standard profile, 500 Hz: the control-loop sample of the frame's tick."""
+
+    tick: int  # OBC 2 kHz tick of the sample
+    ref_mdeg: int  # reference actually applied
+    encoder_count: int  # motor encoder, 1024 counts/rev (IDENT)
+    pot_raw: int  # potentiometer ADC, signed; deg = pot_raw * pot_deg_per_lsb
+    load_raw: int  # load-cell ADC, signed; N m = load_raw * load_nm_per_lsb
+    u_mv: int  # controller output, mV
+    current_ma: int  # commanded driver current, mA
+    state: int  # ObcState
+    flags: int  # TelemetryFlag bits
+
+    TYPE = MsgType.TELEMETRY
+    LAYOUT = struct.Struct("<IhihhhhBB")
+    payload = _fixed_payload
+
+    @property
+    def ref_deg(self) -> float:
+        return self.ref_mdeg / MDEG_PER_DEG
+
+    @property
+    def u_v(self) -> float:
+        return self.u_mv / 1000.0
+
+    @property
+    def current_a(self) -> float:
+        return self.current_ma / 1000.0
+
+
+class TelemetrySample(NamedTuple):
+    """One 2 kHz control-loop sample inside TELEMETRY_FULL (same units as TELEMETRY)."""
+
+    ref_mdeg: int
+    encoder_count: int
+    pot_raw: int
+    load_raw: int
+    u_mv: int
+    current_ma: int
+    flags: int
+
+    LAYOUT = struct.Struct("<hihhhhB")
+
+
+SAMPLES_PER_FULL_FRAME = 4
+_FULL_HEADER = struct.Struct("<IB")
+_FULL_LAYOUT = struct.Struct("<IB" + "hihhhhB" * SAMPLES_PER_FULL_FRAME)
+
+
+class TelemetryFull(NamedTuple):
+    """Full-rate profile, 500 Hz: the four 2 kHz samples at ticks tick-3 .. tick."""
+
+    tick: int  # tick of the last sample
+    state: int
+    samples: tuple[TelemetrySample, ...]
+
+    TYPE = MsgType.TELEMETRY_FULL
+    LAYOUT = _FULL_LAYOUT
+
+    def payload(self) -> bytes:
+        if len(self.samples) != SAMPLES_PER_FULL_FRAME:
+            raise ValueError(f"TELEMETRY_FULL carries exactly {SAMPLES_PER_FULL_FRAME} samples")
+        flat: list[int] = [self.tick, self.state]
+        for sample in self.samples:
+            flat.extend(sample)
+        return _FULL_LAYOUT.pack(*flat)
+
+
+def _decode_full(buf: Any, offset: int, length: int) -> TelemetryFull | None:
+    if length < _FULL_LAYOUT.size:
+        return None
+    values = _FULL_LAYOUT.unpack_from(buf, offset)
+    n = len(TelemetrySample._fields)
+    samples = tuple(
+        TelemetrySample._make(values[2 + k * n : 2 + (k + 1) * n])
+        for k in range(SAMPLES_PER_FULL_FRAME)
+    )
+    return TelemetryFull(values[0], values[1], samples)
+
+
+class Status(NamedTuple):
+    """State transition of the OBC (sent on every change)."""
+
+    tick: int
+    state: int  # ObcState after the change
+    prev_state: int
+    reason: int  # StatusReason
+    reserved: int = 0
+
+    TYPE = MsgType.STATUS
+    LAYOUT = struct.Struct("<IBBBB")
+    payload = _fixed_payload
+
+
+class Fault(NamedTuple):
+    """A fault event; the OBC has already disarmed (zero current) when it sends this."""
+
+    tick: int
+    code: int  # FaultCode
+    state: int  # ObcState after the fault
+    reserved: int
+    detail: int  # see FaultCode
+
+    TYPE = MsgType.FAULT
+    LAYOUT = struct.Struct("<IBBHi")
+    payload = _fixed_payload
+
+
+class LinkCounters(NamedTuple):
+    """The OBC's own link statistics for the PC -> OBC direction (1 Hz and on GET_COUNTERS)."""
+
+    tick: int
+    frames_rx: int
+    crc_failures: int
+    header_failures: int
+    bytes_discarded: int
+    seq_gaps: int
+    frames_lost: int
+    unknown_types: int
+    malformed: int
+    late_setpoints: int
+    frames_tx: int
+    overruns: int
+
+    TYPE = MsgType.LINK_COUNTERS
+    LAYOUT = struct.Struct("<12I")
+    payload = _fixed_payload
+
+
+Message = (
+    Hello
+    | Setpoint
+    | Config
+    | GetConfig
+    | Arm
+    | Disarm
+    | EStop
+    | Heartbeat
+    | Waveform
+    | GetCounters
+    | Ident
+    | Ack
+    | Nak
+    | ConfigReport
+    | Telemetry
+    | TelemetryFull
+    | Status
+    | Fault
+    | LinkCounters
+)
+
+for _cls in (
+    Hello,
+    Setpoint,
+    Config,
+    GetConfig,
+    Arm,
+    Disarm,
+    EStop,
+    Heartbeat,
+    Waveform,
+    GetCounters,
+    Ident,
+    Ack,
+    Nak,
+    ConfigReport,
+    Telemetry,
+    Status,
+    Fault,
+    LinkCounters,
+):
+    _register(_cls)
+_register(TelemetryFull, _decode_full)

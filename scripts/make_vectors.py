@@ -1,0 +1,227 @@
+"""Regenerate protocol/vectors.json, the machine-readable test vectors of protocol/SPEC.md.
+
+Run after a deliberate change of the wire format (and bump the protocol version):
+    python scripts/make_vectors.py
+The tests load the file and check both directions (hex -> fields, fields -> hex), and the
+corrupted streams against the exact decoder counters they list.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import protocol as p
+from protocol.framing import encode_frame
+
+OUT = Path(__file__).resolve().parent.parent / "protocol" / "vectors.json"
+
+
+def fields_of(msg) -> dict:
+    out = {}
+    for name, value in zip(msg._fields, msg, strict=True):
+        if isinstance(value, bytes):
+            out[name] = {"hex": value.hex()}
+        elif isinstance(value, tuple):
+            out[name] = [fields_of(v) for v in value]
+        else:
+            out[name] = value
+    return out
+
+
+SAMPLES = [
+    (p.Hello(1, 0, 0), 0),
+    (p.Setpoint(2000, 10000), 1),
+    (p.Setpoint(0xFFFFFFFF, -10000), 65535),
+    (p.Config(1, 0, 0, 0, 1.5, 0.1, 0.1, 2.5, 10000, 100, 1000, 0), 2),
+    (p.GetConfig(), 3),
+    (p.Arm(), 4),
+    (p.Disarm(), 5),
+    (p.EStop(), 6),
+    (p.Heartbeat(123456789, 0), 7),
+    (p.Waveform(p.WaveformKind.SINE, 0, 10000, 0, 5, 500, 4000), 8),
+    (p.GetCounters(), 9),
+    (
+        p.Ident(
+            1,
+            0,
+            1,
+            p.GearModel.COS,
+            b"SIM-OBC\0",
+            0,
+            1,
+            0,
+            0,
+            2000,
+            500,
+            1024,
+            6500,
+            395.0,
+            60 / 4096,
+            80 / 65536,
+            10000,
+            2500,
+            0x3F,
+        ),
+        0,
+    ),
+    (p.Ack(p.MsgType.CONFIG, 0, 2), 1),
+    (p.Nak(p.MsgType.SETPOINT, p.NakCode.OUT_OF_RANGE, 10, 12000), 2),
+    (p.ConfigReport.of(p.Config()), 3),
+    (p.Telemetry(1234, 10000, -5, 100, -200, 2500, 6500, 1, 0x11), 4),
+    (p.Telemetry(0, -1, 0x7FFFFFFF, -2048, 32767, -2500, -6500, 0, 0), 5),
+    (
+        p.TelemetryFull(
+            8,
+            1,
+            tuple(p.TelemetrySample(100 * k, k, k, -k, 10 * k, 20 * k, 0x10) for k in range(4)),
+        ),
+        6,
+    ),
+    (p.Status(40, p.ObcState.ARMED, p.ObcState.DISARMED, 0), 7),
+    (p.Fault(200, p.FaultCode.WATCHDOG, p.ObcState.DISARMED, 0, 105), 8),
+    (p.LinkCounters(2000, 1000, 1, 2, 30, 1, 3, 0, 0, 4, 1500, 0), 9),
+]
+
+
+def corrupted_streams() -> list[dict]:
+    t0 = encode_frame(p.MsgType.TELEMETRY, 0, p.Telemetry(4, 1, 2, 3, 4, 5, 6, 1, 0).payload())
+    t1 = encode_frame(p.MsgType.TELEMETRY, 1, p.Telemetry(8, 1, 2, 3, 4, 5, 6, 1, 0).payload())
+    t2 = encode_frame(p.MsgType.TELEMETRY, 2, p.Telemetry(12, 1, 2, 3, 4, 5, 6, 1, 0).payload())
+    t5 = encode_frame(p.MsgType.TELEMETRY, 5, p.Telemetry(24, 1, 2, 3, 4, 5, 6, 1, 0).payload())
+    flipped = bytearray(t1)
+    flipped[10] ^= 0x04  # a payload bit: CRC failure
+    bad_header = bytearray(t1)
+    bad_header[3] ^= 0x01  # the type byte: header check failure
+    unknown = encode_frame(0x7E, 1, b"\x01\x02\x03")
+    short = encode_frame(p.MsgType.TELEMETRY, 1, b"\x00" * 5)
+    # a false sync whose header claims 200 bytes: must not swallow the frame after it
+    false_sync = b"\xa5\x5a\xc8\x85\x00\x00\x00"
+    oversize = bytearray(encode_frame(p.MsgType.TELEMETRY, 1, b""))[:7]
+    oversize[2] = 0xF0  # 240 > MAX_PAYLOAD, header check recomputed below
+    from binascii import crc_hqx
+
+    oversize[6] = crc_hqx(bytes(oversize[2:6]), 0xFFFF) & 0xFF
+
+    def case(name, parts, counters, types):
+        zero = {k: 0 for k in p.DecoderCounters().as_dict()}
+        zero.update(counters)
+        return {
+            "name": name,
+            "hex": b"".join(parts).hex(),
+            "counters": zero,
+            "message_types": types,
+        }
+
+    tel = int(p.MsgType.TELEMETRY)
+    return [
+        case("clean", [t0, t1, t2], {"frames_accepted": 3}, [tel] * 3),
+        case(
+            "garbage_between",
+            [b"\x00\xff\x13", t0, b"\xa5\x00", t1, b"\xa5", t2],
+            {"frames_accepted": 3, "bytes_discarded": 6},
+            [tel] * 3,
+        ),
+        case(
+            "bit_flip_payload",
+            [t0, bytes(flipped), t2],
+            {
+                "frames_accepted": 2,
+                "crc_failures": 1,
+                "bytes_discarded": 29,
+                "seq_gaps": 1,
+                "frames_lost": 1,
+            },
+            [tel] * 2,
+        ),
+        case(
+            "bit_flip_header",
+            [t0, bytes(bad_header), t2],
+            {
+                "frames_accepted": 2,
+                "header_failures": 1,
+                "bytes_discarded": 29,
+                "seq_gaps": 1,
+                "frames_lost": 1,
+            },
+            [tel] * 2,
+        ),
+        case(
+            "truncated_frame",
+            [t0, t1[:15], t2],
+            {
+                "frames_accepted": 2,
+                "crc_failures": 1,
+                "bytes_discarded": 15,
+                "seq_gaps": 1,
+                "frames_lost": 1,
+            },
+            [tel] * 2,
+        ),
+        case(
+            "false_sync_claiming_200_bytes",
+            [t0, false_sync, t1],
+            {"frames_accepted": 2, "header_failures": 1, "bytes_discarded": 7},
+            [tel] * 2,
+        ),
+        case(
+            "oversize_header",
+            [t0, bytes(oversize), t1],
+            {"frames_accepted": 2, "oversize_frames": 1, "bytes_discarded": 7},
+            [tel] * 2,
+        ),
+        case(
+            "unknown_type_skipped",
+            [t0, unknown, t2],
+            {"frames_accepted": 3, "unknown_types": 1},
+            [tel] * 2,
+        ),
+        case(
+            "short_payload_malformed",
+            [t0, short, t2],
+            {"frames_accepted": 3, "malformed": 1},
+            [tel] * 2,
+        ),
+        case(
+            "sequence_gap",
+            [t0, t1, t5],
+            {"frames_accepted": 3, "seq_gaps": 1, "frames_lost": 3},
+            [tel] * 3,
+        ),
+    ]
+
+
+def main() -> None:
+    vectors = []
+    for msg, seq in SAMPLES:
+        frame = encode_frame(msg.TYPE, seq, msg.payload())
+        msg = p.messages.decode_payload(msg.TYPE, msg.payload())  # floats as float32 gives them
+        vectors.append(
+            {
+                "message": type(msg).__name__,
+                "type": int(msg.TYPE),
+                "seq": seq,
+                "fields": fields_of(msg),
+                "frame_hex": frame.hex(),
+            }
+        )
+    doc = {
+        "protocol_version": f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}",
+        "crc": {
+            "name": "CRC-16/CCITT-FALSE",
+            "poly": "0x1021",
+            "init": "0xFFFF",
+            "refin": False,
+            "refout": False,
+            "xorout": "0x0000",
+            "check_ascii_123456789": f"0x{p.CRC_CHECK_VALUE:04X}",
+        },
+        "frames": vectors,
+        "corrupted_streams": corrupted_streams(),
+    }
+    OUT.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {OUT} ({len(vectors)} frames, {len(doc['corrupted_streams'])} streams)")
+
+
+if __name__ == "__main__":
+    main()
