@@ -129,6 +129,14 @@ class StreamDecoder:
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
         """Append ``data`` and return every message now complete."""
+        return self._feed(data, False)
+
+    def feed_frames(self, data: bytes | bytearray | memoryview) -> list[tuple[int, int, Any]]:
+        """Like ``feed``, as ``(seq, msg_type, message)`` per accepted frame of a known type;
+        ``message`` is None for a malformed one (so that the receiver can NAK it)."""
+        return self._feed(data, True)
+
+    def _feed(self, data: bytes | bytearray | memoryview, detailed: bool) -> list[Any]:
         buf = self._buf
         buf += data
         n = len(buf)
@@ -190,6 +198,10 @@ class StreamDecoder:
                 msg = decoder(view, i + HEADER_SIZE, length)
                 if msg is None:
                     c.malformed += 1
+                    if detailed:
+                        append((seq, msg_type, None))
+                elif detailed:
+                    append((seq, msg_type, msg))
                 else:
                     append(msg)
             pos = end

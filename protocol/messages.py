@@ -220,7 +220,7 @@ class Config(NamedTuple):
     degrees with the output in volts: Kp V/deg, Ki V/(deg s), Kd V s/deg."""
 
     controller: int = ControllerKind.PID
-    feedback: int = FeedbackSource.POT
+    feedback: int = FeedbackSource.ENCODER
     telemetry_profile: int = TelemetryProfile.STANDARD
     reserved: int = 0
     kp_v_per_deg: float = 1.5

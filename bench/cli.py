@@ -1,0 +1,461 @@
+"""``bench``: the headless command line of the bench (and, with no command, a live monitor).
+
+Exit codes: 0 ok, 1 a test failed (its limits, or the OBC faulted during it), 2 usage or input
+error, 3 link error. Errors name what was wrong, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.live import Live
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+import protocol as p
+from bench import __version__
+from bench.errors import BenchError, CommandRefusedError, LinkError, UsageError
+from bench.runner import BenchSession, SessionOptions, run_waveform
+from bench.setpoints import Waveform, parse_waveform
+from bench.streaming import ObcFaultError
+
+EXIT_OK, EXIT_TEST_FAILED, EXIT_USAGE, EXIT_LINK = 0, 1, 2, 3
+
+console = Console(stderr=True)
+out = Console()
+
+
+# ---------------------------------------------------------------------------- arguments
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _add_link_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("link")
+    group.add_argument(
+        "--port",
+        help="serial device or pyserial URL (socket://host:port, rfc2217://...); "
+        "default: start the embedded emulated OBC",
+    )
+    group.add_argument("--baud", type=int, default=921_600, help="baud rate (default 921600)")
+    clock = group.add_mutually_exclusive_group()
+    clock.add_argument(
+        "--speed", type=_positive, default=1.0, help="embedded emulator: run X times real time"
+    )
+    clock.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="embedded emulator: advance only as the setpoints allow (fast, deterministic)",
+    )
+    group.add_argument("--seed", type=int, help="embedded emulator: sensor-noise seed")
+    group.add_argument(
+        "--emulator-params",
+        type=Path,
+        metavar="TOML",
+        help="embedded emulator: model parameter file",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out"),
+        metavar="DIR",
+        help="output directory (default ./out)",
+    )
+    parser.add_argument("--note", default="", help="operator note stored in the session")
+
+
+def _add_controller_options(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
+    group = parser.add_argument_group("controller")
+    group.add_argument("--controller", choices=("pid", "mpid"), default="pid" if defaults else None)
+    group.add_argument("--kp", type=float, help="Kp, V/deg (paper: 1.5)")
+    group.add_argument("--ki", type=float, help="Ki, V/(deg s) (paper: 0.1)")
+    group.add_argument("--kd", type=float, help="Kd, V s/deg (paper: 0.1)")
+    group.add_argument("--feedback", choices=("encoder", "pot"))
+    group.add_argument("--output-limit-v", type=float, help="controller output limit, V (2.5)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bench",
+        description="Aerofin actuator test bench. With no command: a live monitor of the OBC "
+        "(the embedded emulator unless --port is given).",
+    )
+    parser.add_argument("--version", action="version", version=f"afc-bench {__version__}")
+    _add_link_options(parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    sub.add_parser("ports", help="list serial ports")
+    info = sub.add_parser("info", help="summarise a session file (truncated ones too)")
+    info.add_argument("session", type=Path)
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    recover = sub.add_parser("recover", help="rewrite a truncated session into a complete one")
+    recover.add_argument("session", type=Path)
+    recover.add_argument("--output", type=Path, help="default: SESSION.recovered.mcap")
+    export = sub.add_parser("export", help="export a session to CSV or MATLAB .mat")
+    export.add_argument("session", type=Path)
+    export.add_argument("--format", choices=("csv", "mat"), required=True)
+    export.add_argument(
+        "--out", type=Path, required=True, dest="export_out", help="directory (csv) or .mat file"
+    )
+
+    config = sub.add_parser("config", help="read or set the OBC configuration")
+    _add_link_options(config)
+    _add_controller_options(config, defaults=False)
+    config.add_argument("--profile", choices=("standard", "full-rate"))
+
+    record = sub.add_parser("record", help="free-running recording")
+    _add_link_options(record)
+    record.add_argument("--duration-s", type=_positive, required=True)
+
+    for name, help_text in (
+        ("square", "square-wave test"),
+        ("sine", "sine test"),
+        ("step", "step test"),
+    ):
+        test = sub.add_parser(name, help=help_text)
+        _add_link_options(test)
+        _add_controller_options(test, defaults=True)
+        test.add_argument("--amplitude-deg", type=float, required=True)
+        test.add_argument("--offset-deg", type=float, default=0.0)
+        if name == "step":
+            test.add_argument("--hold-s", type=_positive, default=1.0)
+            test.add_argument("--delay-s", type=float, default=0.2)
+        else:
+            test.add_argument("--freq-hz", type=_positive, required=True)
+            test.add_argument("--cycles", type=_non_negative_int, default=2)
+    return parser
+
+
+# ---------------------------------------------------------------------------- helpers
+
+
+def session_options(args: argparse.Namespace, *, record: bool = True) -> SessionOptions:
+    return SessionOptions(
+        port=args.port,
+        baud=args.baud,
+        speed=args.speed,
+        lockstep=args.lockstep,
+        seed=args.seed,
+        emulator_params=args.emulator_params,
+        out_dir=args.out,
+        record=record,
+        note=args.note,
+    )
+
+
+def config_from_args(base: p.Config, args: argparse.Namespace) -> p.Config:
+    changes: dict[str, Any] = {}
+    if getattr(args, "controller", None):
+        changes["controller"] = p.ControllerKind[args.controller.upper()]
+    if getattr(args, "feedback", None):
+        changes["feedback"] = p.FeedbackSource[args.feedback.upper()]
+    for arg, field in (
+        ("kp", "kp_v_per_deg"),
+        ("ki", "ki_v_per_deg_s"),
+        ("kd", "kd_v_s_per_deg"),
+        ("output_limit_v", "output_limit_v"),
+    ):
+        value = getattr(args, arg, None)
+        if value is not None:
+            changes[field] = value
+    if getattr(args, "profile", None):
+        changes["telemetry_profile"] = (
+            p.TelemetryProfile.FULL_RATE
+            if args.profile == "full-rate"
+            else p.TelemetryProfile.STANDARD
+        )
+    return base._replace(**changes)
+
+
+def format_config(report: p.ConfigReport) -> Table:
+    table = Table(title=f"OBC configuration (hash {report.config_hash:08x})", show_header=False)
+    table.add_row("controller", p.ControllerKind(report.controller).name.lower())
+    table.add_row("feedback", p.FeedbackSource(report.feedback).name.lower())
+    table.add_row("telemetry profile", p.TelemetryProfile(report.telemetry_profile).name.lower())
+    table.add_row("Kp", f"{report.kp_v_per_deg:g} V/deg")
+    table.add_row("Ki", f"{report.ki_v_per_deg_s:g} V/(deg s)")
+    table.add_row("Kd", f"{report.kd_v_s_per_deg:g} V s/deg")
+    table.add_row("output limit", f"{report.output_limit_v:g} V")
+    table.add_row("fin limit", f"{report.fin_limit_mdeg / 1000:g} deg")
+    table.add_row("watchdog", f"{report.watchdog_ms} ms")
+    table.add_row("sensor disagreement limit", f"{report.disagreement_limit_mdeg / 1000:g} deg")
+    return table
+
+
+@contextmanager
+def progress_bar(description: str) -> Iterator[Callable[[float], None]]:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
+        task = bar.add_task(description, total=1.0)
+        yield lambda fraction: bar.update(task, completed=fraction)
+
+
+def _event_printer(kind: str, text: str) -> None:
+    console.print(f"[yellow]{kind}[/]: {text}")
+
+
+def waveform_from_args(args: argparse.Namespace) -> Waveform:
+    if args.command == "step":
+        return parse_waveform(
+            "step",
+            amplitude_deg=args.amplitude_deg,
+            offset_deg=args.offset_deg,
+            hold_s=args.hold_s,
+            delay_s=args.delay_s,
+        )
+    return parse_waveform(
+        args.command,
+        amplitude_deg=args.amplitude_deg,
+        offset_deg=args.offset_deg,
+        freq_hz=args.freq_hz,
+        cycles=args.cycles,
+    )
+
+
+# ---------------------------------------------------------------------------- commands
+
+
+def cmd_ports(args: argparse.Namespace) -> int:
+    from serial.tools import list_ports
+
+    ports = sorted(list_ports.comports(), key=lambda port: port.device)
+    if not ports:
+        out.print("no serial ports found (the embedded emulator needs none: run `bench`)")
+        return EXIT_OK
+    table = Table("device", "description", "hardware id")
+    for port in ports:
+        table.add_row(port.device, port.description, port.hwid)
+    out.print(table)
+    return EXIT_OK
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from bench.session import session_info
+
+    info = session_info(args.session)
+    if args.json:
+        out.print_json(json.dumps(info, default=str))
+    else:
+        out.print(json.dumps(info, indent=2, default=str))
+    return EXIT_OK
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from bench.session import recover_session
+
+    report = recover_session(args.session, args.output)
+    out.print(report)
+    return EXIT_OK
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from bench.export import export_session
+
+    for path in export_session(args.session, args.format, args.export_out):
+        out.print(str(path))
+    return EXIT_OK
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    with BenchSession(session_options(args, record=False), _event_printer) as session:
+        link = session.link
+        assert link is not None and link.config_report is not None
+        report = link.config_report
+        new = config_from_args(report.config(), args)
+        if new != report.config():
+            report = link.configure(new)
+        out.print(format_config(report))
+    return EXIT_OK
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    with BenchSession(session_options(args), _event_printer) as session:
+        link = session.link
+        assert link is not None
+        link.lockstep_free_run = True
+        start_tick = max(link.last_tick, 0)
+        ticks = round(args.duration_s * link.ident.tick_rate_hz)  # type: ignore[union-attr]
+        with progress_bar(f"recording {args.duration_s:g} s") as progress:
+            while link.last_tick < start_tick + ticks:
+                link.wait_for_telemetry(link.last_tick, 5.0)
+                progress((link.last_tick - start_tick) / ticks)
+        out.print(f"recorded {args.duration_s:g} s to {session.session_path}")
+    return EXIT_OK
+
+
+def cmd_waveform(args: argparse.Namespace) -> int:
+    waveform = waveform_from_args(args)  # limits are checked again against the OBC's
+    from bench.setpoints import check_limits
+
+    check_limits(waveform, fin_limit_deg=10.0)
+    args.out.mkdir(parents=True, exist_ok=True)
+    with BenchSession(session_options(args), _event_printer) as session:
+        link = session.link
+        assert link is not None and link.config_report is not None
+        config = config_from_args(link.config_report.config(), args)
+        with progress_bar(f"{args.command} {waveform.duration_s:g} s") as progress:
+            run = run_waveform(session, args.command, waveform, config, progress=progress)
+        summary = run.summary()
+        results = {
+            "software_version": __version__,
+            "session": str(session.session_path),
+            "obc": {
+                "firmware": link.ident.firmware_name,  # type: ignore[union-attr]
+                "version": link.ident.firmware_version,  # type: ignore[union-attr]
+                "emulated": link.emulated,
+            },
+            "tests": [summary],
+        }
+    results_path = args.out / "results.json"
+    results_path.write_text(json.dumps(results, indent=2) + "\n")
+    out.print(
+        f"{args.command}: {summary['samples']} samples, "
+        f"{summary['telemetry_frames_missing']} frames missing, "
+        f"{len(summary['faults'])} faults; wrote {results_path}"
+    )
+    return EXIT_TEST_FAILED if summary["faults"] else EXIT_OK
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    """Live view of the telemetry until Ctrl-C (the terminal UI will replace this view)."""
+    with BenchSession(session_options(args, record=False), _event_printer) as session:
+        link = session.link
+        assert link is not None
+        link.lockstep_free_run = True
+        scaling = session.scaling
+        console.print("monitoring the OBC; Ctrl-C to stop")
+        cursor = 0
+        with Live(console=out, refresh_per_second=10) as live:
+            while True:
+                time.sleep(0.1)
+                cursor, items = link.telemetry_since(cursor)
+                if not items:
+                    continue
+                _, msg = items[-1]
+                live.update(_monitor_table(link, msg, scaling))
+
+
+def _monitor_table(link: Any, msg: Any, scaling: Any) -> Table:
+    from protocol.scaling import encoder_fin_deg
+
+    if isinstance(msg, p.TelemetryFull):
+        sample = msg.samples[-1]
+        ref_mdeg, enc, pot, load, u_mv, i_ma, flags = sample
+    else:
+        ref_mdeg, enc, pot, load, u_mv, i_ma, flags = (
+            msg.ref_mdeg,
+            msg.encoder_count,
+            msg.pot_raw,
+            msg.load_raw,
+            msg.u_mv,
+            msg.current_ma,
+            msg.flags,
+        )
+    ident = link.ident
+    table = Table(
+        title=f"{ident.firmware_name} {ident.firmware_version} on {link.port}", show_header=False
+    )
+    table.add_row("OBC time", f"{msg.tick / scaling.tick_rate_hz:10.3f} s (tick {msg.tick})")
+    table.add_row("state", p.ObcState(msg.state).name)
+    table.add_row("reference", f"{ref_mdeg / 1000:8.3f} deg")
+    table.add_row("fin (pot)", f"{pot * scaling.pot_deg_per_lsb:8.3f} deg")
+    fin_enc = encoder_fin_deg(
+        enc, scaling.encoder_counts_per_rev, scaling.gear_ratio, scaling.gear_model
+    )
+    table.add_row("fin (encoder side)", f"{fin_enc:8.3f} deg  ({enc} counts)")
+    table.add_row("load", f"{load * scaling.load_nm_per_lsb:8.2f} N m")
+    table.add_row("controller output", f"{u_mv / 1000:8.3f} V")
+    table.add_row("current", f"{i_ma / 1000:8.3f} A")
+    table.add_row("flags", str(p.TelemetryFlag(flags)))
+    health = link.health.last
+    if health:
+        table.add_row(
+            "link rx",
+            f"{health.get('rx_frames_per_s') or 0:6.0f} frames/s, "
+            f"{health.get('rx_crc_failures', 0)} CRC failures, "
+            f"{health.get('rx_frames_lost', 0)} frames lost",
+        )
+    return table
+
+
+COMMANDS: dict[str | None, Callable[[argparse.Namespace], int]] = {
+    None: cmd_monitor,
+    "ports": cmd_ports,
+    "info": cmd_info,
+    "recover": cmd_recover,
+    "export": cmd_export,
+    "config": cmd_config,
+    "record": cmd_record,
+    "square": cmd_waveform,
+    "sine": cmd_waveform,
+    "step": cmd_waveform,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    # SIGTERM (a CI job cancelled) takes the same safe path as Ctrl-C
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        return COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted[/]: fin disarmed, session file closed")
+        return 130
+    except p.LinkBudgetError as error:
+        console.print(f"[red]error[/]: {error}")
+        return EXIT_USAGE
+    except UsageError as error:
+        console.print(f"[red]error[/]: {error}")
+        return EXIT_USAGE
+    except (ObcFaultError, CommandRefusedError) as error:
+        console.print(f"[red]test failed[/]: {error}")
+        return EXIT_TEST_FAILED
+    except LinkError as error:
+        console.print(f"[red]link error[/]: {error}")
+        return EXIT_LINK
+    except BenchError as error:
+        console.print(f"[red]error[/]: {error}")
+        return EXIT_USAGE
+    except ValueError as error:  # bad input files raise ValueError subclasses
+        console.print(f"[red]error[/]: {error}")
+        return EXIT_USAGE
+    except OSError as error:
+        console.print(f"[red]error[/]: {error}")
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

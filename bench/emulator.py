@@ -1,0 +1,111 @@
+"""The embedded emulated OBC: ``sim-obc --pty`` started as its own process.
+
+The bench talks to it over the pty exactly as to hardware; it never imports ``sim_obc``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+from bench.errors import LinkError
+
+STARTUP_TIMEOUT_S = 15.0
+
+
+class EmbeddedEmulator:
+    """Context manager: starts ``sim-obc --pty --link DIR/obc`` and stops it on exit.
+
+    ``port`` is the symlink, which follows the emulator across its own reconnects.
+    """
+
+    def __init__(
+        self,
+        *,
+        speed: float = 1.0,
+        lockstep: bool = False,
+        seed: int | None = None,
+        params: Path | None = None,
+        extra_args: list[str] | None = None,
+    ) -> None:
+        self._dir = Path(tempfile.mkdtemp(prefix="afc-bench-obc-"))
+        self.port = str(self._dir / "obc")
+        self.args = [sys.executable, "-m", "sim_obc.cli", "--pty", "--link", self.port]
+        if lockstep:
+            self.args.append("--lockstep")
+        else:
+            self.args += ["--speed", repr(speed)]
+        if seed is not None:
+            self.args += ["--seed", str(seed)]
+        if params is not None:
+            self.args += ["--params", str(params)]
+        self.args += extra_args or []
+        self.process: subprocess.Popen[str] | None = None
+        self.device: str | None = None
+        self.stderr_tail: list[str] = []
+
+    def start(self) -> EmbeddedEmulator:
+        self.process = subprocess.Popen(
+            self.args,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,  # a Ctrl-C at the terminal reaches the bench, not the OBC
+        )
+        first_line: list[str] = []
+        reader = threading.Thread(
+            target=lambda: first_line.append(self.process.stdout.readline()),  # type: ignore[union-attr]
+            daemon=True,
+        )
+        reader.start()
+        reader.join(STARTUP_TIMEOUT_S)
+        if not first_line or not first_line[0].strip():
+            self.stop()
+            raise LinkError(
+                f"the embedded emulator did not start ({' '.join(self.args)}): "
+                + (" ".join(self.stderr_tail) or "no output")
+            )
+        self.device = first_line[0].strip()
+        threading.Thread(target=self._drain, daemon=True).start()
+        return self
+
+    def _drain(self) -> None:
+        # keep both pipes flowing, so the emulator never blocks on a full pipe
+        assert self.process is not None
+        stderr = self.process.stderr
+
+        def tail() -> None:
+            for line in stderr:  # type: ignore[union-attr]
+                self.stderr_tail = [*self.stderr_tail[-19:], line.rstrip()]
+
+        threading.Thread(target=tail, daemon=True).start()
+        for line in self.process.stdout:  # type: ignore[union-attr]
+            if line.startswith("reconnected "):
+                self.device = line.split(" ", 1)[1].strip()
+
+    def stop(self) -> None:
+        process = self.process
+        if process is not None and process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+            try:
+                process.wait(5.0)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(5.0)
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def __enter__(self) -> EmbeddedEmulator:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

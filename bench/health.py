@@ -1,0 +1,102 @@
+"""Link health: rates, decoder and OBC counters, receive latency, OBC clock offset and drift."""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import protocol as p
+
+TICK_S = 1.0 / 2000.0
+CLOCK_WINDOW = 5000  # telemetry frames kept for the clock fit (10 s at 500 Hz)
+
+
+class ClockEstimator:
+    """OBC clock against the host clock, from (tick, host receive time) pairs.
+
+    offset: host time minus OBC time, from the *minimum* over the window (the frames that met
+    the least delay), so that jitter does not bias it. drift: slope of host-minus-OBC time
+    against OBC time, in ppm (a clock running at --speed X shows (1/X - 1) * 1e6).
+    latency: each frame's delay beyond that minimum (the receive jitter the host adds).
+    """
+
+    def __init__(self) -> None:
+        self._ticks: collections.deque[int] = collections.deque(maxlen=CLOCK_WINDOW)
+        self._hosts: collections.deque[int] = collections.deque(maxlen=CLOCK_WINDOW)
+
+    def reset(self) -> None:
+        self._ticks.clear()
+        self._hosts.clear()
+
+    def add(self, tick: int, host_ns: int) -> None:
+        self._ticks.append(tick)
+        self._hosts.append(host_ns)
+
+    def estimate(self) -> dict[str, float | None]:
+        if len(self._ticks) < 10:
+            return {
+                "clock_offset_s": None,
+                "clock_drift_ppm": None,
+                "rx_latency_p50_ms": None,
+                "rx_latency_p99_ms": None,
+            }
+        obc_s = np.asarray(self._ticks, dtype=np.float64) * TICK_S
+        host_s = np.asarray(self._hosts, dtype=np.float64) * 1e-9
+        diff = host_s - obc_s
+        slope, _intercept = np.polyfit(obc_s - obc_s[0], diff, 1)
+        detrended = diff - slope * (obc_s - obc_s[0])
+        floor = float(detrended.min())
+        latency_ms = (detrended - floor) * 1e3
+        return {
+            "clock_offset_s": float(diff[-1] - (detrended[-1] - floor)),
+            "clock_drift_ppm": float(slope * 1e6),
+            "rx_latency_p50_ms": float(np.percentile(latency_ms, 50)),
+            "rx_latency_p99_ms": float(np.percentile(latency_ms, 99)),
+        }
+
+
+@dataclass
+class LinkHealth:
+    """Per-second link statistics, published live and recorded."""
+
+    last: dict[str, Any] = field(default_factory=dict)
+    _prev_rx: int = 0
+    _prev_tx: int = 0
+    _prev_host_ns: int = 0
+
+    def update(
+        self,
+        counters: p.DecoderCounters,
+        tx_frames: int,
+        obc: p.LinkCounters | None,
+        clock: ClockEstimator,
+        host_ns: int,
+    ) -> dict[str, Any]:
+        elapsed_s = (host_ns - self._prev_host_ns) * 1e-9 if self._prev_host_ns else None
+        stats: dict[str, Any] = {
+            "rx_frames_per_s": (counters.frames_accepted - self._prev_rx) / elapsed_s
+            if elapsed_s
+            else None,
+            "tx_frames_per_s": (tx_frames - self._prev_tx) / elapsed_s if elapsed_s else None,
+            **{f"rx_{name}": value for name, value in counters.as_dict().items()},
+            "tx_frames": tx_frames,
+            **clock.estimate(),
+        }
+        if obc is not None:
+            stats.update(
+                obc_rx_frames=obc.frames_rx,
+                obc_crc_failures=obc.crc_failures,
+                obc_header_failures=obc.header_failures,
+                obc_seq_gaps=obc.seq_gaps,
+                obc_frames_lost=obc.frames_lost,
+                obc_late_setpoints=obc.late_setpoints,
+                obc_overruns=obc.overruns,
+            )
+        self._prev_rx = counters.frames_accepted
+        self._prev_tx = tx_frames
+        self._prev_host_ns = host_ns
+        self.last = stats
+        return stats

@@ -1,0 +1,524 @@
+"""The OBC link: the port, the handshake, one reader thread, commands and their replies,
+heartbeats, link health, and reconnection.
+
+Data flow (ARCHITECTURE.md): the reader thread turns bytes into messages and fans them out to the
+recorder (which only enqueues: it never blocks the reader), to bounded ring buffers and captures
+read by other threads, and to command waiters. Writes go through one lock.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import serial
+
+import protocol as p
+from bench.errors import (
+    CommandRefusedError,
+    LinkError,
+    LinkTimeoutError,
+    PortBusyError,
+    ProtocolVersionError,
+)
+from bench.health import ClockEstimator, LinkHealth
+
+DEFAULT_BAUD = 921_600
+HANDSHAKE_TIMEOUT_S = 1.0
+HANDSHAKE_ATTEMPTS = 3
+COMMAND_TIMEOUT_S = 1.0
+HEARTBEAT_PERIOD_S = 0.05
+HEALTH_PERIOD_S = 1.0
+RECONNECT_PERIOD_S = 0.25
+RING_SECONDS = 60
+READ_SIZE = 4096
+TICK_NS = 500_000  # one 2 kHz tick
+# lockstep while idle: each heartbeat lets the OBC run this far past the latest telemetry
+# (under the 200-tick watchdog, and about real time at 20 heartbeats per second)
+LOCKSTEP_FREE_RUN_TICKS = 150
+
+
+class Sink(Protocol):
+    """What the reader thread feeds (the recorder implements it). Must not block."""
+
+    def write_telemetry(self, msg: Any, host_time_ns: int) -> None: ...
+    def write_raw(
+        self, direction: str, data: bytes, log_time_ns: int, host_time_ns: int
+    ) -> None: ...
+    def write_reply(self, msg: Any, log_time_ns: int, host_time_ns: int) -> None: ...
+    def write_status(self, msg: Any, host_time_ns: int) -> None: ...
+    def write_health(self, stats: dict[str, Any], log_time_ns: int, host_time_ns: int) -> None: ...
+    def write_setpoint(
+        self, setpoint: p.Setpoint, seq: int, log_time_ns: int, host_time_ns: int
+    ) -> None: ...
+    def write_command(
+        self, name: str, fields: dict[str, Any], seq: int, log_time_ns: int, host_time_ns: int
+    ) -> None: ...
+    def write_event(
+        self, kind: str, text: str, log_time_ns: int, host_time_ns: int, **fields: Any
+    ) -> None: ...
+    def mark_gap(self, start_log_time_ns: int, end_log_time_ns: int, reason: str) -> None: ...
+
+
+@dataclass
+class _Waiter:
+    matches: Callable[[Any], bool]
+    done: threading.Event = field(default_factory=threading.Event)
+    reply: Any = None
+
+
+class Capture:
+    """Telemetry collected by the reader thread between ``start`` and ``stop``."""
+
+    def __init__(self) -> None:
+        self.messages: list[Any] = []
+        self.host_time_ns: list[int] = []
+
+
+def open_port(port: str, baud: int) -> serial.SerialBase:
+    """Open a device path or pyserial URL exclusively, with clear errors."""
+    try:
+        handle = serial.serial_for_url(
+            port, baudrate=baud, timeout=0.02, write_timeout=1.0, exclusive=True
+        )
+    except serial.SerialException as error:
+        text = str(error)
+        if "lock" in text.lower() or "busy" in text.lower():
+            raise PortBusyError(
+                f"port {port} is in use by another program (another bench?): {text}"
+            ) from error
+        raise LinkError(f"cannot open port {port}: {text}") from error
+    except ValueError as error:
+        raise LinkError(f"bad port or baud rate {port!r} @ {baud}: {error}") from error
+    try:
+        handle.reset_input_buffer()
+    except (serial.SerialException, OSError, NotImplementedError):
+        pass
+    return handle
+
+
+class Link:
+    """One session with an OBC. Use as a context manager; ``close()`` is idempotent."""
+
+    def __init__(
+        self,
+        port: str,
+        baud: int = DEFAULT_BAUD,
+        *,
+        profile: p.TelemetryProfile = p.TelemetryProfile.STANDARD,
+        sink: Sink | None = None,
+        reconnect: bool = True,
+        on_event: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.port = port
+        self.baud = baud
+        p.check_profile_fits(profile, baud)  # LinkBudgetError before the port is touched
+        self.profile = profile
+        self.sink = sink
+        self.reconnect_enabled = reconnect
+        self.on_event = on_event
+        self.encoder = p.FrameEncoder()
+        self.decoder = p.StreamDecoder()
+        self.ident: p.Ident | None = None
+        self.config_report: p.ConfigReport | None = None
+        self.obc_counters: p.LinkCounters | None = None
+        self.state = p.ObcState.DISARMED
+        self.faults: list[p.Fault] = []
+        self.nak_log: list[p.Nak] = []
+        self.last_tick = -1
+        self.lockstep_free_run = False
+        self.health = LinkHealth()
+        self.clock = ClockEstimator()
+        self.ring: collections.deque[tuple[int, Any]] = collections.deque(maxlen=500 * RING_SECONDS)
+        self.ring_count = 0  # total telemetry frames appended (a cursor for readers)
+        self.connected = False
+        self.disconnects = 0
+        self._serial: serial.SerialBase | None = None
+        self._write_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._telemetry_cond = threading.Condition()
+        self._waiters: list[_Waiter] = []
+        self._captures: list[Capture] = []
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._tx_frames = 0
+        self._closed = False
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def open(self) -> Link:
+        self._serial = open_port(self.port, self.baud)
+        self.connected = True
+        reader = threading.Thread(target=self._reader, name="obc-link-reader", daemon=True)
+        reader.start()
+        self._threads.append(reader)
+        try:
+            self.handshake()
+        except BaseException:
+            self.close()
+            raise
+        beat = threading.Thread(target=self._heartbeat, name="obc-heartbeat", daemon=True)
+        beat.start()
+        self._threads.append(beat)
+        return self
+
+    def __enter__(self) -> Link:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        for thread in self._threads:
+            if thread is not threading.current_thread():
+                thread.join(2.0)
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            except (serial.SerialException, OSError):
+                pass
+        self.connected = False
+
+    # ------------------------------------------------------------------ handshake
+
+    def handshake(self) -> p.Ident:
+        """HELLO -> IDENT (retried), then GET_CONFIG -> CONFIG_REPORT."""
+        for _attempt in range(HANDSHAKE_ATTEMPTS):
+            try:
+                reply = self.request(
+                    p.Hello(),
+                    lambda m: isinstance(m, p.Ident) or isinstance(m, p.Nak),
+                    timeout_s=HANDSHAKE_TIMEOUT_S,
+                    check_nak=False,
+                )
+            except LinkTimeoutError:
+                continue
+            if isinstance(reply, p.Nak):
+                if reply.code == p.NakCode.VERSION:
+                    raise ProtocolVersionError(
+                        f"the OBC on {self.port} speaks protocol {reply.detail}.x, this bench "
+                        f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}: incompatible major version"
+                    )
+                raise LinkError(f"the OBC refused HELLO: {p.NakCode(reply.code).name}")
+            if reply.proto_major != p.PROTOCOL_MAJOR:
+                raise ProtocolVersionError(
+                    f"the OBC on {self.port} speaks protocol {reply.proto_major}."
+                    f"{reply.proto_minor}, this bench {p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}"
+                )
+            self.ident = reply
+            self.get_config()
+            return reply
+        raise LinkTimeoutError(
+            f"no IDENT from {self.port} within {HANDSHAKE_ATTEMPTS} x {HANDSHAKE_TIMEOUT_S:.1f} s: "
+            f"is an OBC connected, powered, and at {self.baud} baud? "
+            f"({self.decoder.counters.frames_accepted} valid frames, "
+            f"{self.decoder.counters.bytes_discarded} bytes of noise received)"
+        )
+
+    @property
+    def lockstep(self) -> bool:
+        return self.ident is not None and bool(self.ident.capabilities & p.Capability.LOCKSTEP)
+
+    @property
+    def emulated(self) -> bool:
+        return self.ident is not None and bool(self.ident.emulated)
+
+    # ------------------------------------------------------------------ sending
+
+    def obc_time_ns(self) -> int:
+        """OBC time of the latest telemetry: the log time of host-side events."""
+        return max(self.last_tick, 0) * TICK_NS
+
+    def send(self, msg: Any) -> int:
+        """Frame and write one message; returns its sequence number."""
+        if not self.connected or self._serial is None:
+            raise LinkError(f"link to {self.port} is down")
+        with self._write_lock:
+            frame = self.encoder.encode(msg)
+            seq = self.encoder.last_seq
+            host_ns = time.time_ns()
+            try:
+                self._serial.write(frame)
+            except (serial.SerialException, OSError) as error:
+                raise LinkError(f"write to {self.port} failed: {error}") from error
+            self._tx_frames += 1
+        sink = self.sink
+        if sink is not None:
+            log_ns = self.obc_time_ns()
+            sink.write_raw("tx", frame, log_ns, host_ns)
+            if isinstance(msg, p.Setpoint):
+                sink.write_setpoint(msg, seq, log_ns, host_ns)
+            elif not isinstance(msg, p.Heartbeat):
+                sink.write_command(type(msg).__name__, _fields(msg), seq, log_ns, host_ns)
+        return seq
+
+    def request(
+        self,
+        msg: Any,
+        matches: Callable[[Any], bool],
+        *,
+        timeout_s: float = COMMAND_TIMEOUT_S,
+        check_nak: bool = True,
+    ) -> Any:
+        """Send ``msg`` and wait for the first received message that ``matches``."""
+        waiter = _Waiter(matches)
+        with self._state_lock:
+            self._waiters.append(waiter)
+        try:
+            self.send(msg)
+            if not waiter.done.wait(timeout_s):
+                raise LinkTimeoutError(
+                    f"no answer from the OBC to {type(msg).__name__} within {timeout_s:.1f} s"
+                )
+        finally:
+            with self._state_lock:
+                if waiter in self._waiters:
+                    self._waiters.remove(waiter)
+        reply = waiter.reply
+        if check_nak and isinstance(reply, p.Nak):
+            raise CommandRefusedError(
+                f"the OBC refused {type(msg).__name__}: {p.NakCode(reply.code).name.lower()}"
+                f" (detail {reply.detail})",
+                reply.code,
+                reply.detail,
+            )
+        return reply
+
+    def command(self, msg: Any, *, timeout_s: float = COMMAND_TIMEOUT_S) -> p.Ack:
+        """Send a command and wait for its ACK; NAK raises CommandRefusedError."""
+        with self._write_lock:
+            expected_seq = self.encoder.next_seq
+
+        def answers(m: Any) -> bool:
+            return isinstance(m, (p.Ack, p.Nak)) and m.cmd_seq == expected_seq
+
+        return self.request(msg, answers, timeout_s=timeout_s)
+
+    def get_config(self) -> p.ConfigReport:
+        report = self.request(p.GetConfig(), lambda m: isinstance(m, p.ConfigReport))
+        self.config_report = report
+        return report
+
+    def configure(self, config: p.Config) -> p.ConfigReport:
+        """Send CONFIG; returns the CONFIG_REPORT that follows its ACK."""
+        if config.telemetry_profile != self.profile:
+            p.check_profile_fits(config.telemetry_profile, self.baud)
+        self.command(config)
+        report = self.get_config()
+        if report.config().payload() != config.payload():  # compared as sent: float32
+            raise LinkError(f"the OBC reports a configuration other than the one sent: {report}")
+        self.profile = p.TelemetryProfile(config.telemetry_profile)
+        return report
+
+    def arm(self) -> None:
+        self.command(p.Arm())
+        self.state = p.ObcState.ARMED
+
+    def disarm(self) -> None:
+        self.command(p.Disarm())
+        self.state = p.ObcState.DISARMED
+
+    def estop(self) -> None:
+        self.command(p.EStop())
+
+    def safe_disarm(self) -> bool:
+        """Best effort DISARM (on Ctrl-C or errors): True if the OBC acknowledged it."""
+        for _ in range(3):
+            try:
+                self.disarm()
+                return True
+            except (LinkError, CommandRefusedError):
+                time.sleep(0.05)
+        return False
+
+    # ------------------------------------------------------------------ receiving
+
+    def wait_for_tick(self, tick: int, timeout_s: float) -> int:
+        """Block until telemetry reaches ``tick``; returns the latest tick."""
+        deadline = time.monotonic() + timeout_s
+        with self._telemetry_cond:
+            while self.last_tick < tick:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise LinkTimeoutError(
+                        f"telemetry stopped at tick {self.last_tick} (waiting for {tick})"
+                    )
+                self._telemetry_cond.wait(min(remaining, 0.1))
+        return self.last_tick
+
+    def wait_for_telemetry(self, after_tick: int, timeout_s: float) -> int:
+        return self.wait_for_tick(after_tick + 1, timeout_s)
+
+    def start_capture(self) -> Capture:
+        capture = Capture()
+        with self._state_lock:
+            self._captures.append(capture)
+        return capture
+
+    def stop_capture(self, capture: Capture) -> Capture:
+        with self._state_lock:
+            if capture in self._captures:
+                self._captures.remove(capture)
+        return capture
+
+    def telemetry_since(self, cursor: int) -> tuple[int, list[tuple[int, Any]]]:
+        """Ring-buffer read for consumers polling at their own pace (the UI at ~20 Hz):
+        returns the new cursor and the (host_time_ns, frame) pairs appended since ``cursor``
+        (at most the ring's length)."""
+        with self._state_lock:
+            count = self.ring_count
+            new = min(count - cursor, len(self.ring))
+            items = list(self.ring)[len(self.ring) - new :] if new > 0 else []
+        return count, items
+
+    def _dispatch(self, msg: Any, host_ns: int) -> None:
+        sink = self.sink
+        if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
+            tick = msg.tick
+            self.clock.add(tick, host_ns)
+            self.state = p.ObcState(msg.state)
+            with self._state_lock:
+                self.ring.append((host_ns, msg))
+                self.ring_count += 1
+                for capture in self._captures:
+                    capture.messages.append(msg)
+                    capture.host_time_ns.append(host_ns)
+            with self._telemetry_cond:
+                self.last_tick = tick
+                self._telemetry_cond.notify_all()
+            if sink is not None:
+                sink.write_telemetry(msg, host_ns)
+            return
+        log_ns = self.obc_time_ns()
+        if isinstance(msg, (p.Status, p.Fault)):
+            if isinstance(msg, p.Fault):
+                self.faults.append(msg)
+                self._notify(
+                    "fault", f"OBC fault {p.FaultCode(msg.code).name} (detail {msg.detail})"
+                )
+            else:
+                self.state = p.ObcState(msg.state)
+            if sink is not None:
+                sink.write_status(msg, host_ns)
+        elif isinstance(msg, p.LinkCounters):
+            self.obc_counters = msg
+            if sink is not None:
+                sink.write_reply(msg, log_ns, host_ns)
+        else:
+            if isinstance(msg, p.Nak):
+                self.nak_log.append(msg)
+            if sink is not None:
+                sink.write_reply(msg, log_ns, host_ns)
+        with self._state_lock:
+            for waiter in self._waiters:
+                if not waiter.done.is_set() and waiter.matches(msg):
+                    waiter.reply = msg
+                    waiter.done.set()
+                    break
+
+    def _notify(self, kind: str, text: str) -> None:
+        if self.on_event is not None:
+            try:
+                self.on_event(kind, text)
+            except Exception:  # a display callback must never kill the reader
+                pass
+
+    def _reader(self) -> None:
+        next_health = time.monotonic() + HEALTH_PERIOD_S
+        while not self._stop.is_set():
+            handle = self._serial
+            try:
+                data = handle.read(max(1, min(handle.in_waiting, READ_SIZE))) if handle else b""
+            except (serial.SerialException, OSError, TypeError) as error:
+                if self._stop.is_set():
+                    return
+                self._on_disconnect(str(error))
+                continue
+            host_ns = time.time_ns()
+            if data:
+                if self.sink is not None:
+                    self.sink.write_raw("rx", data, self.obc_time_ns(), host_ns)
+                for msg in self.decoder.feed(data):
+                    self._dispatch(msg, host_ns)
+            now = time.monotonic()
+            if now >= next_health:
+                next_health = now + HEALTH_PERIOD_S
+                self._publish_health(host_ns)
+
+    def _publish_health(self, host_ns: int) -> None:
+        stats = self.health.update(
+            self.decoder.counters, self._tx_frames, self.obc_counters, self.clock, host_ns
+        )
+        stats["connected"] = self.connected
+        stats["disconnects"] = self.disconnects
+        if self.sink is not None:
+            self.sink.write_health(stats, self.obc_time_ns(), host_ns)
+
+    def _on_disconnect(self, reason: str) -> None:
+        """The port vanished: report, retry until it is back, re-handshake, mark the gap."""
+        self.connected = False
+        self.disconnects += 1
+        gap_start_ns = self.obc_time_ns()
+        self._notify("disconnected", f"link to {self.port} lost: {reason}")
+        if self.sink is not None:
+            self.sink.write_event("link_lost", reason, gap_start_ns, time.time_ns(), port=self.port)
+        try:
+            if self._serial is not None:
+                self._serial.close()
+        except (serial.SerialException, OSError):
+            pass
+        self._serial = None
+        if not self.reconnect_enabled:
+            return
+        while not self._stop.is_set():
+            time.sleep(RECONNECT_PERIOD_S)
+            try:
+                handle = open_port(self.port, self.baud)
+            except LinkError:
+                continue
+            self.decoder.reset_sequence()
+            self._serial = handle
+            self.connected = True
+            # the OBC may have restarted: its tick counter too
+            with self._telemetry_cond:
+                self.last_tick = -1
+            self.clock.reset()
+            try:
+                with self._write_lock:
+                    handle.write(self.encoder.encode(p.Hello()))
+            except (serial.SerialException, OSError):
+                self.connected = False
+                continue
+            self._notify("reconnected", f"link to {self.port} back")
+            if self.sink is not None:
+                self.sink.write_event("link_back", "reconnected", gap_start_ns, time.time_ns())
+                self.sink.mark_gap(gap_start_ns, gap_start_ns, f"link lost: {reason}")
+            return
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(HEARTBEAT_PERIOD_S):
+            if not self.connected:
+                continue
+            until = 0
+            if self.lockstep and self.lockstep_free_run:
+                # lockstep while idle: let OBC time run at about real time
+                until = max(self.last_tick, 0) + LOCKSTEP_FREE_RUN_TICKS
+            try:
+                self.send(p.Heartbeat(time.monotonic_ns() // 1000 & 0xFFFFFFFF, until))
+            except LinkError:
+                continue
+
+
+def _fields(msg: Any) -> dict[str, Any]:
+    return {
+        name: (value.hex() if isinstance(value, bytes) else value)
+        for name, value in zip(msg._fields, msg, strict=True)
+    }

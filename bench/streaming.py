@@ -1,0 +1,128 @@
+"""Setpoint streaming: a waveform sampled at the telemetry rate, stamped with the OBC tick at
+which each sample applies, sent a lead ahead of the OBC's clock.
+
+The streamer is clocked by the telemetry it receives, not by the host clock: whenever telemetry
+reaches tick T it sends every setpoint due up to T + lead. Host jitter smaller than the lead never
+reaches the waveform (the OBC applies each sample at its stamped tick), and the same rule drives a
+lockstep emulator, which advances only as far as the setpoints received allow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+import protocol as p
+from bench.errors import BenchError, CommandRefusedError, LinkTimeoutError
+from bench.link import Link
+from bench.setpoints import Waveform, check_limits
+
+REALTIME_LEAD_TICKS = 40  # 20 ms: 10 setpoints in the OBC's queue
+LOCKSTEP_LEAD_TICKS = 160  # 80 ms: fewer round trips; below the 100 ms watchdog and queue depth
+TELEMETRY_TIMEOUT_S = 2.0
+
+
+class ObcFaultError(BenchError):
+    """The OBC faulted or disarmed while a waveform was streaming."""
+
+
+@dataclass(frozen=True)
+class StreamedWaveform:
+    """What was sent: the apply tick and reference (mdeg) of every setpoint."""
+
+    start_tick: int
+    end_tick: int  # tick after the last setpoint's hold period
+    apply_ticks: np.ndarray
+    ref_mdeg: np.ndarray
+    late_setpoints: int  # as counted by the OBC during the run (from LINK_COUNTERS)
+
+
+def sample_waveform(
+    waveform: Waveform, start_tick: int, ticks_per_sample: int, tick_rate_hz: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Apply ticks and references (int mdeg) of the whole waveform."""
+    sample_rate_hz = tick_rate_hz / ticks_per_sample
+    t_s = waveform.sample_times_s(sample_rate_hz)
+    ref_mdeg = np.rint(waveform.sample(t_s) * 1000.0).astype(np.int64)
+    apply_ticks = start_tick + ticks_per_sample * np.arange(len(t_s), dtype=np.int64)
+    return apply_ticks, ref_mdeg
+
+
+def stream_waveform(
+    link: Link,
+    waveform: Waveform,
+    *,
+    lead_ticks: int | None = None,
+    rate_limit_deg_s: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> StreamedWaveform:
+    """Stream ``waveform`` to an armed OBC; returns once its last sample has been applied.
+
+    Raises SetpointLimitError before sending anything if the waveform exceeds the fin limit
+    (the OBC's, from IDENT/config) or ``rate_limit_deg_s``; ObcFaultError if the OBC faults
+    or disarms; CommandRefusedError if it refuses a setpoint.
+    """
+    ident = link.ident
+    if ident is None:
+        raise BenchError("stream_waveform needs an open link (no IDENT yet)")
+    fin_limit_deg = (
+        link.config_report.fin_limit_mdeg if link.config_report else ident.fin_limit_mdeg
+    ) / 1000.0
+    check_limits(waveform, fin_limit_deg=fin_limit_deg, rate_limit_deg_s=rate_limit_deg_s)
+    ticks_per_sample = ident.tick_rate_hz // ident.telemetry_rate_hz
+    lead = lead_ticks or (LOCKSTEP_LEAD_TICKS if link.lockstep else REALTIME_LEAD_TICKS)
+    now = max(link.last_tick, 0)
+    start_tick = int(math.ceil((now + lead) / ticks_per_sample) * ticks_per_sample)
+    apply_ticks, ref_mdeg = sample_waveform(
+        waveform, start_tick, ticks_per_sample, ident.tick_rate_hz
+    )
+    late_before = link.obc_counters.late_setpoints if link.obc_counters else 0
+    naks_before = len(link.nak_log)
+    faults_before = len(link.faults)
+    total = len(apply_ticks)
+    sent = 0
+    ticks_list = apply_ticks.tolist()
+    refs_list = ref_mdeg.tolist()
+    while sent < total:
+        horizon = link.last_tick + lead
+        while sent < total and ticks_list[sent] <= horizon:
+            link.send(p.Setpoint(ticks_list[sent], refs_list[sent]))
+            sent += 1
+        _check_run(link, naks_before, faults_before)
+        if progress is not None:
+            progress(sent / total)
+        if sent < total:
+            try:
+                link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S)
+            except LinkTimeoutError as error:
+                raise LinkTimeoutError(
+                    f"{error} after {sent} of {total} setpoints: the OBC stopped streaming"
+                ) from error
+    end_tick = ticks_list[-1] + ticks_per_sample
+    while link.last_tick < end_tick:
+        link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S)
+        _check_run(link, naks_before, faults_before)
+    late_after = link.obc_counters.late_setpoints if link.obc_counters else late_before
+    return StreamedWaveform(start_tick, end_tick, apply_ticks, ref_mdeg, late_after - late_before)
+
+
+def _check_run(link: Link, naks_before: int, faults_before: int) -> None:
+    if len(link.faults) > faults_before:
+        fault = link.faults[faults_before]
+        raise ObcFaultError(
+            f"the OBC faulted at tick {fault.tick}: {p.FaultCode(fault.code).name.lower()} "
+            f"(detail {fault.detail}); the fin is disarmed"
+        )
+    for nak in link.nak_log[naks_before:]:
+        if nak.cmd_type == p.MsgType.SETPOINT:
+            raise CommandRefusedError(
+                f"the OBC refused a setpoint: {p.NakCode(nak.code).name.lower()} "
+                f"(ref {nak.detail / 1000:.3f} deg)",
+                nak.code,
+                nak.detail,
+            )
+    if link.state != p.ObcState.ARMED:
+        raise ObcFaultError(f"the OBC left the armed state ({p.ObcState(link.state).name})")

@@ -1,0 +1,170 @@
+"""``sim-obc``: the emulated OBC.
+
+    sim-obc --pty [--link PATH] [--speed X | --lockstep] [--seed N] [--params FILE] ...
+    sim-obc simulate --waveform square --amplitude-deg 10 --freq-hz 0.5 --duration-s 4 ...
+
+With ``--pty`` the first line on stdout is the device path to open.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import protocol as p
+from sim_obc.firmware import Firmware, ObcConstants
+from sim_obc.loop import ActuatorLoop
+from sim_obc.params import Params, ParamsError, load_params
+from sim_obc.serve import FaultInjection, PtyTransport, announce_stdout, serve
+from sim_obc.simulate import add_simulate_parser, run_simulate
+
+EXIT_USAGE = 2
+
+
+def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcConstants:
+    """The firmware's published constants and default configuration, from the parameters."""
+    mech, sensors, ctl = params.mechanics, params.sensors, params.controller
+    default_config = p.Config(
+        controller=p.ControllerKind.MPID if ctl.kind == "mpid" else p.ControllerKind.PID,
+        feedback=p.FeedbackSource.POT if ctl.feedback == "pot" else p.FeedbackSource.ENCODER,
+        telemetry_profile=p.TelemetryProfile.STANDARD,
+        kp_v_per_deg=ctl.kp_v_per_deg,
+        ki_v_per_deg_s=ctl.ki_v_per_deg_s,
+        kd_v_s_per_deg=ctl.kd_v_s_per_deg,
+        output_limit_v=ctl.output_limit_v,
+        fin_limit_mdeg=round(mech.delta_max_deg * 1000),
+        watchdog_ms=watchdog_ms,
+    )
+    return ObcConstants(
+        tick_rate_hz=round(params.firmware.control_rate_hz),
+        telemetry_rate_hz=round(params.firmware.telemetry_rate_hz),
+        encoder_counts_per_rev=sensors.encoder_counts_per_rev,
+        gear_ratio=mech.gear_ratio_n0,
+        gear_model=p.GearModel.COS if mech.gear_model == "cos" else p.GearModel.CONSTANT,
+        pot_deg_per_lsb=sensors.pot_deg_per_lsb,
+        load_nm_per_lsb=sensors.load_nm_per_lsb,
+        max_current_a=params.driver.i_max_a,
+        fin_limit_deg=mech.delta_max_deg,
+        default_config=default_config,
+        emulated=True,
+        lockstep=lockstep,
+    )
+
+
+def build_firmware(params: Params, *, lockstep: bool = False, watchdog_ms: int = 100) -> Firmware:
+    return Firmware(
+        obc_constants(params, lockstep=lockstep, watchdog_ms=watchdog_ms), ActuatorLoop(params)
+    )
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sim-obc",
+        description="Emulated aerofin-actuator OBC: the paper's nonlinear plant, constant-current "
+        "driver, sensors and PID/modified PID at 2 kHz, speaking protocol 1.0.",
+    )
+    serve_opts = parser.add_argument_group("serving")
+    serve_opts.add_argument(
+        "--pty", action="store_true", help="serve on a new pseudo-terminal (path on stdout)"
+    )
+    serve_opts.add_argument("--link", type=Path, help="also make a symlink PATH to the pty")
+    clock = serve_opts.add_mutually_exclusive_group()
+    clock.add_argument(
+        "--speed", type=_positive_float, default=1.0, help="run X times real time (default 1)"
+    )
+    clock.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="advance only as far as the received setpoints/heartbeats allow, as fast as possible",
+    )
+    serve_opts.add_argument("--seed", type=int, default=None, help="sensor-noise seed")
+    serve_opts.add_argument("--params", type=Path, help="TOML file overriding model parameters")
+    serve_opts.add_argument(
+        "--driver", choices=("averaged", "switching"), help="motor driver model"
+    )
+    serve_opts.add_argument(
+        "--watchdog-ms", type=int, default=100, help="heartbeat watchdog, ms (0 disables)"
+    )
+    faults = parser.add_argument_group("fault injection")
+    faults.add_argument("--bit-error-rate", type=float, default=0.0, metavar="P")
+    faults.add_argument(
+        "--drop-rate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="drop whole outgoing frames with probability P",
+    )
+    faults.add_argument(
+        "--stall-ms",
+        type=int,
+        default=0,
+        metavar="N",
+        help="go silent once for N ms (at --stall-at-s of OBC time)",
+    )
+    faults.add_argument("--stall-at-s", type=float, default=1.0, metavar="S")
+    faults.add_argument(
+        "--disconnect-after",
+        type=float,
+        default=None,
+        metavar="S",
+        help="close the pty after S s of OBC time and reopen it (new path; --link follows)",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    add_simulate_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "simulate":
+        return run_simulate(args)
+    if not args.pty:
+        parser.error("nothing to do: give --pty to serve, or a COMMAND (simulate)")
+    overrides: dict[str, object] = {}
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if args.driver is not None:
+        overrides["driver.model"] = args.driver
+    if not 0 <= args.watchdog_ms <= 65535:
+        parser.error(f"--watchdog-ms must be within 0..65535, got {args.watchdog_ms}")
+    try:
+        params = load_params(args.params, overrides)
+        fault_injection = FaultInjection(
+            bit_error_rate=args.bit_error_rate,
+            drop_rate=args.drop_rate,
+            stall_ms=args.stall_ms,
+            stall_at_s=args.stall_at_s,
+            disconnect_after_s=args.disconnect_after,
+            seed=params.seed + 1,
+        )
+    except (ParamsError, ValueError) as error:
+        print(f"sim-obc: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    firmware = build_firmware(params, lockstep=args.lockstep, watchdog_ms=args.watchdog_ms)
+    try:
+        transport = PtyTransport(args.link)
+    except OSError as error:
+        print(f"sim-obc: error: cannot create the pty or link: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    announce_stdout(transport.path)
+    return serve(
+        firmware,
+        transport,
+        speed=args.speed,
+        lockstep=args.lockstep,
+        faults=fault_injection,
+        announce=announce_stdout,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,453 @@
+"""The OBC main loop, written against ``protocol/`` only: 2 kHz control ticks, 500 Hz telemetry,
+command handling, safety (limits, watchdog, sensor disagreement, e-stop latch).
+
+Transport-agnostic and clock-agnostic: ``receive(data)`` takes bytes from the PC, ``run_to(tick)``
+advances the control loop, ``take_output()`` returns the frames to send. ``serve.py`` decides when
+ticks happen (real time, ``--speed``, or ``--lockstep``). The behaviour is that of protocol/SPEC.md
+section 8.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import protocol as p
+from protocol.messages import MDEG_PER_DEG
+from protocol.scaling import encoder_fin_deg
+from sim_obc.loop import ActuatorLoop, TickSample
+
+FIRMWARE_ID = b"SIM-OBC\0"
+FIRMWARE_VERSION = (0, 1, 0)
+SETPOINT_QUEUE_DEPTH = 64
+LINK_COUNTERS_PERIOD_S = 1.0
+MAX_OUTPUT_LIMIT_V = 10.0
+MIN_DISAGREEMENT_LIMIT_MDEG = 200  # the 0.2 deg backlash: a tighter limit would always trip
+
+_CONFIG_FIELD_INDEX = {name: i for i, name in enumerate(p.Config._fields)}
+_CONTROLLER_NAMES = {p.ControllerKind.PID: "pid", p.ControllerKind.MPID: "mpid"}
+_FEEDBACK_NAMES = {p.FeedbackSource.ENCODER: "encoder", p.FeedbackSource.POT: "pot"}
+
+
+@dataclass(frozen=True, slots=True)
+class ObcConstants:
+    """What the firmware publishes in IDENT and needs for its own checks."""
+
+    tick_rate_hz: int
+    telemetry_rate_hz: int
+    encoder_counts_per_rev: int
+    gear_ratio: float
+    gear_model: p.GearModel
+    pot_deg_per_lsb: float
+    load_nm_per_lsb: float
+    max_current_a: float
+    fin_limit_deg: float
+    default_config: p.Config
+    emulated: bool = True
+    lockstep: bool = False
+
+
+class Firmware:
+    """One emulated OBC. Not thread-safe: one owner drives it."""
+
+    def __init__(self, constants: ObcConstants, loop: ActuatorLoop) -> None:
+        if constants.tick_rate_hz % constants.telemetry_rate_hz:
+            raise ValueError("tick rate must be a multiple of the telemetry rate")
+        self.k = constants
+        self.loop = loop
+        self.decimation = constants.tick_rate_hz // constants.telemetry_rate_hz
+        self.decoder = p.StreamDecoder()
+        self.encoder = p.FrameEncoder()
+        self.tick = 0  # the next tick to run
+        self.state = p.ObcState.DISARMED
+        self._samples: list[TickSample] = []  # full-rate profile: samples since the last frame
+        self._sample_refs: list[int] = []
+        self.config = constants.default_config
+        self._apply_config(self.config)
+        self.ref_mdeg = 0
+        self._queue_ticks: list[int] = []  # pending setpoints, sorted by apply tick
+        self._queue_refs: list[int] = []
+        self.lockstep_allowed_tick = 0  # lockstep: may run ticks < this
+        self.last_rx_tick = 0
+        self.late_setpoints = 0
+        self.overruns = 0
+        self._late_since_frame = False
+        self._waveform: p.Waveform | None = None
+        self._out: list[bytes] = []
+        self._last_sample: TickSample | None = None
+        self._counters_period_ticks = int(LINK_COUNTERS_PERIOD_S * constants.tick_rate_hz)
+        self._handlers: dict[type, Callable[[object, int], None]] = {
+            p.Hello: self._on_hello,
+            p.Setpoint: self._on_setpoint,
+            p.Config: self._on_config,
+            p.GetConfig: self._on_get_config,
+            p.Arm: self._on_arm,
+            p.Disarm: self._on_disarm,
+            p.EStop: self._on_estop,
+            p.Heartbeat: self._on_heartbeat,
+            p.Waveform: self._on_waveform,
+            p.GetCounters: self._on_get_counters,
+        }
+
+    # ---------------------------------------------------------------- I/O
+
+    def send(self, msg: object) -> None:
+        self._out.append(self.encoder.encode(msg))
+
+    def take_output(self) -> list[bytes]:
+        """The frames produced since the last call, one bytes object per frame."""
+        out, self._out = self._out, []
+        return out
+
+    def receive(self, data: bytes) -> None:
+        """Handle the bytes received from the PC. In lockstep, a command other than SETPOINT and
+        HEARTBEAT first lets the loop run up to what the frames before it allowed, so that it
+        takes effect at a tick fixed by the command stream alone."""
+        before = self.decoder.counters.frames_accepted
+        frames = self.decoder.feed_frames(data)
+        if self.decoder.counters.frames_accepted != before:
+            self.last_rx_tick = self.tick
+        for seq, msg_type, msg in frames:
+            if msg is None:
+                self.send(p.Nak(msg_type, p.NakCode.MALFORMED, seq, 0))
+                continue
+            handler = self._handlers.get(type(msg))
+            if handler is None:
+                continue  # an OBC -> PC message looped back: ignore
+            if self.k.lockstep and not isinstance(msg, (p.Setpoint, p.Heartbeat)):
+                self.run_to(self.lockstep_allowed_tick)
+            handler(msg, seq)
+
+    # ---------------------------------------------------------------- commands
+
+    def _ack(self, msg: object, seq: int) -> None:
+        self.send(p.Ack(msg.TYPE, 0, seq))  # type: ignore[attr-defined]
+
+    def _nak(self, msg: object, seq: int, code: p.NakCode, detail: int = 0) -> None:
+        self.send(p.Nak(msg.TYPE, code, seq, detail))  # type: ignore[attr-defined]
+
+    def ident(self) -> p.Ident:
+        k = self.k
+        caps = (
+            p.Capability.FULL_RATE
+            | p.Capability.WAVEFORM
+            | p.Capability.MPID
+            | p.Capability.POT_FEEDBACK
+            | p.Capability.ENCODER_FEEDBACK
+        )
+        if k.lockstep:
+            caps |= p.Capability.LOCKSTEP
+        return p.Ident(
+            p.PROTOCOL_MAJOR,
+            p.PROTOCOL_MINOR,
+            int(k.emulated),
+            int(k.gear_model),
+            FIRMWARE_ID,
+            *FIRMWARE_VERSION,
+            0,
+            k.tick_rate_hz,
+            k.telemetry_rate_hz,
+            k.encoder_counts_per_rev,
+            round(k.max_current_a * 1000),
+            k.gear_ratio,
+            k.pot_deg_per_lsb,
+            k.load_nm_per_lsb,
+            round(k.fin_limit_deg * MDEG_PER_DEG),
+            round(k.default_config.output_limit_v * 1000),
+            int(caps),
+        )
+
+    def _on_hello(self, msg: p.Hello, seq: int) -> None:
+        if msg.proto_major != p.PROTOCOL_MAJOR:
+            self._nak(msg, seq, p.NakCode.VERSION, p.PROTOCOL_MAJOR)
+            return
+        self.decoder.reset_sequence()
+        self.send(self.ident())
+
+    def _on_setpoint(self, msg: p.Setpoint, seq: int) -> None:
+        if abs(msg.ref_mdeg) > self.config.fin_limit_mdeg:
+            self._nak(msg, seq, p.NakCode.OUT_OF_RANGE, msg.ref_mdeg)
+            return
+        if self.state != p.ObcState.ARMED:
+            self._nak(msg, seq, p.NakCode.NOT_ARMED, msg.ref_mdeg)
+            return
+        if self._waveform is not None:
+            self._nak(msg, seq, p.NakCode.BUSY, msg.ref_mdeg)
+            return
+        if msg.apply_tick <= self.tick:
+            # stamped in the past (or now): apply at once, and say so
+            self.late_setpoints += 1
+            self._late_since_frame = True
+            self.ref_mdeg = msg.ref_mdeg
+        else:
+            if len(self._queue_ticks) >= SETPOINT_QUEUE_DEPTH:
+                self._nak(msg, seq, p.NakCode.BUSY, msg.ref_mdeg)
+                return
+            at = bisect.bisect_right(self._queue_ticks, msg.apply_tick)
+            self._queue_ticks.insert(at, msg.apply_tick)
+            self._queue_refs.insert(at, msg.ref_mdeg)
+        if msg.apply_tick + 1 > self.lockstep_allowed_tick:
+            self.lockstep_allowed_tick = msg.apply_tick + 1
+
+    def _on_heartbeat(self, msg: p.Heartbeat, seq: int) -> None:
+        if msg.lockstep_until_tick > self.lockstep_allowed_tick:
+            self.lockstep_allowed_tick = msg.lockstep_until_tick
+
+    def validate_config(self, config: p.Config) -> str | None:
+        """The name of the first invalid CONFIG field, or None."""
+        checks = (
+            ("controller", config.controller in _CONTROLLER_NAMES),
+            ("feedback", config.feedback in _FEEDBACK_NAMES),
+            ("telemetry_profile", config.telemetry_profile in (0, 1)),
+            ("kp_v_per_deg", math.isfinite(config.kp_v_per_deg) and config.kp_v_per_deg >= 0),
+            ("ki_v_per_deg_s", math.isfinite(config.ki_v_per_deg_s) and config.ki_v_per_deg_s >= 0),
+            ("kd_v_s_per_deg", math.isfinite(config.kd_v_s_per_deg) and config.kd_v_s_per_deg >= 0),
+            (
+                "output_limit_v",
+                math.isfinite(config.output_limit_v)
+                and 0 < config.output_limit_v <= MAX_OUTPUT_LIMIT_V,
+            ),
+            (
+                "fin_limit_mdeg",
+                0 < config.fin_limit_mdeg <= round(self.k.fin_limit_deg * MDEG_PER_DEG),
+            ),
+            (
+                "disagreement_limit_mdeg",
+                config.disagreement_limit_mdeg >= MIN_DISAGREEMENT_LIMIT_MDEG,
+            ),
+        )
+        for name, ok in checks:
+            if not ok:
+                return name
+        return None
+
+    def _apply_config(self, config: p.Config) -> None:
+        self.loop.configure(
+            controller=_CONTROLLER_NAMES[p.ControllerKind(config.controller)],
+            kp=config.kp_v_per_deg,
+            ki=config.ki_v_per_deg_s,
+            kd=config.kd_v_s_per_deg,
+            output_limit_v=config.output_limit_v,
+            feedback=_FEEDBACK_NAMES[p.FeedbackSource(config.feedback)],
+        )
+        self.config = config
+        self._samples.clear()
+        self._sample_refs.clear()
+
+    def _on_config(self, msg: p.Config, seq: int) -> None:
+        if self.state == p.ObcState.ARMED:
+            self._nak(msg, seq, p.NakCode.BUSY)
+            return
+        bad = self.validate_config(msg)
+        if bad is not None:
+            self._nak(msg, seq, p.NakCode.BAD_CONFIG, _CONFIG_FIELD_INDEX[bad])
+            return
+        self._apply_config(msg)
+        self._ack(msg, seq)
+        self.send(p.ConfigReport.of(self.config))
+
+    def _on_get_config(self, msg: p.GetConfig, seq: int) -> None:
+        self.send(p.ConfigReport.of(self.config))
+
+    def _set_state(self, state: p.ObcState, reason: int) -> None:
+        if state != self.state:
+            self.send(p.Status(self.tick, state, self.state, reason))
+            self.state = state
+
+    def _clear_reference_queue(self) -> None:
+        self._queue_ticks.clear()
+        self._queue_refs.clear()
+        self._waveform = None
+
+    def _on_arm(self, msg: p.Arm, seq: int) -> None:
+        if self.state == p.ObcState.ESTOP:
+            self._nak(msg, seq, p.NakCode.LATCHED)
+            return
+        if self.state != p.ObcState.ARMED:
+            self.loop.reset()
+            self._clear_reference_queue()
+            # bumpless: hold the fin where the feedback sensor sees it
+            last = self._last_sample
+            self.ref_mdeg = round(last.feedback_deg * MDEG_PER_DEG) if last is not None else 0
+        self._ack(msg, seq)
+        self._set_state(p.ObcState.ARMED, p.StatusReason.COMMAND)
+
+    def _on_disarm(self, msg: p.Disarm, seq: int) -> None:
+        self._clear_reference_queue()
+        self._ack(msg, seq)
+        self._set_state(p.ObcState.DISARMED, p.StatusReason.COMMAND)
+
+    def _on_estop(self, msg: p.EStop, seq: int) -> None:
+        self._clear_reference_queue()
+        self._ack(msg, seq)
+        self.send(p.Fault(self.tick, p.FaultCode.ESTOP, p.ObcState.ESTOP, 0, 0))
+        self._set_state(p.ObcState.ESTOP, p.StatusReason.COMMAND)
+
+    def _on_waveform(self, msg: p.Waveform, seq: int) -> None:
+        if msg.kind == p.WaveformKind.STOP:
+            self._waveform = None
+            self._ack(msg, seq)
+            return
+        if msg.kind not in (p.WaveformKind.SQUARE, p.WaveformKind.SINE):
+            self._nak(msg, seq, p.NakCode.UNSUPPORTED, msg.kind)
+            return
+        peak = abs(msg.offset_mdeg) + abs(msg.amplitude_mdeg)
+        if peak > self.config.fin_limit_mdeg:
+            self._nak(msg, seq, p.NakCode.OUT_OF_RANGE, peak)
+            return
+        if msg.freq_mhz == 0:
+            self._nak(msg, seq, p.NakCode.OUT_OF_RANGE, 0)
+            return
+        if self.state != p.ObcState.ARMED:
+            self._nak(msg, seq, p.NakCode.NOT_ARMED)
+            return
+        self._clear_reference_queue()
+        self._waveform = msg
+        self._ack(msg, seq)
+
+    def _on_get_counters(self, msg: p.GetCounters, seq: int) -> None:
+        self.send(self.link_counters())
+
+    def link_counters(self) -> p.LinkCounters:
+        c = self.decoder.counters
+        return p.LinkCounters(
+            self.tick,
+            c.frames_accepted,
+            c.crc_failures,
+            c.header_failures + c.oversize_frames,
+            c.bytes_discarded,
+            c.seq_gaps,
+            c.frames_lost,
+            c.unknown_types,
+            c.malformed,
+            self.late_setpoints,
+            self.encoder.frames_encoded,
+            self.overruns,
+        )
+
+    # ---------------------------------------------------------------- the control loop
+
+    def _fault(self, code: p.FaultCode, detail: int) -> None:
+        self._clear_reference_queue()
+        self.send(p.Fault(self.tick, code, p.ObcState.FAULT, 0, detail))
+        self._set_state(p.ObcState.FAULT, p.StatusReason.FAULT)
+
+    def _waveform_ref_mdeg(self, wave: p.Waveform, tick: int) -> int | None:
+        elapsed_s = (tick - wave.start_tick) / self.k.tick_rate_hz
+        if elapsed_s < 0:
+            return None
+        freq_hz = wave.freq_mhz / 1000.0
+        if wave.cycles and elapsed_s >= wave.cycles / freq_hz:
+            self._waveform = None
+            return None
+        phase = (elapsed_s * freq_hz) % 1.0
+        if wave.kind == p.WaveformKind.SQUARE:
+            value = wave.amplitude_mdeg if phase < 0.5 else -wave.amplitude_mdeg
+        else:
+            value = round(wave.amplitude_mdeg * math.sin(2.0 * math.pi * phase))
+        return wave.offset_mdeg + value
+
+    def run_to(self, end_tick: int) -> None:
+        """Run control ticks until ``self.tick == end_tick``."""
+        k = self.k
+        loop = self.loop
+        decimation = self.decimation
+        watchdog_ticks = self.config.watchdog_ms * k.tick_rate_hz // 1000
+        disagreement_deg = self.config.disagreement_limit_mdeg / MDEG_PER_DEG
+        full_rate = self.config.telemetry_profile == p.TelemetryProfile.FULL_RATE
+        queue_ticks = self._queue_ticks
+        while self.tick < end_tick:
+            tick = self.tick
+            while queue_ticks and queue_ticks[0] <= tick:
+                queue_ticks.pop(0)
+                self.ref_mdeg = self._queue_refs.pop(0)
+            if self._waveform is not None:
+                ref = self._waveform_ref_mdeg(self._waveform, tick)
+                if ref is not None:
+                    self.ref_mdeg = ref
+            armed = self.state == p.ObcState.ARMED
+            sample = loop.tick(self.ref_mdeg / MDEG_PER_DEG, armed)
+            self._last_sample = sample
+            if armed:
+                if watchdog_ticks and tick - self.last_rx_tick > watchdog_ticks:
+                    self._fault(
+                        p.FaultCode.WATCHDOG, (tick - self.last_rx_tick) * 1000 // k.tick_rate_hz
+                    )
+                elif sample.at_end_stop:
+                    self._fault(p.FaultCode.LIMIT, round(sample.pot_deg * MDEG_PER_DEG))
+                else:
+                    encoder_side_deg = encoder_fin_deg(
+                        sample.encoder_count, k.encoder_counts_per_rev, k.gear_ratio, k.gear_model
+                    )
+                    difference = abs(sample.pot_deg - encoder_side_deg)
+                    if difference > disagreement_deg:
+                        self._fault(
+                            p.FaultCode.SENSOR_DISAGREEMENT, round(difference * MDEG_PER_DEG)
+                        )
+            if full_rate:
+                self._samples.append(sample)
+                self._sample_refs.append(self.ref_mdeg)
+            if tick % decimation == 0:
+                self._send_telemetry(tick, sample, full_rate)
+            if tick % self._counters_period_ticks == 0 and tick:
+                self.send(self.link_counters())
+            self.tick = tick + 1
+
+    def _flags(self, sample: TickSample) -> int:
+        flags = 0
+        if sample.saturated:
+            flags |= p.TelemetryFlag.SATURATED
+        if sample.rate_limited:
+            flags |= p.TelemetryFlag.RATE_LIMITED
+        if sample.at_end_stop:
+            flags |= p.TelemetryFlag.END_STOP
+        if self.state == p.ObcState.ARMED:
+            flags |= p.TelemetryFlag.DRIVER_ENABLED
+        if self._waveform is not None:
+            flags |= p.TelemetryFlag.WAVEFORM_ACTIVE
+        return int(flags)
+
+    def _send_telemetry(self, tick: int, sample: TickSample, full_rate: bool) -> None:
+        late = p.TelemetryFlag.LATE_SETPOINT if self._late_since_frame else 0
+        self._late_since_frame = False
+        if not full_rate:
+            self.send(
+                p.Telemetry(
+                    tick,
+                    self.ref_mdeg,
+                    sample.encoder_count,
+                    sample.pot_raw,
+                    sample.load_raw,
+                    _clip_i16(round(sample.u_v * 1000)),
+                    _clip_i16(round(sample.current_a * 1000)),
+                    int(self.state),
+                    self._flags(sample) | late,
+                )
+            )
+            return
+        samples = self._samples[-p.messages.SAMPLES_PER_FULL_FRAME :]
+        refs = self._sample_refs[-p.messages.SAMPLES_PER_FULL_FRAME :]
+        while len(samples) < p.messages.SAMPLES_PER_FULL_FRAME:  # first frame after a config
+            samples.insert(0, samples[0])
+            refs.insert(0, refs[0])
+        packed = tuple(
+            p.TelemetrySample(
+                ref,
+                s.encoder_count,
+                s.pot_raw,
+                s.load_raw,
+                _clip_i16(round(s.u_v * 1000)),
+                _clip_i16(round(s.current_a * 1000)),
+                self._flags(s) | (late if i == len(samples) - 1 else 0),
+            )
+            for i, (s, ref) in enumerate(zip(samples, refs, strict=True))
+        )
+        self._samples.clear()
+        self._sample_refs.clear()
+        self.send(p.TelemetryFull(tick, int(self.state), packed))
+
+
+def _clip_i16(value: int) -> int:
+    return -32768 if value < -32768 else 32767 if value > 32767 else value

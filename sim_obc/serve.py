@@ -1,0 +1,226 @@
+"""Serving the emulated OBC behind a pseudo-terminal: the clock (real time, ``--speed``,
+``--lockstep``), the transport, and fault injection.
+
+The pty is created in raw mode and its slave side is held open by the emulator itself, so a
+client closing the port (or a second one opening it later) does not hang up the master: the
+emulator keeps serving across disconnects and reconnects. Output that no client reads is dropped
+once the pty's buffer is full; a client should flush its input when it opens the port.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import signal
+import sys
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim_obc.firmware import Firmware
+
+MAX_PENDING_OUTPUT_BYTES = 64 * 1024
+LOCKSTEP_CHUNK_TICKS = 200  # ticks run between two looks at the input, in lockstep
+OVERRUN_LAG_TICKS = 20  # real time: a catch-up larger than this (10 ms) counts as an overrun
+IDLE_POLL_S = 0.05
+RECONNECT_PAUSE_S = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class FaultInjection:
+    """Faults applied to the OBC's output (all off by default)."""
+
+    bit_error_rate: float = 0.0  # probability that any one transmitted bit is flipped
+    drop_rate: float = 0.0  # probability that a whole outgoing frame is dropped
+    stall_ms: int = 0  # the OBC goes silent once for this long (frames discarded) ...
+    stall_at_s: float = 1.0  # ... starting at this OBC time
+    disconnect_after_s: float | None = None  # close the pty at this OBC time, then reopen it
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("bit_error_rate", "drop_rate"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"--{name.replace('_', '-')} must be within [0, 1], got {value}")
+        if self.stall_ms < 0:
+            raise ValueError(f"--stall-ms must be >= 0, got {self.stall_ms}")
+        if self.disconnect_after_s is not None and self.disconnect_after_s <= 0:
+            raise ValueError(f"--disconnect-after must be > 0 s, got {self.disconnect_after_s}")
+
+
+class PtyTransport:
+    """A raw-mode pseudo-terminal; ``path`` is the device a client opens."""
+
+    def __init__(self, link: Path | None = None) -> None:
+        self.link = link
+        self.bytes_dropped = 0
+        self._open()
+
+    def _open(self) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        self._pending = bytearray()
+        if self.link is not None:
+            tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}")
+            tmp.unlink(missing_ok=True)
+            tmp.symlink_to(self.path)
+            os.replace(tmp, self.link)  # atomic: a client never sees a missing link
+
+    def fileno(self) -> int:
+        return self.master
+
+    def read(self) -> bytes:
+        try:
+            return os.read(self.master, 65536)
+        except BlockingIOError:
+            return b""
+        except OSError as error:
+            if error.errno == errno.EIO:  # no client side at the moment
+                return b""
+            raise
+
+    def write(self, frames: list[bytes]) -> None:
+        if frames:
+            self._pending += b"".join(frames)
+        if len(self._pending) > MAX_PENDING_OUTPUT_BYTES:
+            # nobody reads: drop the backlog rather than grow without bound
+            self.bytes_dropped += len(self._pending)
+            self._pending.clear()
+        while self._pending:
+            try:
+                written = os.write(self.master, self._pending)
+            except BlockingIOError:
+                return
+            except OSError as error:
+                if error.errno == errno.EIO:
+                    self.bytes_dropped += len(self._pending)
+                    self._pending.clear()
+                    return
+                raise
+            del self._pending[:written]
+
+    @property
+    def has_pending(self) -> bool:
+        return bool(self._pending)
+
+    def close(self) -> None:
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if self.link is not None and self.link.is_symlink():
+            try:
+                if os.readlink(self.link) == self.path:
+                    self.link.unlink()
+            except OSError:
+                pass
+
+    def reopen(self) -> None:
+        """Simulate a cable pull and re-plug: the old device disappears, a new one (and the
+        link, if any) appears."""
+        self.close()
+        time.sleep(RECONNECT_PAUSE_S)
+        self._open()
+
+
+class _FaultyOutput:
+    def __init__(self, faults: FaultInjection, tick_rate_hz: int) -> None:
+        self.faults = faults
+        self.rng = np.random.default_rng(faults.seed)
+        self.stall_start_tick = round(faults.stall_at_s * tick_rate_hz)
+        self.stall_end_tick = self.stall_start_tick + faults.stall_ms * tick_rate_hz // 1000
+        self.frames_dropped = 0
+
+    def apply(self, frames: list[bytes], tick: int) -> list[bytes]:
+        f = self.faults
+        if f.stall_ms and self.stall_start_tick <= tick < self.stall_end_tick:
+            self.frames_dropped += len(frames)
+            return []
+        if f.drop_rate:
+            keep = self.rng.random(len(frames)) >= f.drop_rate
+            self.frames_dropped += int(len(frames) - keep.sum())
+            frames = [frame for frame, k in zip(frames, keep, strict=True) if k]
+        if f.bit_error_rate and frames:
+            data = bytearray(b"".join(frames))
+            flips = self.rng.binomial(len(data) * 8, f.bit_error_rate)
+            for bit in self.rng.integers(0, len(data) * 8, flips):
+                data[bit >> 3] ^= 1 << (bit & 7)
+            frames = [bytes(data)]
+        return frames
+
+
+def serve(
+    firmware: Firmware,
+    transport: PtyTransport,
+    *,
+    speed: float = 1.0,
+    lockstep: bool = False,
+    faults: FaultInjection | None = None,
+    announce=print,
+) -> int:
+    """Run the OBC until SIGINT/SIGTERM. Returns the exit code (0)."""
+    stopping = False
+
+    def stop(_signum: int, _frame: object) -> None:
+        nonlocal stopping
+        stopping = True
+
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rate_hz = firmware.k.tick_rate_hz
+    decimation = firmware.decimation
+    output = _FaultyOutput(faults or FaultInjection(), rate_hz)
+    disconnect_tick = (
+        round(faults.disconnect_after_s * rate_hz)
+        if faults is not None and faults.disconnect_after_s is not None
+        else None
+    )
+    t0 = time.monotonic()
+    tick0 = firmware.tick
+    try:
+        while not stopping:
+            now = time.monotonic()
+            if lockstep:
+                timeout = 0.0 if firmware.tick < firmware.lockstep_allowed_tick else IDLE_POLL_S
+            else:
+                next_due = t0 + (firmware.tick + decimation - tick0) / (rate_hz * speed)
+                timeout = min(max(0.0, next_due - now), IDLE_POLL_S)
+            wlist = [transport] if transport.has_pending else []
+            readable, _, _ = select.select([transport], wlist, [], timeout)
+            if readable:
+                data = transport.read()
+                if data:
+                    firmware.receive(data)
+            if lockstep:
+                firmware.run_to(
+                    min(firmware.lockstep_allowed_tick, firmware.tick + LOCKSTEP_CHUNK_TICKS)
+                )
+            else:
+                target = tick0 + int((time.monotonic() - t0) * rate_hz * speed)
+                if target - firmware.tick > OVERRUN_LAG_TICKS:
+                    firmware.overruns += 1
+                firmware.run_to(target)
+            transport.write(output.apply(firmware.take_output(), firmware.tick))
+            if disconnect_tick is not None and firmware.tick >= disconnect_tick:
+                disconnect_tick = None
+                transport.reopen()
+                announce(f"reconnected {transport.path}")
+                if not lockstep:  # the pause is not OBC time
+                    t0 = time.monotonic()
+                    tick0 = firmware.tick
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        transport.close()
+    return 0
+
+
+def announce_stdout(line: str) -> None:
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
