@@ -23,8 +23,18 @@ from rich.table import Table
 
 import protocol as p
 from bench import __version__
+from bench.campaign import (
+    Campaign,
+    TestSpec,
+    campaign_duration_s,
+    load_campaign,
+    parse_test,
+    results_document,
+    run_campaign,
+)
 from bench.errors import BenchError, CommandRefusedError, LinkError, UsageError
-from bench.runner import BenchSession, SessionOptions, run_waveform
+from bench.experiments import write_frequency_response_csv
+from bench.runner import BenchSession, SessionOptions
 from bench.setpoints import Waveform, parse_waveform
 from bench.streaming import ObcFaultError
 
@@ -150,6 +160,26 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             test.add_argument("--freq-hz", type=_positive, required=True)
             test.add_argument("--cycles", type=_non_negative_int, default=2)
+    sweep = sub.add_parser("sweep", help="closed-loop frequency response (the paper's sweep)")
+    _add_link_options(sweep)
+    _add_controller_options(sweep, defaults=True)
+    sweep.add_argument("--freqs", default="0.1:3.0:0.1", help="START:STOP:STEP or a comma list, Hz")
+    sweep.add_argument("--amplitude-deg", type=float, default=10.0)
+    sweep.add_argument(
+        "--cycles", type=_non_negative_int, default=2, help="measured cycles per frequency"
+    )
+    sweep.add_argument(
+        "--settle-cycles", type=_non_negative_int, default=1, help="cycles discarded per frequency"
+    )
+    sweep.add_argument("--compare", action="store_true", help="run both pid and mpid")
+
+    run = sub.add_parser("run", help="run a campaign file (TOML)")
+    _add_link_options(run)
+    run.add_argument("campaign", type=Path)
+
+    report = sub.add_parser("report", help="figures and an HTML report from a results directory")
+    report.add_argument("source", type=Path, help="results directory or session .mcap")
+    report.add_argument("--out", type=Path, dest="report_out", help="default: SOURCE/report")
     return parser
 
 
@@ -316,37 +346,84 @@ def cmd_record(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def cmd_waveform(args: argparse.Namespace) -> int:
-    waveform = waveform_from_args(args)  # limits are checked again against the OBC's
-    from bench.setpoints import check_limits
+def _cli_test_spec(args: argparse.Namespace) -> TestSpec:
+    """The one test a `bench square|sine|step|sweep` command line describes."""
+    raw: dict[str, Any] = {"name": args.command, "kind": args.command}
+    if args.command == "sweep":
+        raw.update(
+            freqs=args.freqs,
+            amplitude_deg=args.amplitude_deg,
+            cycles=args.cycles,
+            settle_cycles=args.settle_cycles,
+        )
+        raw["controllers"] = ["pid", "mpid"] if args.compare else [args.controller]
+    else:
+        waveform = waveform_from_args(args)
+        raw.update(waveform.to_dict())
+        raw["kind"] = args.command
+        raw["controller"] = args.controller
+    for key in ("kp", "ki", "kd", "feedback", "output_limit_v"):
+        if getattr(args, key, None) is not None:
+            raw[key] = getattr(args, key)
+    return parse_test(raw)
 
-    check_limits(waveform, fin_limit_deg=10.0)
+
+def run_and_write(
+    args: argparse.Namespace, campaign: Campaign
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Run a campaign in one session; write results.json (and frequency_response.csv)."""
     args.out.mkdir(parents=True, exist_ok=True)
-    with BenchSession(session_options(args), _event_printer) as session:
-        link = session.link
-        assert link is not None and link.config_report is not None
-        config = config_from_args(link.config_report.config(), args)
-        with progress_bar(f"{args.command} {waveform.duration_s:g} s") as progress:
-            run = run_waveform(session, args.command, waveform, config, progress=progress)
-        summary = run.summary()
-        results = {
-            "software_version": __version__,
-            "session": str(session.session_path),
-            "obc": {
-                "firmware": link.ident.firmware_name,  # type: ignore[union-attr]
-                "version": link.ident.firmware_version,  # type: ignore[union-attr]
-                "emulated": link.emulated,
-            },
-            "tests": [summary],
-        }
-    results_path = args.out / "results.json"
-    results_path.write_text(json.dumps(results, indent=2) + "\n")
-    out.print(
-        f"{args.command}: {summary['samples']} samples, "
-        f"{summary['telemetry_frames_missing']} frames missing, "
-        f"{len(summary['faults'])} faults; wrote {results_path}"
-    )
-    return EXIT_TEST_FAILED if summary["faults"] else EXIT_OK
+    rows: list[dict[str, Any]] = []
+    options = session_options(args)
+    options.campaign = f"{campaign.name} ({campaign.path})"
+    total_s = campaign_duration_s(campaign)
+    with BenchSession(options, _event_printer) as session:
+        with progress_bar(f"{campaign.name}: {total_s:.0f} s of tests") as progress:
+            entries = run_campaign(
+                session, campaign, progress=lambda text, f: progress(f, text), sweep_rows=rows
+            )
+        results = results_document(session, campaign, entries)
+    (args.out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
+    if rows:
+        write_frequency_response_csv(args.out / "frequency_response.csv", rows)
+    return results, rows
+
+
+def _print_outcome(results: dict[str, Any], out_dir: Path) -> int:
+    table = Table("test", "controller", "result", "limits")
+    for entry in results["tests"]:
+        controller = entry.get("controller") or ", ".join(entry.get("controllers", {}))
+        failed = [item["limit"] for item in entry["limits"] if not item["passed"]]
+        faults = entry.get("run", {}).get("faults", [])
+        verdict = "[green]pass[/]" if entry["passed"] else "[red]FAIL[/]"
+        detail = "; ".join(failed) + (f" faults: {faults}" if faults else "")
+        table.add_row(entry["name"], controller, verdict, detail or f"{len(entry['limits'])} ok")
+    out.print(table)
+    out.print(f"wrote {out_dir / 'results.json'} and {out_dir / 'session.mcap'}")
+    return EXIT_OK if results["passed"] else EXIT_TEST_FAILED
+
+
+def cmd_test(args: argparse.Namespace) -> int:
+    spec = _cli_test_spec(args)
+    campaign = Campaign(args.command, "command line", Path("<command line>"), (spec,))
+    results, _rows = run_and_write(args, campaign)
+    return _print_outcome(results, args.out)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    campaign = load_campaign(args.campaign)
+    results, _rows = run_and_write(args, campaign)
+    return _print_outcome(results, args.out)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from bench.report import build_report
+
+    source: Path = args.source
+    default_out = (source if source.is_dir() else source.parent) / "report"
+    result = build_report(source, args.report_out or default_out)
+    out.print(f"wrote {result.html}")
+    return EXIT_OK
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
@@ -419,9 +496,12 @@ COMMANDS: dict[str | None, Callable[[argparse.Namespace], int]] = {
     "export": cmd_export,
     "config": cmd_config,
     "record": cmd_record,
-    "square": cmd_waveform,
-    "sine": cmd_waveform,
-    "step": cmd_waveform,
+    "square": cmd_test,
+    "sine": cmd_test,
+    "step": cmd_test,
+    "sweep": cmd_test,
+    "run": cmd_run,
+    "report": cmd_report,
 }
 
 

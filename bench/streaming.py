@@ -87,7 +87,7 @@ def stream_waveform(
     ticks_list = apply_ticks.tolist()
     refs_list = ref_mdeg.tolist()
     while sent < total:
-        horizon = link.last_tick + lead
+        horizon = max(link.last_tick, now) + lead
         while sent < total and ticks_list[sent] <= horizon:
             link.send(p.Setpoint(ticks_list[sent], refs_list[sent]))
             sent += 1
@@ -102,6 +102,9 @@ def stream_waveform(
                     f"{error} after {sent} of {total} setpoints: the OBC stopped streaming"
                 ) from error
     end_tick = ticks_list[-1] + ticks_per_sample
+    if link.lockstep:
+        # a lockstep OBC runs only as far as the setpoints allow: let it finish the last hold
+        link.send(p.Heartbeat(0, end_tick + 1))
     while link.last_tick < end_tick:
         link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S)
         _check_run(link, naks_before, faults_before)

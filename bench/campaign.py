@@ -1,0 +1,537 @@
+"""Campaign files (TOML): a named sequence of tests with pass/fail limits, and running them.
+
+```toml
+name = "paper"
+description = "..."
+
+[defaults]                   # applied to every test unless it sets the key itself
+amplitude_deg = 10.0
+
+[[test]]
+name = "square"              # unique
+kind = "square"              # square, sine, step, sweep, staircase, chirp, ramp, custom
+controllers = ["pid", "mpid"]  # or controller = "pid"
+freq_hz = 0.5
+cycles = 3
+repetitions = 1
+limits = ["rising.settling_time_s < 0.6", "falling.overshoot_pct <= 5"]
+```
+
+Gains: ``kp``, ``ki``, ``kd`` (V/deg, V/(deg s), V s/deg), ``feedback`` (encoder, pot),
+``output_limit_v``. Sweep tests: ``freqs = "0.1:3.0:0.1"``, ``amplitude_deg``, ``cycles``,
+``settle_cycles``. Analysis: ``settling_band_deg`` (or ``settling_band_frac``),
+``rise_limits``, ``discard_edges``, ``settle_cycles``. Every other key is a waveform parameter
+(see ``bench.setpoints.parse_waveform``).
+
+Limits are ``PATH OP VALUE`` with OP one of ``< <= > >= ==``; PATH is a metric of the test's
+results, looked up in the fin (potentiometer) results unless it starts with ``motor_side.``.
+For square waves, ``rising.X`` / ``falling.X`` must hold on **every** edge of that direction
+(the worst edge is reported). For sweeps, ``bandwidth_hz``, ``phase_90_hz``, ... of the sweep;
+a bandwidth above the highest frequency swept counts as that frequency (a lower bound).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import re
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import protocol as p
+from bench.errors import UsageError
+from bench.experiments import (
+    AnalysisSettings,
+    analyse_sine,
+    analyse_square,
+    analyse_step,
+    compare_results,
+    frequency_response_rows,
+    parse_freqs,
+    run_sweep,
+    sweep_results,
+)
+from bench.runner import BenchSession, run_waveform
+from bench.setpoints import Waveform, parse_waveform
+
+TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
+CONTROL_KEYS = {"kp", "ki", "kd", "feedback", "output_limit_v", "controller", "controllers"}
+ANALYSIS_KEYS = {
+    "settling_band_deg",
+    "settling_band_frac",
+    "rise_limits",
+    "discard_edges",
+    "settle_cycles",
+    "rate_limit_deg_s",
+}
+TEST_KEYS = {"name", "kind", "repetitions", "limits", "description"}
+SWEEP_KEYS = {"freqs", "amplitude_deg", "offset_deg", "cycles"}
+CAMPAIGN_KEYS = {"name", "description", "defaults", "test"}
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    "<=": operator.le,
+    ">=": operator.ge,
+    "==": operator.eq,
+    "<": operator.lt,
+    ">": operator.gt,
+}
+_LIMIT_RE = re.compile(r"^\s*([A-Za-z_][\w.]*)\s*(<=|>=|==|<|>)\s*([-+0-9.eE]+|nan|inf)\s*$")
+
+
+class CampaignError(UsageError):
+    """A campaign file that cannot be run: names the file, the line and the key."""
+
+
+@dataclass(frozen=True)
+class Limit:
+    text: str
+    path: str
+    op: str
+    value: float
+
+    @classmethod
+    def parse(cls, text: str) -> Limit:
+        match = _LIMIT_RE.match(text)
+        if match is None:
+            raise ValueError(
+                f"limit {text!r}: expected 'METRIC OP VALUE' with OP one of < <= > >= =="
+            )
+        return cls(text, match.group(1), match.group(2), float(match.group(3)))
+
+    def check(self, value: float | None) -> bool:
+        return value is not None and not math.isnan(value) and _OPS[self.op](value, self.value)
+
+
+@dataclass(frozen=True)
+class TestSpec:
+    name: str
+    kind: str
+    controllers: tuple[str, ...]
+    gains: dict[str, Any]
+    waveform_params: dict[str, Any]
+    settings: AnalysisSettings
+    repetitions: int
+    limits: tuple[Limit, ...]
+    line: int
+    sweep: dict[str, Any] = field(default_factory=dict)
+
+    def waveform(self) -> Waveform:
+        return parse_waveform(self.kind, **self.waveform_params)
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    description: str
+    path: Path
+    tests: tuple[TestSpec, ...]
+
+
+def _key_line(text: str, test_index: int | None, key: str) -> int:
+    """Line (1-based) of ``key =`` in the n-th ``[[test]]`` table (or at top level)."""
+    lines = text.splitlines()
+    block, start = -1, 0
+    for number, line in enumerate(lines):
+        if line.strip().startswith("[[test]]"):
+            block += 1
+            if block == test_index:
+                start = number
+                break
+    if test_index is None:
+        start = 0
+    for number in range(start, len(lines)):
+        stripped = lines[number].strip()
+        if number > start and stripped.startswith("[") and test_index is not None:
+            break
+        if re.match(rf"^{re.escape(key)}\s*=", stripped):
+            return number + 1
+    return start + 1
+
+
+def load_campaign(path: Path) -> Campaign:
+    """Parse and validate a campaign file; CampaignError names the file, line and key."""
+    try:
+        text = Path(path).read_text()
+    except OSError as error:
+        raise CampaignError(f"{path}: cannot read campaign file: {error}") from error
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise CampaignError(f"{path}: not valid TOML: {error}") from error
+
+    def fail(test_index: int | None, key: str, message: str) -> CampaignError:
+        line = _key_line(text, test_index, key)
+        return CampaignError(f"{path}:{line}: {key}: {message}")
+
+    for key in data:
+        if key not in CAMPAIGN_KEYS:
+            raise fail(None, key, f"unknown key (expected {', '.join(sorted(CAMPAIGN_KEYS))})")
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise fail(None, "name", "the campaign needs a name (a non-empty string)")
+    defaults = data.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise fail(None, "defaults", "must be a table")
+    tests_data = data.get("test")
+    if not isinstance(tests_data, list) or not tests_data:
+        raise fail(None, "test", "the campaign needs at least one [[test]] table")
+    tests: list[TestSpec] = []
+    seen: set[str] = set()
+    for index, raw in enumerate(tests_data):
+        merged = {**defaults, **raw}
+        line = _key_line(text, index, "kind")
+        try:
+            spec = _parse_test(merged, index, line)
+        except _KeyProblem as problem:
+            raise fail(index, problem.key, problem.message) from None
+        if spec.name in seen:
+            raise fail(index, "name", f"duplicate test name {spec.name!r}")
+        seen.add(spec.name)
+        tests.append(spec)
+    return Campaign(name, str(data.get("description", "")), Path(path), tuple(tests))
+
+
+def parse_test(raw: Mapping[str, Any]) -> TestSpec:
+    """A test from a dict (the command line's): UsageError naming the key on a problem."""
+    try:
+        return _parse_test(raw, 0, 0)
+    except _KeyProblem as problem:
+        raise UsageError(f"{problem.key}: {problem.message}") from None
+
+
+class _KeyProblem(Exception):
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(message)
+        self.key = key
+        self.message = message
+
+
+def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
+    name = raw.get("name", f"test{index + 1}")
+    if not isinstance(name, str) or not name:
+        raise _KeyProblem("name", "must be a non-empty string")
+    kind = raw.get("kind")
+    if kind not in TEST_KINDS:
+        raise _KeyProblem("kind", f"must be one of {', '.join(TEST_KINDS)}; got {kind!r}")
+    if "controller" in raw and "controllers" in raw:
+        raise _KeyProblem("controllers", "give controller or controllers, not both")
+    controllers = raw.get("controllers", [raw.get("controller", "pid")])
+    if isinstance(controllers, str):
+        controllers = [controllers]
+    for controller in controllers:
+        if controller not in ("pid", "mpid"):
+            key = "controllers" if "controllers" in raw else "controller"
+            raise _KeyProblem(key, f"must be pid or mpid; got {controller!r}")
+    gains = {}
+    for key in ("kp", "ki", "kd", "output_limit_v"):
+        if key in raw:
+            value = raw[key]
+            if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+                raise _KeyProblem(key, f"must be a finite number >= 0; got {value!r}")
+            gains[key] = float(value)
+    if "feedback" in raw:
+        if raw["feedback"] not in ("encoder", "pot"):
+            raise _KeyProblem("feedback", f"must be encoder or pot; got {raw['feedback']!r}")
+        gains["feedback"] = raw["feedback"]
+    repetitions = raw.get("repetitions", 1)
+    if not isinstance(repetitions, int) or repetitions < 1:
+        raise _KeyProblem("repetitions", f"must be an integer >= 1; got {repetitions!r}")
+    limits_raw = raw.get("limits", [])
+    if not isinstance(limits_raw, list):
+        raise _KeyProblem("limits", "must be a list of strings like 'settling_time_s < 0.4'")
+    try:
+        limits = tuple(Limit.parse(str(item)) for item in limits_raw)
+    except ValueError as error:
+        raise _KeyProblem("limits", str(error)) from None
+    settings_kwargs: dict[str, Any] = {}
+    for key in ANALYSIS_KEYS:
+        if key in raw:
+            value = raw[key]
+            settings_kwargs[key] = tuple(value) if key == "rise_limits" else value
+    if "settling_band_frac" in settings_kwargs and "settling_band_deg" not in settings_kwargs:
+        settings_kwargs["settling_band_deg"] = None
+    try:
+        settings = AnalysisSettings(**settings_kwargs)
+    except TypeError as error:
+        raise _KeyProblem(next(iter(settings_kwargs)), str(error)) from None
+    waveform_params = {
+        k: v for k, v in raw.items() if k not in TEST_KEYS | CONTROL_KEYS | ANALYSIS_KEYS
+    }
+    sweep: dict[str, Any] = {}
+    if kind == "sweep":
+        for key in waveform_params:
+            if key not in SWEEP_KEYS:
+                raise _KeyProblem(key, f"unknown key for a sweep ({', '.join(sorted(SWEEP_KEYS))})")
+        try:
+            sweep["freqs_hz"] = parse_freqs(str(waveform_params.get("freqs", "0.1:3.0:0.1")))
+        except UsageError as error:
+            raise _KeyProblem("freqs", str(error)) from None
+        sweep["amplitude_deg"] = float(waveform_params.get("amplitude_deg", 10.0))
+        sweep["offset_deg"] = float(waveform_params.get("offset_deg", 0.0))
+        sweep["cycles"] = int(waveform_params.get("cycles", 2))
+        peak = abs(sweep["amplitude_deg"]) + abs(sweep["offset_deg"])
+        if peak > 10.0:
+            raise _KeyProblem(
+                "amplitude_deg",
+                f"sweep peak {peak:g} deg exceeds the fin limit +-10 deg by {peak - 10:g} deg",
+            )
+        waveform_params = {}
+    spec = TestSpec(
+        name=name,
+        kind=kind,
+        controllers=tuple(controllers),
+        gains=gains,
+        waveform_params=waveform_params,
+        settings=settings,
+        repetitions=repetitions,
+        limits=limits,
+        line=line,
+        sweep=sweep,
+    )
+    if kind != "sweep":
+        try:
+            from bench.setpoints import check_limits
+
+            check_limits(
+                spec.waveform(), fin_limit_deg=10.0, rate_limit_deg_s=settings.rate_limit_deg_s
+            )
+        except ValueError as error:
+            key = next((k for k in waveform_params if k in str(error)), "kind")
+            raise _KeyProblem(key, str(error)) from None
+    return spec
+
+
+def test_config(base: p.Config, spec: TestSpec, controller: str) -> p.Config:
+    changes: dict[str, Any] = {"controller": p.ControllerKind[controller.upper()]}
+    for key, field_name in (
+        ("kp", "kp_v_per_deg"),
+        ("ki", "ki_v_per_deg_s"),
+        ("kd", "kd_v_s_per_deg"),
+        ("output_limit_v", "output_limit_v"),
+    ):
+        if key in spec.gains:
+            changes[field_name] = spec.gains[key]
+    if "feedback" in spec.gains:
+        changes["feedback"] = p.FeedbackSource[spec.gains["feedback"].upper()]
+    return base._replace(**changes)
+
+
+# ---------------------------------------------------------------------------- limits
+
+
+def _values(results: Mapping[str, Any], path: str) -> tuple[list[float | None], str]:
+    """The value(s) a limit checks: every edge's for rising./falling. metrics, else one."""
+    parts = path.split(".")
+    node: Any = results
+    if parts[0] not in results and "fin" in results:
+        node = results["fin"]
+    for part in parts[:-1]:
+        if not isinstance(node, Mapping) or part not in node:
+            return [None], f"no {path!r} in the results"
+        node = node[part]
+    leaf = parts[-1]
+    if isinstance(node, Mapping) and node.get("edges"):
+        values = [edge.get(leaf) for edge in node["edges"]]
+        return [float(v) if isinstance(v, int | float) else None for v in values], (
+            f"every one of {len(values)} edges"
+        )
+    if not isinstance(node, Mapping) or leaf not in node:
+        return [None], f"no {path!r} in the results"
+    value = node[leaf]
+    if leaf == "bandwidth_hz" and value is None and node.get("bandwidth_is_lower_bound"):
+        return [float(node["fin"]["freq_max_hz"])], "lower bound: above the highest frequency"
+    return [float(value) if isinstance(value, int | float) else None], ""
+
+
+def evaluate_limits(limits: tuple[Limit, ...], results: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Check each limit; a metric measured per edge must pass on every edge (the worst edge
+    is reported). An undefined metric (nan, missing) fails its limit."""
+    out = []
+    for limit in limits:
+        values, note = _values(results, limit.path)
+        failing = [v for v in values if not limit.check(v)]
+        if failing:
+            worst = failing[0]
+        else:
+            numbers = [v for v in values if v is not None]
+            worst = (max if limit.op in ("<", "<=") else min)(numbers) if numbers else None
+        out.append({"limit": limit.text, "value": worst, "passed": not failing, "note": note})
+    return out
+
+
+# ---------------------------------------------------------------------------- running
+
+
+def campaign_duration_s(campaign: Campaign) -> float:
+    total = 0.0
+    for spec in campaign.tests:
+        runs = spec.repetitions * len(spec.controllers)
+        if spec.kind == "sweep":
+            per = sum(
+                (math.ceil(spec.settings.settle_cycles) + spec.sweep["cycles"]) / f
+                for f in spec.sweep["freqs_hz"]
+            )
+        else:
+            per = spec.waveform().duration_s
+        total += runs * per
+    return total
+
+
+def run_campaign(
+    session: BenchSession,
+    campaign: Campaign,
+    *,
+    progress: Callable[[str, float], None] | None = None,
+    sweep_rows: list[dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every test of ``campaign``; returns the results.json test entries."""
+    link = session.link
+    assert link is not None and link.config_report is not None and link.ident is not None
+    base = link.config_report.config()
+    max_current_a = link.ident.max_current_ma / 1000.0
+    entries: list[dict[str, Any]] = []
+    for spec in campaign.tests:
+        for repetition in range(spec.repetitions):
+            label = spec.name + (f" #{repetition + 1}" if spec.repetitions > 1 else "")
+            if spec.kind == "sweep":
+                sweeps = []
+                for controller in spec.controllers:
+                    config = test_config(base, spec, controller)
+                    sweeps.append(
+                        run_sweep(
+                            session,
+                            config,
+                            spec.sweep["freqs_hz"],
+                            amplitude_deg=spec.sweep["amplitude_deg"],
+                            offset_deg=spec.sweep["offset_deg"],
+                            cycles=spec.sweep["cycles"],
+                            settings=spec.settings,
+                            progress=(lambda f, text, _l=label: progress(f"{_l}: {text}", f))
+                            if progress
+                            else None,
+                        )
+                    )
+                if sweep_rows is not None:
+                    sweep_rows.extend(frequency_response_rows(sweeps))
+                entry: dict[str, Any] = {
+                    "name": spec.name,
+                    "kind": "sweep",
+                    "repetition": repetition + 1,
+                    "settings": spec.settings.to_dict(),
+                    "sweep": {k: v for k, v in spec.sweep.items()},
+                    "controllers": {s.controller: sweep_results(s) for s in sweeps},
+                }
+                if len(sweeps) == 2:
+                    entry["comparison"] = compare_results(sweeps[0], sweeps[1])
+                entry["limits"] = []
+                for sweep in sweeps:
+                    # "pid.bandwidth_hz > 2" is one controller's; "bandwidth_hz > 2" each one's
+                    mine = tuple(
+                        Limit(lim.text, lim.path.split(".", 1)[1], lim.op, lim.value)
+                        if lim.path.split(".", 1)[0] in ("pid", "mpid")
+                        else lim
+                        for lim in spec.limits
+                        if lim.path.split(".", 1)[0] in (sweep.controller, lim.path)
+                        or lim.path.split(".", 1)[0] not in ("pid", "mpid")
+                    )
+                    for item in evaluate_limits(mine, entry["controllers"][sweep.controller]):
+                        entry["limits"].append({**item, "controller": sweep.controller})
+                entry["passed"] = all(item["passed"] for item in entry["limits"])
+                entries.append(entry)
+                continue
+            for controller in spec.controllers:
+                config = test_config(base, spec, controller)
+                waveform = spec.waveform()
+                text = f"{label}: {controller}"
+                run = run_waveform(
+                    session,
+                    f"{spec.name} {controller}",
+                    waveform,
+                    config,
+                    progress=(lambda f, _t=text: progress(_t, f)) if progress else None,
+                )
+                entry = {
+                    "name": spec.name,
+                    "kind": spec.kind,
+                    "controller": controller,
+                    "repetition": repetition + 1,
+                    "settings": spec.settings.to_dict(),
+                    "run": run.summary(),
+                }
+                if spec.kind == "square":
+                    entry.update(analyse_square(run, spec.settings))
+                elif spec.kind == "step":
+                    entry.update(analyse_step(run, spec.settings))
+                elif spec.kind == "sine":
+                    responses = analyse_sine(
+                        run, float(spec.waveform_params["freq_hz"]), spec.settings, max_current_a
+                    )
+                    entry.update({k: v.to_dict() for k, v in responses.items()})
+                entry.update(tracking_error(run))
+                entry["limits"] = evaluate_limits(spec.limits, entry)
+                entry["passed"] = (
+                    all(item["passed"] for item in entry["limits"]) and not (entry["run"]["faults"])
+                )
+                entries.append(entry)
+    return entries
+
+
+def tracking_error(run: Any) -> dict[str, Any]:
+    """RMS and worst |reference - fin| over the run, deg (any waveform)."""
+    import numpy as np
+
+    tel = run.telemetry
+    error = tel.ref_deg - tel.pot_deg
+    if len(error) == 0:
+        return {"tracking": {"rms_error_deg": None, "max_abs_error_deg": None}}
+    return {
+        "tracking": {
+            "rms_error_deg": float(np.sqrt(np.mean(error**2))),
+            "max_abs_error_deg": float(np.max(np.abs(error))),
+        }
+    }
+
+
+def results_document(
+    session: BenchSession, campaign: Campaign, entries: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """The whole results.json: identity, configuration hashes, tests, verdict."""
+    from bench import __version__
+
+    link = session.link
+    assert link is not None and link.ident is not None
+    ident = link.ident
+    return {
+        "software_version": __version__,
+        "campaign": {
+            "name": campaign.name,
+            "description": campaign.description,
+            "path": str(campaign.path),
+        },
+        "session": str(session.session_path) if session.session_path else None,
+        "obc": {
+            "firmware": ident.firmware_name,
+            "firmware_version": ident.firmware_version,
+            "protocol": f"{ident.proto_major}.{ident.proto_minor}",
+            "emulated": bool(ident.emulated),
+            "lockstep": link.lockstep,
+        },
+        "config_hash_end": f"{link.config_report.config_hash:08x}" if link.config_report else None,
+        "tests": _json_safe(entries),
+        "passed": all(entry["passed"] for entry in entries),
+    }
+
+
+def _json_safe(value: Any) -> Any:
+    """nan/inf -> None, numpy scalars -> Python, tuples -> lists (strict JSON)."""
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
