@@ -129,7 +129,8 @@ class Link:
         self.state = p.ObcState.DISARMED
         self.faults: list[p.Fault] = []
         self.nak_log: list[p.Nak] = []
-        self.last_tick = -1
+        self.last_tick = -1  # tick of the latest telemetry frame
+        self.latest_obc_tick = -1  # latest tick in any message (STATUS carries it on ARM)
         self.lockstep_free_run = False
         self.health = LinkHealth()
         self.clock = ClockEstimator()
@@ -393,11 +394,16 @@ class Link:
                     capture.host_time_ns.append(host_ns)
             with self._telemetry_cond:
                 self.last_tick = tick
+                if tick > self.latest_obc_tick:
+                    self.latest_obc_tick = tick
                 self._telemetry_cond.notify_all()
             if sink is not None:
                 sink.write_telemetry(msg, host_ns)
             return
         log_ns = self.obc_time_ns()
+        tick = getattr(msg, "tick", None)
+        if tick is not None and tick > self.latest_obc_tick:
+            self.latest_obc_tick = tick
         if isinstance(msg, (p.Status, p.Fault)):
             if isinstance(msg, p.Fault):
                 self.faults.append(msg)
@@ -490,6 +496,7 @@ class Link:
             # the OBC may have restarted: its tick counter too
             with self._telemetry_cond:
                 self.last_tick = -1
+                self.latest_obc_tick = -1
             self.clock.reset()
             try:
                 with self._write_lock:

@@ -74,7 +74,7 @@ def stream_waveform(
     check_limits(waveform, fin_limit_deg=fin_limit_deg, rate_limit_deg_s=rate_limit_deg_s)
     ticks_per_sample = ident.tick_rate_hz // ident.telemetry_rate_hz
     lead = lead_ticks or (LOCKSTEP_LEAD_TICKS if link.lockstep else REALTIME_LEAD_TICKS)
-    now = max(link.last_tick, 0)
+    now = max(link.last_tick, link.latest_obc_tick, 0)  # lockstep: frozen, no telemetry yet
     start_tick = int(math.ceil((now + lead) / ticks_per_sample) * ticks_per_sample)
     apply_ticks, ref_mdeg = sample_waveform(
         waveform, start_tick, ticks_per_sample, ident.tick_rate_hz
@@ -87,7 +87,8 @@ def stream_waveform(
     ticks_list = apply_ticks.tolist()
     refs_list = ref_mdeg.tolist()
     while sent < total:
-        horizon = max(link.last_tick, now) + lead
+        seen_tick = link.last_tick  # read once: the reader thread moves it on meanwhile
+        horizon = max(seen_tick + lead, start_tick)
         while sent < total and ticks_list[sent] <= horizon:
             link.send(p.Setpoint(ticks_list[sent], refs_list[sent]))
             sent += 1
@@ -96,7 +97,7 @@ def stream_waveform(
             progress(sent / total)
         if sent < total:
             try:
-                link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S)
+                link.wait_for_telemetry(seen_tick, TELEMETRY_TIMEOUT_S)
             except LinkTimeoutError as error:
                 raise LinkTimeoutError(
                     f"{error} after {sent} of {total} setpoints: the OBC stopped streaming"

@@ -64,9 +64,14 @@ class TelemetryProfile(IntEnum):
     FULL_RATE = 1  # TELEMETRY_FULL at 500 Hz, the four 2 kHz samples since the last frame
 
 
+class ReferenceMode(IntEnum):
+    HOLD = 0  # each setpoint held until the next (zero-order hold)
+    LINEAR = 1  # first-order hold between consecutive setpoints at the 500 Hz stream rate
+
+
 class GearModel(IntEnum):
     CONSTANT = 0  # N = N0
-    COS = 1  # N(alpha) = N0 / cos(alpha)  (eq. 14); fin angle = asin(theta_m / N0)
+    COS = 1  # N(alpha) = N0 / cos(alpha)  (eq. 14); fin angle = atan(sinh(theta_m / N0))
 
 
 class ObcState(IntEnum):
@@ -222,7 +227,7 @@ class Config(NamedTuple):
     controller: int = ControllerKind.PID
     feedback: int = FeedbackSource.ENCODER
     telemetry_profile: int = TelemetryProfile.STANDARD
-    reserved: int = 0
+    reference_mode: int = ReferenceMode.LINEAR
     kp_v_per_deg: float = 1.5
     ki_v_per_deg_s: float = 0.1
     kd_v_s_per_deg: float = 0.1
@@ -369,7 +374,7 @@ class ConfigReport(NamedTuple):
     controller: int
     feedback: int
     telemetry_profile: int
-    reserved: int
+    reference_mode: int
     kp_v_per_deg: float
     ki_v_per_deg_s: float
     kd_v_s_per_deg: float

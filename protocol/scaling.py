@@ -21,13 +21,13 @@ def encoder_motor_rad(count: int, counts_per_rev: int) -> float:
 def encoder_fin_deg(count: int, counts_per_rev: int, gear_ratio: float, gear_model: int) -> float:
     """Fin-equivalent angle of the gear output (the fin angle without backlash), deg.
 
-    Gear model COS: N(alpha) = N0 / cos(alpha) (eq. 14), so d(alpha)/dt = omega_m cos(alpha)/N0
-    and sin(alpha) = theta_m / N0. Model CONSTANT: alpha = theta_m / N0.
+    Gear model COS: N(alpha) = N0 / cos(alpha) (eq. 14), so d(alpha) / cos(alpha) =
+    d(theta_m) / N0, whose integral gives alpha = atan(sinh(theta_m / N0)) (the Gudermannian).
+    Model CONSTANT: alpha = theta_m / N0.
     """
     ratio = count * (2.0 * math.pi / counts_per_rev) / gear_ratio
     if gear_model == GearModel.COS:
-        ratio = max(-1.0, min(1.0, ratio))
-        return math.degrees(math.asin(ratio))
+        return math.degrees(math.atan(math.sinh(ratio)))
     return math.degrees(ratio)
 
 
@@ -39,7 +39,7 @@ def encoder_fin_deg_array(
 
     ratio = np.asarray(count, dtype=np.float64) * (2.0 * np.pi / counts_per_rev) / gear_ratio
     if gear_model == GearModel.COS:
-        return np.degrees(np.arcsin(np.clip(ratio, -1.0, 1.0)))
+        return np.degrees(np.arctan(np.sinh(ratio)))
     return np.degrees(ratio)
 
 
@@ -48,5 +48,5 @@ def fin_deg_to_encoder_count(
 ) -> float:
     """Inverse of ``encoder_fin_deg`` (fractional count)."""
     alpha = math.radians(fin_deg)
-    theta_m = gear_ratio * (math.sin(alpha) if gear_model == GearModel.COS else alpha)
+    theta_m = gear_ratio * (math.atanh(math.sin(alpha)) if gear_model == GearModel.COS else alpha)
     return theta_m * counts_per_rev / (2.0 * math.pi)

@@ -22,6 +22,11 @@ from sim_obc.loop import ActuatorLoop, TickSample
 FIRMWARE_ID = b"SIM-OBC\0"
 FIRMWARE_VERSION = (0, 1, 0)
 SETPOINT_QUEUE_DEPTH = 64
+# Reference mode LINEAR (protocol/SPEC.md section 6): interpolate between consecutive setpoints
+# at most this many ticks apart (two 500 Hz periods) and at most this far apart in value (a
+# larger jump, 1 deg in 2 ms = 500 deg/s, beyond the fin's rate, is a step by intent).
+INTERPOLATE_MAX_TICKS = 8
+INTERPOLATE_MAX_STEP_MDEG = 1000
 LINK_COUNTERS_PERIOD_S = 1.0
 MAX_OUTPUT_LIMIT_V = 10.0
 MIN_DISAGREEMENT_LIMIT_MDEG = 200  # the 0.2 deg backlash: a tighter limit would always trip
@@ -66,7 +71,9 @@ class Firmware:
         self._sample_refs: list[int] = []
         self.config = constants.default_config
         self._apply_config(self.config)
-        self.ref_mdeg = 0
+        self.ref_mdeg = 0  # the reference applied at the current tick
+        self._segment_tick = 0  # apply tick and value of the setpoint in force
+        self._segment_ref_mdeg = 0
         self._queue_ticks: list[int] = []  # pending setpoints, sorted by apply tick
         self._queue_refs: list[int] = []
         self.lockstep_allowed_tick = 0  # lockstep: may run ticks < this
@@ -180,7 +187,7 @@ class Firmware:
             # stamped in the past (or now): apply at once, and say so
             self.late_setpoints += 1
             self._late_since_frame = True
-            self.ref_mdeg = msg.ref_mdeg
+            self._apply_setpoint(self.tick, msg.ref_mdeg)
         else:
             if len(self._queue_ticks) >= SETPOINT_QUEUE_DEPTH:
                 self._nak(msg, seq, p.NakCode.BUSY, msg.ref_mdeg)
@@ -190,6 +197,23 @@ class Firmware:
             self._queue_refs.insert(at, msg.ref_mdeg)
         if msg.apply_tick + 1 > self.lockstep_allowed_tick:
             self.lockstep_allowed_tick = msg.apply_tick + 1
+
+    def _apply_setpoint(self, tick: int, ref_mdeg: int) -> None:
+        self._segment_tick = tick
+        self._segment_ref_mdeg = ref_mdeg
+        self.ref_mdeg = ref_mdeg
+
+    def _reference_at(self, tick: int) -> int:
+        """The reference for ``tick``: the setpoint in force, or in LINEAR mode the value
+        interpolated towards the next queued setpoint."""
+        ref = self._segment_ref_mdeg
+        if self.config.reference_mode == p.ReferenceMode.LINEAR and self._queue_ticks:
+            next_tick = self._queue_ticks[0]
+            span = next_tick - self._segment_tick
+            delta = self._queue_refs[0] - ref
+            if 0 < span <= INTERPOLATE_MAX_TICKS and abs(delta) <= INTERPOLATE_MAX_STEP_MDEG:
+                ref += round(delta * (tick - self._segment_tick) / span)
+        return ref
 
     def _on_heartbeat(self, msg: p.Heartbeat, seq: int) -> None:
         if msg.lockstep_until_tick > self.lockstep_allowed_tick:
@@ -201,6 +225,7 @@ class Firmware:
             ("controller", config.controller in _CONTROLLER_NAMES),
             ("feedback", config.feedback in _FEEDBACK_NAMES),
             ("telemetry_profile", config.telemetry_profile in (0, 1)),
+            ("reference_mode", config.reference_mode in (0, 1)),
             ("kp_v_per_deg", math.isfinite(config.kp_v_per_deg) and config.kp_v_per_deg >= 0),
             ("ki_v_per_deg_s", math.isfinite(config.ki_v_per_deg_s) and config.ki_v_per_deg_s >= 0),
             ("kd_v_s_per_deg", math.isfinite(config.kd_v_s_per_deg) and config.kd_v_s_per_deg >= 0),
@@ -270,7 +295,9 @@ class Firmware:
             self._clear_reference_queue()
             # bumpless: hold the fin where the feedback sensor sees it
             last = self._last_sample
-            self.ref_mdeg = round(last.feedback_deg * MDEG_PER_DEG) if last is not None else 0
+            self._apply_setpoint(
+                self.tick, round(last.feedback_deg * MDEG_PER_DEG) if last is not None else 0
+            )
         self._ack(msg, seq)
         self._set_state(p.ObcState.ARMED, p.StatusReason.COMMAND)
 
@@ -361,8 +388,8 @@ class Firmware:
         while self.tick < end_tick:
             tick = self.tick
             while queue_ticks and queue_ticks[0] <= tick:
-                queue_ticks.pop(0)
-                self.ref_mdeg = self._queue_refs.pop(0)
+                self._apply_setpoint(queue_ticks.pop(0), self._queue_refs.pop(0))
+            self.ref_mdeg = self._reference_at(tick)
             if self._waveform is not None:
                 ref = self._waveform_ref_mdeg(self._waveform, tick)
                 if ref is not None:

@@ -1,0 +1,1 @@
+"""Emulated onboard computer (OBC) of the EMA-AFC actuator: plant, driver, sensors, controllers."""

@@ -1,0 +1,504 @@
+"""bench.report: figures and the HTML report from synthetic results and telemetry.
+
+The results are made the way bench/campaign.py makes them (bench.experiments.analyse_square on
+the telemetry of each run, bench.analysis.summarise_sweep / compare_sweeps for the sweep), from
+a rate-limited first-order response (square waves) and analytic first-order sweeps, so the
+expected conclusions are known: the faster time constant settles sooner, the higher corner
+frequency has the wider bandwidth. No OBC and no session file are needed: the session loader
+is replaced by one returning the synthetic telemetry.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+import bench.report as report
+from bench import analysis
+from bench.campaign import Limit, evaluate_limits
+from bench.errors import UsageError
+from bench.experiments import AnalysisSettings, analyse_square
+from bench.report import SessionData, build_report, compare_with_paper, format_value
+from bench.telemetry import TelemetryArrays
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+TICK_HZ = 2000
+TICKS_PER_SAMPLE = 4  # 500 Hz telemetry
+RATE_LIMIT_DEG_S = 144.0
+AMPLITUDE_DEG = 10.0
+SQUARE_HZ = 0.5
+CYCLES = 2
+FIRMWARE = "simobc"
+START_HASH, END_HASH = "1a2b3c4d", "5e6f7a8b"
+
+
+# ---------------------------------------------------------------------------- synthetic data
+
+
+def square_run(tau_s: float, start_tick: int, backlash_deg: float = 0.1) -> TelemetryArrays:
+    """A +-10 deg square wave (0.5 s at rest first) and a rate-limited first-order response."""
+    n_rest = 250
+    n = n_rest + round(CYCLES / SQUARE_HZ * TICK_HZ / TICKS_PER_SAMPLE)
+    tick = start_tick + TICKS_PER_SAMPLE * np.arange(n, dtype=np.int64)
+    t = tick / TICK_HZ
+    phase = np.mod((t - t[n_rest]) * SQUARE_HZ, 1.0)
+    ref = np.where(phase < 0.5, AMPLITUDE_DEG, -AMPLITUDE_DEG)
+    ref[:n_rest] = 0.0
+    dt = TICKS_PER_SAMPLE / TICK_HZ
+    y = np.zeros(n)
+    for k in range(1, n):
+        rate = np.clip((ref[k - 1] - y[k - 1]) / tau_s, -RATE_LIMIT_DEG_S, RATE_LIMIT_DEG_S)
+        y[k] = y[k - 1] + rate * dt
+    motor = y + backlash_deg * np.sign(ref - y)
+    zeros = np.zeros(n)
+    return TelemetryArrays(
+        tick=tick,
+        t_s=t,
+        ref_deg=ref,
+        encoder_count=np.zeros(n, dtype=np.int64),
+        motor_deg=motor * 395.0,
+        encoder_fin_deg=motor,
+        pot_deg=y,
+        load_nm=zeros,
+        u_v=zeros,
+        current_a=zeros,
+        state=np.full(n, 2, dtype=np.int64),
+        flags=np.zeros(n, dtype=np.int64),
+    )
+
+
+def concatenate(parts: list[TelemetryArrays]) -> TelemetryArrays:
+    return TelemetryArrays(
+        **{
+            name: np.concatenate([getattr(part, name) for part in parts])
+            for name in TelemetryArrays.__dataclass_fields__
+            if name != "host_time_ns"
+        }
+    )
+
+
+def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettings) -> dict:
+    """A results.json square entry as bench.campaign.run_campaign writes it."""
+    start, end = int(tel.tick[0]), int(tel.tick[-1]) + TICKS_PER_SAMPLE
+    entry: dict[str, Any] = {
+        "name": "square",
+        "kind": "square",
+        "controller": controller,
+        "repetition": 1,
+        "settings": settings.to_dict(),
+        "run": {
+            "test": f"square {controller}",
+            "controller": controller,
+            "config_hash": "0badc0de" if controller == "pid" else "feedf00d",
+            "start_tick": start,
+            "end_tick": end,
+            "faults": [],
+        },
+    }
+    entry.update(analyse_square(SimpleNamespace(telemetry=tel), settings))  # type: ignore[arg-type]
+    limits = (
+        Limit.parse("rising.settling_time_s < 0.3"),
+        Limit.parse("falling.overshoot_pct <= 5"),
+    )
+    entry["limits"] = evaluate_limits(limits, entry)
+    entry["passed"] = all(item["passed"] for item in entry["limits"])
+    return entry
+
+
+def first_order_sweep(corner_hz: float, freqs: np.ndarray) -> analysis.SweepSummary:
+    """Analytic closed loop 1/(1 + j f/fc), 10 deg, rate-limited where 2 pi f A |H| > 144."""
+    responses = []
+    for f in freqs:
+        h = 1.0 / complex(1.0, f / corner_hz)
+        ratio = abs(h)
+        peak_rate = 2 * math.pi * f * AMPLITUDE_DEG * ratio
+        responses.append(
+            analysis.SineResponse(
+                freq_hz=float(f),
+                mag_ratio=ratio,
+                mag_db=20 * math.log10(ratio),
+                phase_deg=math.degrees(math.atan2(h.imag, h.real)),
+                ref_amplitude_deg=AMPLITUDE_DEG,
+                out_amplitude_deg=AMPLITUDE_DEG * ratio,
+                ref_offset_deg=0.0,
+                out_offset_deg=0.0,
+                thd_pct=0.5,
+                thd_harmonics=10,
+                residual_rms_deg=0.01,
+                ref_residual_rms_deg=0.0,
+                saturated_pct=0.0,
+                peak_rate_deg_s=peak_rate,
+                rate_limited=peak_rate >= 0.95 * RATE_LIMIT_DEG_S,
+                mag_db_uncertainty=0.01,
+                phase_deg_uncertainty=0.1,
+                cycles_used=2,
+                settle_s=1 / f,
+                t_start_s=1 / f,
+                t_stop_s=3 / f,
+                n_samples=int(1000 / f),
+            )
+        )
+    return analysis.summarise_sweep(responses)
+
+
+def sweep_controller(controller: str, summary: analysis.SweepSummary) -> dict[str, Any]:
+    """As bench.experiments.sweep_results (no runs: no telemetry needed for a sweep report)."""
+    finite = analysis.MetricStats  # noqa: F841  (keeps the import meaningful to readers)
+
+    def value(v: float) -> float | None:
+        return v if math.isfinite(v) else None
+
+    return {
+        "controller": controller,
+        "config_hash": "0badc0de" if controller == "pid" else "feedf00d",
+        "bandwidth_hz": value(summary.bandwidth_hz),
+        "bandwidth_is_lower_bound": summary.bandwidth_is_lower_bound,
+        "phase_90_hz": value(summary.phase_90_hz),
+        "peak_mag_db": value(summary.peak_mag_db),
+        "first_rate_limited_hz": value(summary.first_rate_limited_hz),
+        "fin": summary.to_dict(),
+        "motor_side": summary.to_dict(),
+        "runs": [{"faults": []}],
+    }
+
+
+def sweep_entry(pid_corner_hz: float, mpid_corner_hz: float) -> dict[str, Any]:
+    freqs = np.round(np.arange(1, 31) * 0.1, 9)
+    pid = first_order_sweep(pid_corner_hz, freqs)
+    mpid = first_order_sweep(mpid_corner_hz, freqs)
+    comparison = analysis.compare_sweeps(pid, mpid).to_dict()
+    comparison.pop("a")
+    comparison.pop("b")
+    comparison.update(a="pid", b="mpid")
+    controllers = {"pid": sweep_controller("pid", pid), "mpid": sweep_controller("mpid", mpid)}
+    limits = [
+        {**item, "controller": name}
+        for name, results in controllers.items()
+        for item in evaluate_limits((Limit.parse("bandwidth_hz > 1.5"),), results)
+    ]
+    return {
+        "name": "sweep",
+        "kind": "sweep",
+        "repetition": 1,
+        "settings": AnalysisSettings().to_dict(),
+        "sweep": {"freqs_hz": freqs.tolist(), "amplitude_deg": AMPLITUDE_DEG, "cycles": 2},
+        "controllers": controllers,
+        "comparison": comparison,
+        "limits": limits,
+        "passed": all(item["passed"] for item in limits),
+    }
+
+
+def make_case(
+    pid_tau_s: float, mpid_tau_s: float, pid_corner_hz: float, mpid_corner_hz: float
+) -> tuple[dict[str, Any], TelemetryArrays]:
+    settings = AnalysisSettings()
+    pid_tel = square_run(pid_tau_s, start_tick=100_000)
+    mpid_tel = square_run(mpid_tau_s, start_tick=int(pid_tel.tick[-1]) + 4000)
+    results = {
+        "software_version": "0.1.0",
+        "session": "session.mcap",
+        "obc": {"firmware": FIRMWARE, "version": "1.2.3", "emulated": True},
+        "campaign": {"name": "paper"},
+        "tests": [
+            square_entry("pid", pid_tel, settings),
+            square_entry("mpid", mpid_tel, settings),
+            sweep_entry(pid_corner_hz, mpid_corner_hz),
+        ],
+    }
+    # some idle telemetry between the runs, as in a real session
+    return results, concatenate([pid_tel, mpid_tel])
+
+
+METADATA = {
+    "session": {"software_version": "0.1.0", "emulated": "true", "campaign": "paper"},
+    "obc_ident": {"firmware_name": FIRMWARE, "fw_major": "1", "fw_minor": "2", "fw_patch": "3"},
+    "config_start": {"config_hash": START_HASH},
+    "config_end": {"config_hash": END_HASH},
+}
+
+
+def write_source(directory: Path, results: dict[str, Any]) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "results.json").write_text(json.dumps(results, indent=2))
+    (directory / "session.mcap").write_bytes(b"")  # read by the fake loader only
+    return directory
+
+
+def fake_loader(
+    monkeypatch: pytest.MonkeyPatch, telemetry: TelemetryArrays, calls: list[Path] | None = None
+) -> None:
+    def load(path: Path) -> SessionData:
+        if calls is not None:
+            calls.append(Path(path))
+        return SessionData(telemetry=telemetry, metadata=METADATA, path=Path(path))
+
+    monkeypatch.setattr(report, "load_session", load)
+
+
+def settling(results: dict[str, Any], controller: str, direction: str) -> float:
+    entry = next(t for t in results["tests"] if t.get("controller") == controller)
+    return float(entry["fin"][direction]["settling_time_s"])
+
+
+# ---------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def faster_case() -> tuple[dict[str, Any], TelemetryArrays]:
+    """The paper's outcome: the modified PID settles sooner and has the wider bandwidth."""
+    return make_case(pid_tau_s=0.08, mpid_tau_s=0.05, pid_corner_hz=1.6, mpid_corner_hz=2.2)
+
+
+@pytest.fixture(scope="module")
+def built(
+    tmp_path_factory: pytest.TempPathFactory, faster_case: tuple[dict[str, Any], TelemetryArrays]
+) -> tuple[report.ReportResult, dict[str, Any], str]:
+    results, telemetry = faster_case
+    source = write_source(tmp_path_factory.mktemp("results"), results)
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        fake_loader(monkeypatch, telemetry)
+        result = build_report(source, source / "report")
+    return result, results, result.html.read_text()
+
+
+# ---------------------------------------------------------------------------- tests
+
+
+def test_synthetic_case_is_what_the_comparison_expects(faster_case):
+    results, _ = faster_case
+    for direction in ("rising", "falling"):
+        assert settling(results, "mpid", direction) < settling(results, "pid", direction) - 0.05
+    controllers = results["tests"][2]["controllers"]
+    assert controllers["mpid"]["bandwidth_hz"] > controllers["pid"]["bandwidth_hz"]
+
+
+def test_figures_are_valid_png_and_svg(built):
+    result, _, _ = built
+    names = {path.name for path in result.figures}
+    for stem in (
+        "square_rising",
+        "square_rising_zoom",
+        "square_falling",
+        "square_falling_zoom",
+        "sweep_magnitude",
+        "sweep_phase",
+    ):
+        assert {f"{stem}.png", f"{stem}.svg"} <= names
+    for path in result.figures:
+        assert path.parent == result.out_dir and path.stat().st_size > 1000
+        if path.suffix == ".png":
+            assert path.read_bytes().startswith(PNG_SIGNATURE)
+        else:
+            root = ET.parse(path).getroot()
+            assert root.tag.endswith("svg")
+
+
+def test_html_is_self_contained(built):
+    result, _, text = built
+    assert result.html == result.out_dir / "report.html"
+    assert text.startswith("<!DOCTYPE html>")
+    assert "<style>" in text
+    assert text.count('src="data:image/png;base64,') == 12 // 2
+    # no external assets: every src is a data URI, every link a file beside the page
+    assert 'src="http' not in text and "<link" not in text and "<script" not in text
+    for href in text.split('href="')[1:]:
+        target = href.split('"')[0]
+        assert (result.out_dir / target).is_file()
+
+
+def test_html_has_session_metadata_and_definitions(built):
+    _, results, text = built
+    assert "0.1.0" in text
+    assert f"{FIRMWARE} 1.2.3" in text
+    assert "emulated OBC" in text
+    assert START_HASH in text and END_HASH in text
+    for definition in results["tests"][0]["settings"]["definitions"].values():
+        if isinstance(definition, str):
+            assert html.escape(definition) in text
+
+
+def test_html_step_table_has_the_results_numbers(built):
+    _, results, text = built
+    for entry in results["tests"][:2]:
+        for direction in ("rising", "falling"):
+            side = entry["fin"][direction]
+            row = [format_value(side[key]) for key, _, _ in report.STEP_METRICS]
+            cells = "".join(f'<td class="num">{html.escape(cell)}</td>' for cell in row)
+            assert cells in text, (entry["controller"], direction)
+    for key, _, _ in report.STEP_METRICS:
+        assert f"<small>{key}</small>" in text
+
+
+def test_html_sweep_table_and_comparison(built):
+    _, results, text = built
+    sweep = results["tests"][2]
+    for controller in ("pid", "mpid"):
+        values = sweep["controllers"][controller]
+        for key, _, _ in report.SWEEP_METRICS:
+            assert f'<td class="num">{format_value(values[key])}</td>' in text
+    assert format_value(sweep["comparison"]["delta_bandwidth_hz"]) in text
+
+
+def test_html_limit_checks(built):
+    _, results, text = built
+    checks = [item for entry in results["tests"] for item in entry["limits"]]
+    assert any(not item["passed"] for item in checks)  # pid's 0.3 s settling limit fails
+    assert "rising.settling_time_s &lt; 0.3" in text
+    assert "PASS" in text and "FAIL" in text
+    n_faults = 3  # one "no OBC fault" check per square entry and one for the sweep
+    passed = sum(item["passed"] for item in checks) + n_faults
+    assert f"{passed} of {len(checks) + n_faults} checks passed" in text
+
+
+def test_comparison_when_mpid_is_faster(built):
+    _, results, text = built
+    paper = text.split("Comparison with the paper")[1]
+    for direction in ("rising", "falling"):
+        gain_ms = (settling(results, "pid", direction) - settling(results, "mpid", direction)) * 1e3
+        assert (
+            f"On the {direction} edge (square) the modified PID settled {gain_ms:.0f} ms faster"
+            in (html.unescape(paper))
+        )
+    controllers = results["tests"][2]["controllers"]
+    wider = controllers["mpid"]["bandwidth_hz"] - controllers["pid"]["bandwidth_hz"]
+    assert f"bandwidth is wider by {wider:.2f} Hz" in paper
+    assert "[disagrees]" not in paper and paper.count("[agrees]") == 3
+
+
+def test_comparison_when_mpid_is_slower(tmp_path):
+    results, _ = make_case(pid_tau_s=0.05, mpid_tau_s=0.08, pid_corner_hz=2.2, mpid_corner_hz=1.6)
+    statements = compare_with_paper(results, emulated=True)
+    assert [s.agrees for s in statements] == [False, False, False]
+    for direction, statement in zip(("rising", "falling"), statements, strict=False):
+        loss_ms = (settling(results, "mpid", direction) - settling(results, "pid", direction)) * 1e3
+        assert loss_ms > 50
+        assert f"modified PID settled {loss_ms:.0f} ms slower" in statement.text
+        assert "the emulator's data disagree with the paper" in statement.text
+    assert "narrower" in statements[2].text and "disagree with the paper" in statements[2].text
+    # and the page says so (no session: the time figures are left out, the verdict is not)
+    result = report.render_report(results, None, tmp_path / "out")
+    assert "[disagrees]" in result.html.read_text()
+    assert {p.name for p in result.figures} == {
+        "sweep_magnitude.png",
+        "sweep_magnitude.svg",
+        "sweep_phase.png",
+        "sweep_phase.svg",
+    }
+
+
+def test_bandwidth_above_the_sweep_is_a_lower_bound(tmp_path):
+    results, _ = make_case(pid_tau_s=0.08, mpid_tau_s=0.05, pid_corner_hz=1.6, mpid_corner_hz=40.0)
+    mpid = results["tests"][2]["controllers"]["mpid"]
+    assert mpid["bandwidth_hz"] is None and mpid["bandwidth_is_lower_bound"]
+    statement = compare_with_paper(results, emulated=False)[2]
+    assert statement.agrees is True and "above 3 Hz (not reached)" in statement.text
+    text = report.render_report(results, None, tmp_path).html.read_text()
+    assert "&gt; 3 (lower bound)" in text
+
+
+def test_session_file_as_source_and_cut_by_ticks(tmp_path, monkeypatch, faster_case):
+    results, telemetry = faster_case
+    source = write_source(tmp_path / "run", results)
+    calls: list[Path] = []
+    fake_loader(monkeypatch, telemetry, calls)
+    result = build_report(source / "session.mcap", tmp_path / "out")
+    assert calls == [source / "session.mcap"]
+    assert (tmp_path / "out" / "report.html").is_file() and len(result.figures) == 12
+    # each controller's trace comes from its own run's ticks
+    for entry in results["tests"][:2]:
+        trace = report.edge_trace(telemetry, entry, "rising")
+        assert trace is not None and trace.controller == entry["controller"]
+        assert trace.t_rel_s[0] == pytest.approx(-report.PRE_EDGE_S, abs=0.002)
+        assert np.all(trace.ref_deg[trace.t_rel_s >= 0] == AMPLITUDE_DEG)
+        assert np.all(trace.ref_deg[trace.t_rel_s < 0] == -AMPLITUDE_DEG)
+        own = telemetry.between_ticks(entry["run"]["start_tick"], entry["run"]["end_tick"])
+        assert np.isin(trace.pot_deg, own.pot_deg).all()
+
+
+def test_bench_square_results_without_metrics(tmp_path, monkeypatch):
+    """``bench square`` writes the run summary alone: the report analyses the telemetry."""
+    tel = square_run(0.05, start_tick=8000)
+    results = {
+        "software_version": "0.1.0",
+        "obc": {"firmware": FIRMWARE, "version": "1.2.3", "emulated": True},
+        "tests": [
+            {
+                "test": "square",
+                "waveform": {"kind": "square", "amplitude_deg": 10.0, "freq_hz": 0.5},
+                "controller": "mpid",
+                "config_hash": "feedf00d",
+                "start_tick": int(tel.tick[0]),
+                "end_tick": int(tel.tick[-1]) + 4,
+                "faults": [],
+            }
+        ],
+    }
+    source = write_source(tmp_path / "sq", results)
+    fake_loader(monkeypatch, tel)
+    result = build_report(source, tmp_path / "out")
+    text = result.html.read_text()
+    expected = analyse_square(SimpleNamespace(telemetry=tel), AnalysisSettings())  # type: ignore[arg-type]
+    assert format_value(expected["fin"]["rising"]["settling_time_s"]) in text
+    assert "computed them from the session telemetry" in text
+    assert "No sweep" in text
+    assert len(result.figures) == 8
+
+
+def test_no_square_no_sweep(tmp_path, monkeypatch, faster_case):
+    _, telemetry = faster_case
+    results = {"software_version": "0.1.0", "tests": [{"name": "sine", "kind": "sine"}]}
+    source = write_source(tmp_path / "r", results)
+    fake_loader(monkeypatch, telemetry)
+    result = build_report(source, tmp_path / "out")
+    text = result.html.read_text()
+    assert result.figures == ()
+    assert "No square-wave tests" in text and "No sweep" in text
+    assert "cannot be checked" in text
+
+
+def test_missing_session_is_stated(tmp_path, faster_case):
+    results, _ = faster_case
+    source = tmp_path / "r"
+    source.mkdir()
+    (source / "results.json").write_text(json.dumps(results))
+    result = build_report(source, tmp_path / "out")
+    text = result.html.read_text()
+    assert "session.mcap not found" in text
+    assert "Time-response figures omitted" in text
+    assert len(result.figures) == 4  # the sweep needs no telemetry
+
+
+def test_missing_results_json(tmp_path):
+    with pytest.raises(UsageError, match=r"results\.json.*no results\.json"):
+        build_report(tmp_path, tmp_path / "out")
+    (tmp_path / "x.mcap").write_bytes(b"")
+    with pytest.raises(UsageError, match=str(tmp_path / "results.json")):
+        build_report(tmp_path / "x.mcap", tmp_path / "out")
+    with pytest.raises(UsageError, match="no such results directory"):
+        build_report(tmp_path / "absent", tmp_path / "out")
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ('{"tests": [', "not valid JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"software_version": "0.1.0"}', "no 'tests' list"),
+        ('{"tests": [1]}', r"tests\[0\] is not an object"),
+    ],
+)
+def test_malformed_results_json(tmp_path, text, problem):
+    (tmp_path / "results.json").write_text(text)
+    with pytest.raises(UsageError, match=problem) as caught:
+        build_report(tmp_path, tmp_path / "out")
+    assert str(tmp_path / "results.json") in str(caught.value)
+    assert not (tmp_path / "out" / "report.html").exists()
