@@ -250,8 +250,8 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         if key in raw:
             value = raw[key]
             settings_kwargs[key] = tuple(value) if key == "rise_limits" else value
-    if "settling_band_frac" in settings_kwargs and "settling_band_deg" not in settings_kwargs:
-        settings_kwargs["settling_band_deg"] = None
+    if "settling_band_deg" in settings_kwargs and "settling_band_frac" not in settings_kwargs:
+        settings_kwargs["settling_band_frac"] = None  # an absolute band replaces the default
     try:
         settings = AnalysisSettings(**settings_kwargs)
     except TypeError as error:
@@ -383,10 +383,13 @@ def run_campaign(
     session: BenchSession,
     campaign: Campaign,
     *,
-    progress: Callable[[str, float], None] | None = None,
+    progress: Callable[[str, float, str], None] | None = None,
     sweep_rows: list[dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every test of ``campaign``; returns the results.json test entries."""
+    """Run every test of ``campaign``; returns the results.json test entries.
+
+    ``progress(test_label, fraction_of_that_test, detail)`` is called as each test streams.
+    """
     link = session.link
     assert link is not None and link.config_report is not None and link.ident is not None
     base = link.config_report.config()
@@ -408,7 +411,9 @@ def run_campaign(
                             offset_deg=spec.sweep["offset_deg"],
                             cycles=spec.sweep["cycles"],
                             settings=spec.settings,
-                            progress=(lambda f, text, _l=label: progress(f"{_l}: {text}", f))
+                            progress=(
+                                lambda f, text, _l=f"{label} {controller}": progress(_l, f, text)
+                            )
                             if progress
                             else None,
                         )
@@ -444,13 +449,13 @@ def run_campaign(
             for controller in spec.controllers:
                 config = test_config(base, spec, controller)
                 waveform = spec.waveform()
-                text = f"{label}: {controller}"
+                text = f"{label} {controller}"
                 run = run_waveform(
                     session,
                     f"{spec.name} {controller}",
                     waveform,
                     config,
-                    progress=(lambda f, _t=text: progress(_t, f)) if progress else None,
+                    progress=(lambda f, _t=text: progress(_t, f, "")) if progress else None,
                 )
                 entry = {
                     "name": spec.name,

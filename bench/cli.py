@@ -32,7 +32,7 @@ from bench.campaign import (
     results_document,
     run_campaign,
 )
-from bench.errors import BenchError, CommandRefusedError, LinkError, UsageError
+from bench.errors import BenchError, CommandRefusedError, LinkError, LinkTimeoutError, UsageError
 from bench.experiments import write_frequency_response_csv
 from bench.runner import BenchSession, SessionOptions
 from bench.setpoints import Waveform, parse_waveform
@@ -40,8 +40,8 @@ from bench.streaming import ObcFaultError
 
 EXIT_OK, EXIT_TEST_FAILED, EXIT_USAGE, EXIT_LINK = 0, 1, 2, 3
 
-console = Console(stderr=True)
-out = Console()
+console = Console(stderr=True, soft_wrap=True)  # never break an error message mid-path
+out = Console(soft_wrap=True)
 
 
 # ---------------------------------------------------------------------------- arguments
@@ -239,18 +239,38 @@ def format_config(report: p.ConfigReport) -> Table:
     return table
 
 
-@contextmanager
-def progress_bar(description: str) -> Iterator[Callable[[float], None]]:
-    with Progress(
+def _progress() -> Progress:
+    return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
         TextColumn("{task.percentage:>3.0f}%"),
+        TextColumn("{task.fields[detail]}"),
         TimeRemainingColumn(),
         console=console,
         transient=False,
-    ) as bar:
-        task = bar.add_task(description, total=1.0)
+    )
+
+
+@contextmanager
+def progress_bar(description: str) -> Iterator[Callable[[float], None]]:
+    """One bar: ``update(fraction)``."""
+    with _progress() as bar:
+        task = bar.add_task(description, total=1.0, detail="")
         yield lambda fraction: bar.update(task, completed=fraction)
+
+
+@contextmanager
+def progress_per_test() -> Iterator[Callable[[str, float, str], None]]:
+    """A bar per test: ``update(test_label, fraction, detail)``."""
+    with _progress() as bar:
+        tasks: dict[str, Any] = {}
+
+        def update(label: str, fraction: float, detail: str) -> None:
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=1.0, detail="")
+            bar.update(tasks[label], completed=fraction, detail=detail)
+
+        yield update
 
 
 def _event_printer(kind: str, text: str) -> None:
@@ -334,15 +354,25 @@ def cmd_config(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     with BenchSession(session_options(args), _event_printer) as session:
         link = session.link
-        assert link is not None
+        assert link is not None and link.ident is not None
         link.lockstep_free_run = True
-        start_tick = max(link.last_tick, 0)
-        ticks = round(args.duration_s * link.ident.tick_rate_hz)  # type: ignore[union-attr]
+        ticks_wanted = round(args.duration_s * link.ident.tick_rate_hz)
+        recorded_ticks = 0
+        previous = max(link.last_tick, 0)
         with progress_bar(f"recording {args.duration_s:g} s") as progress:
-            while link.last_tick < start_tick + ticks:
-                link.wait_for_telemetry(link.last_tick, 5.0)
-                progress((link.last_tick - start_tick) / ticks)
-        out.print(f"recorded {args.duration_s:g} s to {session.session_path}")
+            while recorded_ticks < ticks_wanted:
+                try:
+                    link.wait_for_telemetry(link.last_tick, 5.0)
+                except LinkTimeoutError:
+                    if link.connected:
+                        raise
+                    continue  # the link is down: the reader is reconnecting
+                tick = link.last_tick
+                # OBC time recorded, summed across reconnects (a restarted OBC starts at 0)
+                recorded_ticks += tick - previous if tick >= previous else max(tick, 0)
+                previous = tick
+                progress(min(recorded_ticks / ticks_wanted, 1.0))
+        out.print(f"recorded {args.duration_s:g} s of OBC time to {session.session_path}")
     return EXIT_OK
 
 
@@ -378,10 +408,11 @@ def run_and_write(
     options.campaign = f"{campaign.name} ({campaign.path})"
     total_s = campaign_duration_s(campaign)
     with BenchSession(options, _event_printer) as session:
-        with progress_bar(f"{campaign.name}: {total_s:.0f} s of tests") as progress:
-            entries = run_campaign(
-                session, campaign, progress=lambda text, f: progress(f, text), sweep_rows=rows
-            )
+        console.print(
+            f"{campaign.name}: {len(campaign.tests)} test(s), {total_s:.0f} s of OBC time"
+        )
+        with progress_per_test() as progress:
+            entries = run_campaign(session, campaign, progress=progress, sweep_rows=rows)
         results = results_document(session, campaign, entries)
     (args.out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
     if rows:
@@ -476,7 +507,8 @@ def _monitor_table(link: Any, msg: Any, scaling: Any) -> Table:
     table.add_row("load", f"{load * scaling.load_nm_per_lsb:8.2f} N m")
     table.add_row("controller output", f"{u_mv / 1000:8.3f} V")
     table.add_row("current", f"{i_ma / 1000:8.3f} A")
-    table.add_row("flags", str(p.TelemetryFlag(flags)))
+    names = [flag.name.lower() for flag in p.TelemetryFlag if flags & flag and flag.name]
+    table.add_row("flags", ", ".join(names) or "-")
     health = link.health.last
     if health:
         table.add_row(

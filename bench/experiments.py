@@ -51,9 +51,10 @@ class AnalysisSettings:
     """The definitions used; recorded in results.json beside the metrics."""
 
     rise_limits: tuple[float, float] = (0.1, 0.9)
-    # an absolute band that accounts for the 0.2 deg backlash plus sensor noise and quantisation
-    settling_band_deg: float | None = 0.3
-    settling_band_frac: float | None = None
+    # a fraction of the step by default; give settling_band_deg for an absolute band (e.g. one
+    # that accounts for the 0.2 deg backlash, the droop and the sensor noise)
+    settling_band_deg: float | None = None
+    settling_band_frac: float | None = 0.05
     discard_edges: int = 0
     steady_state_frac: float = 0.1
     settle_cycles: float = 1.0
@@ -257,7 +258,7 @@ def run_sweep(
             fraction: float, _w: Waveform = waveform, _f: float = freq, _done: float = done_s
         ) -> None:
             if progress is not None:
-                progress((_done + fraction * _w.duration_s) / total_s, f"{controller} {_f:g} Hz")
+                progress((_done + fraction * _w.duration_s) / total_s, f"{_f:g} Hz")
 
         run = run_waveform(
             session, f"sweep {controller} {freq:g} Hz", waveform, config, progress=step_progress

@@ -49,7 +49,7 @@ class Sink(Protocol):
     def write_raw(
         self, direction: str, data: bytes, log_time_ns: int, host_time_ns: int
     ) -> None: ...
-    def write_reply(self, msg: Any, log_time_ns: int, host_time_ns: int) -> None: ...
+    def write_reply(self, msg: Any, log_time_ns: int, host_time_ns: int) -> None: ...  # ACK..
     def write_status(self, msg: Any, host_time_ns: int) -> None: ...
     def write_health(self, stats: dict[str, Any], log_time_ns: int, host_time_ns: int) -> None: ...
     def write_setpoint(
@@ -148,6 +148,7 @@ class Link:
         self._threads: list[threading.Thread] = []
         self._tx_frames = 0
         self._closed = False
+        self.sink_error: Exception | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -240,6 +241,8 @@ class Link:
 
     def send(self, msg: Any) -> int:
         """Frame and write one message; returns its sequence number."""
+        if self.sink_error is not None and not isinstance(msg, (p.Disarm, p.EStop, p.Heartbeat)):
+            raise self.sink_error
         if not self.connected or self._serial is None:
             raise LinkError(f"link to {self.port} is down")
         with self._write_lock:
@@ -254,11 +257,14 @@ class Link:
         sink = self.sink
         if sink is not None:
             log_ns = self.obc_time_ns()
-            sink.write_raw("tx", frame, log_ns, host_ns)
-            if isinstance(msg, p.Setpoint):
-                sink.write_setpoint(msg, seq, log_ns, host_ns)
-            elif not isinstance(msg, p.Heartbeat):
-                sink.write_command(type(msg).__name__, _fields(msg), seq, log_ns, host_ns)
+            try:
+                sink.write_raw("tx", frame, log_ns, host_ns)
+                if isinstance(msg, p.Setpoint):
+                    sink.write_setpoint(msg, seq, log_ns, host_ns)
+                elif not isinstance(msg, p.Heartbeat):
+                    sink.write_command(type(msg).__name__, _fields(msg), seq, log_ns, host_ns)
+            except Exception as error:  # sent, but not recorded: stop the test at the next send
+                self._sink_failed(error)
         return seq
 
     def request(
@@ -417,7 +423,7 @@ class Link:
         elif isinstance(msg, p.LinkCounters):
             self.obc_counters = msg
             if sink is not None:
-                sink.write_reply(msg, log_ns, host_ns)
+                sink.write_status(msg, host_ns)
         else:
             if isinstance(msg, p.Nak):
                 self.nak_log.append(msg)
@@ -450,14 +456,25 @@ class Link:
                 continue
             host_ns = time.time_ns()
             if data:
-                if self.sink is not None:
-                    self.sink.write_raw("rx", data, self.obc_time_ns(), host_ns)
-                for msg in self.decoder.feed(data):
-                    self._dispatch(msg, host_ns)
+                try:
+                    if self.sink is not None:
+                        self.sink.write_raw("rx", data, self.obc_time_ns(), host_ns)
+                    for msg in self.decoder.feed(data):
+                        self._dispatch(msg, host_ns)
+                except Exception as error:  # the recorder failed: the reader must live on
+                    self._sink_failed(error)
             now = time.monotonic()
             if now >= next_health:
                 next_health = now + HEALTH_PERIOD_S
                 self._publish_health(host_ns)
+
+    def _sink_failed(self, error: Exception) -> None:
+        """Keep reading (the watchdog and the fin need the link) and stop recording; the next
+        send() raises the error in the thread that runs the test."""
+        if self.sink_error is None:
+            self.sink_error = error
+            self._notify("recording", f"recording failed: {error}")
+        self.sink = None
 
     def _publish_health(self, host_ns: int) -> None:
         stats = self.health.update(

@@ -85,11 +85,17 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
 
             o.out_dir.mkdir(parents=True, exist_ok=True)
             self.session_path = o.out_dir / "session.mcap"
-            self.recorder = Recorder(self.session_path, self._start_metadata())
+            self.recorder = Recorder(self.session_path, self._start_metadata(), ident=link.ident)
             self._stack.enter_context(self.recorder)
+            # closing runs in reverse: disarm, end metadata, detach, then the recorder closes
+            self._stack.callback(self._detach_recorder)
             self._stack.callback(self._end_metadata)
             link.sink = self.recorder
         self._stack.callback(self._disarm)
+
+    def _detach_recorder(self) -> None:
+        if self.link is not None:
+            self.link.sink = None
 
     def _disarm(self) -> None:
         link = self.link
@@ -121,7 +127,6 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
                 for name, value in zip(ident._fields, ident, strict=True)
             }
             | {"firmware_name": ident.firmware_name},
-            "scaling": {k: str(v) for k, v in Scaling.from_ident(ident).to_dict().items()},
             "config_start": _config_metadata(report),
         }
 

@@ -10,29 +10,36 @@ is replaced by one returning the synthetic telemetry.
 
 from __future__ import annotations
 
+import copy
 import html
 import json
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
 
 import bench.report as report
+import protocol as p
 from bench import analysis
 from bench.campaign import Limit, evaluate_limits
 from bench.errors import UsageError
 from bench.experiments import AnalysisSettings, analyse_square
+from bench.recorder import Recorder
 from bench.report import SessionData, build_report, compare_with_paper, format_value
+from bench.runner import WaveformRun
 from bench.telemetry import TelemetryArrays
+from protocol.scaling import fin_deg_to_encoder_count
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TICK_HZ = 2000
 TICKS_PER_SAMPLE = 4  # 500 Hz telemetry
 RATE_LIMIT_DEG_S = 144.0
+#: A low synthetic limit, so that the analytic sweeps have rate-limited points to mark
+SWEEP_RATE_LIMIT_DEG_S = 80.0
 AMPLITUDE_DEG = 10.0
 SQUARE_HZ = 0.5
 CYCLES = 2
@@ -85,6 +92,12 @@ def concatenate(parts: list[TelemetryArrays]) -> TelemetryArrays:
     )
 
 
+def analyse(tel: TelemetryArrays, settings: AnalysisSettings) -> dict[str, Any]:
+    """bench.experiments.analyse_square, which reads only ``run.telemetry``."""
+    run = cast(WaveformRun, SimpleNamespace(telemetry=tel))
+    return analyse_square(run, settings)
+
+
 def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettings) -> dict:
     """A results.json square entry as bench.campaign.run_campaign writes it."""
     start, end = int(tel.tick[0]), int(tel.tick[-1]) + TICKS_PER_SAMPLE
@@ -103,9 +116,9 @@ def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettin
             "faults": [],
         },
     }
-    entry.update(analyse_square(SimpleNamespace(telemetry=tel), settings))  # type: ignore[arg-type]
+    entry.update(analyse(tel, settings))
     limits = (
-        Limit.parse("rising.settling_time_s < 0.3"),
+        Limit.parse("rising.settling_time_s < 0.2"),
         Limit.parse("falling.overshoot_pct <= 5"),
     )
     entry["limits"] = evaluate_limits(limits, entry)
@@ -114,7 +127,8 @@ def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettin
 
 
 def first_order_sweep(corner_hz: float, freqs: np.ndarray) -> analysis.SweepSummary:
-    """Analytic closed loop 1/(1 + j f/fc), 10 deg, rate-limited where 2 pi f A |H| > 144."""
+    """Analytic closed loop 1/(1 + j f/fc) at 10 deg, flagged rate-limited where the peak
+    output rate 2 pi f A |H| reaches SWEEP_RATE_LIMIT_DEG_S."""
     responses = []
     for f in freqs:
         h = 1.0 / complex(1.0, f / corner_hz)
@@ -136,7 +150,7 @@ def first_order_sweep(corner_hz: float, freqs: np.ndarray) -> analysis.SweepSumm
                 ref_residual_rms_deg=0.0,
                 saturated_pct=0.0,
                 peak_rate_deg_s=peak_rate,
-                rate_limited=peak_rate >= 0.95 * RATE_LIMIT_DEG_S,
+                rate_limited=peak_rate >= SWEEP_RATE_LIMIT_DEG_S,
                 mag_db_uncertainty=0.01,
                 phase_deg_uncertainty=0.1,
                 cycles_used=2,
@@ -151,7 +165,6 @@ def first_order_sweep(corner_hz: float, freqs: np.ndarray) -> analysis.SweepSumm
 
 def sweep_controller(controller: str, summary: analysis.SweepSummary) -> dict[str, Any]:
     """As bench.experiments.sweep_results (no runs: no telemetry needed for a sweep report)."""
-    finite = analysis.MetricStats  # noqa: F841  (keeps the import meaningful to readers)
 
     def value(v: float) -> float | None:
         return v if math.isfinite(v) else None
@@ -279,6 +292,8 @@ def test_synthetic_case_is_what_the_comparison_expects(faster_case):
         assert settling(results, "mpid", direction) < settling(results, "pid", direction) - 0.05
     controllers = results["tests"][2]["controllers"]
     assert controllers["mpid"]["bandwidth_hz"] > controllers["pid"]["bandwidth_hz"]
+    for values in controllers.values():
+        assert values["first_rate_limited_hz"] is not None
 
 
 def test_figures_are_valid_png_and_svg(built):
@@ -338,6 +353,17 @@ def test_html_step_table_has_the_results_numbers(built):
         assert f"<small>{key}</small>" in text
 
 
+def test_step_table_says_when_an_edge_left_a_metric_undefined(tmp_path, faster_case):
+    results, _ = faster_case
+    partial = copy.deepcopy(results)
+    falling = partial["tests"][0]["fin"]["falling"]
+    assert falling["n_edges"] == 2 and falling["stats"]["settling_time_s"]["n"] == 2
+    falling["stats"]["settling_time_s"]["n"] = 1  # as if one edge never settled
+    text = report.render_report(partial, None, tmp_path).html.read_text()
+    expected = f"{format_value(falling['settling_time_s'])} (1 of 2 edges)"
+    assert f'<td class="num">{expected}</td>' in text
+
+
 def test_html_sweep_table_and_comparison(built):
     _, results, text = built
     sweep = results["tests"][2]
@@ -351,8 +377,8 @@ def test_html_sweep_table_and_comparison(built):
 def test_html_limit_checks(built):
     _, results, text = built
     checks = [item for entry in results["tests"] for item in entry["limits"]]
-    assert any(not item["passed"] for item in checks)  # pid's 0.3 s settling limit fails
-    assert "rising.settling_time_s &lt; 0.3" in text
+    assert any(not item["passed"] for item in checks)  # pid's 0.2 s settling limit fails
+    assert "rising.settling_time_s &lt; 0.2" in text
     assert "PASS" in text and "FAIL" in text
     n_faults = 3  # one "no OBC fault" check per square entry and one for the sweep
     passed = sum(item["passed"] for item in checks) + n_faults
@@ -371,19 +397,20 @@ def test_comparison_when_mpid_is_faster(built):
     controllers = results["tests"][2]["controllers"]
     wider = controllers["mpid"]["bandwidth_hz"] - controllers["pid"]["bandwidth_hz"]
     assert f"bandwidth is wider by {wider:.2f} Hz" in paper
-    assert "[disagrees]" not in paper and paper.count("[agrees]") == 3
+    assert "[disagrees]" not in paper and paper.count("[agrees]") == 4
 
 
 def test_comparison_when_mpid_is_slower(tmp_path):
     results, _ = make_case(pid_tau_s=0.05, mpid_tau_s=0.08, pid_corner_hz=2.2, mpid_corner_hz=1.6)
     statements = compare_with_paper(results, emulated=True)
-    assert [s.agrees for s in statements] == [False, False, False]
+    # settling on each edge, steady-state error (within the backlash: agrees), bandwidth
+    assert [s.agrees for s in statements] == [False, False, True, False]
     for direction, statement in zip(("rising", "falling"), statements, strict=False):
         loss_ms = (settling(results, "mpid", direction) - settling(results, "pid", direction)) * 1e3
         assert loss_ms > 50
         assert f"modified PID settled {loss_ms:.0f} ms slower" in statement.text
         assert "the emulator's data disagree with the paper" in statement.text
-    assert "narrower" in statements[2].text and "disagree with the paper" in statements[2].text
+    assert "narrower" in statements[3].text and "disagree with the paper" in statements[3].text
     # and the page says so (no session: the time figures are left out, the verdict is not)
     result = report.render_report(results, None, tmp_path / "out")
     assert "[disagrees]" in result.html.read_text()
@@ -395,14 +422,32 @@ def test_comparison_when_mpid_is_slower(tmp_path):
     }
 
 
+def test_steady_state_error_beyond_the_backlash(faster_case):
+    results, _ = faster_case
+    statement = compare_with_paper(results, emulated=True)[2]
+    assert statement.agrees is True and "within the 0.2 deg gear backlash" in statement.text
+    pid = copy.deepcopy(results)
+    pid["tests"][0]["fin"]["rising"]["steady_state_error_deg"] = 0.72
+    statement = compare_with_paper(pid, emulated=True)[2]
+    assert statement.agrees is False
+    assert "exceeds the 0.2 deg gear backlash for the PID on the rising edge" in statement.text
+    assert "PID rising +0.720 deg" in statement.text
+
+
 def test_bandwidth_above_the_sweep_is_a_lower_bound(tmp_path):
     results, _ = make_case(pid_tau_s=0.08, mpid_tau_s=0.05, pid_corner_hz=1.6, mpid_corner_hz=40.0)
     mpid = results["tests"][2]["controllers"]["mpid"]
     assert mpid["bandwidth_hz"] is None and mpid["bandwidth_is_lower_bound"]
-    statement = compare_with_paper(results, emulated=False)[2]
+    statement = compare_with_paper(results, emulated=False)[3]
     assert statement.agrees is True and "above 3 Hz (not reached)" in statement.text
     text = report.render_report(results, None, tmp_path).html.read_text()
     assert "&gt; 3 (lower bound)" in text
+    # both above the sweep: no verdict, but the magnitudes at the top frequency are given
+    both, _ = make_case(0.08, 0.05, pid_corner_hz=30.0, mpid_corner_hz=40.0)
+    statement = compare_with_paper(both, emulated=True)[3]
+    pid_top = both["tests"][2]["controllers"]["pid"]["fin"]["points"][-1]["mag_db"]
+    assert statement.agrees is None and "cannot show which bandwidth is wider" in statement.text
+    assert f"{pid_top:.2f} dB with the PID" in statement.text
 
 
 def test_session_file_as_source_and_cut_by_ticks(tmp_path, monkeypatch, faster_case):
@@ -446,7 +491,7 @@ def test_bench_square_results_without_metrics(tmp_path, monkeypatch):
     fake_loader(monkeypatch, tel)
     result = build_report(source, tmp_path / "out")
     text = result.html.read_text()
-    expected = analyse_square(SimpleNamespace(telemetry=tel), AnalysisSettings())  # type: ignore[arg-type]
+    expected = analyse(tel, AnalysisSettings())
     assert format_value(expected["fin"]["rising"]["settling_time_s"]) in text
     assert "computed them from the session telemetry" in text
     assert "No sweep" in text
@@ -502,3 +547,87 @@ def test_malformed_results_json(tmp_path, text, problem):
         build_report(tmp_path, tmp_path / "out")
     assert str(tmp_path / "results.json") in str(caught.value)
     assert not (tmp_path / "out" / "report.html").exists()
+
+
+def test_unreadable_session_is_stated_not_fatal(tmp_path, faster_case):
+    """The real loader on a file that is no MCAP: the report says why and goes on."""
+    results, _ = faster_case
+    source = tmp_path / "r"
+    source.mkdir()
+    (source / "results.json").write_text(json.dumps(results))
+    (source / "session.mcap").write_bytes(b"not an mcap file")
+    result = build_report(source, tmp_path / "out")
+    assert any("session.mcap not read" in note for note in result.notes)
+    assert "session.mcap not read" in result.html.read_text()
+    assert len(result.figures) == 4
+
+
+def synthetic_ident() -> p.Ident:
+    """An IDENT with the emulator's scalings (SPEC section 5)."""
+    return p.Ident(
+        proto_major=p.PROTOCOL_MAJOR,
+        proto_minor=p.PROTOCOL_MINOR,
+        emulated=1,
+        gear_model=p.GearModel.COS,
+        firmware_id=b"SYNTH\0\0\0",
+        fw_major=1,
+        fw_minor=2,
+        fw_patch=3,
+        reserved=0,
+        tick_rate_hz=TICK_HZ,
+        telemetry_rate_hz=500,
+        encoder_counts_per_rev=1024,
+        max_current_ma=6500,
+        gear_ratio=395.0,
+        pot_deg_per_lsb=60.0 / 4096.0,
+        load_nm_per_lsb=0.01,
+        fin_limit_mdeg=10_000,
+        output_limit_mv=2500,
+        capabilities=0,
+    )
+
+
+def record_session(path: Path, telemetry: TelemetryArrays) -> None:
+    """Write ``telemetry`` as 500 Hz TELEMETRY frames into a real MCAP session."""
+    ident = synthetic_ident()
+    metadata = {
+        "session": {"software_version": "0.1.0", "emulated": "true", "campaign": "paper"},
+        "config_start": {"config_hash": START_HASH},
+    }
+    with Recorder(path, metadata, ident=ident) as recorder:
+        for k in range(len(telemetry)):
+            count = fin_deg_to_encoder_count(
+                float(telemetry.encoder_fin_deg[k]),
+                ident.encoder_counts_per_rev,
+                ident.gear_ratio,
+                ident.gear_model,
+            )
+            frame = p.Telemetry(
+                tick=int(telemetry.tick[k]),
+                ref_mdeg=round(float(telemetry.ref_deg[k]) * 1000),
+                encoder_count=round(count),
+                pot_raw=round(float(telemetry.pot_deg[k]) / ident.pot_deg_per_lsb),
+                load_raw=0,
+                u_mv=0,
+                current_ma=0,
+                state=int(telemetry.state[k]),
+                flags=0,
+            )
+            recorder.write_telemetry(frame, 1_700_000_000_000_000_000 + 2_000_000 * k, seq=k)
+        recorder.set_end_metadata("config_end", {"config_hash": END_HASH})
+
+
+def test_report_from_a_recorded_session(tmp_path, faster_case):
+    """No fake: bench.recorder writes the session, bench.session reads it for the report."""
+    results, telemetry = faster_case
+    source = tmp_path / "run"
+    source.mkdir()
+    (source / "results.json").write_text(json.dumps(results))
+    record_session(source / "session.mcap", telemetry)
+    result = build_report(source / "session.mcap", tmp_path / "out")
+    assert result.notes == ()
+    assert len(result.figures) == 12
+    text = result.html.read_text()
+    assert "SYNTH 1.2.3" in text and "emulated OBC" in text
+    assert START_HASH in text and END_HASH in text
+    assert "[agrees]" in text

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,8 +68,9 @@ class Frame:
     rx_reads: tuple[bytes, ...]  # what the reader thread got from the port, in order
     setpoint: p.Setpoint
     tx_seq: int
-    setpoint_log_ns: int  # estimated OBC time when the setpoint was sent
+    setpoint_log_ns: int  # the host's OBC time when it sent the setpoint (latest tick seen)
     host_tx_ns: int
+    rx_log_ns: int  # the host's OBC time when it read the frame (the tick before it)
     tx_writes: tuple[bytes, ...]  # setpoint frame, then a heartbeat every 25th frame
     link_counters: p.LinkCounters | None  # once a second
 
@@ -111,7 +112,7 @@ class SyntheticSession:
                 for a in alpha
             ]
         )
-        load = np.round((1.9 * alpha + rng.normal(0, 0.03, n_samples)) / ident.load_nm_per_lsb)
+        load = np.round((1.9 * alpha + rng.normal(0, 0.05, n_samples)) / ident.load_nm_per_lsb)
         u = np.clip(np.round(1.5 * (ref_mdeg / 1000.0 - alpha) * 1000), -2500, 2500)
         cur = np.round(u / 2500 * 6500)
         flags = np.where(np.abs(u) >= 2500, 0x11, 0x10)
@@ -155,7 +156,7 @@ class SyntheticSession:
             counters = None
             if k % 500 == 499:
                 counters = p.LinkCounters(
-                    self.frame_tick(k), k, 0, 0, 0, 0, 0, 0, 0, 0, k + k // 500, 0
+                    self.frame_tick(k) & 0xFFFFFFFF, k, 0, 0, 0, 0, 0, 0, 0, 0, k + k // 500, 0
                 )
                 rx_bytes += rx.encode(counters)
             if self._split[k]:
@@ -176,8 +177,9 @@ class SyntheticSession:
                 rx_reads=reads,
                 setpoint=sp,
                 tx_seq=tx_seq,
-                setpoint_log_ns=self.frame_tick(k) * NS_PER_TICK + 150_000,
+                setpoint_log_ns=self.frame_tick(k) * NS_PER_TICK,
                 host_tx_ns=host_rx + 150_000,
+                rx_log_ns=max(self.frame_tick(k - 1), 0) * NS_PER_TICK,
                 tx_writes=tuple(writes),
                 link_counters=counters,
             )
@@ -187,28 +189,29 @@ def drive(
     recorder: Any,
     session: SyntheticSession,
     *,
+    frames: Iterable[Frame] | None = None,
     realtime: bool = False,
     raw: bool = True,
     on_frame: Callable[[Frame], None] | None = None,
 ) -> int:
-    """Feed ``session`` into ``recorder`` the way the link would; returns messages written.
+    """Feed ``session`` (or its pre-built ``frames``) into ``recorder`` the way the link would;
+    returns the number of ``write_*`` calls.
 
     ``realtime`` paces the frames at 500 Hz with ``time.sleep`` (for crash tests); otherwise as
     fast as possible. ``on_frame`` is called after each frame has been handed to the recorder.
     """
     start = time.monotonic()
     count = 0
-    for fr in session.frames():
+    for fr in session.frames() if frames is None else frames:
         if realtime:
             delay = start + fr.index * 0.002 - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
         if raw:
-            rx_log_ns = session.frame_tick(fr.index) * NS_PER_TICK + 300_000
             last = len(fr.rx_reads) - 1
             for j, chunk in enumerate(fr.rx_reads):
-                back_ns = (last - j) * 40_000  # an earlier read carried the frame's start
-                recorder.write_raw("rx", chunk, rx_log_ns - back_ns, fr.host_rx_ns - back_ns)
+                host_ns = fr.host_rx_ns - (last - j) * 40_000  # an earlier read: the frame's start
+                recorder.write_raw("rx", chunk, fr.rx_log_ns, host_ns)
                 count += 1
         recorder.write_telemetry(fr.telemetry, fr.host_rx_ns, seq=fr.rx_seq)
         count += 1
@@ -216,7 +219,7 @@ def drive(
             recorder.write_status(fr.link_counters, fr.host_rx_ns)
             recorder.write_health(
                 {"frames_accepted": fr.index + 1, "crc_failures": 0, "seq_gaps": 0},
-                fr.link_counters.tick * NS_PER_TICK,
+                session.frame_tick(fr.index) * NS_PER_TICK,
                 fr.host_rx_ns,
             )
             count += 2

@@ -1,0 +1,333 @@
+"""Export a recorded session to CSV files or a MATLAB .mat file.
+
+Times are in seconds: ``t_s`` on the OBC clock (the session's log time), ``host_time_s`` on the
+host clock (Unix time). Telemetry is one row per control-loop sample (a full-rate frame gives four
+rows, 2 kHz), in engineering units from :class:`bench.telemetry.TelemetryArrays`.
+
+CSV (``out`` is a directory, created if needed): ``telemetry.csv``, the wide table
+``t_s, tick, ref_deg, pot_deg, encoder_count, motor_deg, encoder_fin_deg, load_nm, u_v,
+current_a, state, flags, host_time_s``; one file per other recorded topic, named after it
+(``obc_status.csv`` for ``/obc/status``; ``obc_telemetry.csv`` holds the raw protocol fields);
+and ``metadata.json`` with the session metadata and the unit of every column.
+
+MAT (``out`` is a ``.mat`` file): one struct per topic (``telemetry``, ``obc_status``, ...) whose
+fields are column arrays (text columns are cell arrays), a ``units`` struct of structs
+(``units.telemetry.pot_deg = 'deg'``) and a ``metadata`` struct (``metadata.session.operator``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.recorder import TOPICS
+from bench.session import Session, read_session
+
+__all__ = ["TELEMETRY_COLUMNS", "ExportError", "export_session", "session_tables", "unit_of"]
+
+TELEMETRY_COLUMNS = (
+    "t_s",
+    "tick",
+    "ref_deg",
+    "pot_deg",
+    "encoder_count",
+    "motor_deg",
+    "encoder_fin_deg",
+    "load_nm",
+    "u_v",
+    "current_a",
+    "state",
+    "flags",
+    "host_time_s",
+)
+
+_UNIT_SUFFIXES = (
+    ("_mdeg", "mdeg"),
+    ("_deg_s", "deg/s"),
+    ("_deg", "deg"),
+    ("_ns", "ns"),
+    ("_us", "us"),
+    ("_ms", "ms"),
+    ("_s", "s"),
+    ("_nm", "N m"),
+    ("_mv", "mV"),
+    ("_v", "V"),
+    ("_ma", "mA"),
+    ("_a", "A"),
+    ("_hz", "Hz"),
+    ("_ppm", "ppm"),
+    ("_raw", "LSB"),
+    ("_per_deg", "V/deg"),
+    ("_per_deg_s", "V/(deg s)"),
+    ("_s_per_deg", "V s/deg"),
+)
+_EXACT_UNITS = {
+    "tick": "tick",
+    "apply_tick": "tick",
+    "encoder_count": "count",
+    "kp_v_per_deg": "V/deg",
+    "ki_v_per_deg_s": "V/(deg s)",
+    "kd_v_s_per_deg": "V s/deg",
+    "output_limit_v": "V",
+    "length": "byte",
+    "data_hex": "hex",
+}
+
+
+class ExportError(ValueError):
+    """The export cannot be done: unknown format, or a destination that cannot be written."""
+
+
+def unit_of(name: str) -> str:
+    """The unit a column name carries (``pot_deg`` -> ``deg``; ``""`` when it has none)."""
+    base = name.rsplit(".", 1)[-1]
+    if base in _EXACT_UNITS:
+        return _EXACT_UNITS[base]
+    for suffix, unit in sorted(_UNIT_SUFFIXES, key=lambda item: -len(item[0])):
+        if base.endswith(suffix):
+            return unit
+    return ""
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+
+
+def session_tables(session: Session) -> dict[str, dict[str, np.ndarray]]:
+    """Every recorded topic as columns (name -> array), keyed by a file/variable-safe name:
+    ``telemetry`` (the wide engineering table), ``obc_telemetry``, ``bench_setpoints``,
+    ``link_raw_rx``, ``obc_status``, ... Topics without messages are left out."""
+    tables: dict[str, dict[str, np.ndarray]] = {}
+    counts = session.message_counts
+    telemetry_topic = TOPICS["telemetry"].topic
+    for topic in sorted(counts):
+        if not counts[topic]:
+            continue
+        name = _safe_name(topic)
+        key = next((k for k, t in TOPICS.items() if t.topic == topic), None)
+        if key == "telemetry":
+            tables["telemetry"] = _telemetry_table(session)
+            tables[name] = _raw_telemetry_table(session)
+        elif key == "setpoints":
+            tables[name] = _setpoint_table(session)
+        elif key in ("raw_rx", "raw_tx"):
+            tables[name] = _raw_table(session, key[4:])
+        elif topic != telemetry_topic:
+            table = _json_table(session, topic)
+            if table:
+                tables[name] = table
+    return tables
+
+
+def _telemetry_table(session: Session) -> dict[str, np.ndarray]:
+    tel = session.telemetry()
+    hosts = tel.host_time_ns if tel.host_time_ns is not None else np.zeros(len(tel), np.int64)
+    columns = {name: getattr(tel, name) for name in TELEMETRY_COLUMNS[:-1]}
+    columns["host_time_s"] = hosts / 1e9
+    return columns
+
+
+def _raw_telemetry_table(session: Session) -> dict[str, np.ndarray]:
+    table = session.telemetry_table()
+    out = {"t_s": table["log_time_ns"] / 1e9}
+    for name in table.dtype.names or ():
+        if name in ("host_time_ns", "log_time_ns") or table.dtype[name].kind == "f":
+            continue
+        out[name] = table[name].astype(np.int64)
+    out["host_time_s"] = table["host_time_ns"] / 1e9
+    return out
+
+
+def _setpoint_table(session: Session) -> dict[str, np.ndarray]:
+    sp = session.setpoints()
+    rate = session.scaling.tick_rate_hz if session.scaling is not None else 2000
+    return {
+        "t_s": sp.log_time_ns / 1e9,
+        "apply_tick": sp.apply_tick,
+        "apply_t_s": sp.apply_tick / float(rate),
+        "ref_mdeg": sp.ref_mdeg,
+        "ref_deg": sp.ref_deg,
+        "seq": sp.seq,
+        "host_time_s": sp.host_time_ns / 1e9,
+    }
+
+
+def _raw_table(session: Session, direction: str) -> dict[str, np.ndarray]:
+    segments = session.raw(direction)
+    return {
+        "t_s": np.array([s.log_time_ns for s in segments], dtype=np.int64) / 1e9,
+        "host_time_s": np.array([s.host_time_ns for s in segments], dtype=np.int64) / 1e9,
+        "length": np.array([len(s.data) for s in segments], dtype=np.int64),
+        "data_hex": np.array([s.data.hex() for s in segments], dtype=object),
+    }
+
+
+def _json_table(session: Session, topic: str) -> dict[str, np.ndarray]:
+    rows: list[dict[str, Any]] = []
+    times: list[int] = []
+    hosts: list[int] = []
+    for message in session.messages(topic):
+        if not isinstance(message.data, dict):
+            continue
+        flat = _flatten(message.data)
+        hosts.append(int(flat.pop("host_time_ns", message.publish_time_ns)))
+        times.append(message.log_time_ns)
+        rows.append(flat)
+    if not rows:
+        return {}
+    names: dict[str, None] = {}
+    for row in rows:
+        names.update(dict.fromkeys(row))
+    out = {"t_s": np.array(times, dtype=np.int64) / 1e9}
+    for name in names:
+        out[name] = _column([row.get(name) for row in rows])
+    out["host_time_s"] = np.array(hosts, dtype=np.int64) / 1e9
+    return out
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{name}."))
+        elif isinstance(value, list):
+            out[name] = json.dumps(value)
+        else:
+            out[name] = value
+    return out
+
+
+def _column(values: list[Any]) -> np.ndarray:
+    """int64 if all ints, float64 if all numbers (None as nan), else text."""
+    present = [v for v in values if v is not None]
+    if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+        if len(present) == len(values):
+            return np.array(values, dtype=np.int64)
+    if present and all(isinstance(v, int | float) for v in present):
+        return np.array([np.nan if v is None else float(v) for v in values], dtype=np.float64)
+    return np.array(["" if v is None else str(v) for v in values], dtype=object)
+
+
+def _safe_name(topic: str) -> str:
+    name = re.sub(r"\W+", "_", topic).strip("_") or "topic"
+    return name if name[0].isalpha() else f"t_{name}"
+
+
+def _units(tables: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, str]]:
+    return {name: {col: unit_of(col) for col in table} for name, table in tables.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# Writers
+
+
+def export_session(
+    path: str | os.PathLike[str], fmt: str, out: str | os.PathLike[str]
+) -> list[Path]:
+    """Export the session at ``path`` as ``fmt`` (``"csv"``: into directory ``out``; ``"mat"``:
+    to the file ``out``); returns the files written. Raises :class:`ExportError` for an unknown
+    format or a destination that cannot be written, :class:`SessionFileError` for a file that
+    is not a session."""
+    fmt = str(fmt).lower()
+    if fmt not in ("csv", "mat"):
+        raise ExportError(f"unknown export format {fmt!r}: use 'csv' or 'mat'")
+    out = Path(out)
+    if fmt == "mat":
+        if out.suffix.lower() != ".mat":
+            raise ExportError(f"MAT export needs a .mat file path, not {out}")
+        if out.is_dir():
+            raise ExportError(f"{out} is a directory: MAT export needs a .mat file path")
+    session = read_session(path)
+    tables = session_tables(session)
+    try:
+        if fmt == "csv":
+            return _write_csv(session, tables, out)
+        return [_write_mat(session, tables, out)]
+    except OSError as error:
+        raise ExportError(f"cannot write {out}: {error.strerror or error}") from error
+
+
+def _write_csv(session: Session, tables: dict[str, dict[str, np.ndarray]], out: Path) -> list[Path]:
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"{out} exists and is not a directory: CSV export writes a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, table in tables.items():
+        target = out / f"{name}.csv"
+        _write_csv_table(target, table)
+        written.append(target)
+    meta = out / "metadata.json"
+    meta.write_text(
+        json.dumps(
+            {
+                "source": str(session.path),
+                "truncated": session.truncated,
+                "damage": session.damage,
+                "metadata": session.metadata,
+                "units": _units(tables),
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    written.append(meta)
+    return written
+
+
+def _write_csv_table(target: Path, table: dict[str, np.ndarray]) -> None:
+    names = list(table)
+    columns: list[Iterable[Any]] = [_csv_values(table[name]) for name in names]
+    with open(target, "w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(names)
+        writer.writerows(zip(*columns, strict=True))
+
+
+def _csv_values(column: np.ndarray) -> list[Any]:
+    values = column.tolist()
+    if column.dtype.kind == "f":
+        return ["" if v != v else v for v in values]  # nan as an empty cell
+    return values
+
+
+def _write_mat(session: Session, tables: dict[str, dict[str, np.ndarray]], out: Path) -> Path:
+    import scipy.io
+
+    if not out.parent.is_dir():
+        raise ExportError(f"cannot write {out}: directory {out.parent} does not exist")
+    content: dict[str, Any] = {name: dict(table) for name, table in tables.items()}
+    content["units"] = _units(tables)
+    content["metadata"] = {
+        _mat_name(record): {_mat_name(k): v for k, v in values.items()}
+        for record, values in session.metadata.items()
+    }
+    content["metadata"]["source"] = {
+        "path": str(session.path),
+        "truncated": "true" if session.truncated else "false",
+        "damage": session.damage or "",
+    }
+    content = {_mat_name(k): _mat_struct(v) for k, v in content.items()}
+    scipy.io.savemat(out, content, do_compression=True, long_field_names=True, oned_as="column")
+    return out
+
+
+def _mat_struct(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {_mat_name(k): _mat_struct(v) for k, v in value.items()}
+    return value
+
+
+def _mat_name(name: str) -> str:
+    """A valid MATLAB field name (letters, digits, underscores; starts with a letter)."""
+    safe = re.sub(r"\W", "_", name)
+    if not safe or not safe[0].isalpha():
+        safe = f"x{safe}"
+    return safe[:63]

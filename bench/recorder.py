@@ -1,0 +1,1116 @@
+"""Crash-safe MCAP session recorder.
+
+Everything that crosses the link is recorded into one MCAP file that Foxglove opens and plots:
+telemetry (raw protocol fields and engineering units), the setpoints and commands the bench
+sends, the OBC's replies, status and faults, link statistics, operator events, the raw bytes of
+both directions, and metadata records (session, OBC identity, scaling, configuration).
+
+Thread model: the ``write_*`` methods only put a tuple on a ``queue.SimpleQueue`` and return (a
+few hundred nanoseconds), so the link's reader thread never waits for the disk. One writer thread
+groups what arrives into chunks by time: a chunk is closed, compressed (zstd) and handed to the OS
+(``file.flush``) once it is ``chunk_interval_s`` old (0.5 s by default), and ``os.fsync`` runs every
+``fsync_interval_s``. A ``kill -9`` therefore loses at most the open chunk, about half a second;
+the file it leaves behind has no summary, and :func:`bench.session.read_session` reads it up to the
+damage while :func:`bench.session.recover_session` rewrites it into a complete, indexed file.
+A normal exit, or an exception, closes the recorder, which writes the end metadata and the
+summary (indexes): ``with Recorder(...) as rec: ...``.
+
+Times: every message's ``log_time`` is on the OBC clock, in ns since the OBC booted
+(``tick * 1e9 / tick_rate_hz``, i.e. ``tick * 500_000`` at 2 kHz; the u32 tick is unwrapped); for
+what happens on the host the caller passes its estimate of the OBC time. ``publish_time`` is the
+host's ``time.time_ns()`` at receive or send, and every payload repeats it as ``host_time_ns``.
+
+Topics and encodings (``TOPICS``): the high-rate topics are CDR with ``ros2msg`` schemas (compact,
+and Foxglove decodes them natively); the low-rate ones are JSON with JSON schemas.
+
+- ``/obc/telemetry`` (``afc_bench/msg/Telemetry``, CDR): one message per control-loop sample, i.e.
+  per TELEMETRY frame (500 Hz) or four per TELEMETRY_FULL frame (2 kHz), carrying the raw fields
+  and the engineering values (deg, N m, V, A) from :class:`bench.telemetry.Scaling`.
+- ``/bench/setpoints`` (``afc_bench/msg/SetpointBatch``, CDR) and ``/link/raw_rx``,
+  ``/link/raw_tx`` (``afc_bench/msg/RawBytes``, CDR): batched, one message per chunk and topic,
+  with one array element per setpoint or per read/write (each with its own OBC and host time).
+  MCAP stores a 16-byte uncompressed index entry per message, which Foxglove requires, so a
+  message per setpoint or per serial read would cost more than the data itself.
+- JSON: ``/bench/commands``, ``/obc/replies`` (ACK, NAK), ``/obc/config`` (CONFIG_REPORT),
+  ``/obc/ident``, ``/obc/status``, ``/obc/faults``, ``/obc/link_counters``, ``/link/health``,
+  ``/bench/events`` (operator notes, link gaps, ...).
+
+Errors: a recorder that cannot write (disk full, file too large, permission, ...) raises
+:class:`RecordingError` from the next ``write_*`` call and from ``close()``; nothing is dropped
+silently.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import json
+import os
+import queue
+import struct
+import threading
+import time
+import weakref
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, Final, Literal
+
+import numpy as np
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
+
+import protocol as p
+from bench.telemetry import RAW_COLUMNS, Scaling, TelemetryArrays, raw_rows
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "RAW_BATCH_SCHEMA",
+    "SETPOINT_BATCH_SCHEMA",
+    "TELEMETRY_DTYPE",
+    "TELEMETRY_MESSAGE_DTYPE",
+    "TELEMETRY_MESSAGE_SIZE",
+    "TELEMETRY_SCHEMA",
+    "TELEMETRY_UNITS",
+    "TOPICS",
+    "Recorder",
+    "RecordingError",
+    "Topic",
+    "config_metadata",
+    "decode_raw_batch",
+    "decode_setpoint_batch",
+    "ident_metadata",
+    "metadata_strings",
+    "scaling_from_metadata",
+    "scaling_metadata",
+]
+
+FORMAT_NAME: Final = "afc-bench-session"
+FORMAT_VERSION: Final = "1"
+
+# --------------------------------------------------------------------------------------------
+# Topics
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One recorded channel: its topic name, message encoding and schema."""
+
+    key: str  # short name used by the API and the exporters (``"telemetry"``)
+    topic: str
+    message_encoding: str  # "cdr" or "json"
+    schema_name: str
+    schema_encoding: str  # "ros2msg" or "jsonschema"
+    schema: bytes
+
+
+CDR_HEADER: Final = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little-endian
+
+TELEMETRY_SCHEMA: Final = """\
+# One OBC control-loop sample: a TELEMETRY frame (500 Hz), or one of the four samples of a
+# TELEMETRY_FULL frame (2 kHz). Raw fields in protocol units, then engineering units.
+int64 host_time_ns    # host receive time of the frame, ns since the Unix epoch
+uint32 tick           # OBC 2 kHz tick of this sample
+int16 ref_mdeg        # reference actually applied, mdeg
+uint16 seq            # sequence number of the frame that carried the sample
+int32 encoder_count   # motor encoder, counts
+int16 pot_raw         # potentiometer ADC, LSB
+int16 load_raw        # load cell ADC, LSB
+int16 u_mv            # controller output, mV
+int16 current_ma      # commanded driver current, mA
+uint8 state           # ObcState: 0 disarmed, 1 armed, 2 e-stop, 3 fault
+uint8 flags           # TelemetryFlag bits
+uint8 profile         # 0 standard (TELEMETRY), 1 full-rate (TELEMETRY_FULL)
+uint8 sample_index    # 0..3 within a full-rate frame (3 is the frame's tick); 0 when standard
+float32 ref_deg       # reference, deg
+float32 pot_deg       # fin angle from the potentiometer, deg
+float32 motor_deg     # motor shaft angle from the encoder, deg
+float32 encoder_fin_deg  # fin angle from the encoder through the gear model, deg
+float32 load_nm       # torsion-bar torque, N m
+float32 u_v           # controller output, V
+float32 current_a     # commanded driver current, A
+"""
+
+# The CDR body of a telemetry message (after the 4-byte encapsulation header): every field is
+# naturally aligned, so the layout is the packed struct below, 60 bytes.
+TELEMETRY_DTYPE: Final = np.dtype(
+    [
+        ("host_time_ns", "<i8"),
+        ("tick", "<u4"),
+        ("ref_mdeg", "<i2"),
+        ("seq", "<u2"),
+        ("encoder_count", "<i4"),
+        ("pot_raw", "<i2"),
+        ("load_raw", "<i2"),
+        ("u_mv", "<i2"),
+        ("current_ma", "<i2"),
+        ("state", "u1"),
+        ("flags", "u1"),
+        ("profile", "u1"),
+        ("sample_index", "u1"),
+        ("ref_deg", "<f4"),
+        ("pot_deg", "<f4"),
+        ("motor_deg", "<f4"),
+        ("encoder_fin_deg", "<f4"),
+        ("load_nm", "<f4"),
+        ("u_v", "<f4"),
+        ("current_a", "<f4"),
+    ]
+)
+# A whole telemetry message: the encapsulation header, then the body.
+TELEMETRY_MESSAGE_DTYPE: Final = np.dtype([("cdr_header", "<u4"), *TELEMETRY_DTYPE.descr])
+TELEMETRY_MESSAGE_SIZE: Final = TELEMETRY_MESSAGE_DTYPE.itemsize  # 64 bytes
+_CDR_HEADER_U32: Final = int.from_bytes(CDR_HEADER, "little")
+
+TELEMETRY_UNITS: Final[dict[str, str]] = {
+    "host_time_ns": "ns",
+    "tick": "tick",
+    "ref_mdeg": "mdeg",
+    "seq": "",
+    "encoder_count": "count",
+    "pot_raw": "LSB",
+    "load_raw": "LSB",
+    "u_mv": "mV",
+    "current_ma": "mA",
+    "state": "",
+    "flags": "",
+    "profile": "",
+    "sample_index": "",
+    "ref_deg": "deg",
+    "pot_deg": "deg",
+    "motor_deg": "deg",
+    "encoder_fin_deg": "deg",
+    "load_nm": "N m",
+    "u_v": "V",
+    "current_a": "A",
+}
+
+SETPOINT_BATCH_SCHEMA: Final = """\
+# Setpoints sent to the OBC, oldest first: one message per recorder chunk (about 0.5 s), one
+# array element per SETPOINT frame. Plot with x = apply_tick[:] and y = ref_deg[:] as a
+# message-path (XY) plot.
+int64[] log_time_ns      # estimated OBC time when it was sent, ns since OBC boot
+int64[] host_time_ns     # host send time, ns since the Unix epoch
+uint32[] apply_tick      # OBC tick at which the reference applies
+float32[] ref_deg        # reference, deg
+int16[] ref_mdeg         # reference as sent, mdeg
+uint16[] seq             # frame sequence number
+"""
+_SETPOINT_FIELDS: Final = (
+    ("log_time_ns", np.dtype("<i8")),
+    ("host_time_ns", np.dtype("<i8")),
+    ("apply_tick", np.dtype("<u4")),
+    ("ref_deg", np.dtype("<f4")),
+    ("ref_mdeg", np.dtype("<i2")),
+    ("seq", np.dtype("<u2")),
+)
+
+RAW_BATCH_SCHEMA: Final = """\
+# Bytes of one link direction exactly as read from (rx) or written to (tx) the port, in order:
+# one message per recorder chunk, one array element per read or write.
+int64[] log_time_ns      # estimated OBC time of each read/write, ns since OBC boot
+int64[] host_time_ns     # host time of each read/write, ns since the Unix epoch
+uint32[] length          # bytes of each read/write
+uint8[] data             # the bytes, concatenated
+"""
+_RAW_FIELDS: Final = (
+    ("log_time_ns", np.dtype("<i8")),
+    ("host_time_ns", np.dtype("<i8")),
+    ("length", np.dtype("<u4")),
+    ("data", np.dtype("u1")),
+)
+
+
+def _cdr_topic(key: str, topic: str, schema_name: str, definition: str) -> Topic:
+    return Topic(key, topic, "cdr", schema_name, "ros2msg", definition.encode())
+
+
+def _json_topic(key: str, topic: str, name: str, title: str, properties: str) -> Topic:
+    """A JSON topic; ``properties`` is ``"name:type name:type ..."`` (JSON-schema types)."""
+    props = dict(item.split(":") for item in properties.split())
+    schema = {
+        "title": title,
+        "type": "object",
+        "properties": {prop: {"type": kind} for prop, kind in props.items()},
+        "additionalProperties": True,
+    }
+    return Topic(key, topic, "json", name, "jsonschema", json.dumps(schema).encode())
+
+
+_CONFIG_PROPS = " ".join(
+    f"{name}:{'number' if code == 'f' else 'integer'}"
+    for name, code in zip(p.ConfigReport._fields, p.ConfigReport.LAYOUT.format[1:], strict=True)
+)
+_COUNTER_PROPS = " ".join(f"{name}:integer" for name in p.LinkCounters._fields)
+_TIME_PROPS = "seq:integer host_time_ns:integer"
+
+TOPICS: Final[dict[str, Topic]] = {
+    t.key: t
+    for t in (
+        _cdr_topic("telemetry", "/obc/telemetry", "afc_bench/msg/Telemetry", TELEMETRY_SCHEMA),
+        _cdr_topic(
+            "setpoints", "/bench/setpoints", "afc_bench/msg/SetpointBatch", SETPOINT_BATCH_SCHEMA
+        ),
+        _cdr_topic("raw_rx", "/link/raw_rx", "afc_bench/msg/RawBytes", RAW_BATCH_SCHEMA),
+        _cdr_topic("raw_tx", "/link/raw_tx", "afc_bench/msg/RawBytes", RAW_BATCH_SCHEMA),
+        _json_topic(
+            "commands",
+            "/bench/commands",
+            "afc_bench.Command",
+            "Command sent to the OBC",
+            f"name:string fields:object {_TIME_PROPS}",
+        ),
+        _json_topic(
+            "replies",
+            "/obc/replies",
+            "afc_bench.Reply",
+            "ACK or NAK from the OBC",
+            "type:string cmd_type:integer cmd_name:string cmd_seq:integer code:integer "
+            f"code_name:string detail:integer {_TIME_PROPS}",
+        ),
+        _json_topic(
+            "config",
+            "/obc/config",
+            "afc_bench.ConfigReport",
+            "Active OBC configuration (CONFIG_REPORT)",
+            f"{_CONFIG_PROPS} config_hash_hex:string {_TIME_PROPS}",
+        ),
+        _json_topic(
+            "ident",
+            "/obc/ident",
+            "afc_bench.Ident",
+            "OBC identity (IDENT)",
+            f"firmware:string firmware_id:string {_TIME_PROPS}",
+        ),
+        _json_topic(
+            "status",
+            "/obc/status",
+            "afc_bench.Status",
+            "OBC state change (STATUS)",
+            "tick:integer state:integer state_name:string prev_state:integer "
+            f"prev_state_name:string reason:integer reason_name:string {_TIME_PROPS}",
+        ),
+        _json_topic(
+            "faults",
+            "/obc/faults",
+            "afc_bench.Fault",
+            "OBC fault (FAULT)",
+            "tick:integer code:integer code_name:string state:integer state_name:string "
+            f"detail:integer {_TIME_PROPS}",
+        ),
+        _json_topic(
+            "link_counters",
+            "/obc/link_counters",
+            "afc_bench.LinkCounters",
+            "OBC link statistics (LINK_COUNTERS)",
+            f"{_COUNTER_PROPS} {_TIME_PROPS}",
+        ),
+        _json_topic(
+            "health",
+            "/link/health",
+            "afc_bench.LinkHealth",
+            "Host-side link statistics",
+            "host_time_ns:integer",
+        ),
+        _json_topic(
+            "events",
+            "/bench/events",
+            "afc_bench.Event",
+            "Operator and bench events (notes, link gaps, ...)",
+            "kind:string text:string host_time_ns:integer start_log_time_ns:integer "
+            "end_log_time_ns:integer duration_s:number",
+        ),
+    )
+}
+
+# --------------------------------------------------------------------------------------------
+# CDR sequences (the batch messages)
+
+
+def _encode_sequences(arrays: list[np.ndarray]) -> bytes:
+    """CDR body of a message made of primitive sequences: u32 length, then the elements, each
+    aligned to its own size relative to the end of the encapsulation header."""
+    out = bytearray(CDR_HEADER)
+    for arr in arrays:
+        out += b"\0" * (-(len(out) - 4) % 4)
+        out += struct.pack("<I", len(arr))
+        if len(arr):
+            out += b"\0" * (-(len(out) - 4) % arr.dtype.itemsize)
+            out += arr.tobytes()
+    return bytes(out)
+
+
+def _decode_sequences(data: bytes, fields: tuple[tuple[str, np.dtype], ...]) -> dict[str, Any]:
+    """Inverse of :func:`_encode_sequences`; raises ValueError on a malformed body."""
+    if data[:4] != CDR_HEADER:
+        raise ValueError(f"not a little-endian CDR message (header {data[:4].hex()})")
+    out: dict[str, Any] = {}
+    pos = 4
+    for name, dtype in fields:
+        pos += -(pos - 4) % 4
+        if pos + 4 > len(data):
+            raise ValueError(f"CDR message ends before the length of {name!r}")
+        (count,) = struct.unpack_from("<I", data, pos)
+        pos += 4
+        if count:
+            pos += -(pos - 4) % dtype.itemsize
+        end = pos + count * dtype.itemsize
+        if end > len(data):
+            raise ValueError(f"CDR message ends inside {name!r} ({count} elements)")
+        out[name] = np.frombuffer(data, dtype=dtype, count=count, offset=pos)
+        pos = end
+    return out
+
+
+def decode_setpoint_batch(data: bytes) -> dict[str, np.ndarray]:
+    """Arrays of a ``/bench/setpoints`` message (``SETPOINT_BATCH_SCHEMA``)."""
+    return _decode_sequences(data, _SETPOINT_FIELDS)
+
+
+def decode_raw_batch(data: bytes) -> dict[str, Any]:
+    """Arrays of a ``/link/raw_*`` message (``RAW_BATCH_SCHEMA``); ``data`` as ``bytes``."""
+    out = _decode_sequences(data, _RAW_FIELDS)
+    out["data"] = out["data"].tobytes()
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Metadata
+
+
+def metadata_strings(data: Mapping[str, Any]) -> dict[str, str]:
+    """An MCAP metadata map (str -> str): strings kept, booleans ``true``/``false``, numbers
+    in their shortest exact form, anything else as JSON."""
+    out: dict[str, str] = {}
+    for key, value in data.items():
+        if not isinstance(key, str):
+            raise TypeError(f"metadata keys must be str, not {type(key).__name__} ({key!r})")
+        if isinstance(value, str):
+            out[key] = value
+        elif isinstance(value, bool) or value is None:
+            out[key] = json.dumps(value)
+        elif isinstance(value, int):
+            out[key] = str(int(value))  # IntEnum members as their number
+        elif isinstance(value, float):
+            out[key] = repr(float(value))
+        else:
+            out[key] = json.dumps(value, sort_keys=True, default=str)
+    return out
+
+
+def ident_metadata(ident: p.Ident) -> dict[str, str]:
+    """The ``obc_ident`` metadata record: every IDENT field, plus readable names."""
+    data: dict[str, Any] = ident._asdict()
+    data["firmware_id"] = ident.firmware_name
+    data["firmware_version"] = ident.firmware_version
+    data["protocol_version"] = f"{ident.proto_major}.{ident.proto_minor}"
+    data["capability_names"] = ",".join(
+        c.name for c in p.Capability if c.name and ident.capabilities & c
+    )
+    return metadata_strings(data)
+
+
+def config_metadata(report: p.ConfigReport) -> dict[str, str]:
+    """A ``config_start`` / ``config_end`` metadata record: the CONFIG_REPORT fields and hash."""
+    data: dict[str, Any] = report._asdict()
+    data["config_hash_hex"] = f"0x{report.config_hash:08X}"
+    data["controller_name"] = _enum_name(p.ControllerKind, report.controller)
+    data["feedback_name"] = _enum_name(p.FeedbackSource, report.feedback)
+    data["telemetry_profile_name"] = _enum_name(p.TelemetryProfile, report.telemetry_profile)
+    return metadata_strings(data)
+
+
+def scaling_metadata(scaling: Scaling) -> dict[str, str]:
+    """The ``scaling`` metadata record (exact: floats in their repr)."""
+    return metadata_strings(scaling.to_dict())
+
+
+def scaling_from_metadata(metadata: Mapping[str, Mapping[str, str]]) -> Scaling | None:
+    """The Scaling of a session from its ``scaling`` record, else from ``obc_ident``."""
+    record = metadata.get("scaling")
+    try:
+        if record is not None:
+            return Scaling(
+                tick_rate_hz=int(record["tick_rate_hz"]),
+                encoder_counts_per_rev=int(record["encoder_counts_per_rev"]),
+                gear_ratio=float(record["gear_ratio"]),
+                gear_model=int(record["gear_model"]),
+                pot_deg_per_lsb=float(record["pot_deg_per_lsb"]),
+                load_nm_per_lsb=float(record["load_nm_per_lsb"]),
+                max_current_a=float(record["max_current_a"]),
+            )
+        ident = metadata.get("obc_ident")
+        if ident is not None:
+            return Scaling(
+                tick_rate_hz=int(ident["tick_rate_hz"]),
+                encoder_counts_per_rev=int(ident["encoder_counts_per_rev"]),
+                gear_ratio=float(ident["gear_ratio"]),
+                gear_model=int(ident["gear_model"]),
+                pot_deg_per_lsb=float(ident["pot_deg_per_lsb"]),
+                load_nm_per_lsb=float(ident["load_nm_per_lsb"]),
+                max_current_a=int(ident["max_current_ma"]) / 1000.0,
+            )
+    except (KeyError, ValueError) as error:
+        raise ValueError(f"scaling metadata is incomplete or malformed: {error!r}") from error
+    return None
+
+
+def _enum_name(enum: Any, value: int) -> str:
+    try:
+        return str(enum(value).name)
+    except ValueError:
+        return f"UNKNOWN_{value}"
+
+
+def _software_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("afc-bench")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+# --------------------------------------------------------------------------------------------
+# The recorder
+
+
+class RecordingError(OSError):
+    """The session file cannot be written (disk full, permission, I/O error, writer stalled)."""
+
+    @classmethod
+    def wrap(cls, message: str, cause: BaseException | None = None) -> RecordingError:
+        """A RecordingError carrying the errno of ``cause`` when it has one."""
+        errno = getattr(cause, "errno", None)
+        return cls(errno, message) if errno is not None else cls(message)
+
+
+def close_chunk(writer: Writer) -> None:
+    """Finish the MCAP chunk in progress (if it holds a message) and flush the stream to the OS.
+
+    mcap's public ``Writer.flush()`` does exactly this (mcap 1.6, the release this project is
+    tested with); a release without it only has the private ``__finalize_chunk``, which
+    ``flush()`` wraps, so that is called instead.
+    """
+    flush = getattr(writer, "flush", None)
+    if flush is not None:
+        flush()
+        return
+    writer._Writer__finalize_chunk()  # type: ignore[attr-defined]  # mcap < flush()
+    stream = writer._Writer__stream  # type: ignore[attr-defined]
+    stream.flush()
+
+
+# recorders not yet closed, finished at interpreter exit (the writer thread is a daemon)
+_OPEN: weakref.WeakSet[Recorder] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_recorders() -> None:
+    for recorder in list(_OPEN):
+        with contextlib.suppress(Exception):
+            recorder.close()
+
+
+# queue item kinds
+_TEL, _SP, _RAW, _JSON, _END_META, _STOP = range(6)
+_DIRECTIONS: Final = {"rx": 0, "tx": 1}
+_U32: Final = 1 << 32
+
+
+class Recorder:
+    """Records one bench session into an MCAP file; a context manager.
+
+    ``metadata`` maps record names to string maps (values that are not strings are converted by
+    :func:`metadata_strings`), typically ``session`` (software version, command line or campaign,
+    operator note, emulated or hardware, start time), ``obc_ident`` and ``config_start``. The
+    recorder adds ``recording`` (format, start time, chunk interval) and ``scaling``; ``ident``
+    adds ``obc_ident`` (see :func:`ident_metadata`). These are written before the first chunk, so
+    a crash-truncated file keeps them. :meth:`set_end_metadata` adds records written on close
+    (``config_end``, counters, ...).
+
+    Telemetry is converted to engineering units with ``scaling``, else
+    ``Scaling.from_ident(ident)``, else the ``scaling`` or ``obc_ident`` record of ``metadata``.
+
+    ``chunk_interval_s``: a chunk is closed and handed to the OS when it is this old (s); bounds
+    the data a crash can lose. ``fsync_interval_s``: ``os.fsync`` period (s; None: never), for
+    power loss. ``max_backlog``: messages waiting for the writer beyond which the disk is
+    considered stalled (:class:`RecordingError`). An existing file is refused unless
+    ``overwrite``.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        metadata: Mapping[str, Mapping[str, Any]] | None = None,
+        *,
+        scaling: Scaling | None = None,
+        ident: p.Ident | None = None,
+        chunk_interval_s: float = 0.5,
+        fsync_interval_s: float | None = 5.0,
+        max_backlog: int = 500_000,
+        overwrite: bool = False,
+    ) -> None:
+        if not chunk_interval_s > 0:
+            raise ValueError(f"chunk_interval_s must be > 0, not {chunk_interval_s}")
+        self.path = Path(path)
+        metadata = dict(metadata or {})
+        records = {name: metadata_strings(values) for name, values in metadata.items()}
+        if scaling is None and ident is not None:
+            scaling = Scaling.from_ident(ident)
+        if scaling is None:
+            scaling = scaling_from_metadata(records)
+        if scaling is None:
+            raise ValueError(
+                "the recorder needs the telemetry scaling: pass scaling=, ident=, or a 'scaling' "
+                "or 'obc_ident' metadata record"
+            )
+        self.scaling = scaling
+        if ident is not None:
+            records.setdefault("obc_ident", ident_metadata(ident))
+        records["scaling"] = scaling_metadata(scaling)
+        self.start_host_time_ns = time.time_ns()
+        records["recording"] = metadata_strings(
+            {
+                "format": FORMAT_NAME,
+                "format_version": FORMAT_VERSION,
+                "software_version": _software_version(),
+                "start_host_time_ns": self.start_host_time_ns,
+                "chunk_interval_s": chunk_interval_s,
+            }
+        )
+        self._chunk_interval_s = float(chunk_interval_s)
+        self._fsync_interval_s = fsync_interval_s
+        self._max_backlog = max_backlog
+        self._ns_per_tick = 1_000_000_000 // scaling.tick_rate_hz
+        if self._ns_per_tick * scaling.tick_rate_hz != 1_000_000_000:
+            raise ValueError(f"tick rate {scaling.tick_rate_hz} Hz is not a whole number of ns")
+
+        self._queue: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._failure: BaseException | None = None
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._counts: dict[str, int] = {key: 0 for key in TOPICS}
+        self._items: dict[str, int] = {"setpoints": 0, "raw_rx": 0, "raw_tx": 0}
+        self._end_metadata: dict[str, dict[str, str]] = {}
+
+        # writer-thread state
+        self._last_tick: int | None = None  # unwrapped
+        self._pending_tel: list[tuple[Any, int, int]] = []
+        self._pending_sp: list[tuple[int, int, int, int, int]] = []
+        self._pending_raw: tuple[list[tuple[bytes, int, int]], ...] = ([], [])
+        self._pending_json: list[tuple[int, str, int, int, bytes, int]] = []
+        self._chunk_started: float | None = None  # host monotonic time of its first message
+        self._chunk_first_tick: int | None = None  # u32 tick of its first telemetry frame
+        self._chunk_due = False
+        self._chunk_ticks = max(1, round(chunk_interval_s * scaling.tick_rate_hz))
+
+        try:
+            self._file: IO[bytes] = open(self.path, "wb" if overwrite else "xb")
+        except OSError as error:
+            raise RecordingError.wrap(
+                f"cannot create session file {self.path}: {error.strerror or error}", error
+            ) from error
+        try:
+            self._writer = Writer(
+                self._file,
+                chunk_size=64 * 1024 * 1024,  # chunks are closed by time, not size
+                compression=CompressionType.ZSTD,
+                index_types=IndexType.ALL,
+            )
+            self._writer.start(profile="", library=f"afc-bench recorder; {LIBRARY_IDENTIFIER}")
+            for name, values in records.items():
+                self._writer.add_metadata(name, values)
+            self._channels = self._register_channels()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as error:
+            self._file.close()
+            raise RecordingError.wrap(
+                f"cannot write session file {self.path}: {error}", error
+            ) from error
+        self._last_fsync = time.monotonic()
+        self._thread = threading.Thread(
+            target=self._run, name=f"recorder {self.path.name}", daemon=True
+        )
+        self._thread.start()
+        _OPEN.add(self)
+
+    def _register_channels(self) -> dict[str, int]:
+        schema_ids: dict[str, int] = {}
+        channels: dict[str, int] = {}
+        for key, topic in TOPICS.items():
+            if topic.schema_name not in schema_ids:
+                schema_ids[topic.schema_name] = self._writer.register_schema(
+                    topic.schema_name, topic.schema_encoding, topic.schema
+                )
+            meta = {"units": json.dumps(TELEMETRY_UNITS)} if key == "telemetry" else {}
+            channels[key] = self._writer.register_channel(
+                topic.topic, topic.message_encoding, schema_ids[topic.schema_name], meta
+            )
+        return channels
+
+    # ----------------------------------------------------------------------------------------
+    # context manager
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        try:
+            self.close()
+        except RecordingError:
+            if not isinstance(exc, RecordingError):
+                raise
+
+    # ----------------------------------------------------------------------------------------
+    # public write API (never blocks on the disk)
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        if self._failure is not None or self._closed:
+            self._raise_state()
+        if self._queue.qsize() > self._max_backlog:
+            self._fail(
+                RecordingError(
+                    f"writer stalled: more than {self._max_backlog} messages waiting for the disk"
+                )
+            )
+            self._raise_state()
+        self._queue.put(item)
+
+    def write_telemetry(
+        self, msg: p.Telemetry | p.TelemetryFull, host_time_ns: int, *, seq: int = 0
+    ) -> None:
+        """A TELEMETRY or TELEMETRY_FULL frame; ``host_time_ns`` is its receive time
+        (``time.time_ns()``), ``seq`` its frame sequence number. The log time is its tick."""
+        if not isinstance(msg, p.Telemetry | p.TelemetryFull):
+            raise TypeError(f"write_telemetry takes Telemetry or TelemetryFull, not {msg!r}")
+        self._put((_TEL, msg, host_time_ns, seq))
+
+    def write_setpoint(
+        self, setpoint: p.Setpoint, seq: int, log_time_ns: int, host_time_ns: int
+    ) -> None:
+        """A SETPOINT sent with frame sequence ``seq``, at estimated OBC time ``log_time_ns``
+        and host time ``host_time_ns`` (both ns)."""
+        _check_times(log_time_ns, host_time_ns)
+        self._put((_SP, setpoint.apply_tick, setpoint.ref_mdeg, seq, log_time_ns, host_time_ns))
+
+    def write_raw(
+        self,
+        direction: Literal["rx", "tx"],
+        data: bytes | bytearray | memoryview,
+        log_time_ns: int,
+        host_time_ns: int,
+    ) -> None:
+        """Bytes exactly as read from (``"rx"``) or written to (``"tx"``) the port, one call per
+        read or write, at estimated OBC time ``log_time_ns`` and host time ``host_time_ns``."""
+        index = _DIRECTIONS.get(direction)
+        if index is None:
+            raise ValueError(f"direction must be 'rx' or 'tx', not {direction!r}")
+        _check_times(log_time_ns, host_time_ns)
+        self._put((_RAW, index, bytes(data), log_time_ns, host_time_ns))
+
+    def write_command(
+        self,
+        name: str,
+        fields: Mapping[str, Any],
+        seq: int,
+        log_time_ns: int,
+        host_time_ns: int,
+    ) -> None:
+        """A command sent to the OBC (``name`` like ``"ARM"``, ``fields`` its JSON-able fields)
+        with frame sequence ``seq``."""
+        payload = {"name": name, "seq": seq, "host_time_ns": host_time_ns, "fields": dict(fields)}
+        self._put_json("commands", payload, log_time_ns, None, host_time_ns, seq)
+
+    def write_reply(
+        self,
+        msg: p.Ack | p.Nak | p.ConfigReport | p.Ident,
+        log_time_ns: int,
+        host_time_ns: int,
+        *,
+        seq: int = 0,
+    ) -> None:
+        """An ACK, NAK, CONFIG_REPORT or IDENT received at host time ``host_time_ns``; these
+        carry no tick, so the caller passes the estimated OBC time ``log_time_ns``. Any other
+        protocol message goes to ``/obc/replies`` with its type name."""
+        if not hasattr(msg, "_asdict"):
+            raise TypeError(f"write_reply takes a protocol message, not {msg!r}")
+        if isinstance(msg, p.Ack | p.Nak):
+            payload: dict[str, Any] = {
+                "type": "ACK" if isinstance(msg, p.Ack) else "NAK",
+                **msg._asdict(),
+                "cmd_name": _enum_name(p.MsgType, msg.cmd_type),
+            }
+            if isinstance(msg, p.Nak):
+                payload["code_name"] = _enum_name(p.NakCode, msg.code)
+            key = "replies"
+        elif isinstance(msg, p.ConfigReport):
+            payload = {**msg._asdict(), "config_hash_hex": f"0x{msg.config_hash:08X}"}
+            key = "config"
+        elif isinstance(msg, p.Ident):
+            payload = {**msg._asdict(), "firmware_id": msg.firmware_name}
+            payload["firmware"] = f"{msg.firmware_name} {msg.firmware_version}"
+            key = "ident"
+        else:  # anything else the OBC sent that is not telemetry or status: keep it too
+            payload = {"type": type(msg).__name__, **msg._asdict()}
+            key = "replies"
+        payload["seq"] = seq
+        payload["host_time_ns"] = host_time_ns
+        self._put_json(key, payload, log_time_ns, None, host_time_ns, seq)
+
+    def write_status(
+        self, msg: p.Status | p.Fault | p.LinkCounters, host_time_ns: int, *, seq: int = 0
+    ) -> None:
+        """A STATUS, FAULT or LINK_COUNTERS received at ``host_time_ns``; the log time is its
+        tick."""
+        payload: dict[str, Any] = msg._asdict()
+        if isinstance(msg, p.Status):
+            payload["state_name"] = _enum_name(p.ObcState, msg.state)
+            payload["prev_state_name"] = _enum_name(p.ObcState, msg.prev_state)
+            payload["reason_name"] = _enum_name(p.StatusReason, msg.reason)
+            key = "status"
+        elif isinstance(msg, p.Fault):
+            payload["code_name"] = _enum_name(p.FaultCode, msg.code)
+            payload["state_name"] = _enum_name(p.ObcState, msg.state)
+            key = "faults"
+        elif isinstance(msg, p.LinkCounters):
+            key = "link_counters"
+        else:
+            raise TypeError(f"write_status takes Status, Fault or LinkCounters, not {msg!r}")
+        payload["seq"] = seq
+        payload["host_time_ns"] = host_time_ns
+        self._put_json(key, payload, None, msg.tick, host_time_ns, seq)
+
+    def write_health(self, stats: Mapping[str, Any], log_time_ns: int, host_time_ns: int) -> None:
+        """Host-side link statistics (decoder counters, latency, ...), typically at 1 Hz."""
+        payload = {**stats, "host_time_ns": host_time_ns}
+        self._put_json("health", payload, log_time_ns, None, host_time_ns, 0)
+
+    def write_event(
+        self, kind: str, text: str, log_time_ns: int, host_time_ns: int, **fields: Any
+    ) -> None:
+        """An operator or bench event (``kind`` like ``"note"``, ``"campaign_step"``)."""
+        reserved = {"kind", "text", "host_time_ns"} & fields.keys()
+        if reserved:
+            raise ValueError(f"event fields may not be named {sorted(reserved)}")
+        payload = {"kind": kind, "text": text, "host_time_ns": host_time_ns, **fields}
+        self._put_json("events", payload, log_time_ns, None, host_time_ns, 0)
+
+    def mark_gap(
+        self,
+        start_log_time_ns: int,
+        end_log_time_ns: int,
+        reason: str,
+        host_time_ns: int | None = None,
+    ) -> None:
+        """A link gap from ``start_log_time_ns`` to ``end_log_time_ns`` (OBC clock, ns): an
+        event of kind ``"gap"`` logged at the gap's start."""
+        if end_log_time_ns < start_log_time_ns:
+            raise ValueError(f"gap ends ({end_log_time_ns}) before it starts ({start_log_time_ns})")
+        self.write_event(
+            "gap",
+            reason,
+            start_log_time_ns,
+            time.time_ns() if host_time_ns is None else host_time_ns,
+            start_log_time_ns=start_log_time_ns,
+            end_log_time_ns=end_log_time_ns,
+            duration_s=(end_log_time_ns - start_log_time_ns) / 1e9,
+        )
+
+    def set_end_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """A metadata record written when the recorder closes (``config_end``, counters, ...);
+        a later call with the same name replaces it."""
+        self._put((_END_META, name, metadata_strings(data)))
+
+    def _put_json(
+        self,
+        key: str,
+        payload: Mapping[str, Any],
+        log_time_ns: int | None,
+        tick: int | None,
+        host_time_ns: int,
+        seq: int,
+    ) -> None:
+        if log_time_ns is not None:
+            _check_times(log_time_ns, host_time_ns)
+        data = _json_bytes(payload)
+        self._put((_JSON, self._channels[key], key, log_time_ns, tick, host_time_ns, data, seq))
+
+    # ----------------------------------------------------------------------------------------
+    # state
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def backlog(self) -> int:
+        """Messages waiting for the writer thread (approximate)."""
+        return self._queue.qsize()
+
+    @property
+    def messages_written(self) -> dict[str, int]:
+        """MCAP messages written so far per topic key (batches count once)."""
+        return dict(self._counts)
+
+    @property
+    def items_written(self) -> dict[str, int]:
+        """Setpoints and raw reads/writes written so far (the elements of the batches)."""
+        return dict(self._items)
+
+    def _fail(self, error: BaseException) -> None:
+        if self._failure is None:
+            self._failure = error
+
+    def _raise_state(self) -> None:
+        failure = self._failure
+        if failure is not None:
+            raise RecordingError.wrap(
+                f"recording to {self.path} failed: {failure}", failure
+            ) from failure
+        raise RecordingError(f"recording to {self.path} is closed")
+
+    def close(self) -> None:
+        """Write what is pending, the end metadata and the summary; idempotent. Raises
+        :class:`RecordingError` if the file could not be completed."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+            _OPEN.discard(self)
+            self._queue.put((_STOP,))
+            self._thread.join()
+            failure = self._failure
+            if failure is not None:
+                with contextlib.suppress(OSError):
+                    self._file.close()
+                raise RecordingError.wrap(
+                    f"recording to {self.path} is incomplete (read it with "
+                    f"bench.session.read_session or recover_session): {failure}",
+                    failure,
+                ) from failure
+
+    finish = close
+
+    # ----------------------------------------------------------------------------------------
+    # writer thread
+
+    def _run(self) -> None:
+        poll_s = min(0.05, self._chunk_interval_s / 5)
+        get = self._queue.get
+        handle = self._handle
+        try:
+            while True:
+                try:
+                    item = get(timeout=poll_s)
+                except queue.Empty:
+                    item = None
+                if item is not None:
+                    if item[0] == _STOP:
+                        break
+                    handle(item)
+                started = self._chunk_started
+                if started is not None and (
+                    self._chunk_due or time.monotonic() - started >= self._chunk_interval_s
+                ):
+                    self._write_chunk()
+            self._finish()
+        except BaseException as error:  # reported by the next write call and by close()
+            self._fail(error)
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if self._chunk_started is None and kind != _END_META:
+            self._chunk_started = time.monotonic()
+        if kind == _TEL:
+            self._pending_tel.append(item[1:])
+            tick = item[1].tick
+            first = self._chunk_first_tick
+            if first is None:
+                self._chunk_first_tick = tick
+            elif (tick - first) & 0xFFFFFFFF >= self._chunk_ticks:
+                self._chunk_due = True
+        elif kind == _SP:
+            self._pending_sp.append(item[1:])
+        elif kind == _RAW:
+            self._pending_raw[item[1]].append(item[2:])
+        elif kind == _JSON:
+            _, channel, key, log_time_ns, tick, host, data, seq = item
+            if log_time_ns is None:
+                log_time_ns = self._unwrap(tick) * self._ns_per_tick
+            self._pending_json.append((channel, key, log_time_ns, host, data, seq))
+        elif kind == _END_META:
+            self._end_metadata[item[1]] = item[2]
+
+    def _unwrap(self, tick: int) -> int:
+        """The session-long tick of a u32 tick: the one nearest the last seen."""
+        last = self._last_tick
+        if last is None:
+            value = tick
+        else:
+            value = (last & ~(_U32 - 1)) | tick
+            if value < last - (_U32 >> 1):
+                value += _U32
+            elif value > last + (_U32 >> 1) and value >= _U32:
+                value -= _U32
+        if last is None or value > last:
+            self._last_tick = value
+        return value
+
+    def _write_chunk(self) -> None:
+        writer = self._writer
+        if self._pending_tel:
+            channel = self._channels["telemetry"]
+            log_times, payloads, hosts, seqs = self._encode_telemetry(self._pending_tel)
+            add = writer.add_message
+            for log_time, data, host, seq in zip(log_times, payloads, hosts, seqs, strict=True):
+                add(channel, log_time, data, host, seq)
+            self._counts["telemetry"] += len(payloads)
+            self._pending_tel = []
+        if self._pending_sp:
+            rows = self._pending_sp
+            apply_tick, ref_mdeg, seq, log_ns, host_ns = (
+                np.array(c) for c in zip(*rows, strict=True)
+            )
+            data = _encode_sequences(
+                [
+                    log_ns.astype("<i8"),
+                    host_ns.astype("<i8"),
+                    apply_tick.astype("<u4"),
+                    (ref_mdeg / 1000.0).astype("<f4"),
+                    ref_mdeg.astype("<i2"),
+                    seq.astype("<u2"),
+                ]
+            )
+            writer.add_message(self._channels["setpoints"], rows[0][3], data, rows[0][4])
+            self._counts["setpoints"] += 1
+            self._items["setpoints"] += len(rows)
+            self._pending_sp = []
+        for index, key in enumerate(("raw_rx", "raw_tx")):
+            segments = self._pending_raw[index]
+            if not segments:
+                continue
+            blob = b"".join(s[0] for s in segments)
+            data = _encode_sequences(
+                [
+                    np.array([s[1] for s in segments], dtype="<i8"),
+                    np.array([s[2] for s in segments], dtype="<i8"),
+                    np.array([len(s[0]) for s in segments], dtype="<u4"),
+                    np.frombuffer(blob, dtype="u1"),
+                ]
+            )
+            writer.add_message(self._channels[key], segments[0][1], data, segments[0][2])
+            self._counts[key] += 1
+            self._items[key] += len(segments)
+            segments.clear()
+        for channel, key, log_time, host, data, seq in self._pending_json:
+            writer.add_message(channel, log_time, data, host, seq & 0xFFFFFFFF)
+            self._counts[key] += 1
+        self._pending_json = []
+        close_chunk(writer)
+        self._chunk_started = None
+        self._chunk_first_tick = None
+        self._chunk_due = False
+        now = time.monotonic()
+        if self._fsync_interval_s is not None and now - self._last_fsync >= self._fsync_interval_s:
+            os.fsync(self._file.fileno())
+            self._last_fsync = now
+
+    def _encode_telemetry(
+        self, pending: list[tuple[Any, int, int]]
+    ) -> tuple[list[int], list[bytes], list[int], list[int]]:
+        """CDR payloads (engineering units from bench.telemetry) of the pending frames."""
+        frames = []
+        hosts: list[int] = []
+        seqs: list[int] = []
+        profile: list[int] = []
+        sample_index: list[int] = []
+        for msg, host, seq in pending:
+            frames.append(msg._replace(tick=self._unwrap(msg.tick)))
+            n = len(msg.samples) if isinstance(msg, p.TelemetryFull) else 1
+            hosts.extend([host] * n)
+            seqs.extend([seq & 0xFFFF] * n)
+            full = isinstance(msg, p.TelemetryFull)
+            profile.extend([1 if full else 0] * n)
+            sample_index.extend(range(n) if full else (0,))
+        raw, _ = raw_rows(frames)
+        eng = TelemetryArrays.from_raw(raw, self.scaling)
+        rec = np.empty(len(eng), dtype=TELEMETRY_MESSAGE_DTYPE)
+        rec["cdr_header"] = _CDR_HEADER_U32
+        rec["host_time_ns"] = hosts
+        rec["seq"] = seqs
+        rec["profile"] = profile
+        rec["sample_index"] = sample_index
+        for name in RAW_COLUMNS:
+            rec[name] = raw[name] & 0xFFFFFFFF if name == "tick" else raw[name]
+        for name in ("ref_deg", "pot_deg", "motor_deg", "encoder_fin_deg", "load_nm"):
+            rec[name] = getattr(eng, name)
+        rec["u_v"] = eng.u_v
+        rec["current_a"] = eng.current_a
+        blob = rec.tobytes()
+        size = TELEMETRY_MESSAGE_SIZE
+        payloads = [blob[i : i + size] for i in range(0, len(blob), size)]
+        # a full-rate frame at tick 0 (boot) starts at tick -3: MCAP times are unsigned
+        log_times = (np.maximum(eng.tick, 0) * self._ns_per_tick).tolist()
+        return log_times, payloads, hosts, seqs
+
+    def _finish(self) -> None:
+        self._write_chunk()
+        end_ns = time.time_ns()
+        for name, values in self._end_metadata.items():
+            self._writer.add_metadata(name, values)
+        self._writer.add_metadata(
+            "recording_end",
+            metadata_strings(
+                {
+                    "end_host_time_ns": end_ns,
+                    "duration_host_s": (end_ns - self.start_host_time_ns) / 1e9,
+                    "messages": self._counts,
+                    "items": self._items,
+                    "complete": True,
+                }
+            ),
+        )
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, bytes | bytearray):
+        return bytes(value).hex()
+    if isinstance(value, Mapping):
+        return dict(value)
+    if isinstance(value, tuple | list | set | frozenset | np.ndarray):
+        return list(value)
+    return str(value)
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if value == value and abs(value) != float("inf") else None
+    if isinstance(value, Mapping):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _json_bytes(payload: Mapping[str, Any]) -> bytes:
+    """Compact JSON; NaN and infinities become null, numpy scalars plain numbers, bytes hex."""
+    try:
+        text = json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_json_default)
+    except ValueError:
+        plain = json.loads(json.dumps(payload, default=_json_default))
+        text = json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False)
+    return text.encode()
+
+
+def _check_times(log_time_ns: int, host_time_ns: int) -> None:
+    if log_time_ns < 0 or host_time_ns < 0:
+        raise ValueError(f"times must be >= 0 ns (log {log_time_ns}, host {host_time_ns})")

@@ -1,0 +1,150 @@
+"""The paper's campaign and sweeps end to end against the emulator in lockstep."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.e2e
+
+ROOT = Path(__file__).resolve().parents[2]
+BENCH = [sys.executable, "-m", "bench.cli"]
+
+
+def bench(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([*BENCH, *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("paper")
+    done = bench(
+        "run",
+        str(ROOT / "campaigns" / "paper.toml"),
+        "--lockstep",
+        "--seed",
+        "1",
+        "--out",
+        str(out),
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    return out
+
+
+def rows_of(path: Path) -> list[dict[str, str]]:
+    with path.open() as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_paper_campaign_writes_session_results_and_frequency_response(paper_run):
+    assert (paper_run / "session.mcap").stat().st_size > 100_000
+    results = json.loads((paper_run / "results.json").read_text())
+    assert results["passed"] is True
+    assert results["obc"]["emulated"] is True and results["software_version"]
+    kinds = sorted({(t["kind"], t.get("controller", "")) for t in results["tests"]})
+    assert kinds == [("square", "mpid"), ("square", "pid"), ("sweep", "")]
+    for test in results["tests"]:
+        definitions = test["settings"]["definitions"]
+        assert "settling_time_s" in definitions and "rise_time_s" in definitions
+    rows = rows_of(paper_run / "frequency_response.csv")
+    for column in (
+        "controller",
+        "freq_hz",
+        "mag_db",
+        "phase_deg",
+        "thd_pct",
+        "saturated_pct",
+        "rate_limited",
+    ):
+        assert column in rows[0]
+    assert len(rows) == 60  # 30 frequencies x 2 controllers
+    assert {r["controller"] for r in rows} == {"pid", "mpid"}
+
+
+def test_modified_pid_settles_the_square_wave_sooner(paper_run):
+    results = json.loads((paper_run / "results.json").read_text())
+    square = {t["controller"]: t for t in results["tests"] if t["kind"] == "square"}
+    for edge in ("rising", "falling"):
+        pid = square["pid"]["fin"][edge]["settling_time_s"]
+        mpid = square["mpid"]["fin"][edge]["settling_time_s"]
+        assert mpid < pid - 0.05, (edge, pid, mpid)
+        # the per-edge metrics are there, under the documented field names
+        for field in (
+            "rise_time_s",
+            "settling_time_s",
+            "overshoot_pct",
+            "peak_time_s",
+            "steady_state_error_deg",
+        ):
+            assert field in square["pid"]["fin"][edge]["edges"][0]
+    assert "motor_side" in square["pid"]  # encoder side too, so the backlash shows
+
+
+def test_magnitude_rolls_off_where_the_fin_rate_saturates(paper_run):
+    rows = rows_of(paper_run / "frequency_response.csv")
+    for controller in ("pid", "mpid"):
+        mine = {round(float(r["freq_hz"]), 1): r for r in rows if r["controller"] == controller}
+        first_limited = min(f for f, r in mine.items() if r["rate_limited"] == "True")
+        assert 2.1 <= first_limited <= 2.6, (controller, first_limited)
+        assert all(mine[f]["rate_limited"] == "False" for f in mine if f <= 2.0)
+        low = max(float(mine[f]["mag_db"]) for f in (1.0, 1.5, 2.0))
+        assert float(mine[3.0]["mag_db"]) < low - 0.8, controller  # the roll-off
+
+
+def test_report_from_the_campaign(paper_run, tmp_path):
+    done = bench("report", str(paper_run), "--out", str(tmp_path / "report"))
+    assert done.returncode == 0, done.stderr
+    html = (tmp_path / "report" / "report.html").read_text()
+    assert "Comparison with the paper" in html
+    assert len(list((tmp_path / "report").glob("*.png"))) >= 5
+    assert len(list((tmp_path / "report").glob("*.svg"))) >= 5
+
+
+def test_sweep_command_compare(tmp_path):
+    out = tmp_path / "sweep"
+    done = bench(
+        "sweep",
+        "--freqs",
+        "1.0,2.5",
+        "--amplitude-deg",
+        "10",
+        "--cycles",
+        "2",
+        "--settle-cycles",
+        "1",
+        "--compare",
+        "--lockstep",
+        "--out",
+        str(out),
+    )
+    assert done.returncode == 0, done.stderr
+    rows = rows_of(out / "frequency_response.csv")
+    assert [(r["controller"], r["freq_hz"]) for r in rows] == [
+        ("pid", "1"),
+        ("pid", "2.5"),
+        ("mpid", "1"),
+        ("mpid", "2.5"),
+    ]
+    results = json.loads((out / "results.json").read_text())
+    (sweep,) = results["tests"]
+    assert set(sweep["controllers"]) == {"pid", "mpid"}
+    assert "comparison" in sweep
+
+
+def test_failed_limit_exits_1(tmp_path):
+    campaign = tmp_path / "strict.toml"
+    campaign.write_text(
+        'name = "strict"\n[[test]]\nname = "sq"\nkind = "square"\namplitude_deg = 10\n'
+        'freq_hz = 1\ncycles = 2\nlimits = ["rising.settling_time_s < 0.01"]\n'
+    )
+    done = bench("run", str(campaign), "--lockstep", "--out", str(tmp_path / "out"))
+    assert done.returncode == 1, done.stderr
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert results["passed"] is False
+    (check,) = results["tests"][0]["limits"]
+    assert check["passed"] is False and check["value"] > 0.01

@@ -1,0 +1,145 @@
+"""Bad arguments, out-of-range waveforms, corrupt files: clear errors and the right exit codes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.e2e
+
+
+def bench(*args: str, cwd: Path | None = None, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "bench.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+    )
+
+
+def test_out_of_range_square_is_refused_before_anything_starts(tmp_path):
+    done = bench("square", "--amplitude-deg", "12", "--freq-hz", "1", "--out", str(tmp_path))
+    assert done.returncode == 2
+    assert "fin limit" in done.stderr and "2" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "session.mcap").exists()
+
+
+def test_sine_with_offset_beyond_the_limit_names_the_excess(tmp_path):
+    done = bench(
+        "sine",
+        "--amplitude-deg",
+        "8",
+        "--offset-deg",
+        "3",
+        "--freq-hz",
+        "1",
+        "--out",
+        str(tmp_path),
+    )
+    assert done.returncode == 2
+    assert "exceeds the fin limit" in done.stderr and "by 1" in done.stderr
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("sine", "--amplitude-deg", "5", "--freq-hz", "-1"),
+        ("square", "--amplitude-deg", "5"),
+        ("sweep", "--freqs", "3:1:0.1"),
+        ("square", "--amplitude-deg", "x", "--freq-hz", "1"),
+        ("nonsense",),
+    ],
+)
+def test_bad_arguments_exit_2_without_traceback(args, tmp_path):
+    done = bench(*args, "--out", str(tmp_path)) if args[0] != "nonsense" else bench(*args)
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr
+    assert done.stderr.strip()
+
+
+def test_unreachable_port_is_a_link_error():
+    done = bench("config", "--port", "/dev/does-not-exist")
+    assert done.returncode == 3
+    assert "/dev/does-not-exist" in done.stderr
+
+
+def test_silent_port_is_a_link_error_naming_the_port(tmp_path):
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    try:
+        done = bench("config", "--port", os.ttyname(slave), timeout=30)
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert done.returncode == 3
+    assert "no IDENT" in done.stderr
+
+
+def test_profile_that_does_not_fit_the_baud_rate_is_refused(sim_obc):
+    obc = sim_obc()
+    done = bench("config", "--port", obc.port, "--baud", "230400", "--profile", "full-rate")
+    assert done.returncode == 2
+    assert "230400 baud" in done.stderr and "headroom" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [(b"", "empty"), (b"not an mcap file at all\n", "MCAP"), (b"\x89MCAP0\r\n\x01\x02", "")],
+)
+def test_corrupt_session_files_give_clear_errors(tmp_path, content, expected):
+    path = tmp_path / "broken.mcap"
+    path.write_bytes(content)
+    for command in (
+        ("info", str(path)),
+        ("export", str(path), "--format", "csv", "--out", str(tmp_path / "csv")),
+    ):
+        done = bench(*command)
+        assert done.returncode == 2, (command, done.stderr)
+        assert "broken.mcap" in done.stderr
+        assert expected.lower() in done.stderr.lower()
+        assert "Traceback" not in done.stderr
+
+
+def test_missing_session_file(tmp_path):
+    done = bench("info", str(tmp_path / "nope.mcap"))
+    assert done.returncode == 2
+    assert "nope.mcap" in done.stderr
+
+
+def test_bad_campaign_file_names_file_line_and_key(tmp_path):
+    campaign = tmp_path / "bad.toml"
+    campaign.write_text(
+        'name = "bad"\n\n[[test]]\nname = "a"\nkind = "square"\namplitude_deg = 5\n'
+        'freq_hz = 1\n\n[[test]]\nname = "b"\nkind = "sine"\namplitude_deg = 5\n'
+        'freq_hz = 1\ncontroller = "lqr"\n'
+    )
+    done = bench("run", str(campaign), "--out", str(tmp_path / "out"))
+    assert done.returncode == 2
+    assert f"{campaign}:14: controller" in done.stderr
+    assert "lqr" in done.stderr
+
+
+def test_campaign_file_with_toml_syntax_error(tmp_path):
+    campaign = tmp_path / "syntax.toml"
+    campaign.write_text('name = "x"\n[[test]\nkind = "square"\n')
+    done = bench("run", str(campaign))
+    assert done.returncode == 2
+    assert "syntax.toml" in done.stderr and "line 2" in done.stderr
+
+
+def test_campaign_limit_expression_errors(tmp_path):
+    campaign = tmp_path / "limits.toml"
+    campaign.write_text(
+        'name = "x"\n[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\n'
+        'limits = ["settling_time_s ~ 0.4"]\n'
+    )
+    done = bench("run", str(campaign))
+    assert done.returncode == 2
+    assert f"{campaign}:6: limits" in done.stderr

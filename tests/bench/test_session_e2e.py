@@ -1,0 +1,213 @@
+"""End to end against a real sim-obc on a pty: record, export, reconnect, exclusive port,
+kill -9 and recover, Ctrl-C."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from bench.session import read_session
+
+pytestmark = pytest.mark.e2e
+
+BENCH = [sys.executable, "-m", "bench.cli"]
+
+
+def bench(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*BENCH, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def start_bench(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [*BENCH, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def wait_for_session_bytes(path: Path, minimum: int, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and path.stat().st_size >= minimum:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} did not grow to {minimum} bytes")
+
+
+def setpoint_in_force(apply_tick: np.ndarray, ref_mdeg: np.ndarray, tick: np.ndarray):
+    index = np.searchsorted(apply_tick, tick, side="right") - 1
+    return index, np.where(index >= 0, ref_mdeg[np.maximum(index, 0)], 0)
+
+
+def test_square_recorded_exported_reference_matches_what_was_streamed(tmp_path):
+    out = tmp_path / "square"
+    done = bench(
+        "square",
+        "--amplitude-deg",
+        "10",
+        "--freq-hz",
+        "1",
+        "--cycles",
+        "2",
+        "--controller",
+        "mpid",
+        "--lockstep",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    )
+    assert done.returncode == 0, done.stderr
+    results = json.loads((out / "results.json").read_text())
+    (test,) = results["tests"]
+    assert test["run"]["telemetry_frames_missing"] == 0
+    assert test["run"]["reference_echo_mismatches"] == 0
+    assert test["fin"]["rising"]["n_edges"] >= 1 and test["fin"]["falling"]["n_edges"] >= 1
+    assert results["obc"]["emulated"] is True
+
+    csv_dir = tmp_path / "csv"
+    assert (
+        bench(
+            "export", str(out / "session.mcap"), "--format", "csv", "--out", str(csv_dir)
+        ).returncode
+        == 0
+    )
+    with (csv_dir / "telemetry.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    with (csv_dir / "bench_setpoints.csv").open() as handle:
+        setpoints = list(csv.DictReader(handle))
+    tick = np.array([int(r["tick"]) for r in rows])
+    t_s = np.array([float(r["t_s"]) for r in rows])
+    ref_deg = np.array([float(r["ref_deg"]) for r in rows])
+    assert np.allclose(t_s, tick / 2000.0)  # seconds on the OBC clock
+    apply_tick = np.array([int(s["apply_tick"]) for s in setpoints])
+    ref_mdeg = np.array([int(s["ref_mdeg"]) for s in setpoints])
+    assert len(setpoints) == test["run"]["setpoints_sent"] == 1001
+    # sample for sample on the OBC clock: every telemetry sample from the first setpoint on
+    # carries exactly the setpoint in force at its tick
+    index, expected = setpoint_in_force(apply_tick, ref_mdeg, tick)
+    during = index >= 0
+    assert during.sum() >= 1000
+    assert np.array_equal(np.rint(ref_deg[during] * 1000).astype(int), expected[during])
+
+    mat_path = tmp_path / "session.mat"
+    assert (
+        bench(
+            "export", str(out / "session.mcap"), "--format", "mat", "--out", str(mat_path)
+        ).returncode
+        == 0
+    )
+    mat = scipy.io.loadmat(mat_path, simplify_cells=True)
+    assert np.array_equal(mat["telemetry"]["tick"], tick)
+    assert np.allclose(mat["telemetry"]["ref_deg"], ref_deg)
+    assert "deg" in str(mat["units"]["telemetry"]["ref_deg"])
+
+
+def test_second_bench_on_the_same_port_gets_a_clear_error(sim_obc, tmp_path):
+    obc = sim_obc()
+    first = start_bench(
+        "record", "--duration-s", "20", "--port", obc.port, "--out", str(tmp_path / "first")
+    )
+    try:
+        wait_for_session_bytes(tmp_path / "first" / "session.mcap", 1)
+        done = bench("config", "--port", obc.port)
+        assert done.returncode == 3
+        assert "in use" in done.stderr and obc.port in done.stderr
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.wait(20)
+
+
+def test_reconnect_after_the_emulator_restarts_mid_recording(sim_obc, tmp_path):
+    link = tmp_path / "obc"
+    first = sim_obc(link=link)
+    out = tmp_path / "rec"
+    recording = start_bench("record", "--duration-s", "4", "--port", str(link), "--out", str(out))
+    wait_for_session_bytes(out / "session.mcap", 20_000)
+    time.sleep(1.0)
+    first.stop()
+    time.sleep(0.5)
+    second = sim_obc(link=link)
+    _stdout, stderr = recording.communicate(timeout=60)
+    assert recording.returncode == 0, stderr
+    assert "link to" in stderr and "lost" in stderr and "back" in stderr
+    session = read_session(out / "session.mcap")
+    assert not session.truncated  # a complete, indexed file
+    kinds = [event.kind for event in session.events()]
+    assert "link_lost" in kinds and "link_back" in kinds
+    gaps = session.gaps()
+    assert gaps, "the gap must be marked"
+    telemetry = session.telemetry()
+    assert len(telemetry) > 1500  # 4 s of OBC time, from both emulators
+    host_s = np.sort(telemetry.host_time_ns) / 1e9
+    assert np.diff(host_s).max() >= 0.4  # the outage is in the data, not papered over
+    assert host_s[-1] - host_s[0] >= 4.0
+    assert second.process.poll() is None
+
+
+def test_kill_9_mid_recording_then_recover_loses_at_most_one_second(tmp_path):
+    out = tmp_path / "crash"
+    recording = start_bench("record", "--duration-s", "60", "--out", str(out))
+    wait_for_session_bytes(out / "session.mcap", 50_000)
+    time.sleep(2.0)
+    killed_at_ns = time.time_ns()
+    recording.send_signal(signal.SIGKILL)
+    recording.wait(10)
+    path = out / "session.mcap"
+
+    info = bench("info", str(path), "--json")
+    assert info.returncode == 0, info.stderr
+    assert json.loads(info.stdout)["truncated"] is True
+
+    done = bench("recover", str(path))
+    assert done.returncode == 0, done.stderr
+    recovered = out / "session.recovered.mcap"
+    assert recovered.exists() and path.exists()  # the original is never overwritten
+    session = read_session(recovered)
+    assert not session.truncated
+    telemetry = session.telemetry()
+    assert telemetry.host_time_ns is not None and len(telemetry) > 500
+    lost_s = (killed_at_ns - int(telemetry.host_time_ns[-1])) / 1e9
+    assert lost_s <= 1.0, f"lost {lost_s:.2f} s of data"
+    from mcap.reader import make_reader
+
+    with recovered.open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics.message_count > 0
+    # the embedded emulator does not outlive the bench that started it
+    time.sleep(0.5)
+    leftover = subprocess.run(
+        ["pgrep", "-f", f"afc-bench-obc.*{os.getpid()}"], capture_output=True, text=True
+    )
+    assert leftover.returncode != 0 or not leftover.stdout.strip()
+
+
+def test_ctrl_c_disarms_the_fin_and_closes_the_file(tmp_path):
+    out = tmp_path / "interrupted"
+    running = start_bench(
+        "sine", "--amplitude-deg", "5", "--freq-hz", "0.5", "--cycles", "20", "--out", str(out)
+    )
+    wait_for_session_bytes(out / "session.mcap", 30_000)
+    time.sleep(1.0)
+    running.send_signal(signal.SIGINT)
+    _stdout, stderr = running.communicate(timeout=30)
+    assert running.returncode == 130, stderr
+    assert "disarmed" in stderr
+    session = read_session(out / "session.mcap")
+    assert not session.truncated
+    commands = [m.data["name"] for m in session.messages("/bench/commands")]
+    assert "Arm" in commands and "Disarm" in commands
+    assert max(i for i, c in enumerate(commands) if c == "Disarm") > commands.index("Arm")
+    replies = [m.data for m in session.messages("/obc/replies")]
+    assert any(r["type"] == "ACK" and r["cmd_name"] == "DISARM" for r in replies)
+    telemetry = session.telemetry()
+    assert telemetry.state[-1] == 0  # DISARMED at the end of the recording
+    assert (telemetry.state == 1).any()

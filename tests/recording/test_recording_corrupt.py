@@ -1,0 +1,96 @@
+"""Files that are not sessions are refused with a clear SessionFileError; damage is reported."""
+
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+
+import pytest
+from conftest import Written
+from mcap.reader import make_reader
+
+from bench.session import SessionFileError, read_session, recover_session, session_info
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        (b"", "empty file"),
+        (bytes(random.Random(1).randrange(256) for _ in range(4096)), "not an MCAP file"),
+        (b"time,angle\n0.0,1.5\n0.002,1.6\n", "text file"),
+        (MAGIC[:5], "inside the MCAP magic"),
+        (MAGIC, "inside the MCAP header"),
+        (MAGIC + b"\x01\x30\x00\x00\x00\x00\x00\x00\x00\x00\x00", "inside the MCAP header"),
+    ],
+    ids=["empty", "random", "text", "cut-magic", "magic-only", "cut-header"],
+)
+def test_not_a_session_is_refused(tmp_path: Path, content: bytes, problem: str) -> None:
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(content)
+    with pytest.raises(SessionFileError, match=problem) as info:
+        read_session(path)
+    assert str(path) in str(info.value) and info.value.path == path
+    assert isinstance(info.value, ValueError)
+    with pytest.raises(SessionFileError):
+        session_info(path)
+    with pytest.raises(SessionFileError):
+        recover_session(path)
+    assert not path.with_suffix(".recovered.mcap").exists()
+
+
+def test_missing_file_and_directory_are_session_file_errors(tmp_path: Path) -> None:
+    with pytest.raises(SessionFileError, match="cannot read"):
+        read_session(tmp_path / "missing.mcap")
+    with pytest.raises(SessionFileError, match="cannot read"):
+        read_session(tmp_path)
+
+
+def test_a_damaged_chunk_stops_the_reading_there(tmp_path: Path, standard_session: Written) -> None:
+    data = bytearray(standard_session.path.read_bytes())
+    with open(standard_session.path, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    third = chunks[2]
+    middle = third.chunk_start_offset + third.chunk_length // 2
+    data[middle] ^= 0xFF
+    path = tmp_path / "flipped.mcap"
+    path.write_bytes(bytes(data))
+    session = read_session(path)
+    assert session.truncated and session.damage_offset == third.chunk_start_offset
+    assert "chunk" in session.damage
+    complete = read_session(standard_session.path).telemetry_frames()
+    got = session.telemetry_frames()
+    assert 0 < len(got) < len(complete) and got == complete[: len(got)]
+    assert session.metadata["session"]["campaign"] == "test"
+    info = session_info(path)
+    assert info["truncated"] and info["damage"] == session.damage
+
+
+def test_session_info_of_a_complete_session(standard_session: Written) -> None:
+    info = session_info(standard_session.path)
+    assert info["complete"] and not info["truncated"] and info["damage"] is None
+    assert info["duration_s"] == pytest.approx(4.0, abs=0.01)
+    telemetry = info["topics"]["/obc/telemetry"]
+    assert telemetry["messages"] == 2000 and telemetry["rate_hz"] == pytest.approx(500, rel=1e-3)
+    setpoints = info["topics"]["/bench/setpoints"]
+    assert setpoints["items"] == 2000 and setpoints["rate_hz"] == pytest.approx(500, rel=0.02)
+    assert info["topics"]["/link/raw_rx"]["bytes"] > 2000 * 29
+    assert info["telemetry"]["profile"] == "standard"
+    assert [g["source"] for g in info["gaps"]] == ["recorded"]
+    assert [f["code_name"] for f in info["faults"]] == ["WATCHDOG"]
+    assert info["metadata"]["session"]["operator_note"] == "round trip"
+    import json
+
+    json.dumps(info, allow_nan=False)  # what bench info --json prints
+
+
+def test_unreadable_file_is_a_session_file_error(tmp_path: Path, standard_session: Written) -> None:
+    if os.geteuid() == 0:
+        pytest.skip("root reads any file")
+    path = tmp_path / "locked.mcap"
+    path.write_bytes(standard_session.path.read_bytes())
+    path.chmod(0)
+    with pytest.raises(SessionFileError, match="cannot read"):
+        read_session(path)
