@@ -45,7 +45,7 @@ LOCKSTEP_FREE_RUN_TICKS = 150
 class Sink(Protocol):
     """What the reader thread feeds (the recorder implements it). Must not block."""
 
-    def write_telemetry(self, msg: Any, host_time_ns: int) -> None: ...
+    def write_telemetry(self, msg: Any, host_time_ns: int, *, seq: int = 0) -> None: ...
     def write_raw(
         self, direction: str, data: bytes, log_time_ns: int, host_time_ns: int
     ) -> None: ...
@@ -386,7 +386,7 @@ class Link:
             items = list(self.ring)[len(self.ring) - new :] if new > 0 else []
         return count, items
 
-    def _dispatch(self, msg: Any, host_ns: int) -> None:
+    def _dispatch(self, msg: Any, host_ns: int, seq: int = 0) -> None:
         sink = self.sink
         if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
             tick = msg.tick
@@ -404,7 +404,7 @@ class Link:
                     self.latest_obc_tick = tick
                 self._telemetry_cond.notify_all()
             if sink is not None:
-                sink.write_telemetry(msg, host_ns)
+                sink.write_telemetry(msg, host_ns, seq=seq)
             return
         log_ns = self.obc_time_ns()
         tick = getattr(msg, "tick", None)
@@ -459,8 +459,9 @@ class Link:
                 try:
                     if self.sink is not None:
                         self.sink.write_raw("rx", data, self.obc_time_ns(), host_ns)
-                    for msg in self.decoder.feed(data):
-                        self._dispatch(msg, host_ns)
+                    for seq, _msg_type, msg in self.decoder.feed_frames(data):
+                        if msg is not None:  # malformed frames are counted by the decoder
+                            self._dispatch(msg, host_ns, seq)
                 except Exception as error:  # the recorder failed: the reader must live on
                     self._sink_failed(error)
             now = time.monotonic()

@@ -38,7 +38,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from bench import __version__, analysis
+from bench import __version__
 from bench.errors import BenchError, UsageError
 from bench.telemetry import TelemetryArrays
 
@@ -312,50 +312,6 @@ def _sweeps(tests: Sequence[Mapping[str, Any]]) -> list[tuple[str, Mapping[str, 
             title = _name(entry, index) + (f" #{repetition}" if repetition > 1 else "")
             out.append((title, entry))
     return out
-
-
-def _square_metrics_from_telemetry(
-    telemetry: TelemetryArrays, run: Mapping[str, Any]
-) -> dict[str, Any] | None:
-    """Fin and motor-side square-wave metrics with the default definitions, for results that
-    carry none (``bench square`` records the run but does not analyse it)."""
-    from bench.experiments import SIGNALS, AnalysisSettings
-
-    start, end = run.get("start_tick"), run.get("end_tick")
-    if not isinstance(start, int) or not isinstance(end, int):
-        return None
-    tel = telemetry.between_ticks(start, end)
-    if len(tel) < 3:
-        return None
-    settings = AnalysisSettings()
-    out: dict[str, Any] = {"settings": settings.to_dict()}
-    for name, column in SIGNALS.items():
-        try:
-            metrics = analysis.square_wave_metrics(
-                tel.t_s,
-                tel.ref_deg,
-                getattr(tel, column),
-                discard_edges=settings.discard_edges,
-                rise_limits=settings.rise_limits,
-                settling_band_frac=settings.settling_band_frac,
-                settling_band_deg=settings.settling_band_deg,
-                steady_state_frac=settings.steady_state_frac,
-            )
-        except ValueError:
-            return None
-        signal: dict[str, Any] = {"n_edges": len(metrics.edges)}
-        for summary in (metrics.rising, metrics.falling):
-            entry: dict[str, Any] = {"n_edges": summary.n_edges}
-            for metric, _, _ in STEP_METRICS:
-                stats: analysis.MetricStats = getattr(summary, metric)
-                entry[metric] = stats.mean if math.isfinite(stats.mean) else None
-            entry["edges"] = [edge.to_dict() for edge in summary.edges]
-            signal[summary.direction] = entry
-        out[name] = signal
-    return out
-
-
-# ---------------------------------------------------------------------------- figures
 
 
 def _new_figure(width_in: float = 7.0, height_in: float = 4.2) -> tuple[Figure, Axes]:
@@ -1242,19 +1198,6 @@ def render_report(
         figure_html.append(_figure_html(png, svg, caption))
 
     groups = _square_groups(tests)
-    replaced: dict[int, Mapping[str, Any]] = {}  # id(entry) -> entry with computed metrics
-    for group in groups:
-        for controller, entry in list(group.entries.items()):
-            if "fin" in entry or telemetry is None:
-                continue
-            metrics = _square_metrics_from_telemetry(telemetry, _run(entry))
-            if metrics is not None:
-                group.entries[controller] = replaced[id(entry)] = {**entry, **metrics}
-                notes_list.append(
-                    f"{group.title} ({_label(controller)}): results.json has no step metrics; "
-                    "the report computed them from the session telemetry with the default "
-                    "definitions."
-                )
     if groups and telemetry is None:
         notes_list.append("Time-response figures omitted: no session telemetry was read.")
     if not groups:
@@ -1326,9 +1269,8 @@ def render_report(
             f"Closed-loop phase{at} (cf. paper Fig. 11); rate-limited points ringed.",
         )
 
-    augmented = {**results, "tests": [replaced.get(id(entry), entry) for entry in tests]}
     emulated = _emulated(results, session)
-    statements = compare_with_paper(augmented, emulated=emulated)
+    statements = compare_with_paper(results, emulated=emulated)
 
     campaign = results.get("campaign")
     campaign_name = campaign.get("name") if isinstance(campaign, Mapping) else campaign
@@ -1347,7 +1289,7 @@ def render_report(
             + "</ul></div>"
         )
     parts.append(_metadata_section(results, session, source, notes_list))
-    parts.append(_definitions_section(augmented["tests"]))
+    parts.append(_definitions_section(tests))
     parts.append(_step_section(groups))
     parts.append(_sweep_section(sweeps))
     parts.append(_limits_section(tests))

@@ -469,35 +469,6 @@ def test_session_file_as_source_and_cut_by_ticks(tmp_path, monkeypatch, faster_c
         assert np.isin(trace.pot_deg, own.pot_deg).all()
 
 
-def test_bench_square_results_without_metrics(tmp_path, monkeypatch):
-    """``bench square`` writes the run summary alone: the report analyses the telemetry."""
-    tel = square_run(0.05, start_tick=8000)
-    results = {
-        "software_version": "0.1.0",
-        "obc": {"firmware": FIRMWARE, "version": "1.2.3", "emulated": True},
-        "tests": [
-            {
-                "test": "square",
-                "waveform": {"kind": "square", "amplitude_deg": 10.0, "freq_hz": 0.5},
-                "controller": "mpid",
-                "config_hash": "feedf00d",
-                "start_tick": int(tel.tick[0]),
-                "end_tick": int(tel.tick[-1]) + 4,
-                "faults": [],
-            }
-        ],
-    }
-    source = write_source(tmp_path / "sq", results)
-    fake_loader(monkeypatch, tel)
-    result = build_report(source, tmp_path / "out")
-    text = result.html.read_text()
-    expected = analyse(tel, AnalysisSettings())
-    assert format_value(expected["fin"]["rising"]["settling_time_s"]) in text
-    assert "computed them from the session telemetry" in text
-    assert "No sweep" in text
-    assert len(result.figures) == 8
-
-
 def test_no_square_no_sweep(tmp_path, monkeypatch, faster_case):
     _, telemetry = faster_case
     results = {"software_version": "0.1.0", "tests": [{"name": "sine", "kind": "sine"}]}
