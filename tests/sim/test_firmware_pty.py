@@ -192,3 +192,59 @@ def test_lockstep_same_seed_same_commands_identical_telemetry(sim_obc, obc_clien
     assert len(first) == 110
     assert first == second
     assert any(row[3] != 0 for row in first)  # the fin moved (pot_raw)
+
+
+def test_speed_runs_the_obc_clock_faster(sim_obc, obc_client):
+    client = obc_client(sim_obc("--speed", "5").port)
+    client.hello()
+    client.poll(0.1)
+    tick0, t0 = client.last_tick, time.monotonic()
+    client.poll(1.0)
+    rate = (client.last_tick - tick0) / (time.monotonic() - t0)
+    assert 5 * 2000 * 0.8 < rate < 5 * 2000 * 1.2
+
+
+def test_drop_rate_shows_as_sequence_gaps(sim_obc, obc_client):
+    client = obc_client(sim_obc("--drop-rate", "0.05", "--seed", "2").port)
+    client.hello()
+    client.poll(1.0)
+    c = client.decoder.counters
+    assert c.frames_accepted > 400
+    assert c.seq_gaps > 5 and c.frames_lost >= c.seq_gaps
+    assert c.crc_failures == 0
+
+
+def test_bit_errors_are_caught_by_the_checks(sim_obc, obc_client):
+    client = obc_client(sim_obc("--bit-error-rate", "0.001", "--seed", "2").port)
+    client.send(p.Hello())
+    client.poll(1.0)
+    c = client.decoder.counters
+    assert c.frames_accepted > 300
+    assert c.crc_failures + c.header_failures > 10
+    assert c.bytes_discarded > 0
+    # nothing corrupted got through: every telemetry frame is plausible
+    for m in client.received:
+        if isinstance(m, p.Telemetry):
+            assert m.state in (0, 1, 2, 3) and m.tick % 4 == 0
+
+
+def test_stall_goes_silent_once(sim_obc, obc_client):
+    client = obc_client(sim_obc("--stall-ms", "300", "--stall-at-s", "0.5").port)
+    client.hello()
+    client.poll(1.5)
+    ticks = [m.tick for m in client.received if isinstance(m, p.Telemetry)]
+    steps = [b - a for a, b in zip(ticks, ticks[1:], strict=False)]
+    assert max(steps) >= 600  # 300 ms of OBC time without a frame
+    assert sum(1 for s in steps if s > 4) == 1  # once
+
+
+def test_disconnect_after_reopens_the_pty_and_the_link_follows(sim_obc, obc_client, tmp_path):
+    link = tmp_path / "obc"
+    obc = sim_obc("--disconnect-after", "0.5", link=link)
+    first_device = obc.device
+    client = obc_client(str(link))
+    client.hello()
+    time.sleep(1.5)
+    assert str(link.resolve()) != first_device  # a new device behind the same link
+    second = obc_client(str(link))
+    assert second.hello().tick_rate_hz == 2000
