@@ -544,7 +544,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        console.print("[yellow]interrupted[/]: fin disarmed, session file closed")
+        console.print("[yellow]interrupted[/]: the fin is disarmed; a recording, if any, is closed")
         return 130
     except p.LinkBudgetError as error:
         console.print(f"[red]error[/]: {error}")
