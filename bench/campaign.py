@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import protocol as p
-from bench.errors import UsageError
+from bench.errors import CommandRefusedError, LinkError, UsageError
 from bench.experiments import (
     AnalysisSettings,
     analyse_sine,
@@ -56,6 +56,7 @@ from bench.experiments import (
 )
 from bench.runner import BenchSession, run_waveform
 from bench.setpoints import Waveform, parse_waveform
+from bench.streaming import ObcFaultError
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
 CONTROL_KEYS = {"kp", "ki", "kd", "feedback", "output_limit_v", "controller", "controllers"}
@@ -224,17 +225,11 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         if controller not in ("pid", "mpid"):
             key = "controllers" if "controllers" in raw else "controller"
             raise _KeyProblem(key, f"must be pid or mpid; got {controller!r}")
-    gains = {}
-    for key in ("kp", "ki", "kd", "output_limit_v"):
-        if key in raw:
-            value = raw[key]
-            if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-                raise _KeyProblem(key, f"must be a finite number >= 0; got {value!r}")
-            gains[key] = float(value)
-    if "feedback" in raw:
-        if raw["feedback"] not in ("encoder", "pot"):
-            raise _KeyProblem("feedback", f"must be encoder or pot; got {raw['feedback']!r}")
-        gains["feedback"] = raw["feedback"]
+    try:
+        gains = validate_gains(raw)
+    except UsageError as error:
+        key = str(error).split(":", 1)[0]
+        raise _KeyProblem(key, str(error).split(": ", 1)[-1]) from None
     repetitions = raw.get("repetitions", 1)
     if not isinstance(repetitions, int) or repetitions < 1:
         raise _KeyProblem("repetitions", f"must be an integer >= 1; got {repetitions!r}")
@@ -245,6 +240,12 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         limits = tuple(Limit.parse(str(item)) for item in limits_raw)
     except ValueError as error:
         raise _KeyProblem("limits", str(error)) from None
+    for limit in limits:
+        scope = limit.path.partition(".")[0]
+        if scope in ("pid", "mpid") and scope not in controllers:
+            raise _KeyProblem(
+                "limits", f"limit {limit.text!r} is for {scope}, which this test does not run"
+            )
     settings_kwargs: dict[str, Any] = {}
     for key in ANALYSIS_KEYS:
         if key in raw:
@@ -268,9 +269,23 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             sweep["freqs_hz"] = parse_freqs(str(waveform_params.get("freqs", "0.1:3.0:0.1")))
         except UsageError as error:
             raise _KeyProblem("freqs", str(error)) from None
-        sweep["amplitude_deg"] = float(waveform_params.get("amplitude_deg", 10.0))
-        sweep["offset_deg"] = float(waveform_params.get("offset_deg", 0.0))
-        sweep["cycles"] = int(waveform_params.get("cycles", 2))
+        for key, default, number_type in (
+            ("amplitude_deg", 10.0, float),
+            ("offset_deg", 0.0, float),
+            ("cycles", 2, int),
+        ):
+            value = waveform_params.get(key, default)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+                or (number_type is int and not float(value).is_integer())
+            ):
+                what = "an integer" if number_type is int else "a number"
+                raise _KeyProblem(key, f"must be {what}; got {value!r}")
+            sweep[key] = number_type(value)
+        if sweep["cycles"] < 1:
+            raise _KeyProblem("cycles", f"must be >= 1; got {sweep['cycles']}")
         peak = abs(sweep["amplitude_deg"]) + abs(sweep["offset_deg"])
         if peak > 10.0:
             raise _KeyProblem(
@@ -303,19 +318,57 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
     return spec
 
 
-def test_config(base: p.Config, spec: TestSpec, controller: str) -> p.Config:
-    changes: dict[str, Any] = {"controller": p.ControllerKind[controller.upper()]}
-    for key, field_name in (
-        ("kp", "kp_v_per_deg"),
-        ("ki", "ki_v_per_deg_s"),
-        ("kd", "kd_v_s_per_deg"),
-        ("output_limit_v", "output_limit_v"),
-    ):
-        if key in spec.gains:
-            changes[field_name] = spec.gains[key]
-    if "feedback" in spec.gains:
-        changes["feedback"] = p.FeedbackSource[spec.gains["feedback"].upper()]
+MAX_GAIN = 1e6  # far beyond any sane gain, and well inside float32
+MAX_OUTPUT_LIMIT_V = 10.0  # as the OBC validates it (SPEC section 8)
+_GAIN_FIELDS = (
+    ("kp", "kp_v_per_deg", "V/deg"),
+    ("ki", "ki_v_per_deg_s", "V/(deg s)"),
+    ("kd", "kd_v_s_per_deg", "V s/deg"),
+)
+
+
+def validate_gains(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """The controller settings present in ``raw`` (kp, ki, kd, output_limit_v, feedback),
+    checked before anything is sent; UsageError names the key and its unit."""
+    gains: dict[str, Any] = {}
+    for key, _field, unit in (*_GAIN_FIELDS, ("output_limit_v", "", "V")):
+        if raw.get(key) is None:
+            continue
+        value = raw[key]
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise UsageError(f"{key}: must be a number in {unit}; got {value!r}")
+        if key == "output_limit_v":
+            if not 0 < value <= MAX_OUTPUT_LIMIT_V:
+                raise UsageError(
+                    f"{key}: must be within (0, {MAX_OUTPUT_LIMIT_V:g}] V; got {value!r}"
+                )
+        elif not (math.isfinite(value) and 0 <= value <= MAX_GAIN):
+            raise UsageError(f"{key}: must be within [0, {MAX_GAIN:g}] {unit}; got {value!r}")
+        gains[key] = float(value)
+    if raw.get("feedback") is not None:
+        if raw["feedback"] not in ("encoder", "pot"):
+            raise UsageError(f"feedback: must be encoder or pot; got {raw['feedback']!r}")
+        gains["feedback"] = raw["feedback"]
+    return gains
+
+
+def apply_gains(base: p.Config, gains: Mapping[str, Any], controller: str | None) -> p.Config:
+    """``base`` with the controller kind and the validated ``gains`` applied."""
+    changes: dict[str, Any] = {}
+    if controller is not None:
+        changes["controller"] = p.ControllerKind[controller.upper()]
+    for key, field_name, _unit in _GAIN_FIELDS:
+        if key in gains:
+            changes[field_name] = gains[key]
+    if "output_limit_v" in gains:
+        changes["output_limit_v"] = gains["output_limit_v"]
+    if "feedback" in gains:
+        changes["feedback"] = p.FeedbackSource[gains["feedback"].upper()]
     return base._replace(**changes)
+
+
+def config_for(base: p.Config, spec: TestSpec, controller: str) -> p.Config:
+    return apply_gains(base, spec.gains, controller)
 
 
 # ---------------------------------------------------------------------------- limits
@@ -341,6 +394,7 @@ def _values(results: Mapping[str, Any], path: str) -> tuple[list[float | None], 
         return [None], f"no {path!r} in the results"
     value = node[leaf]
     if leaf == "bandwidth_hz" and value is None and node.get("bandwidth_is_lower_bound"):
+        # above the highest frequency swept: a lower bound, good for ">" limits only
         return [float(node["fin"]["freq_max_hz"])], "lower bound: above the highest frequency"
     return [float(value) if isinstance(value, int | float) else None], ""
 
@@ -351,6 +405,8 @@ def evaluate_limits(limits: tuple[Limit, ...], results: Mapping[str, Any]) -> li
     out = []
     for limit in limits:
         values, note = _values(results, limit.path)
+        if note.startswith("lower bound") and limit.op not in (">", ">="):
+            values = [None]  # a lower bound says nothing about "<" or "=="
         failing = [v for v in values if not limit.check(v)]
         if failing:
             worst = failing[0]
@@ -379,6 +435,14 @@ def campaign_duration_s(campaign: Campaign) -> float:
     return total
 
 
+class CampaignAborted(LinkError):
+    """The link failed during a campaign; ``entries`` holds the results up to the failure."""
+
+    def __init__(self, message: str, entries: list[dict[str, Any]]) -> None:
+        super().__init__(message)
+        self.entries = entries
+
+
 def run_campaign(
     session: BenchSession,
     campaign: Campaign,
@@ -389,98 +453,163 @@ def run_campaign(
     """Run every test of ``campaign``; returns the results.json test entries.
 
     ``progress(test_label, fraction_of_that_test, detail)`` is called as each test streams.
+    A test the OBC faults or refuses is recorded as failed (with the error) and the campaign
+    goes on; a link failure stops it with CampaignAborted, which carries the entries so far.
     """
     link = session.link
     assert link is not None and link.config_report is not None and link.ident is not None
     base = link.config_report.config()
-    max_current_a = link.ident.max_current_ma / 1000.0
     entries: list[dict[str, Any]] = []
     for spec in campaign.tests:
-        for repetition in range(spec.repetitions):
-            label = spec.name + (f" #{repetition + 1}" if spec.repetitions > 1 else "")
-            if spec.kind == "sweep":
-                sweeps = []
-                for controller in spec.controllers:
-                    config = test_config(base, spec, controller)
-                    sweeps.append(
-                        run_sweep(
-                            session,
-                            config,
-                            spec.sweep["freqs_hz"],
-                            amplitude_deg=spec.sweep["amplitude_deg"],
-                            offset_deg=spec.sweep["offset_deg"],
-                            cycles=spec.sweep["cycles"],
-                            settings=spec.settings,
-                            progress=(
-                                lambda f, text, _l=f"{label} {controller}": progress(_l, f, text)
-                            )
-                            if progress
-                            else None,
-                        )
-                    )
-                if sweep_rows is not None:
-                    sweep_rows.extend(frequency_response_rows(sweeps))
-                entry: dict[str, Any] = {
-                    "name": spec.name,
-                    "kind": "sweep",
-                    "repetition": repetition + 1,
-                    "settings": spec.settings.to_dict(),
-                    "sweep": {k: v for k, v in spec.sweep.items()},
-                    "controllers": {s.controller: sweep_results(s) for s in sweeps},
-                }
-                if len(sweeps) == 2:
-                    entry["comparison"] = compare_results(sweeps[0], sweeps[1])
-                entry["limits"] = []
-                for sweep in sweeps:
-                    # "pid.bandwidth_hz > 2" is one controller's; "bandwidth_hz > 2" each one's
-                    mine = tuple(
-                        Limit(lim.text, lim.path.split(".", 1)[1], lim.op, lim.value)
-                        if lim.path.split(".", 1)[0] in ("pid", "mpid")
-                        else lim
-                        for lim in spec.limits
-                        if lim.path.split(".", 1)[0] in (sweep.controller, lim.path)
-                        or lim.path.split(".", 1)[0] not in ("pid", "mpid")
-                    )
-                    for item in evaluate_limits(mine, entry["controllers"][sweep.controller]):
-                        entry["limits"].append({**item, "controller": sweep.controller})
-                entry["passed"] = all(item["passed"] for item in entry["limits"])
-                entries.append(entry)
-                continue
-            for controller in spec.controllers:
-                config = test_config(base, spec, controller)
-                waveform = spec.waveform()
-                text = f"{label} {controller}"
-                run = run_waveform(
-                    session,
-                    f"{spec.name} {controller}",
-                    waveform,
-                    config,
-                    progress=(lambda f, _t=text: progress(_t, f, "")) if progress else None,
-                )
-                entry = {
+        for repetition in range(1, spec.repetitions + 1):
+            label = spec.name + (f" #{repetition}" if spec.repetitions > 1 else "")
+            runs = [None] if spec.kind == "sweep" else list(spec.controllers)
+            for controller in runs:
+                head: dict[str, Any] = {
                     "name": spec.name,
                     "kind": spec.kind,
-                    "controller": controller,
-                    "repetition": repetition + 1,
+                    "repetition": repetition,
                     "settings": spec.settings.to_dict(),
-                    "run": run.summary(),
                 }
-                if spec.kind == "square":
-                    entry.update(analyse_square(run, spec.settings))
-                elif spec.kind == "step":
-                    entry.update(analyse_step(run, spec.settings))
-                elif spec.kind == "sine":
-                    responses = analyse_sine(
-                        run, float(spec.waveform_params["freq_hz"]), spec.settings, max_current_a
-                    )
-                    entry.update({k: v.to_dict() for k, v in responses.items()})
-                entry.update(tracking_error(run))
-                entry["limits"] = evaluate_limits(spec.limits, entry)
-                entry["passed"] = (
-                    all(item["passed"] for item in entry["limits"]) and not (entry["run"]["faults"])
-                )
+                if controller is not None:
+                    head["controller"] = controller
+                text = label if controller is None else f"{label} {controller}"
+                try:
+                    if spec.kind == "sweep":
+                        entry = _run_sweep_test(
+                            session, spec, base, head, text, progress, sweep_rows
+                        )
+                    else:
+                        entry = _run_waveform_test(
+                            session, spec, base, head, controller, text, progress
+                        )
+                except (ObcFaultError, CommandRefusedError) as error:
+                    entry = {**head, "error": str(error), "limits": [], "passed": False}
+                except LinkError as error:
+                    entries.append({**head, "error": str(error), "limits": [], "passed": False})
+                    raise CampaignAborted(str(error), entries) from error
                 entries.append(entry)
     return entries
+
+
+def _run_waveform_test(
+    session: BenchSession,
+    spec: TestSpec,
+    base: p.Config,
+    head: dict[str, Any],
+    controller: str,
+    text: str,
+    progress: Callable[[str, float, str], None] | None,
+) -> dict[str, Any]:
+    link = session.link
+    assert link is not None and link.ident is not None
+    run = run_waveform(
+        session,
+        f"{spec.name} {controller}",
+        spec.waveform(),
+        config_for(base, spec, controller),
+        progress=(lambda f: progress(text, f, "")) if progress else None,
+    )
+    entry = {**head, "run": run.summary()}
+    if spec.kind == "square":
+        entry.update(analyse_square(run, spec.settings))
+    elif spec.kind == "step":
+        entry.update(analyse_step(run, spec.settings))
+    elif spec.kind == "sine":
+        responses = analyse_sine(
+            run,
+            float(spec.waveform_params["freq_hz"]),
+            spec.settings,
+            link.ident.max_current_ma / 1000.0,
+        )
+        entry.update({k: v.to_dict() for k, v in responses.items()})
+    entry.update(tracking_error(run))
+    entry["limits"] = evaluate_limits(spec.limits, entry) + run_validity(entry["run"])
+    entry["passed"] = all(item["passed"] for item in entry["limits"])
+    return entry
+
+
+def run_validity(run: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Checks every run must pass: no OBC fault, every setpoint applied at its stamped tick,
+    no telemetry lost, the echoed reference equal to what was sent."""
+    checks = (
+        ("no OBC fault", len(run["faults"])),
+        ("no late setpoint", run["late_setpoints"]),
+        ("no telemetry frame missing", run["telemetry_frames_missing"]),
+        ("echoed reference = setpoints sent", run["reference_echo_mismatches"]),
+    )
+    return [
+        {"limit": name, "value": count, "passed": count == 0, "note": "run validity"}
+        for name, count in checks
+    ]
+
+
+def _run_sweep_test(
+    session: BenchSession,
+    spec: TestSpec,
+    base: p.Config,
+    head: dict[str, Any],
+    text: str,
+    progress: Callable[[str, float, str], None] | None,
+    sweep_rows: list[dict[str, Any]] | None,
+) -> dict[str, Any]:
+    sweeps = []
+    for controller in spec.controllers:
+        label = f"{text} {controller}"
+        sweeps.append(
+            run_sweep(
+                session,
+                config_for(base, spec, controller),
+                spec.sweep["freqs_hz"],
+                amplitude_deg=spec.sweep["amplitude_deg"],
+                offset_deg=spec.sweep["offset_deg"],
+                cycles=spec.sweep["cycles"],
+                settings=spec.settings,
+                progress=(lambda f, detail, _l=label: progress(_l, f, detail))
+                if progress
+                else None,
+            )
+        )
+    if sweep_rows is not None:
+        sweep_rows.extend(frequency_response_rows(sweeps))
+    entry: dict[str, Any] = {
+        **head,
+        "sweep": dict(spec.sweep),
+        "controllers": {s.controller: sweep_results(s) for s in sweeps},
+    }
+    if len(sweeps) == 2:
+        entry["comparison"] = compare_results(sweeps[0], sweeps[1])
+    entry["limits"] = []
+    for sweep in sweeps:
+        results = entry["controllers"][sweep.controller]
+        for item in evaluate_limits(_limits_for(spec.limits, sweep.controller), results):
+            entry["limits"].append({**item, "controller": sweep.controller})
+        for run in results["runs"]:
+            for item in run_validity(run):
+                if not item["passed"]:
+                    entry["limits"].append(
+                        {
+                            **item,
+                            "controller": sweep.controller,
+                            "limit": f"{run['test']}: {item['limit']}",
+                        }
+                    )
+    entry["passed"] = all(item["passed"] for item in entry["limits"])
+    return entry
+
+
+def _limits_for(limits: tuple[Limit, ...], controller: str) -> tuple[Limit, ...]:
+    """A sweep's limits for one controller: "pid.bandwidth_hz > 2" is pid's only,
+    "bandwidth_hz > 2" every controller's."""
+    out = []
+    for limit in limits:
+        scope, _, rest = limit.path.partition(".")
+        if scope in ("pid", "mpid"):
+            if scope == controller:
+                out.append(Limit(limit.text, rest, limit.op, limit.value))
+        else:
+            out.append(limit)
+    return tuple(out)
 
 
 def tracking_error(run: Any) -> dict[str, Any]:

@@ -25,12 +25,15 @@ import protocol as p
 from bench import __version__
 from bench.campaign import (
     Campaign,
+    CampaignAborted,
     TestSpec,
+    apply_gains,
     campaign_duration_s,
     load_campaign,
     parse_test,
     results_document,
     run_campaign,
+    validate_gains,
 )
 from bench.errors import BenchError, CommandRefusedError, LinkError, LinkTimeoutError, UsageError
 from bench.experiments import write_frequency_response_csv
@@ -39,6 +42,7 @@ from bench.setpoints import Waveform, parse_waveform
 from bench.streaming import ObcFaultError
 
 EXIT_OK, EXIT_TEST_FAILED, EXIT_USAGE, EXIT_LINK = 0, 1, 2, 3
+INTERRUPT_OUTCOME: dict[str, str] = {}  # filled by the session as it closes (see _on_close)
 
 console = Console(stderr=True, soft_wrap=True)  # never break an error message mid-path
 out = Console(soft_wrap=True)
@@ -186,6 +190,14 @@ def build_parser() -> argparse.ArgumentParser:
 # ---------------------------------------------------------------------------- helpers
 
 
+def _remember_close(report: str) -> None:
+    INTERRUPT_OUTCOME["text"] = report
+
+
+def open_session(args: argparse.Namespace, *, record: bool = True) -> BenchSession:
+    return BenchSession(session_options(args, record=record), _event_printer, _remember_close)
+
+
 def session_options(args: argparse.Namespace, *, record: bool = True) -> SessionOptions:
     return SessionOptions(
         port=args.port,
@@ -201,27 +213,16 @@ def session_options(args: argparse.Namespace, *, record: bool = True) -> Session
 
 
 def config_from_args(base: p.Config, args: argparse.Namespace) -> p.Config:
-    changes: dict[str, Any] = {}
-    if getattr(args, "controller", None):
-        changes["controller"] = p.ControllerKind[args.controller.upper()]
-    if getattr(args, "feedback", None):
-        changes["feedback"] = p.FeedbackSource[args.feedback.upper()]
-    for arg, field in (
-        ("kp", "kp_v_per_deg"),
-        ("ki", "ki_v_per_deg_s"),
-        ("kd", "kd_v_s_per_deg"),
-        ("output_limit_v", "output_limit_v"),
-    ):
-        value = getattr(args, arg, None)
-        if value is not None:
-            changes[field] = value
+    """``base`` with the controller options of the command line (checked first)."""
+    config = apply_gains(base, validate_gains(vars(args)), getattr(args, "controller", None))
     if getattr(args, "profile", None):
-        changes["telemetry_profile"] = (
+        profile = (
             p.TelemetryProfile.FULL_RATE
             if args.profile == "full-rate"
-            else p.TelemetryProfile.STANDARD
+            else (p.TelemetryProfile.STANDARD)
         )
-    return base._replace(**changes)
+        config = config._replace(telemetry_profile=profile)
+    return config
 
 
 def format_config(report: p.ConfigReport) -> Table:
@@ -340,7 +341,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
-    with BenchSession(session_options(args, record=False), _event_printer) as session:
+    with open_session(args, record=False) as session:
         link = session.link
         assert link is not None and link.config_report is not None
         report = link.config_report
@@ -352,7 +353,7 @@ def cmd_config(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    with BenchSession(session_options(args), _event_printer) as session:
+    with open_session(args) as session:
         link = session.link
         assert link is not None and link.ident is not None
         link.lockstep_free_run = True
@@ -407,16 +408,24 @@ def run_and_write(
     options = session_options(args)
     options.campaign = f"{campaign.name} ({campaign.path})"
     total_s = campaign_duration_s(campaign)
-    with BenchSession(options, _event_printer) as session:
+    aborted: CampaignAborted | None = None
+    with BenchSession(options, _event_printer, _remember_close) as session:
         console.print(
             f"{campaign.name}: {len(campaign.tests)} test(s), {total_s:.0f} s of OBC time"
         )
         with progress_per_test() as progress:
-            entries = run_campaign(session, campaign, progress=progress, sweep_rows=rows)
+            try:
+                entries = run_campaign(session, campaign, progress=progress, sweep_rows=rows)
+            except CampaignAborted as error:  # keep what was measured before the link failed
+                aborted, entries = error, error.entries
         results = results_document(session, campaign, entries)
+    if aborted is not None:
+        results["aborted"] = str(aborted)
     (args.out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
     if rows:
         write_frequency_response_csv(args.out / "frequency_response.csv", rows)
+    if aborted is not None:
+        raise aborted
     return results, rows
 
 
@@ -428,6 +437,8 @@ def _print_outcome(results: dict[str, Any], out_dir: Path) -> int:
         faults = entry.get("run", {}).get("faults", [])
         verdict = "[green]pass[/]" if entry["passed"] else "[red]FAIL[/]"
         detail = "; ".join(failed) + (f" faults: {faults}" if faults else "")
+        if entry.get("error"):
+            detail = f"{entry['error']} {detail}".strip()
         table.add_row(entry["name"], controller, verdict, detail or f"{len(entry['limits'])} ok")
     out.print(table)
     out.print(f"wrote {out_dir / 'results.json'} and {out_dir / 'session.mcap'}")
@@ -459,7 +470,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_monitor(args: argparse.Namespace) -> int:
     """Live view of the telemetry until Ctrl-C (the terminal UI will replace this view)."""
-    with BenchSession(session_options(args, record=False), _event_printer) as session:
+    with open_session(args, record=False) as session:
         link = session.link
         assert link is not None
         link.lockstep_free_run = True
@@ -544,7 +555,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        console.print("[yellow]interrupted[/]: the fin is disarmed; a recording, if any, is closed")
+        console.print("[yellow]interrupted[/]: " + INTERRUPT_OUTCOME.get("text", "stopped"))
         return 130
     except p.LinkBudgetError as error:
         console.print(f"[red]error[/]: {error}")
@@ -552,7 +563,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as error:
         console.print(f"[red]error[/]: {error}")
         return EXIT_USAGE
-    except (ObcFaultError, CommandRefusedError) as error:
+    except CommandRefusedError as error:
+        if error.code in (p.NakCode.BAD_CONFIG, p.NakCode.OUT_OF_RANGE, p.NakCode.UNSUPPORTED):
+            console.print(f"[red]error[/]: {error}")  # the input was wrong
+            return EXIT_USAGE
+        console.print(f"[red]test failed[/]: {error}")
+        return EXIT_TEST_FAILED
+    except ObcFaultError as error:
         console.print(f"[red]test failed[/]: {error}")
         return EXIT_TEST_FAILED
     except LinkError as error:

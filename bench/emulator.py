@@ -13,7 +13,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from bench.errors import LinkError
+from bench.errors import LinkError, UsageError
 
 STARTUP_TIMEOUT_S = 15.0
 
@@ -35,7 +35,17 @@ class EmbeddedEmulator:
     ) -> None:
         self._dir = Path(tempfile.mkdtemp(prefix="afc-bench-obc-"))
         self.port = str(self._dir / "obc")
-        self.args = [sys.executable, "-m", "sim_obc.cli", "--pty", "--link", self.port]
+        # --stdin-lifeline: the emulator exits when our end of its stdin closes, so it never
+        # outlives the bench, even one killed with SIGKILL
+        self.args = [
+            sys.executable,
+            "-m",
+            "sim_obc.cli",
+            "--pty",
+            "--link",
+            self.port,
+            "--stdin-lifeline",
+        ]
         if lockstep:
             self.args.append("--lockstep")
         else:
@@ -52,7 +62,7 @@ class EmbeddedEmulator:
     def start(self) -> EmbeddedEmulator:
         self.process = subprocess.Popen(
             self.args,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -66,10 +76,16 @@ class EmbeddedEmulator:
         reader.start()
         reader.join(STARTUP_TIMEOUT_S)
         if not first_line or not first_line[0].strip():
+            code = self.process.poll()
+            errors = ""
+            if code is not None and self.process.stderr is not None:
+                errors = self.process.stderr.read().strip()
             self.stop()
+            if code == 2:  # sim-obc's usage error: a bad --emulator-params file, say
+                raise UsageError(f"the embedded emulator refused its options: {errors}")
             raise LinkError(
                 f"the embedded emulator did not start ({' '.join(self.args)}): "
-                + (" ".join(self.stderr_tail) or "no output")
+                + (errors or "no output")
             )
         self.device = first_line[0].strip()
         threading.Thread(target=self._drain, daemon=True).start()
@@ -91,6 +107,11 @@ class EmbeddedEmulator:
 
     def stop(self) -> None:
         process = self.process
+        if process is not None and process.stdin is not None:
+            try:
+                process.stdin.close()
+            except OSError:
+                pass
         if process is not None and process.poll() is None:
             process.send_signal(signal.SIGTERM)
             try:

@@ -24,8 +24,10 @@ from bench.errors import (
     LinkTimeoutError,
     PortBusyError,
     ProtocolVersionError,
+    UsageError,
 )
 from bench.health import ClockEstimator, LinkHealth
+from bench.setpoints import SetpointLimitError
 
 DEFAULT_BAUD = 921_600
 HANDSHAKE_TIMEOUT_S = 1.0
@@ -37,8 +39,11 @@ RECONNECT_PERIOD_S = 0.25
 RING_SECONDS = 60
 READ_SIZE = 4096
 TICK_NS = 500_000  # one 2 kHz tick
-# lockstep while idle: each heartbeat lets the OBC run this far past the latest telemetry
-# (under the 200-tick watchdog, and about real time at 20 heartbeats per second)
+FIN_LIMIT_MDEG = 10_000  # the bench never sends a reference beyond +-10 deg
+MAX_TIME_SCALE = 10.0
+# lockstep while idle (monitor, record): each heartbeat lets the OBC run this far past the
+# latest telemetry received (75 ms, under the 100 ms watchdog); OBC time then advances in
+# steps as the heartbeats arrive, at roughly 1.5x real time
 LOCKSTEP_FREE_RUN_TICKS = 150
 
 
@@ -66,7 +71,8 @@ class Sink(Protocol):
 
 @dataclass
 class _Waiter:
-    matches: Callable[[Any], bool]
+    matches: Callable[[Any, int], bool]  # (received message, seq of the request frame)
+    seq: int = -1
     done: threading.Event = field(default_factory=threading.Event)
     reply: Any = None
 
@@ -113,6 +119,7 @@ class Link:
         sink: Sink | None = None,
         reconnect: bool = True,
         on_event: Callable[[str, str], None] | None = None,
+        time_scale: float = 1.0,
     ) -> None:
         self.port = port
         self.baud = baud
@@ -120,6 +127,15 @@ class Link:
         self.profile = profile
         self.sink = sink
         self.reconnect_enabled = reconnect
+        # OBC seconds per host second, when known (an emulator at --speed X): heartbeats and
+        # the setpoint lead are scaled so that the OBC's watchdog (OBC time) stays fed
+        if not 0 < time_scale <= MAX_TIME_SCALE:
+            raise UsageError(
+                f"--speed {time_scale:g} is beyond what a real-time link can keep fed (the "
+                f"OBC watchdog is 100 ms of OBC time); use at most {MAX_TIME_SCALE:g}, or "
+                "--lockstep"
+            )
+        self.time_scale = time_scale
         self.on_event = on_event
         self.encoder = p.FrameEncoder()
         self.decoder = p.StreamDecoder()
@@ -149,6 +165,7 @@ class Link:
         self._tx_frames = 0
         self._closed = False
         self.sink_error: Exception | None = None
+        self.reader_error: Exception | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -197,7 +214,9 @@ class Link:
             try:
                 reply = self.request(
                     p.Hello(),
-                    lambda m: isinstance(m, p.Ident) or isinstance(m, p.Nak),
+                    lambda m, seq: (
+                        isinstance(m, p.Ident) or (isinstance(m, p.Nak) and m.cmd_seq == seq)
+                    ),
                     timeout_s=HANDSHAKE_TIMEOUT_S,
                     check_nak=False,
                 )
@@ -239,8 +258,19 @@ class Link:
         """OBC time of the latest telemetry: the log time of host-side events."""
         return max(self.last_tick, 0) * TICK_NS
 
-    def send(self, msg: Any) -> int:
-        """Frame and write one message; returns its sequence number."""
+    def send(self, msg: Any, *, _waiter: _Waiter | None = None) -> int:
+        """Frame and write one message; returns its sequence number.
+
+        Refuses a SETPOINT beyond the +-10 deg fin limit whatever the OBC would accept."""
+        if isinstance(msg, p.Setpoint) and abs(msg.ref_mdeg) > FIN_LIMIT_MDEG:
+            raise SetpointLimitError(
+                f"setpoint {msg.ref_mdeg / 1000:.3f} deg exceeds the fin limit +-10 deg by "
+                f"{(abs(msg.ref_mdeg) - FIN_LIMIT_MDEG) / 1000:.3f} deg: not sent",
+                limit="fin",
+                value=abs(msg.ref_mdeg) / 1000,
+                limit_value=FIN_LIMIT_MDEG / 1000,
+                excess=(abs(msg.ref_mdeg) - FIN_LIMIT_MDEG) / 1000,
+            )
         if self.sink_error is not None and not isinstance(msg, (p.Disarm, p.EStop, p.Heartbeat)):
             raise self.sink_error
         if not self.connected or self._serial is None:
@@ -248,6 +278,12 @@ class Link:
         with self._write_lock:
             frame = self.encoder.encode(msg)
             seq = self.encoder.last_seq
+            if _waiter is not None:
+                # registered before the frame leaves, with the frame's own seq: no other
+                # thread's frame can take that number, and no reply can arrive first
+                _waiter.seq = seq
+                with self._state_lock:
+                    self._waiters.append(_waiter)
             host_ns = time.time_ns()
             try:
                 self._serial.write(frame)
@@ -270,17 +306,16 @@ class Link:
     def request(
         self,
         msg: Any,
-        matches: Callable[[Any], bool],
+        matches: Callable[[Any, int], bool],
         *,
         timeout_s: float = COMMAND_TIMEOUT_S,
         check_nak: bool = True,
     ) -> Any:
-        """Send ``msg`` and wait for the first received message that ``matches``."""
+        """Send ``msg`` and wait for the first received message that ``matches(message,
+        seq_of_msg)``."""
         waiter = _Waiter(matches)
-        with self._state_lock:
-            self._waiters.append(waiter)
         try:
-            self.send(msg)
+            self.send(msg, _waiter=waiter)
             if not waiter.done.wait(timeout_s):
                 raise LinkTimeoutError(
                     f"no answer from the OBC to {type(msg).__name__} within {timeout_s:.1f} s"
@@ -301,16 +336,10 @@ class Link:
 
     def command(self, msg: Any, *, timeout_s: float = COMMAND_TIMEOUT_S) -> p.Ack:
         """Send a command and wait for its ACK; NAK raises CommandRefusedError."""
-        with self._write_lock:
-            expected_seq = self.encoder.next_seq
-
-        def answers(m: Any) -> bool:
-            return isinstance(m, (p.Ack, p.Nak)) and m.cmd_seq == expected_seq
-
-        return self.request(msg, answers, timeout_s=timeout_s)
+        return self.request(msg, _answers_seq, timeout_s=timeout_s)
 
     def get_config(self) -> p.ConfigReport:
-        report = self.request(p.GetConfig(), lambda m: isinstance(m, p.ConfigReport))
+        report = self.request(p.GetConfig(), lambda m, _seq: isinstance(m, p.ConfigReport))
         self.config_report = report
         return report
 
@@ -327,11 +356,9 @@ class Link:
 
     def arm(self) -> None:
         self.command(p.Arm())
-        self.state = p.ObcState.ARMED
 
     def disarm(self) -> None:
         self.command(p.Disarm())
-        self.state = p.ObcState.DISARMED
 
     def estop(self) -> None:
         self.command(p.EStop())
@@ -391,7 +418,7 @@ class Link:
         if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
             tick = msg.tick
             self.clock.add(tick, host_ns)
-            self.state = p.ObcState(msg.state)
+            self.state = _enum_or_int(p.ObcState, msg.state)
             with self._state_lock:
                 self.ring.append((host_ns, msg))
                 self.ring_count += 1
@@ -427,11 +454,17 @@ class Link:
         else:
             if isinstance(msg, p.Nak):
                 self.nak_log.append(msg)
+            elif isinstance(msg, p.Ack) and msg.cmd_type == p.MsgType.ARM:
+                self.state = p.ObcState.ARMED  # in stream order: a later FAULT still wins
+            elif isinstance(msg, p.Ident):
+                self.ident = msg  # also after a reconnect: the OBC may have restarted
+            elif isinstance(msg, p.ConfigReport):
+                self.config_report = msg
             if sink is not None:
                 sink.write_reply(msg, log_ns, host_ns)
         with self._state_lock:
             for waiter in self._waiters:
-                if not waiter.done.is_set() and waiter.matches(msg):
+                if not waiter.done.is_set() and waiter.matches(msg, waiter.seq):
                     waiter.reply = msg
                     waiter.done.set()
                     break
@@ -444,6 +477,13 @@ class Link:
                 pass
 
     def _reader(self) -> None:
+        try:
+            self._read_loop()
+        except Exception as error:  # a bug here must not leave heartbeats feeding the OBC
+            self.reader_error = error
+            self._notify("reader", f"link reader stopped: {error!r}")
+
+    def _read_loop(self) -> None:
         next_health = time.monotonic() + HEALTH_PERIOD_S
         while not self._stop.is_set():
             handle = self._serial
@@ -477,20 +517,30 @@ class Link:
             self._notify("recording", f"recording failed: {error}")
         self.sink = None
 
+    def _record(self, method: str, *args: Any, **kwargs: Any) -> None:
+        """Call a sink method from the reader thread; a failing sink never stops the reader."""
+        sink = self.sink  # one read: the session may detach it meanwhile
+        if sink is None:
+            return
+        try:
+            getattr(sink, method)(*args, **kwargs)
+        except Exception as error:
+            self._sink_failed(error)
+
     def _publish_health(self, host_ns: int) -> None:
         stats = self.health.update(
             self.decoder.counters, self._tx_frames, self.obc_counters, self.clock, host_ns
         )
         stats["connected"] = self.connected
         stats["disconnects"] = self.disconnects
-        if self.sink is not None:
-            self.sink.write_health(stats, self.obc_time_ns(), host_ns)
+        self._record("write_health", stats, self.obc_time_ns(), host_ns)
 
     def _on_disconnect(self, reason: str) -> None:
         """The port vanished: report, retry until it is back, re-handshake, mark the gap."""
         self.connected = False
         self.disconnects += 1
         gap_start_ns = self.obc_time_ns()
+        gap_host_start_ns = time.time_ns()
         self._notify("disconnected", f"link to {self.port} lost: {reason}")
         if self.sink is not None:
             self.sink.write_event("link_lost", reason, gap_start_ns, time.time_ns(), port=self.port)
@@ -523,15 +573,31 @@ class Link:
                 self.connected = False
                 continue
             self._notify("reconnected", f"link to {self.port} back")
-            if self.sink is not None:
-                self.sink.write_event("link_back", "reconnected", gap_start_ns, time.time_ns())
-                self.sink.mark_gap(gap_start_ns, gap_start_ns, f"link lost: {reason}")
+            # the OBC clock of the new connection is not known yet (a restarted OBC starts
+            # again from tick 0): the gap is marked at its start, with its host-time length
+            lost_s = (time.time_ns() - gap_host_start_ns) / 1e9
+            self._record(
+                "write_event",
+                "link_back",
+                f"reconnected after {lost_s:.2f} s",
+                gap_start_ns,
+                time.time_ns(),
+                outage_s=lost_s,
+            )
+            self._record(
+                "mark_gap", gap_start_ns, gap_start_ns, f"link lost for {lost_s:.2f} s: {reason}"
+            )
             return
 
     def _heartbeat(self) -> None:
-        while not self._stop.wait(HEARTBEAT_PERIOD_S):
+        period_s = HEARTBEAT_PERIOD_S / self.time_scale
+        reader = self._threads[0]
+        while not self._stop.wait(period_s):
             if not self.connected:
                 continue
+            if not reader.is_alive():
+                # nobody reads the OBC's answers any more: let its watchdog disarm the fin
+                return
             until = 0
             if self.lockstep and self.lockstep_free_run:
                 # lockstep while idle: let OBC time run at about real time
@@ -540,6 +606,18 @@ class Link:
                 self.send(p.Heartbeat(time.monotonic_ns() // 1000 & 0xFFFFFFFF, until))
             except LinkError:
                 continue
+
+
+def _answers_seq(msg: Any, seq: int) -> bool:
+    return isinstance(msg, (p.Ack, p.Nak)) and msg.cmd_seq == seq
+
+
+def _enum_or_int(enum: Any, value: int) -> Any:
+    """A newer minor version may send values this bench does not know (SPEC section 4)."""
+    try:
+        return enum(value)
+    except ValueError:
+        return value
 
 
 def _fields(msg: Any) -> dict[str, Any]:

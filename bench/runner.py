@@ -8,7 +8,9 @@ from __future__ import annotations
 import contextlib
 import json
 import shlex
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -46,9 +48,16 @@ class SessionOptions:
 class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
     """Emulator (if no port) + link + recorder; closes all of them, in order, whatever happens."""
 
-    def __init__(self, options: SessionOptions, on_event: Callable[[str, str], None] | None = None):
+    def __init__(
+        self,
+        options: SessionOptions,
+        on_event: Callable[[str, str], None] | None = None,
+        on_closed: Callable[[str], None] | None = None,
+    ):
         self.options = options
         self.on_event = on_event
+        self.on_closed = on_closed  # told, after closing, what became of the fin and the file
+        self.disarm_acknowledged: bool | None = None  # None: the fin was not armed
         self.emulator: EmbeddedEmulator | None = None
         self.link: Link | None = None
         self.recorder: Any = None  # bench.recorder.Recorder
@@ -76,7 +85,13 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
             )
             self._stack.enter_context(self.emulator)
             port = self.emulator.port
-        link = Link(port, o.baud, reconnect=o.reconnect, on_event=self.on_event)
+        link = Link(
+            port,
+            o.baud,
+            reconnect=o.reconnect,
+            on_event=self.on_event,
+            time_scale=o.speed if o.port is None and not o.lockstep else 1.0,
+        )
         self._stack.enter_context(link)
         self.link = link
         assert link.ident is not None
@@ -100,7 +115,7 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
     def _disarm(self) -> None:
         link = self.link
         if link is not None and link.connected and link.state == p.ObcState.ARMED:
-            link.safe_disarm()
+            self.disarm_acknowledged = link.safe_disarm()
 
     def _start_metadata(self) -> dict[str, dict[str, str]]:
         link = self.link
@@ -147,7 +162,31 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
         )
 
     def __exit__(self, *exc: object) -> None:
-        self._stack.close()
+        # a second Ctrl-C (or SIGTERM) must not cut the disarm or the recorder's close short
+        in_main = threading.current_thread() is threading.main_thread()
+        saved = {}
+        if in_main:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                saved[sig] = signal.signal(sig, signal.SIG_IGN)
+        try:
+            self._stack.close()
+        finally:
+            for sig, handler in saved.items():
+                signal.signal(sig, handler)
+        if self.on_closed is not None:
+            self.on_closed(self.close_report())
+
+    def close_report(self) -> str:
+        """What became of the fin and the recording, in a sentence."""
+        fin = {
+            None: "the fin was not armed",
+            True: "the fin is disarmed (the OBC acknowledged DISARM)",
+            False: "DISARM was NOT acknowledged: check the fin (the OBC watchdog disarms it "
+            "100 ms after the last frame)",
+        }[self.disarm_acknowledged]
+        if self.recorder is None:
+            return fin
+        return f"{fin}; the session file {self.session_path} is closed"
 
     @property
     def scaling(self) -> Scaling:
@@ -251,7 +290,7 @@ def run_waveform(
     finally:
         link.stop_capture(capture)
         if link.connected:
-            link.safe_disarm()
+            session.disarm_acknowledged = link.safe_disarm()
     telemetry = TelemetryArrays.from_messages(
         capture.messages, session.scaling, capture.host_time_ns
     ).between_ticks(streamed.start_tick, streamed.end_tick)

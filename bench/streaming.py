@@ -22,6 +22,12 @@ from bench.setpoints import Waveform, check_limits
 
 REALTIME_LEAD_TICKS = 40  # 20 ms: 10 setpoints in the OBC's queue
 LOCKSTEP_LEAD_TICKS = 160  # 80 ms: fewer round trips; below the 100 ms watchdog and queue depth
+MAX_LEAD_TICKS = 240  # 60 setpoints: within the OBC's 64-deep queue (SPEC section 6)
+# A continuous reference faster than this would reach the OBC as a step (its interpolation
+# limit, 1 deg per 2 ms; SPEC section 6): refused before streaming. Steps and square waves are
+# steps by design and are not rate-checked. The fin itself follows at most ~144 deg/s.
+MAX_SETPOINT_RATE_DEG_S = 500.0
+FIN_LIMIT_DEG = 10.0
 TELEMETRY_TIMEOUT_S = 2.0
 
 
@@ -68,18 +74,27 @@ def stream_waveform(
     ident = link.ident
     if ident is None:
         raise BenchError("stream_waveform needs an open link (no IDENT yet)")
-    fin_limit_deg = (
-        link.config_report.fin_limit_mdeg if link.config_report else ident.fin_limit_mdeg
-    ) / 1000.0
-    check_limits(waveform, fin_limit_deg=fin_limit_deg, rate_limit_deg_s=rate_limit_deg_s)
+    obc_limit_mdeg = link.config_report.fin_limit_mdeg if link.config_report else 10_000
+    fin_limit_deg = min(FIN_LIMIT_DEG, obc_limit_mdeg / 1000.0)  # never beyond +-10 deg
+    check_limits(
+        waveform,
+        fin_limit_deg=fin_limit_deg,
+        rate_limit_deg_s=rate_limit_deg_s or MAX_SETPOINT_RATE_DEG_S,
+    )
     ticks_per_sample = ident.tick_rate_hz // ident.telemetry_rate_hz
-    lead = lead_ticks or (LOCKSTEP_LEAD_TICKS if link.lockstep else REALTIME_LEAD_TICKS)
+    if lead_ticks is None:
+        lead_ticks = (
+            LOCKSTEP_LEAD_TICKS
+            if link.lockstep
+            else min(MAX_LEAD_TICKS, round(REALTIME_LEAD_TICKS * link.time_scale))
+        )
+    lead = lead_ticks
     now = max(link.last_tick, link.latest_obc_tick, 0)  # lockstep: frozen, no telemetry yet
     start_tick = int(math.ceil((now + lead) / ticks_per_sample) * ticks_per_sample)
     apply_ticks, ref_mdeg = sample_waveform(
         waveform, start_tick, ticks_per_sample, ident.tick_rate_hz
     )
-    late_before = link.obc_counters.late_setpoints if link.obc_counters else 0
+    late_before = _late_setpoints(link)
     naks_before = len(link.nak_log)
     faults_before = len(link.faults)
     total = len(apply_ticks)
@@ -109,8 +124,15 @@ def stream_waveform(
     while link.last_tick < end_tick:
         link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S)
         _check_run(link, naks_before, faults_before)
-    late_after = link.obc_counters.late_setpoints if link.obc_counters else late_before
-    return StreamedWaveform(start_tick, end_tick, apply_ticks, ref_mdeg, late_after - late_before)
+    return StreamedWaveform(
+        start_tick, end_tick, apply_ticks, ref_mdeg, _late_setpoints(link) - late_before
+    )
+
+
+def _late_setpoints(link: Link) -> int:
+    """The OBC's count of late setpoints, asked for now (LINK_COUNTERS is otherwise 1 Hz)."""
+    counters = link.request(p.GetCounters(), lambda m, _seq: isinstance(m, p.LinkCounters))
+    return int(counters.late_setpoints)
 
 
 def _check_run(link: Link, naks_before: int, faults_before: int) -> None:

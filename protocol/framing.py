@@ -26,7 +26,7 @@ from binascii import crc_hqx
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from protocol.messages import DECODERS
+from protocol.messages import DECODERS, MsgType
 
 SYNC = b"\xa5\x5a"
 SYNC0 = SYNC[0]
@@ -85,7 +85,8 @@ class DecoderCounters:
     oversize_frames: a valid header claiming more than MAX_PAYLOAD bytes.
     bytes_discarded: bytes that were not part of an accepted frame (garbage before a sync,
         and one byte for every failed sync). Bytes still buffered are not counted.
-    seq_gaps: accepted frames whose sequence number was not the previous one + 1.
+    seq_gaps: accepted frames whose sequence number was not the previous one + 1 (a HELLO
+        starts a new count and is never a gap).
     frames_lost: the number of frames those gaps skipped ((seq - expected) mod 65536).
     unknown_types: accepted frames of a type this decoder does not know (skipped).
     malformed: accepted frames of a known type whose payload was too short for its layout.
@@ -113,6 +114,8 @@ class StreamDecoder:
     """
 
     def __init__(self, max_payload: int = MAX_PAYLOAD) -> None:
+        # a HELLO opens a new session: its sequence number starts a new count (SPEC section 4)
+        self._sequence_starts = frozenset({int(MsgType.HELLO)})
         self._buf = bytearray()
         self._max_payload = max_payload
         self._expected_seq: int | None = None
@@ -149,6 +152,7 @@ class StreamDecoder:
         head_unpack = _HEAD_UNPACK
         decoders = DECODERS
         max_payload = self._max_payload
+        sequence_starts = self._sequence_starts
         c = self.counters
         expected = self._expected_seq
         accepted = discarded = 0
@@ -186,6 +190,8 @@ class StreamDecoder:
                 pos = i + 1
                 continue
             accepted += 1
+            if msg_type in sequence_starts:
+                expected = None
             if expected is not None and seq != expected:
                 c.seq_gaps += 1
                 c.frames_lost += (seq - expected) & 0xFFFF

@@ -20,6 +20,7 @@ from sim_obc.serve import FaultInjection, PtyTransport, announce_stdout, serve
 from sim_obc.simulate import add_simulate_parser, run_simulate
 
 EXIT_USAGE = 2
+PROTOCOL_FIN_LIMIT_DEG = 10.0  # SPEC: no reference beyond +-10 deg, whatever the mechanics
 
 
 def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcConstants:
@@ -33,7 +34,7 @@ def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcCon
         ki_v_per_deg_s=ctl.ki_v_per_deg_s,
         kd_v_s_per_deg=ctl.kd_v_s_per_deg,
         output_limit_v=ctl.output_limit_v,
-        fin_limit_mdeg=round(mech.delta_max_deg * 1000),
+        fin_limit_mdeg=round(min(mech.delta_max_deg, PROTOCOL_FIN_LIMIT_DEG) * 1000),
         watchdog_ms=watchdog_ms,
     )
     return ObcConstants(
@@ -45,7 +46,7 @@ def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcCon
         pot_deg_per_lsb=sensors.pot_deg_per_lsb,
         load_nm_per_lsb=sensors.load_nm_per_lsb,
         max_current_a=params.driver.i_max_a,
-        fin_limit_deg=mech.delta_max_deg,
+        fin_limit_deg=min(mech.delta_max_deg, PROTOCOL_FIN_LIMIT_DEG),
         default_config=default_config,
         emulated=True,
         lockstep=lockstep,
@@ -92,6 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     serve_opts.add_argument(
         "--watchdog-ms", type=int, default=100, help="heartbeat watchdog, ms (0 disables)"
+    )
+    serve_opts.add_argument(
+        "--stdin-lifeline",
+        action="store_true",
+        help="exit when stdin reaches end of file (a parent that dies closes it)",
     )
     faults = parser.add_argument_group("fault injection")
     faults.add_argument("--bit-error-rate", type=float, default=0.0, metavar="P")
@@ -163,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         lockstep=args.lockstep,
         faults=fault_injection,
         announce=announce_stdout,
+        lifeline_fd=sys.stdin.fileno() if args.stdin_lifeline else None,
     )
 
 

@@ -27,6 +27,9 @@ SETPOINT_QUEUE_DEPTH = 64
 # larger jump, 1 deg in 2 ms = 500 deg/s, beyond the fin's rate, is a step by intent).
 INTERPOLATE_MAX_TICKS = 8
 INTERPOLATE_MAX_STEP_MDEG = 1000
+# lockstep: one frame may let the OBC run at most this far ahead of where it is (2 s), so a
+# stray far-future stamp cannot freeze the emulator in a long run without I/O
+LOCKSTEP_MAX_AHEAD_TICKS = 4000
 LINK_COUNTERS_PERIOD_S = 1.0
 MAX_OUTPUT_LIMIT_V = 10.0
 MIN_DISAGREEMENT_LIMIT_MDEG = 200  # the 0.2 deg backlash: a tighter limit would always trip
@@ -195,8 +198,7 @@ class Firmware:
             at = bisect.bisect_right(self._queue_ticks, msg.apply_tick)
             self._queue_ticks.insert(at, msg.apply_tick)
             self._queue_refs.insert(at, msg.ref_mdeg)
-        if msg.apply_tick + 1 > self.lockstep_allowed_tick:
-            self.lockstep_allowed_tick = msg.apply_tick + 1
+        self._allow_lockstep_to(msg.apply_tick + 1)
 
     def _apply_setpoint(self, tick: int, ref_mdeg: int) -> None:
         self._segment_tick = tick
@@ -212,12 +214,18 @@ class Firmware:
             span = next_tick - self._segment_tick
             delta = self._queue_refs[0] - ref
             if 0 < span <= INTERPOLATE_MAX_TICKS and abs(delta) <= INTERPOLATE_MAX_STEP_MDEG:
-                ref += round(delta * (tick - self._segment_tick) / span)
+                # integers only, rounded half away from zero, as SPEC section 6 gives it in C
+                step = (2 * abs(delta) * (tick - self._segment_tick) + span) // (2 * span)
+                ref += step if delta >= 0 else -step
         return ref
 
     def _on_heartbeat(self, msg: p.Heartbeat, seq: int) -> None:
-        if msg.lockstep_until_tick > self.lockstep_allowed_tick:
-            self.lockstep_allowed_tick = msg.lockstep_until_tick
+        self._allow_lockstep_to(msg.lockstep_until_tick)
+
+    def _allow_lockstep_to(self, tick: int) -> None:
+        tick = min(tick, self.tick + LOCKSTEP_MAX_AHEAD_TICKS)
+        if tick > self.lockstep_allowed_tick:
+            self.lockstep_allowed_tick = tick
 
     def validate_config(self, config: p.Config) -> str | None:
         """The name of the first invalid CONFIG field, or None."""

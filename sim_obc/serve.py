@@ -164,8 +164,10 @@ def serve(
     lockstep: bool = False,
     faults: FaultInjection | None = None,
     announce=print,
+    lifeline_fd: int | None = None,
 ) -> int:
-    """Run the OBC until SIGINT/SIGTERM. Returns the exit code (0)."""
+    """Run the OBC until SIGINT/SIGTERM (or, with ``lifeline_fd``, until that descriptor
+    reaches end of file). Returns the exit code (0)."""
     stopping = False
 
     def stop(_signum: int, _frame: object) -> None:
@@ -192,7 +194,12 @@ def serve(
                 next_due = t0 + (firmware.tick + decimation - tick0) / (rate_hz * speed)
                 timeout = min(max(0.0, next_due - now), IDLE_POLL_S)
             wlist = [transport] if transport.has_pending else []
-            readable, _, _ = select.select([transport], wlist, [], timeout)
+            rlist: list = [transport] if lifeline_fd is None else [transport, lifeline_fd]
+            readable, _, _ = select.select(rlist, wlist, [], timeout)
+            if lifeline_fd is not None and lifeline_fd in readable:
+                if not os.read(lifeline_fd, 4096):
+                    break  # the parent is gone
+                readable = [r for r in readable if r != lifeline_fd]
             if readable:
                 data = transport.read()
                 if data:

@@ -146,5 +146,50 @@ def test_failed_limit_exits_1(tmp_path):
     assert done.returncode == 1, done.stderr
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert results["passed"] is False
-    (check,) = results["tests"][0]["limits"]
+    check, *validity = results["tests"][0]["limits"]
+    assert check["limit"] == "rising.settling_time_s < 0.01"
     assert check["passed"] is False and check["value"] > 0.01
+    # the run itself was valid: the failure is the limit's alone
+    assert {v["limit"] for v in validity} >= {"no OBC fault", "no late setpoint"}
+    assert all(v["passed"] for v in validity)
+
+
+def test_a_fault_in_one_test_is_recorded_and_the_campaign_goes_on(tmp_path):
+    """With 5 deg of backlash the encoder and the pot disagree beyond the OBC's 1 deg limit:
+    every test faults, each is recorded with its error, and the results file is written."""
+    params = tmp_path / "sloppy.toml"
+    params.write_text("[mechanics]\nbacklash_deg = 5.0\n")
+    campaign = tmp_path / "two.toml"
+    campaign.write_text(
+        'name = "two"\n[[test]]\nname = "sq"\nkind = "square"\ncontrollers = ["pid", "mpid"]\n'
+        "amplitude_deg = 10\nfreq_hz = 1\ncycles = 2\n"
+    )
+    out = tmp_path / "out"
+    done = bench(
+        "run", str(campaign), "--lockstep", "--emulator-params", str(params), "--out", str(out)
+    )
+    assert done.returncode == 1, done.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert [t["controller"] for t in results["tests"]] == ["pid", "mpid"]
+    for test in results["tests"]:
+        assert test["passed"] is False
+        assert "sensor_disagreement" in test["error"]
+
+
+def test_bad_emulator_parameter_file_is_a_usage_error(tmp_path):
+    params = tmp_path / "params.toml"
+    params.write_text("[mechanics]\nbackwards = 1\n")
+    done = bench(
+        "square",
+        "--amplitude-deg",
+        "5",
+        "--freq-hz",
+        "1",
+        "--lockstep",
+        "--emulator-params",
+        str(params),
+        "--out",
+        str(tmp_path / "bad"),
+    )
+    assert done.returncode == 2  # a bad parameter file is a usage error, named
+    assert "mechanics.backwards" in done.stderr
