@@ -158,6 +158,8 @@ def test_kill_9_mid_recording_then_recover_loses_at_most_one_second(tmp_path):
     recording = start_bench("record", "--duration-s", "60", "--out", str(out))
     wait_for_session_bytes(out / "session.mcap", 50_000)
     time.sleep(2.0)
+    children = subprocess.run(["pgrep", "-P", str(recording.pid)], capture_output=True, text=True)
+    emulator_pids = [int(pid) for pid in children.stdout.split()]
     killed_at_ns = time.time_ns()
     recording.send_signal(signal.SIGKILL)
     recording.wait(10)
@@ -183,11 +185,19 @@ def test_kill_9_mid_recording_then_recover_loses_at_most_one_second(tmp_path):
         summary = make_reader(handle).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
     # the embedded emulator does not outlive the bench that started it
-    time.sleep(0.5)
-    leftover = subprocess.run(
-        ["pgrep", "-f", f"afc-bench-obc.*{os.getpid()}"], capture_output=True, text=True
-    )
-    assert leftover.returncode != 0 or not leftover.stdout.strip()
+    assert emulator_pids, "the bench had started its emulator"
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(pid_alive(pid) for pid in emulator_pids):
+        time.sleep(0.1)
+    assert not any(pid_alive(pid) for pid in emulator_pids), "the emulator was orphaned"
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 def test_ctrl_c_disarms_the_fin_and_closes_the_file(tmp_path):
