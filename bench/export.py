@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.errors import UsageError
 from bench.recorder import TOPICS
 from bench.session import Session, read_session
 
@@ -81,8 +82,15 @@ _EXACT_UNITS = {
 }
 
 
-class ExportError(ValueError):
-    """The export cannot be done: unknown format, or a destination that cannot be written."""
+class ExportError(UsageError):
+    """The export cannot be done: unknown format, or a destination that cannot be written. A
+    :class:`bench.errors.UsageError` (so a ValueError): the CLI exits with code 2. ``path`` is
+    the destination, ``problem`` what is wrong with it (``None`` for an unknown format)."""
+
+    def __init__(self, problem: str, path: str | os.PathLike[str] | None = None) -> None:
+        super().__init__(problem)
+        self.path = None if path is None else Path(path)
+        self.problem = problem
 
 
 def unit_of(name: str) -> str:
@@ -242,9 +250,9 @@ def export_session(
     out = Path(out)
     if fmt == "mat":
         if out.suffix.lower() != ".mat":
-            raise ExportError(f"MAT export needs a .mat file path, not {out}")
+            raise ExportError(f"MAT export needs a .mat file path, not {out}", out)
         if out.is_dir():
-            raise ExportError(f"{out} is a directory: MAT export needs a .mat file path")
+            raise ExportError(f"{out} is a directory: MAT export needs a .mat file path", out)
     session = read_session(path)
     tables = session_tables(session)
     try:
@@ -252,12 +260,14 @@ def export_session(
             return _write_csv(session, tables, out)
         return [_write_mat(session, tables, out)]
     except OSError as error:
-        raise ExportError(f"cannot write {out}: {error.strerror or error}") from error
+        raise ExportError(f"cannot write {out}: {error.strerror or error}", out) from error
 
 
 def _write_csv(session: Session, tables: dict[str, dict[str, np.ndarray]], out: Path) -> list[Path]:
     if out.exists() and not out.is_dir():
-        raise ExportError(f"{out} exists and is not a directory: CSV export writes a directory")
+        raise ExportError(
+            f"{out} exists and is not a directory: CSV export writes a directory", out
+        )
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, table in tables.items():
@@ -302,7 +312,7 @@ def _write_mat(session: Session, tables: dict[str, dict[str, np.ndarray]], out: 
     import scipy.io
 
     if not out.parent.is_dir():
-        raise ExportError(f"cannot write {out}: directory {out.parent} does not exist")
+        raise ExportError(f"cannot write {out}: directory {out.parent} does not exist", out)
     content: dict[str, Any] = {name: dict(table) for name, table in tables.items()}
     content["units"] = _units(tables)
     content["metadata"] = {

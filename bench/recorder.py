@@ -1,15 +1,16 @@
 """Crash-safe MCAP session recorder.
 
 Everything that crosses the link is recorded into one MCAP file that Foxglove opens and plots:
-telemetry (raw protocol fields and engineering units), the setpoints and commands the bench
-sends, the OBC's replies, status and faults, link statistics, operator events, the raw bytes of
-both directions, and metadata records (session, OBC identity, scaling, configuration).
+telemetry (engineering units, from which the raw protocol fields come back exactly), the
+setpoints and commands the bench sends, the OBC's replies, status and faults, link statistics,
+operator events, the raw bytes of both directions, and metadata records (session, OBC identity,
+scaling, configuration).
 
-Thread model: the ``write_*`` methods only put a tuple on a ``queue.SimpleQueue`` and return (a
-few hundred nanoseconds), so the link's reader thread never waits for the disk. One writer thread
+Thread model: the ``write_*`` methods only put a tuple on a ``queue.SimpleQueue`` and return
+(about a microsecond), so the link's reader thread never waits for the disk. One writer thread
 groups what arrives into chunks by time: a chunk is closed, compressed (zstd) and handed to the OS
-(``file.flush``) once it is ``chunk_interval_s`` old (0.5 s by default), and ``os.fsync`` runs every
-``fsync_interval_s``. A ``kill -9`` therefore loses at most the open chunk, about half a second;
+(``file.flush``) once it is ``chunk_interval_s`` old (0.75 s by default), and ``os.fsync`` runs
+every ``fsync_interval_s``. A ``kill -9`` therefore loses at most the open chunk, under a second;
 the file it leaves behind has no summary, and :func:`bench.session.read_session` reads it up to the
 damage while :func:`bench.session.recover_session` rewrites it into a complete, indexed file.
 A normal exit, or an exception, closes the recorder, which writes the end metadata and the
@@ -18,14 +19,18 @@ summary (indexes): ``with Recorder(...) as rec: ...``.
 Times: every message's ``log_time`` is on the OBC clock, in ns since the OBC booted
 (``tick * 1e9 / tick_rate_hz``, i.e. ``tick * 500_000`` at 2 kHz; the u32 tick is unwrapped); for
 what happens on the host the caller passes its estimate of the OBC time. ``publish_time`` is the
-host's ``time.time_ns()`` at receive or send, and every payload repeats it as ``host_time_ns``.
+host's ``time.time_ns()`` at receive or send (the JSON payloads repeat it as ``host_time_ns``).
+The batches keep the time of each of their items to 1 us (see ``RAW_BATCH_SCHEMA``).
 
 Topics and encodings (``TOPICS``): the high-rate topics are CDR with ``ros2msg`` schemas (compact,
 and Foxglove decodes them natively); the low-rate ones are JSON with JSON schemas.
 
 - ``/obc/telemetry`` (``afc_bench/msg/Telemetry``, CDR): one message per control-loop sample, i.e.
-  per TELEMETRY frame (500 Hz) or four per TELEMETRY_FULL frame (2 kHz), carrying the raw fields
-  and the engineering values (deg, N m, V, A) from :class:`bench.telemetry.Scaling`.
+  per TELEMETRY frame (500 Hz) or four per TELEMETRY_FULL frame (2 kHz), carrying the engineering
+  values (deg, N m, V, A, from :class:`bench.telemetry.Scaling`) that Foxglove plots. Nothing is
+  stored twice: the tick is the log time, the frame's sequence number the MCAP sequence, the host
+  receive time the publish time, and the raw fields are the floats scaled back (exact: see
+  :func:`telemetry_raw_fields`); only ``encoder_count`` is kept as it is.
 - ``/bench/setpoints`` (``afc_bench/msg/SetpointBatch``, CDR) and ``/link/raw_rx``,
   ``/link/raw_tx`` (``afc_bench/msg/RawBytes``, CDR): batched, one message per chunk and topic,
   with one array element per setpoint or per read/write (each with its own OBC and host time).
@@ -44,6 +49,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import itertools
 import json
 import os
 import queue
@@ -51,7 +57,7 @@ import struct
 import threading
 import time
 import weakref
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Final, Literal
@@ -60,9 +66,11 @@ import numpy as np
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 import protocol as p
-from bench.telemetry import RAW_COLUMNS, Scaling, TelemetryArrays, raw_rows
+from bench.errors import BenchError
+from bench.telemetry import Scaling, TelemetryArrays, raw_rows
 
 __all__ = [
+    "CHUNK_INTERVAL_S",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "RAW_BATCH_SCHEMA",
@@ -76,6 +84,7 @@ __all__ = [
     "Recorder",
     "RecordingError",
     "Topic",
+    "check_scaling",
     "config_metadata",
     "decode_raw_batch",
     "decode_setpoint_batch",
@@ -83,10 +92,13 @@ __all__ = [
     "metadata_strings",
     "scaling_from_metadata",
     "scaling_metadata",
+    "telemetry_raw_fields",
 ]
 
 FORMAT_NAME: Final = "afc-bench-session"
-FORMAT_VERSION: Final = "1"
+# 2: telemetry without duplicated fields (raw fields scaled back from the floats), batch times as
+# 1 us deltas. Nothing has shipped with 1, so readers know only 2.
+FORMAT_VERSION: Final = "2"
 
 # --------------------------------------------------------------------------------------------
 # Topics
@@ -108,117 +120,106 @@ CDR_HEADER: Final = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little-endi
 
 TELEMETRY_SCHEMA: Final = """\
 # One OBC control-loop sample: a TELEMETRY frame (500 Hz), or one of the four samples of a
-# TELEMETRY_FULL frame (2 kHz). Raw fields in protocol units, then engineering units.
-int64 host_time_ns    # host receive time of the frame, ns since the Unix epoch
-uint32 tick           # OBC 2 kHz tick of this sample
-int16 ref_mdeg        # reference actually applied, mdeg
-uint16 seq            # sequence number of the frame that carried the sample
-int32 encoder_count   # motor encoder, counts
-int16 pot_raw         # potentiometer ADC, LSB
-int16 load_raw        # load cell ADC, LSB
-int16 u_mv            # controller output, mV
-int16 current_ma      # commanded driver current, mA
+# TELEMETRY_FULL frame (2 kHz), in engineering units. The MCAP log time is the sample's OBC tick
+# (tick * 1e9 / tick_rate_hz ns), the publish time the host receive time of the frame (ns since
+# the Unix epoch), the MCAP sequence the frame's sequence number. The raw protocol fields are
+# these values scaled back and rounded: ref_mdeg = ref_deg * 1000, pot_raw = pot_deg /
+# pot_deg_per_lsb, load_raw = load_nm / load_nm_per_lsb (the session's scaling metadata),
+# u_mv = u_v * 1000, current_ma = current_a * 1000; float32 carries every int16 exactly.
 uint8 state           # ObcState: 0 disarmed, 1 armed, 2 e-stop, 3 fault
 uint8 flags           # TelemetryFlag bits
 uint8 profile         # 0 standard (TELEMETRY), 1 full-rate (TELEMETRY_FULL)
 uint8 sample_index    # 0..3 within a full-rate frame (3 is the frame's tick); 0 when standard
-float32 ref_deg       # reference, deg
-float32 pot_deg       # fin angle from the potentiometer, deg
-float32 motor_deg     # motor shaft angle from the encoder, deg
+int32 encoder_count   # motor encoder, counts (motor deg = encoder_count * 360 / counts_per_rev)
 float32 encoder_fin_deg  # fin angle from the encoder through the gear model, deg
+float32 pot_deg       # fin angle from the potentiometer, deg
 float32 load_nm       # torsion-bar torque, N m
+float32 ref_deg       # reference actually applied, deg
 float32 u_v           # controller output, V
 float32 current_a     # commanded driver current, A
 """
 
 # The CDR body of a telemetry message (after the 4-byte encapsulation header): every field is
-# naturally aligned, so the layout is the packed struct below, 60 bytes.
+# naturally aligned, so the layout is the packed struct below, 32 bytes. The bytes that change
+# from one sample to the next are kept together, after the ones that rarely do.
 TELEMETRY_DTYPE: Final = np.dtype(
     [
-        ("host_time_ns", "<i8"),
-        ("tick", "<u4"),
-        ("ref_mdeg", "<i2"),
-        ("seq", "<u2"),
-        ("encoder_count", "<i4"),
-        ("pot_raw", "<i2"),
-        ("load_raw", "<i2"),
-        ("u_mv", "<i2"),
-        ("current_ma", "<i2"),
         ("state", "u1"),
         ("flags", "u1"),
         ("profile", "u1"),
         ("sample_index", "u1"),
-        ("ref_deg", "<f4"),
-        ("pot_deg", "<f4"),
-        ("motor_deg", "<f4"),
+        ("encoder_count", "<i4"),
         ("encoder_fin_deg", "<f4"),
+        ("pot_deg", "<f4"),
         ("load_nm", "<f4"),
+        ("ref_deg", "<f4"),
         ("u_v", "<f4"),
         ("current_a", "<f4"),
     ]
 )
 # A whole telemetry message: the encapsulation header, then the body.
 TELEMETRY_MESSAGE_DTYPE: Final = np.dtype([("cdr_header", "<u4"), *TELEMETRY_DTYPE.descr])
-TELEMETRY_MESSAGE_SIZE: Final = TELEMETRY_MESSAGE_DTYPE.itemsize  # 64 bytes
+TELEMETRY_MESSAGE_SIZE: Final = TELEMETRY_MESSAGE_DTYPE.itemsize  # 36 bytes
 _CDR_HEADER_U32: Final = int.from_bytes(CDR_HEADER, "little")
 
 TELEMETRY_UNITS: Final[dict[str, str]] = {
-    "host_time_ns": "ns",
-    "tick": "tick",
-    "ref_mdeg": "mdeg",
-    "seq": "",
-    "encoder_count": "count",
-    "pot_raw": "LSB",
-    "load_raw": "LSB",
-    "u_mv": "mV",
-    "current_ma": "mA",
     "state": "",
     "flags": "",
     "profile": "",
     "sample_index": "",
-    "ref_deg": "deg",
-    "pot_deg": "deg",
-    "motor_deg": "deg",
+    "encoder_count": "count",
     "encoder_fin_deg": "deg",
+    "pot_deg": "deg",
     "load_nm": "N m",
+    "ref_deg": "deg",
     "u_v": "V",
     "current_a": "A",
 }
 
-SETPOINT_BATCH_SCHEMA: Final = """\
-# Setpoints sent to the OBC, oldest first: one message per recorder chunk (about 0.5 s), one
-# array element per SETPOINT frame. Plot with x = apply_tick[:] and y = ref_deg[:] as a
+_TIME_FIELDS_DOC = """\
+int32[] log_time_delta_us   # OBC time of each item minus that of the one before, us
+int32[] host_time_delta_us  # host time of each item minus that of the one before, us"""
+_TIMES_DOC = """\
+# Times: the message's log time and publish time are those of the first item, in ns; item i is
+# at log_time + 1000 * (log_time_delta_us[1] + ... + log_time_delta_us[i]) ns (the first delta
+# is 0), within 1 us of when it happened (each time is truncated to 1 us before the
+# differences are taken); host times likewise from the publish time. A jump of either time too
+# big for an int32 of us (35 min) starts a new message."""
+
+SETPOINT_BATCH_SCHEMA: Final = f"""\
+# Setpoints sent to the OBC, oldest first: one message per recorder chunk (under a second), one
+# array element per SETPOINT frame. Plot with x = apply_tick[:] and y = ref_mdeg[:] as a
 # message-path (XY) plot.
-int64[] log_time_ns      # estimated OBC time when it was sent, ns since OBC boot
-int64[] host_time_ns     # host send time, ns since the Unix epoch
+{_TIMES_DOC}
 uint32[] apply_tick      # OBC tick at which the reference applies
-float32[] ref_deg        # reference, deg
 int16[] ref_mdeg         # reference as sent, mdeg
 uint16[] seq             # frame sequence number
+{_TIME_FIELDS_DOC}
 """
 _SETPOINT_FIELDS: Final = (
-    ("log_time_ns", np.dtype("<i8")),
-    ("host_time_ns", np.dtype("<i8")),
     ("apply_tick", np.dtype("<u4")),
-    ("ref_deg", np.dtype("<f4")),
     ("ref_mdeg", np.dtype("<i2")),
     ("seq", np.dtype("<u2")),
+    ("log_time_delta_us", np.dtype("<i4")),
+    ("host_time_delta_us", np.dtype("<i4")),
 )
 
-RAW_BATCH_SCHEMA: Final = """\
+RAW_BATCH_SCHEMA: Final = f"""\
 # Bytes of one link direction exactly as read from (rx) or written to (tx) the port, in order:
-# one message per recorder chunk, one array element per read or write.
-int64[] log_time_ns      # estimated OBC time of each read/write, ns since OBC boot
-int64[] host_time_ns     # host time of each read/write, ns since the Unix epoch
-uint32[] length          # bytes of each read/write
+# one message per recorder chunk, one array element per read or write (a read or write of more
+# than 65535 bytes is recorded as several items with the same times).
+{_TIMES_DOC}
+uint16[] length          # bytes of each read/write
+{_TIME_FIELDS_DOC}
 uint8[] data             # the bytes, concatenated
 """
 _RAW_FIELDS: Final = (
-    ("log_time_ns", np.dtype("<i8")),
-    ("host_time_ns", np.dtype("<i8")),
-    ("length", np.dtype("<u4")),
+    ("length", np.dtype("<u2")),
+    ("log_time_delta_us", np.dtype("<i4")),
+    ("host_time_delta_us", np.dtype("<i4")),
     ("data", np.dtype("u1")),
 )
+_MAX_RAW_ITEM: Final = 0xFFFF
 
 
 def _cdr_topic(key: str, topic: str, schema_name: str, definition: str) -> Topic:
@@ -362,16 +363,117 @@ def _decode_sequences(data: bytes, fields: tuple[tuple[str, np.dtype], ...]) -> 
     return out
 
 
-def decode_setpoint_batch(data: bytes) -> dict[str, np.ndarray]:
-    """Arrays of a ``/bench/setpoints`` message (``SETPOINT_BATCH_SCHEMA``)."""
-    return _decode_sequences(data, _SETPOINT_FIELDS)
+_I32_MAX: Final = (1 << 31) - 1
 
 
-def decode_raw_batch(data: bytes) -> dict[str, Any]:
-    """Arrays of a ``/link/raw_*`` message (``RAW_BATCH_SCHEMA``); ``data`` as ``bytes``."""
-    out = _decode_sequences(data, _RAW_FIELDS)
-    out["data"] = out["data"].tobytes()
+def _time_runs(log_ns: np.ndarray, host_ns: np.ndarray) -> Iterator[tuple[int, int]]:
+    """``(start, stop)`` of the runs of items whose 1 us time deltas all fit in an int32 (a
+    jump of more than 35 min, like an OBC restart, starts a new batch message)."""
+    jumps = np.zeros(len(log_ns), dtype=bool)
+    for times in (log_ns, host_ns):
+        delta = np.diff(times // 1000)
+        jumps[1:] |= np.abs(delta) > _I32_MAX
+    starts = [0, *np.flatnonzero(jumps).tolist(), len(log_ns)]
+    for start, stop in itertools.pairwise(starts):
+        if stop > start:
+            yield start, stop
+
+
+def _time_deltas(times_ns: np.ndarray) -> np.ndarray:
+    """The ``*_time_delta_us`` array of a run (first element 0); see ``_TIMES_DOC``."""
+    us = times_ns // 1000
+    return np.diff(us, prepend=us[:1]).astype("<i4")
+
+
+def _item_times(deltas_us: np.ndarray, first_ns: int) -> np.ndarray:
+    """Absolute times (ns) of a batch's items from their deltas and the first item's time."""
+    return first_ns + np.cumsum(deltas_us, dtype=np.int64) * 1000
+
+
+def _check_lengths(out: dict[str, Any], names: tuple[str, ...], what: str) -> None:
+    lengths = {name: len(out[name]) for name in names}
+    if len(set(lengths.values())) > 1:
+        raise ValueError(f"{what} message with arrays of different lengths: {lengths}")
+
+
+def decode_setpoint_batch(
+    data: bytes, log_time_ns: int | None = None, host_time_ns: int | None = None
+) -> dict[str, np.ndarray]:
+    """Arrays of a ``/bench/setpoints`` message (``SETPOINT_BATCH_SCHEMA``). Given the message's
+    log and publish times, adds the absolute ``log_time_ns`` and ``host_time_ns`` of each
+    setpoint (int64 ns). Raises ValueError on a malformed message."""
+    out = _decode_sequences(data, _SETPOINT_FIELDS)
+    _check_lengths(out, tuple(name for name, _ in _SETPOINT_FIELDS), "setpoint batch")
+    if log_time_ns is not None:
+        out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
+    if host_time_ns is not None:
+        out["host_time_ns"] = _item_times(out["host_time_delta_us"], host_time_ns)
     return out
+
+
+def decode_raw_batch(
+    data: bytes, log_time_ns: int | None = None, host_time_ns: int | None = None
+) -> dict[str, Any]:
+    """Arrays of a ``/link/raw_*`` message (``RAW_BATCH_SCHEMA``), ``data`` as ``bytes``; with
+    the message's log and publish times, also the absolute ``log_time_ns`` and ``host_time_ns``
+    of each read/write. Raises ValueError on a malformed message."""
+    out = _decode_sequences(data, _RAW_FIELDS)
+    _check_lengths(out, ("length", "log_time_delta_us", "host_time_delta_us"), "raw batch")
+    total = int(out["length"].sum(dtype=np.int64))
+    if total != len(out["data"]):
+        raise ValueError(f"raw batch lengths add up to {total} bytes, data has {len(out['data'])}")
+    out["data"] = out["data"].tobytes()
+    if log_time_ns is not None:
+        out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
+    if host_time_ns is not None:
+        out["host_time_ns"] = _item_times(out["host_time_delta_us"], host_time_ns)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Telemetry: the raw fields from the engineering values
+
+_I16: Final = np.arange(-(1 << 15), 1 << 15, dtype=np.int64)
+
+
+def _scaled_back(values: np.ndarray, per_lsb: float) -> np.ndarray:
+    """The integers that ``values`` (float32 of ``integer * per_lsb``) were made from."""
+    return np.rint(np.asarray(values, dtype=np.float64) / per_lsb).astype(np.int64)
+
+
+def check_scaling(scaling: Scaling) -> None:
+    """Raise ValueError unless every int16 raw value survives the trip through the float32 of
+    the telemetry message (``telemetry_raw_fields``) with this scaling: a recorder refuses a
+    scaling under which the file could not give the raw protocol fields back exactly. (The
+    fixed 1/1000 of mdeg, mV and mA passes; ``tests/recording`` checks it.)"""
+    for name, per_lsb in (
+        ("pot_deg_per_lsb", scaling.pot_deg_per_lsb),
+        ("load_nm_per_lsb", scaling.load_nm_per_lsb),
+    ):
+        ok = bool(np.isfinite(per_lsb)) and per_lsb != 0
+        if ok:
+            with np.errstate(all="ignore"):  # overflow to inf, or underflow: refused below
+                floats = (_I16 * float(per_lsb)).astype(np.float32)  # as TelemetryArrays does
+                ok = bool(np.array_equal(_scaled_back(floats, per_lsb), _I16))
+        if not ok:
+            raise ValueError(
+                f"scaling {name} = {per_lsb!r}: float32 cannot carry every int16 raw value "
+                "exactly, so the recording could not give the raw telemetry back"
+            )
+
+
+def telemetry_raw_fields(rows: np.ndarray, scaling: Scaling) -> dict[str, np.ndarray]:
+    """The raw protocol fields (int64 arrays ``ref_mdeg``, ``pot_raw``, ``load_raw``, ``u_mv``,
+    ``current_ma``) of telemetry message bodies (``rows`` with the fields of
+    ``TELEMETRY_DTYPE``), exactly as the OBC sent them, given the session's scaling."""
+    with np.errstate(invalid="ignore"):  # a NaN (never written by the recorder) gives garbage
+        return {
+            "ref_mdeg": _scaled_back(rows["ref_deg"], 1e-3),
+            "pot_raw": _scaled_back(rows["pot_deg"], scaling.pot_deg_per_lsb),
+            "load_raw": _scaled_back(rows["load_nm"], scaling.load_nm_per_lsb),
+            "u_mv": _scaled_back(rows["u_v"], 1e-3),
+            "current_ma": _scaled_back(rows["current_a"], 1e-3),
+        }
 
 
 # --------------------------------------------------------------------------------------------
@@ -475,8 +577,9 @@ def _software_version() -> str:
 # The recorder
 
 
-class RecordingError(OSError):
-    """The session file cannot be written (disk full, permission, I/O error, writer stalled)."""
+class RecordingError(BenchError, OSError):
+    """The session file cannot be written (disk full, permission, I/O error, writer stalled).
+    A :class:`bench.errors.BenchError` and an OSError (``errno`` set when the cause had one)."""
 
     @classmethod
     def wrap(cls, message: str, cause: BaseException | None = None) -> RecordingError:
@@ -514,6 +617,9 @@ def _close_open_recorders() -> None:
 
 # queue item kinds
 _TEL, _SP, _RAW, _JSON, _END_META, _STOP = range(6)
+# chunk age at which it is written: what a kill -9 loses, plus the writer's poll (50 ms) and the
+# time to compress and write it
+CHUNK_INTERVAL_S: Final = 0.75
 _DIRECTIONS: Final = {"rx": 0, "tx": 1}
 _U32: Final = 1 << 32
 
@@ -530,10 +636,13 @@ class Recorder:
     (``config_end``, counters, ...).
 
     Telemetry is converted to engineering units with ``scaling``, else
-    ``Scaling.from_ident(ident)``, else the ``scaling`` or ``obc_ident`` record of ``metadata``.
+    ``Scaling.from_ident(ident)``, else the ``scaling`` or ``obc_ident`` record of ``metadata``;
+    a scaling under which float32 could not carry the raw values exactly is refused
+    (:func:`check_scaling`, ValueError).
 
     ``chunk_interval_s``: a chunk is closed and handed to the OS when it is this old (s); bounds
-    the data a crash can lose. ``fsync_interval_s``: ``os.fsync`` period (s; None: never), for
+    the data a crash can lose (longer chunks compress better; ``CHUNK_INTERVAL_S`` keeps a
+    ``kill -9`` under 1 s of loss). ``fsync_interval_s``: ``os.fsync`` period (s; None: never), for
     power loss. ``max_backlog``: messages waiting for the writer beyond which the disk is
     considered stalled (:class:`RecordingError`). An existing file is refused unless
     ``overwrite``.
@@ -546,7 +655,7 @@ class Recorder:
         *,
         scaling: Scaling | None = None,
         ident: p.Ident | None = None,
-        chunk_interval_s: float = 0.5,
+        chunk_interval_s: float = CHUNK_INTERVAL_S,
         fsync_interval_s: float | None = 5.0,
         max_backlog: int = 500_000,
         overwrite: bool = False,
@@ -565,6 +674,7 @@ class Recorder:
                 "the recorder needs the telemetry scaling: pass scaling=, ident=, or a 'scaling' "
                 "or 'obc_ident' metadata record"
             )
+        check_scaling(scaling)
         self.scaling = scaling
         if ident is not None:
             records.setdefault("obc_ident", ident_metadata(ident))
@@ -691,7 +801,7 @@ class Recorder:
         self, setpoint: p.Setpoint, seq: int, log_time_ns: int, host_time_ns: int
     ) -> None:
         """A SETPOINT sent with frame sequence ``seq``, at estimated OBC time ``log_time_ns``
-        and host time ``host_time_ns`` (both ns)."""
+        and host time ``host_time_ns`` (both ns; the file keeps them to 1 us)."""
         _check_times(log_time_ns, host_time_ns)
         self._put((_SP, setpoint.apply_tick, setpoint.ref_mdeg, seq, log_time_ns, host_time_ns))
 
@@ -703,12 +813,16 @@ class Recorder:
         host_time_ns: int,
     ) -> None:
         """Bytes exactly as read from (``"rx"``) or written to (``"tx"``) the port, one call per
-        read or write, at estimated OBC time ``log_time_ns`` and host time ``host_time_ns``."""
+        read or write, at estimated OBC time ``log_time_ns`` and host time ``host_time_ns``
+        (ns; the file keeps them to 1 us). More than 65535 bytes become several items with the
+        same times."""
         index = _DIRECTIONS.get(direction)
         if index is None:
             raise ValueError(f"direction must be 'rx' or 'tx', not {direction!r}")
         _check_times(log_time_ns, host_time_ns)
-        self._put((_RAW, index, bytes(data), log_time_ns, host_time_ns))
+        data = bytes(data)
+        for start in range(0, max(len(data), 1), _MAX_RAW_ITEM):  # lengths are uint16
+            self._put((_RAW, index, data[start : start + _MAX_RAW_ITEM], log_time_ns, host_time_ns))
 
     def write_command(
         self,
@@ -867,7 +981,7 @@ class Recorder:
         failure = self._failure
         if failure is not None:
             raise RecordingError.wrap(
-                f"recording to {self.path} failed: {failure}", failure
+                f"recording to {self.path} failed: {_reason(failure)}", failure
             ) from failure
         raise RecordingError(f"recording to {self.path} is closed")
 
@@ -887,7 +1001,7 @@ class Recorder:
                     self._file.close()
                 raise RecordingError.wrap(
                     f"recording to {self.path} is incomplete (read it with "
-                    f"bench.session.read_session or recover_session): {failure}",
+                    f"bench.session.read_session or recover_session): {_reason(failure)}",
                     failure,
                 ) from failure
 
@@ -971,37 +1085,41 @@ class Recorder:
         if self._pending_sp:
             rows = self._pending_sp
             apply_tick, ref_mdeg, seq, log_ns, host_ns = (
-                np.array(c) for c in zip(*rows, strict=True)
+                np.array(c, dtype=np.int64) for c in zip(*rows, strict=True)
             )
-            data = _encode_sequences(
-                [
-                    log_ns.astype("<i8"),
-                    host_ns.astype("<i8"),
-                    apply_tick.astype("<u4"),
-                    (ref_mdeg / 1000.0).astype("<f4"),
-                    ref_mdeg.astype("<i2"),
-                    seq.astype("<u2"),
-                ]
-            )
-            writer.add_message(self._channels["setpoints"], rows[0][3], data, rows[0][4])
-            self._counts["setpoints"] += 1
+            for start, stop in _time_runs(log_ns, host_ns):
+                data = _encode_sequences(
+                    [
+                        apply_tick[start:stop].astype("<u4"),
+                        ref_mdeg[start:stop].astype("<i2"),
+                        seq[start:stop].astype("<u2"),
+                        _time_deltas(log_ns[start:stop]),
+                        _time_deltas(host_ns[start:stop]),
+                    ]
+                )
+                channel = self._channels["setpoints"]
+                writer.add_message(channel, int(log_ns[start]), data, int(host_ns[start]))
+                self._counts["setpoints"] += 1
             self._items["setpoints"] += len(rows)
             self._pending_sp = []
         for index, key in enumerate(("raw_rx", "raw_tx")):
             segments = self._pending_raw[index]
             if not segments:
                 continue
-            blob = b"".join(s[0] for s in segments)
-            data = _encode_sequences(
-                [
-                    np.array([s[1] for s in segments], dtype="<i8"),
-                    np.array([s[2] for s in segments], dtype="<i8"),
-                    np.array([len(s[0]) for s in segments], dtype="<u4"),
-                    np.frombuffer(blob, dtype="u1"),
-                ]
-            )
-            writer.add_message(self._channels[key], segments[0][1], data, segments[0][2])
-            self._counts[key] += 1
+            log_ns = np.array([s[1] for s in segments], dtype=np.int64)
+            host_ns = np.array([s[2] for s in segments], dtype=np.int64)
+            for start, stop in _time_runs(log_ns, host_ns):
+                run = segments[start:stop]
+                data = _encode_sequences(
+                    [
+                        np.array([len(s[0]) for s in run], dtype="<u2"),
+                        _time_deltas(log_ns[start:stop]),
+                        _time_deltas(host_ns[start:stop]),
+                        np.frombuffer(b"".join(s[0] for s in run), dtype="u1"),
+                    ]
+                )
+                writer.add_message(self._channels[key], run[0][1], data, run[0][2])
+                self._counts[key] += 1
             self._items[key] += len(segments)
             segments.clear()
         for channel, key, log_time, host, data, seq in self._pending_json:
@@ -1020,7 +1138,9 @@ class Recorder:
     def _encode_telemetry(
         self, pending: list[tuple[Any, int, int]]
     ) -> tuple[list[int], list[bytes], list[int], list[int]]:
-        """CDR payloads (engineering units from bench.telemetry) of the pending frames."""
+        """CDR payloads (engineering units from bench.telemetry) of the pending frames, with
+        their log times (the ticks), publish times (host receive times) and MCAP sequences
+        (the frames' sequence numbers)."""
         frames = []
         hosts: list[int] = []
         seqs: list[int] = []
@@ -1028,30 +1148,28 @@ class Recorder:
         sample_index: list[int] = []
         for msg, host, seq in pending:
             frames.append(msg._replace(tick=self._unwrap(msg.tick)))
-            n = len(msg.samples) if isinstance(msg, p.TelemetryFull) else 1
+            full = isinstance(msg, p.TelemetryFull)
+            n = len(msg.samples) if full else 1
             hosts.extend([host] * n)
             seqs.extend([seq & 0xFFFF] * n)
-            full = isinstance(msg, p.TelemetryFull)
             profile.extend([1 if full else 0] * n)
             sample_index.extend(range(n) if full else (0,))
         raw, _ = raw_rows(frames)
         eng = TelemetryArrays.from_raw(raw, self.scaling)
         rec = np.empty(len(eng), dtype=TELEMETRY_MESSAGE_DTYPE)
         rec["cdr_header"] = _CDR_HEADER_U32
-        rec["host_time_ns"] = hosts
-        rec["seq"] = seqs
+        rec["state"] = raw["state"]
+        rec["flags"] = raw["flags"]
         rec["profile"] = profile
         rec["sample_index"] = sample_index
-        for name in RAW_COLUMNS:
-            rec[name] = raw[name] & 0xFFFFFFFF if name == "tick" else raw[name]
-        for name in ("ref_deg", "pot_deg", "motor_deg", "encoder_fin_deg", "load_nm"):
+        rec["encoder_count"] = raw["encoder_count"]
+        for name in ("encoder_fin_deg", "pot_deg", "load_nm", "ref_deg", "u_v", "current_a"):
             rec[name] = getattr(eng, name)
-        rec["u_v"] = eng.u_v
-        rec["current_a"] = eng.current_a
         blob = rec.tobytes()
         size = TELEMETRY_MESSAGE_SIZE
         payloads = [blob[i : i + size] for i in range(0, len(blob), size)]
-        # a full-rate frame at tick 0 (boot) starts at tick -3: MCAP times are unsigned
+        # a full-rate frame at tick 0 (boot) starts at tick -3: MCAP times are unsigned (the
+        # reader takes those samples' ticks from the frame's last one)
         log_times = (np.maximum(eng.tick, 0) * self._ns_per_tick).tolist()
         return log_times, payloads, hosts, seqs
 
@@ -1109,6 +1227,12 @@ def _json_bytes(payload: Mapping[str, Any]) -> bytes:
         plain = json.loads(json.dumps(payload, default=_json_default))
         text = json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False)
     return text.encode()
+
+
+def _reason(error: BaseException) -> str:
+    """The text of an error without a repeated ``[Errno n]`` prefix."""
+    strerror = getattr(error, "strerror", None)
+    return str(strerror) if strerror else str(error) or type(error).__name__
 
 
 def _check_times(log_time_ns: int, host_time_ns: int) -> None:

@@ -38,7 +38,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 import protocol as p
+from bench.errors import UsageError
 from bench.recorder import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
     TELEMETRY_DTYPE,
     TELEMETRY_MESSAGE_DTYPE,
     TELEMETRY_MESSAGE_SIZE,
@@ -47,11 +50,13 @@ from bench.recorder import (
     decode_setpoint_batch,
     metadata_strings,
     scaling_from_metadata,
+    telemetry_raw_fields,
 )
 from bench.telemetry import RAW_COLUMNS, Scaling, TelemetryArrays, unwrap_ticks
 from protocol.messages import SAMPLES_PER_FULL_FRAME
 
 __all__ = [
+    "TELEMETRY_TABLE_DTYPE",
     "Event",
     "FaultEvent",
     "Gap",
@@ -72,11 +77,30 @@ _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publis
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _TOPIC_KEYS = {t.topic: key for key, t in TOPICS.items()}
 
+# Session.telemetry_table(): the recorded fields, the raw protocol fields they give back, and
+# what the MCAP record carries (tick from the log time, seq, host receive time)
+TELEMETRY_TABLE_DTYPE = np.dtype(
+    [
+        ("tick", "<i8"),  # OBC tick, unwrapped past 2**32 (the wire carries it modulo 2**32)
+        ("seq", "<u2"),
+        ("ref_mdeg", "<i2"),
+        ("encoder_count", "<i4"),
+        ("pot_raw", "<i2"),
+        ("load_raw", "<i2"),
+        ("u_mv", "<i2"),
+        ("current_ma", "<i2"),
+        *[(name, dtype) for name, dtype in TELEMETRY_DTYPE.descr if name != "encoder_count"],
+        ("host_time_ns", "<i8"),
+        ("log_time_ns", "<i8"),
+    ]
+)
 
-class SessionFileError(ValueError):
+
+class SessionFileError(UsageError):
     """A file that is not a readable session: not MCAP, empty, unreadable, cut inside the header,
     or lacking what was asked for (no telemetry, no scaling). ``path`` and ``problem`` say which
-    file and what is wrong."""
+    file and what is wrong. A :class:`bench.errors.UsageError` (so a ValueError): the CLI exits
+    with code 2."""
 
     def __init__(self, path: str | os.PathLike[str], problem: str) -> None:
         super().__init__(f"{os.fspath(path)}: {problem}")
@@ -134,8 +158,8 @@ class SetpointArrays:
     ref_mdeg: np.ndarray  # int64, as sent
     ref_deg: np.ndarray  # float64
     seq: np.ndarray  # int64, frame sequence numbers
-    log_time_ns: np.ndarray  # int64, estimated OBC time at sending
-    host_time_ns: np.ndarray  # int64, host send time
+    log_time_ns: np.ndarray  # int64, estimated OBC time at sending (ns, to 1 us)
+    host_time_ns: np.ndarray  # int64, host send time (ns, to 1 us)
 
     def __len__(self) -> int:
         return len(self.apply_tick)
@@ -182,7 +206,7 @@ class Gap:
 
 @dataclass(frozen=True)
 class RawSegment:
-    """One read (rx) or write (tx) of the serial port."""
+    """One read (rx) or write (tx) of the serial port (times in ns, to 1 us)."""
 
     log_time_ns: int
     host_time_ns: int
@@ -404,7 +428,7 @@ class _ChannelData:
             self.payloads.append(data)
         else:  # a raw topic: count, keep nothing
             try:
-                batch = decode_raw_batch(data)
+                batch = decode_raw_batch(data, log_time)
             except ValueError:
                 self.malformed += 1
                 return
@@ -462,6 +486,14 @@ class Session:
         self.scaling: Scaling | None = None
         with contextlib.suppress(ValueError):
             self.scaling = scaling_from_metadata(self.metadata)
+        recording = self.metadata.get("recording", {})
+        version = recording.get("format_version")
+        if recording.get("format") == FORMAT_NAME and version != FORMAT_VERSION:
+            raise SessionFileError(
+                path,
+                f"recorded in session format version {version}; this afc-bench reads version "
+                f"{FORMAT_VERSION} only",
+            )
 
     @staticmethod
     def _channel_data(channel: Channel, schemas: dict[int, Schema]) -> _ChannelData:
@@ -551,8 +583,12 @@ class Session:
     # telemetry
 
     def telemetry_table(self) -> np.ndarray:
-        """The recorded telemetry rows, as written (structured array: the fields of
-        ``TELEMETRY_SCHEMA`` plus ``log_time_ns``), in log-time order."""
+        """The recorded telemetry rows (structured array, ``TELEMETRY_TABLE_DTYPE``): the fields
+        of ``TELEMETRY_SCHEMA``; the raw protocol fields they give back exactly (``ref_mdeg``,
+        ``pot_raw``, ``load_raw``, ``u_mv``, ``current_ma``, with the session's scaling); and
+        from the MCAP record the ``tick`` (the log time, unwrapped), ``seq`` (the MCAP sequence),
+        ``host_time_ns`` (the publish time) and ``log_time_ns``. In the order the rows were
+        received (log-time order unless the OBC restarted and its tick went back)."""
         return self._telemetry_table
 
     @cached_property
@@ -560,13 +596,21 @@ class Session:
         data = self._by_key("telemetry")
         if data is None or data.blob is None:
             raise SessionFileError(self.path, "no /obc/telemetry topic in this session")
+        if self.scaling is None:
+            raise SessionFileError(
+                self.path, "no 'scaling' or 'obc_ident' metadata: cannot convert telemetry"
+            )
         rows = np.frombuffer(bytes(data.blob), dtype=TELEMETRY_MESSAGE_DTYPE)
+        table = np.empty(len(rows), dtype=TELEMETRY_TABLE_DTYPE)
+        for name in TELEMETRY_DTYPE.names or ():
+            table[name] = rows[name]
+        for name, values in telemetry_raw_fields(rows, self.scaling).items():
+            table[name] = values
         log_times = np.frombuffer(data.log_times, dtype=np.int64)
-        order = np.argsort(log_times, kind="stable")
-        table = np.empty(len(rows), dtype=[*TELEMETRY_DTYPE.descr, ("log_time_ns", "<i8")])
-        for name in table.dtype.names or ():
-            source = log_times if name == "log_time_ns" else rows[name]
-            table[name] = source[order]
+        table["log_time_ns"] = log_times
+        table["host_time_ns"] = np.frombuffer(data.publish_times, dtype=np.int64)
+        table["seq"] = np.frombuffer(data.sequences, dtype=np.int64) & 0xFFFF
+        table["tick"] = _ticks(log_times, table, self.scaling.tick_rate_hz)
         return table
 
     def telemetry(self) -> TelemetryArrays:
@@ -577,10 +621,7 @@ class Session:
     @cached_property
     def _telemetry_arrays(self) -> TelemetryArrays:
         table = self.telemetry_table()
-        if self.scaling is None:
-            raise SessionFileError(
-                self.path, "no 'scaling' or 'obc_ident' metadata: cannot convert telemetry"
-            )
+        assert self.scaling is not None  # telemetry_table() checked it
         raw = {name: table[name].astype(np.int64) for name in RAW_COLUMNS}
         return TelemetryArrays.from_raw(raw, self.scaling, table["host_time_ns"])
 
@@ -590,6 +631,7 @@ class Session:
         table = self.telemetry_table()
         out: list[tuple[p.Telemetry | p.TelemetryFull, int, int]] = []
         columns = [table[name].tolist() for name in RAW_COLUMNS]
+        columns[0] = (table["tick"] & 0xFFFFFFFF).tolist()  # the u32 wire tick
         hosts = table["host_time_ns"].tolist()
         seqs = table["seq"].tolist()
         profile = table["profile"].tolist()
@@ -616,15 +658,21 @@ class Session:
     # ----------------------------------------------------------------------------------------
     # other topics
 
-    def _setpoint_batches(self) -> list[dict[str, np.ndarray]]:
+    @cached_property
+    def _setpoint_list(self) -> list[dict[str, np.ndarray]]:
         data = self._by_key("setpoints")
         if data is None or data.payloads is None:
             return []
         batches = []
-        for payload in data.payloads:
+        for i, payload in enumerate(data.payloads):
             with contextlib.suppress(ValueError):
-                batches.append(decode_setpoint_batch(payload))
+                batches.append(
+                    decode_setpoint_batch(payload, data.log_times[i], data.publish_times[i])
+                )
         return batches
+
+    def _setpoint_batches(self) -> list[dict[str, np.ndarray]]:
+        return self._setpoint_list
 
     def setpoints(self) -> SetpointArrays:
         """The setpoints the bench sent (empty arrays if none)."""
@@ -657,12 +705,13 @@ class Session:
         decode = _decoder_for(data)
         if data.payloads is not None:
             for i, payload in enumerate(data.payloads):
+                log_time, publish_time = data.log_times[i], data.publish_times[i]
                 yield RecordedMessage(
                     topic,
-                    data.log_times[i],
-                    data.publish_times[i],
+                    log_time,
+                    publish_time,
                     data.sequences[i],
-                    decode(payload),
+                    decode(payload, log_time, publish_time),
                 )
         elif data.blob is not None:
             rows = np.frombuffer(bytes(data.blob), dtype=TELEMETRY_MESSAGE_DTYPE)
@@ -681,7 +730,13 @@ class Session:
             for record in _Scanner(self.path):
                 if type(record) is tuple and record[0] == channel_id:
                     _, sequence, log_time, publish_time, payload = record
-                    yield RecordedMessage(topic, log_time, publish_time, sequence, decode(payload))
+                    yield RecordedMessage(
+                        topic,
+                        log_time,
+                        publish_time,
+                        sequence,
+                        decode(payload, log_time, publish_time),
+                    )
 
     def _json(self, key: str) -> list[RecordedMessage]:
         if self._by_key(key) is None:
@@ -772,7 +827,8 @@ class Session:
         return holes
 
     def raw(self, direction: str) -> list[RawSegment]:
-        """The reads (``"rx"``) or writes (``"tx"``) of the port, in order."""
+        """The reads (``"rx"``) or writes (``"tx"``) of the port, in order; times to 1 us
+        (``RAW_BATCH_SCHEMA``). A malformed batch message is left out."""
         if direction not in ("rx", "tx"):
             raise ValueError(f"direction must be 'rx' or 'tx', not {direction!r}")
         key = f"raw_{direction}"
@@ -781,6 +837,8 @@ class Session:
         out = []
         for m in self.messages(TOPICS[key].topic):
             batch = m.data
+            if not isinstance(batch, dict):
+                continue
             pos = 0
             for length, log_ns, host_ns in zip(
                 batch["length"].tolist(),
@@ -804,21 +862,40 @@ class Session:
         )
 
 
-def _decoder_for(data: _ChannelData) -> Callable[[bytes], Any]:
+def _ticks(log_times: np.ndarray, table: np.ndarray, tick_rate_hz: int) -> np.ndarray:
+    """The tick of each telemetry row: its log time in ticks, except for the samples of a
+    full-rate frame at boot that came before tick 0 (their log time is clamped to 0), which are
+    counted back from the frame's last sample."""
+    ticks = log_times // (1_000_000_000 // tick_rate_hz)
+    last = SAMPLES_PER_FULL_FRAME - 1
+    index = table["sample_index"].astype(np.int64)
+    seq = table["seq"]
+    early = (table["profile"] == 1) & (log_times == 0) & (index < last)
+    for i in np.flatnonzero(early).tolist():
+        j = i + last - int(index[i])
+        if j < len(ticks) and index[j] == last and seq[j] == seq[i]:
+            ticks[i] = ticks[j] - (last - int(index[i]))
+    return ticks
+
+
+def _decoder_for(data: _ChannelData) -> Callable[[bytes, int, int], Any]:
+    """``decode(payload, log_time, publish_time)`` for a channel's messages: a dict (JSON, or a
+    batch's arrays with the absolute time of each item), or the payload itself when it does not
+    decode."""
     encoding = data.channel.message_encoding
     if data.key == "setpoints":
         return _tolerant(decode_setpoint_batch)
     if data.key in ("raw_rx", "raw_tx"):
         return _tolerant(decode_raw_batch)
     if encoding == "json":
-        return _tolerant(json.loads)
-    return lambda payload: payload
+        return _tolerant(lambda payload, _log, _publish: json.loads(payload))
+    return lambda payload, _log, _publish: payload
 
 
-def _tolerant(decode: Callable[[bytes], Any]) -> Callable[[bytes], Any]:
-    def run(payload: bytes) -> Any:
+def _tolerant(decode: Callable[[bytes, int, int], Any]) -> Callable[[bytes, int, int], Any]:
+    def run(payload: bytes, log_time: int, publish_time: int) -> Any:
         try:
-            return decode(payload)
+            return decode(payload, log_time, publish_time)
         except ValueError:
             return payload
 

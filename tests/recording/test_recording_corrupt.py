@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import random
 from pathlib import Path
@@ -10,6 +11,10 @@ import pytest
 from conftest import Written
 from mcap.reader import make_reader
 
+import bench.session
+from bench.errors import BenchError, UsageError
+from bench.export import ExportError
+from bench.recorder import RecordingError
 from bench.session import SessionFileError, read_session, recover_session, session_info
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -86,11 +91,48 @@ def test_session_info_of_a_complete_session(standard_session: Written) -> None:
     json.dumps(info, allow_nan=False)  # what bench info --json prints
 
 
-def test_unreadable_file_is_a_session_file_error(tmp_path: Path, standard_session: Written) -> None:
-    if os.geteuid() == 0:
-        pytest.skip("root reads any file")
+def test_unreadable_file_is_a_session_file_error(
+    tmp_path: Path, standard_session: Written, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A file the OS refuses to open (EACCES) is a SessionFileError. ``chmod 0`` does not stop
+    root, so the refusal is made by the ``open`` that bench.session calls: the same for any
+    user."""
     path = tmp_path / "locked.mcap"
     path.write_bytes(standard_session.path.read_bytes())
-    path.chmod(0)
-    with pytest.raises(SessionFileError, match="cannot read"):
-        read_session(path)
+    real_open = open
+
+    def refusing_open(file, *args, **kwargs):
+        if Path(file) == path:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(bench.session, "open", refusing_open, raising=False)
+    for action in (read_session, session_info, recover_session):
+        with pytest.raises(
+            SessionFileError, match="cannot read the file: Permission denied"
+        ) as info:
+            action(path)
+        assert info.value.path == path and "Permission denied" in info.value.problem
+    assert not path.with_suffix(".recovered.mcap").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["locked.mcap"]  # no temporary left either
+    monkeypatch.undo()
+    assert read_session(path).complete  # the file itself is fine
+
+
+def test_session_and_export_errors_are_usage_errors() -> None:
+    """SessionFileError and ExportError join bench.errors (CLI exit code 2); RecordingError is a
+    BenchError and an OSError with the errno of its cause."""
+    error = SessionFileError("x.mcap", "empty file")
+    assert isinstance(error, UsageError) and isinstance(error, ValueError)
+    assert (error.path, error.problem, str(error)) == (
+        Path("x.mcap"),
+        "empty file",
+        "x.mcap: empty file",
+    )
+    export = ExportError("cannot write out: Permission denied", "out")
+    assert isinstance(export, UsageError) and isinstance(export, ValueError)
+    assert export.path == Path("out") and export.problem.startswith("cannot write")
+    recording = RecordingError.wrap("disk full", OSError(errno.ENOSPC, "No space left on device"))
+    assert isinstance(recording, BenchError) and isinstance(recording, OSError)
+    assert not isinstance(recording, UsageError) and recording.errno == errno.ENOSPC
+    assert RecordingError("closed").errno is None

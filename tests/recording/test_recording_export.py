@@ -136,14 +136,18 @@ def _bytes_per_hour(tmp_path: Path) -> float:
 
 
 def test_file_size_per_hour_regression(tmp_path: Path) -> None:
-    """Measured 201 MB/h (telemetry 118, raw rx 34, raw tx 30, setpoints 15): guard it."""
-    assert _bytes_per_hour(tmp_path) <= 215e6
+    """Measured 165 MB/h (benchmarks/recorder.py: telemetry 83, 29 of them the message index;
+    raw rx 40, raw tx 23, setpoints 16): guard it."""
+    assert _bytes_per_hour(tmp_path) <= 175e6
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="100 MB/h is not reached: the MCAP message index alone costs 16 bytes per telemetry "
-    "message (28.8 MB/h), and raw + engineering fields per 500 Hz message need about 118 MB/h",
+    reason="the 100 MB/h budget is not met (165 MB/h measured). Even with nothing in the "
+    "telemetry payload but the state and flag bytes, and no times in the batches, the file "
+    "takes 117 MB/h (106 at zstd level 19): the 16-byte index entry of each of the 500 "
+    "messages/s (29 MB/h), their MCAP record headers (host times, about 15 MB/h) and the raw "
+    "bytes of both directions (zstd leaves rx at about 35 and tx at 18 MB/h) already fill it",
 )
 def test_file_size_per_hour_within_budget(tmp_path: Path) -> None:
     assert _bytes_per_hour(tmp_path) <= SIZE_BUDGET_BYTES_PER_HOUR

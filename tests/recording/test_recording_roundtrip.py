@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -50,7 +54,7 @@ def test_telemetry_in_engineering_units_uses_bench_telemetry(standard_session: W
         np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
     # and the float32 fields Foxglove plots agree with them
     table = session.telemetry_table()
-    for name in ("ref_deg", "pot_deg", "motor_deg", "encoder_fin_deg", "load_nm", "u_v"):
+    for name in ("ref_deg", "pot_deg", "encoder_fin_deg", "load_nm", "u_v"):
         np.testing.assert_allclose(table[name], getattr(got, name), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(table["current_a"], got.current_a, rtol=1e-6)
     assert got.t_s[0] == standard_session.synthetic.tick0 / 2000
@@ -74,8 +78,14 @@ def test_log_time_is_obc_clock_and_publish_time_is_host(standard_session: Writte
     messages = list(session.messages("/obc/telemetry"))
     for message, frame in zip(messages, standard_session.frames, strict=True):
         assert message.log_time_ns == frame.telemetry.tick * NS_PER_TICK
-        assert message.publish_time_ns == frame.host_rx_ns == message.data["host_time_ns"]
+        assert message.publish_time_ns == frame.host_rx_ns
         assert message.sequence == frame.rx_seq
+    # the record carries tick, host time and seq: the payload does not repeat them
+    assert set(messages[0].data) == set(TELEMETRY_DTYPE.names)
+    assert not {"tick", "host_time_ns", "seq", "motor_deg"} & set(TELEMETRY_DTYPE.names)
+    table = session.telemetry_table()
+    assert table["host_time_ns"].tolist() == [f.host_rx_ns for f in standard_session.frames]
+    assert table["seq"].tolist() == [f.rx_seq for f in standard_session.frames]
 
 
 def test_setpoints_come_back_exactly(standard_session: Written) -> None:
@@ -85,8 +95,10 @@ def test_setpoints_come_back_exactly(standard_session: Written) -> None:
     assert sp.ref_mdeg.tolist() == [f.setpoint.ref_mdeg for f in frames]
     assert np.array_equal(sp.ref_deg, sp.ref_mdeg / 1000.0)
     assert sp.seq.tolist() == [f.tx_seq for f in frames]
-    assert sp.log_time_ns.tolist() == [f.setpoint_log_ns for f in frames]
-    assert sp.host_time_ns.tolist() == [f.host_tx_ns for f in frames]
+    assert sp.log_time_ns.tolist() == [f.setpoint_log_ns for f in frames]  # whole us: exact
+    host_error = sp.host_time_ns - np.array([f.host_tx_ns for f in frames])
+    assert np.abs(host_error).max() < 1000 and np.abs(host_error).max() > 0  # to 1 us
+    assert host_error[0] == 0 and (np.diff(sp.host_time_ns) > 0).all()
 
 
 def test_raw_bytes_of_both_directions_come_back_exactly(standard_session: Written) -> None:
@@ -95,7 +107,13 @@ def test_raw_bytes_of_both_directions_come_back_exactly(standard_session: Writte
     rx = session.raw("rx")
     assert [s.data for s in rx] == [r for f in frames for r in f.rx_reads]
     assert rx[0].host_time_ns == frames[0].host_rx_ns - 40_000 * (len(frames[0].rx_reads) - 1)
-    assert [s.log_time_ns for s in rx[:3]] == [f.rx_log_ns for f in frames for _ in f.rx_reads][:3]
+    assert [s.log_time_ns for s in rx] == [f.rx_log_ns for f in frames for _ in f.rx_reads]
+    host = [
+        f.host_rx_ns - 40_000 * (len(f.rx_reads) - 1 - j)
+        for f in frames
+        for j in range(len(f.rx_reads))
+    ]
+    assert np.abs(np.array([s.host_time_ns for s in rx]) - host).max() < 1000
     tx = session.raw_bytes("tx")
     assert tx == b"".join(w for f in frames for w in f.tx_writes)
     decoder = p.StreamDecoder()
@@ -174,19 +192,20 @@ def test_file_is_indexed_and_foxglove_schemas_decode(standard_session: Written) 
                 decoded.setdefault(channel.topic, (message, ros))
             else:
                 assert isinstance(ros, dict) and "host_time_ns" in ros
-    # about 0.5 s per chunk (closed by telemetry time when written faster than real time)
-    assert 7 <= len(summary.chunk_indexes) <= 10
+    # about 0.75 s per chunk (closed by telemetry time when written faster than real time)
+    assert 5 <= len(summary.chunk_indexes) <= 7
     message, ros = decoded["/obc/telemetry"]
     row = np.frombuffer(message.data, dtype=TELEMETRY_DTYPE, offset=4)[0]
     for name in TELEMETRY_DTYPE.names:
         assert getattr(ros, name) == pytest.approx(row[name].item()), name
     message, ros = decoded["/bench/setpoints"]
     batch = decode_setpoint_batch(message.data)
-    for name in ("log_time_ns", "host_time_ns", "apply_tick", "ref_mdeg", "seq", "ref_deg"):
-        assert list(getattr(ros, name)) == pytest.approx(batch[name].tolist()), name
+    for name in ("apply_tick", "ref_mdeg", "seq", "log_time_delta_us", "host_time_delta_us"):
+        assert list(getattr(ros, name)) == batch[name].tolist(), name
     message, ros = decoded["/link/raw_tx"]
     batch = decode_raw_batch(message.data)
     assert bytes(ros.data) == batch["data"] and list(ros.length) == batch["length"].tolist()
+    assert list(ros.host_time_delta_us) == batch["host_time_delta_us"].tolist()
 
 
 def test_every_topic_has_a_schema_and_json_schemas_are_json() -> None:
@@ -219,6 +238,47 @@ def test_missing_telemetry_shows_as_a_gap(tmp_path) -> None:
     assert gap.source == "telemetry" and gap.reason == "10 telemetry sample(s) missing"
     assert gap.start_log_time_ns == synthetic.frame_tick(99) * NS_PER_TICK
     assert gap.duration_s == pytest.approx(0.022)
+
+
+def test_a_recorded_gap_is_widened_to_the_missing_ticks(tmp_path) -> None:
+    synthetic = SyntheticSession(1.0)
+    with Recorder(tmp_path / "gap.mcap", {}, ident=synthetic.ident) as rec:
+        for k, frame in enumerate(synthetic.frames()):
+            if k == 200:  # the link marks the loss when it notices it, with no duration
+                lost_at = synthetic.frame_tick(199) * NS_PER_TICK
+                rec.mark_gap(lost_at, lost_at, "link lost: port vanished", 1)
+            if not 200 <= k < 300:
+                rec.write_telemetry(frame.telemetry, frame.host_rx_ns)
+        restart = p.Telemetry(8, 0, 0, 0, 0, 0, 0, p.ObcState.DISARMED, 0)
+        rec.write_telemetry(restart, frame.host_rx_ns + 1)
+    second, first = read_session(tmp_path / "gap.mcap").gaps()  # sorted by start: 8 first
+    assert (first.source, first.reason) == ("recorded", "link lost: port vanished")
+    assert first.start_log_time_ns == synthetic.frame_tick(199) * NS_PER_TICK
+    assert first.end_log_time_ns == synthetic.frame_tick(300) * NS_PER_TICK
+    assert second.source == "telemetry" and "went back" in second.reason
+    assert second.start_log_time_ns == second.end_log_time_ns == 8 * NS_PER_TICK
+
+
+def test_an_unclosed_recorder_is_finished_at_exit(tmp_path) -> None:
+    path = tmp_path / "unclosed.mcap"
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[2])\n"
+        "from synthetic_bench import SyntheticSession\n"
+        "from bench.recorder import Recorder\n"
+        "s = SyntheticSession(0.5)\n"
+        "rec = Recorder(sys.argv[1], {}, ident=s.ident)\n"
+        "for f in s.frames(): rec.write_telemetry(f.telemetry, f.host_rx_ns)\n"
+    )
+    here = Path(__file__).resolve().parent
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(here.parents[1]), os.environ.get("PYTHONPATH", "")]),
+    }
+    subprocess.run(
+        [sys.executable, "-c", code, str(path), str(here)], check=True, env=env, timeout=60
+    )
+    session = read_session(path)
+    assert session.complete and len(session.telemetry()) == 250
 
 
 def test_writes_only_enqueue(tmp_path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import signal
 import time
 
@@ -233,7 +234,7 @@ def test_stall_goes_silent_once(sim_obc, obc_client):
     client.hello()
     client.poll(1.5)
     ticks = [m.tick for m in client.received if isinstance(m, p.Telemetry)]
-    steps = [b - a for a, b in zip(ticks, ticks[1:], strict=False)]
+    steps = [b - a for a, b in itertools.pairwise(ticks)]
     assert max(steps) >= 600  # 300 ms of OBC time without a frame
     assert sum(1 for s in steps if s > 4) == 1  # once
 
