@@ -9,9 +9,11 @@ lockstep emulator, which advances only as far as the setpoints received allow.
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -57,7 +59,29 @@ def sample_waveform(
     return apply_ticks, ref_mdeg
 
 
-def stream_waveform(
+def stream_waveform(link: Link, waveform: Waveform, **kwargs: Any) -> StreamedWaveform:
+    """Stream ``waveform`` to an armed OBC; returns once its last sample has been applied.
+
+    Raises SetpointLimitError before sending anything if the waveform exceeds the fin limit
+    or the setpoint rate limit; ObcFaultError if the OBC faults or disarms;
+    CommandRefusedError if it refuses a setpoint. Keyword arguments: ``lead_ticks``,
+    ``rate_limit_deg_s``, ``progress``.
+
+    The cyclic garbage collector is paused while streaming: a full collection over the
+    telemetry captured so far (about 100 k tuples after a few minutes) was measured at up to
+    100 ms on a loaded machine, longer than the 20 ms setpoint lead. Captured telemetry holds
+    no reference cycles; reference counting frees everything else meanwhile.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _stream(link, waveform, **kwargs)
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _stream(
     link: Link,
     waveform: Waveform,
     *,
@@ -65,12 +89,6 @@ def stream_waveform(
     rate_limit_deg_s: float | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> StreamedWaveform:
-    """Stream ``waveform`` to an armed OBC; returns once its last sample has been applied.
-
-    Raises SetpointLimitError before sending anything if the waveform exceeds the fin limit
-    (the OBC's, from IDENT/config) or ``rate_limit_deg_s``; ObcFaultError if the OBC faults
-    or disarms; CommandRefusedError if it refuses a setpoint.
-    """
     ident = link.ident
     if ident is None:
         raise BenchError("stream_waveform needs an open link (no IDENT yet)")
