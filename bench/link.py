@@ -50,9 +50,18 @@ LOCKSTEP_FREE_RUN_TICKS = 150
 class Sink(Protocol):
     """What the reader thread feeds (the recorder implements it). Must not block."""
 
-    def write_telemetry(self, msg: Any, host_time_ns: int, *, seq: int = 0) -> None: ...
+    def write_telemetry(
+        self, msg: Any, host_time_ns: int, *, seq: int = 0, stream_offset: int | None = None
+    ) -> None: ...
     def write_raw(
-        self, direction: str, data: bytes, log_time_ns: int, host_time_ns: int
+        self,
+        direction: str,
+        data: bytes,
+        log_time_ns: int,
+        host_time_ns: int,
+        *,
+        stream_offset: int | None = None,
+        length: int | None = None,
     ) -> None: ...
     def write_reply(self, msg: Any, log_time_ns: int, host_time_ns: int) -> None: ...  # ACK..
     def write_status(self, msg: Any, host_time_ns: int) -> None: ...
@@ -67,6 +76,55 @@ class Sink(Protocol):
         self, kind: str, text: str, log_time_ns: int, host_time_ns: int, **fields: Any
     ) -> None: ...
     def mark_gap(self, start_log_time_ns: int, end_log_time_ns: int, reason: str) -> None: ...
+
+
+# telemetry frames that a session file re-creates exactly from their telemetry record: their
+# bytes are left out of the recorded reads (SPEC section 5 layouts; a longer payload, from a
+# newer minor version, is kept raw)
+_REBUILT_PAYLOAD_SIZES: dict[int, int] = {
+    int(p.MsgType.TELEMETRY): p.Telemetry.LAYOUT.size,
+    int(p.MsgType.TELEMETRY_FULL): p.TelemetryFull.LAYOUT.size,
+}
+
+
+@dataclass(slots=True)
+class ReadSplit:
+    """One read, fed to the decoder and split for the recorder (:func:`split_read`)."""
+
+    stream_offset: int  # offset of the read's first byte in the received stream
+    length: int  # bytes read
+    residue: bytes  # the read's bytes minus those of the frames in ``frames`` with an offset
+    # (seq, msg_type, message or None if malformed, stream offset if re-created from the
+    # telemetry record, else None), for every accepted frame that ended in this read
+    frames: list[tuple[int, int, Any, int | None]]
+
+
+def split_read(decoder: p.StreamDecoder, data: bytes) -> ReadSplit:
+    """Feed one read to ``decoder`` and split it for the recorder: the frames that end in it,
+    and the residue, i.e. the read without the bytes of every TELEMETRY/TELEMETRY_FULL frame of
+    the layout's exact size that ends in it (also the part of such a frame that is in this read
+    when it began in an earlier one; the earlier read keeps its part). The session file
+    rebuilds the read from the residue and those frames (``Session.raw("rx")``)."""
+    start = decoder.bytes_fed
+    frames: list[tuple[int, int, Any, int | None]] = []
+    pieces: list[bytes] = []
+    pos = start  # stream offset up to which ``data`` has been split
+    sizes = _REBUILT_PAYLOAD_SIZES
+    for seq, msg_type, msg, offset, length in decoder.feed_frames_at(data):
+        if msg is not None and sizes.get(msg_type) == length:
+            cut = offset if offset > start else start
+            if cut > pos:
+                pieces.append(data[pos - start : cut - start])
+            pos = offset + length + p.FRAME_OVERHEAD
+            frames.append((seq, msg_type, msg, offset))
+        else:
+            frames.append((seq, msg_type, msg, None))
+    if pos == start:
+        residue = bytes(data)
+    else:
+        pieces.append(data[pos - start :])
+        residue = b"".join(pieces)
+    return ReadSplit(start, len(data), residue, frames)
 
 
 @dataclass
@@ -294,11 +352,13 @@ class Link:
         if sink is not None:
             log_ns = self.obc_time_ns()
             try:
-                sink.write_raw("tx", frame, log_ns, host_ns)
                 if isinstance(msg, p.Setpoint):
+                    # the frame's bytes are re-created from the setpoint record (format 3)
                     sink.write_setpoint(msg, seq, log_ns, host_ns)
-                elif not isinstance(msg, p.Heartbeat):
-                    sink.write_command(type(msg).__name__, _fields(msg), seq, log_ns, host_ns)
+                else:
+                    sink.write_raw("tx", frame, log_ns, host_ns)
+                    if not isinstance(msg, p.Heartbeat):
+                        sink.write_command(type(msg).__name__, _fields(msg), seq, log_ns, host_ns)
             except Exception as error:  # sent, but not recorded: stop the test at the next send
                 self._sink_failed(error)
         return seq
@@ -413,7 +473,9 @@ class Link:
             items = list(self.ring)[len(self.ring) - new :] if new > 0 else []
         return count, items
 
-    def _dispatch(self, msg: Any, host_ns: int, seq: int = 0) -> None:
+    def _dispatch(
+        self, msg: Any, host_ns: int, seq: int = 0, stream_offset: int | None = None
+    ) -> None:
         sink = self.sink
         if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
             tick = msg.tick
@@ -431,7 +493,7 @@ class Link:
                     self.latest_obc_tick = tick
                 self._telemetry_cond.notify_all()
             if sink is not None:
-                sink.write_telemetry(msg, host_ns, seq=seq)
+                sink.write_telemetry(msg, host_ns, seq=seq, stream_offset=stream_offset)
             return
         log_ns = self.obc_time_ns()
         tick = getattr(msg, "tick", None)
@@ -489,6 +551,12 @@ class Link:
             handle = self._serial
             try:
                 data = handle.read(max(1, min(handle.in_waiting, READ_SIZE))) if handle else b""
+                if len(data) == 1 and handle is not None:
+                    # woke on the first byte of a burst (a frame): take the rest with it, so
+                    # reads stay frame-aligned and the recorder rebuilds whole frames
+                    waiting = handle.in_waiting
+                    if waiting:
+                        data += handle.read(min(waiting, READ_SIZE))
             except (serial.SerialException, OSError, TypeError) as error:
                 if self._stop.is_set():
                     return
@@ -496,12 +564,21 @@ class Link:
                 continue
             host_ns = time.time_ns()
             if data:
+                log_ns = self.obc_time_ns()
+                split = split_read(self.decoder, data)
+                self._record(
+                    "write_raw",
+                    "rx",
+                    split.residue,
+                    log_ns,
+                    host_ns,
+                    stream_offset=split.stream_offset,
+                    length=split.length,
+                )
                 try:
-                    if self.sink is not None:
-                        self.sink.write_raw("rx", data, self.obc_time_ns(), host_ns)
-                    for seq, _msg_type, msg in self.decoder.feed_frames(data):
+                    for seq, _msg_type, msg, offset in split.frames:
                         if msg is not None:  # malformed frames are counted by the decoder
-                            self._dispatch(msg, host_ns, seq)
+                            self._dispatch(msg, host_ns, seq, offset)
                 except Exception as error:  # the recorder failed: the reader must live on
                     self._sink_failed(error)
             now = time.monotonic()

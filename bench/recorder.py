@@ -31,11 +31,18 @@ and Foxglove decodes them natively); the low-rate ones are JSON with JSON schema
   stored twice: the tick is the log time, the frame's sequence number the MCAP sequence, the host
   receive time the publish time, and the raw fields are the floats scaled back (exact: see
   :func:`telemetry_raw_fields`); only ``encoder_count`` is kept as it is.
-- ``/bench/setpoints`` (``afc_bench/msg/SetpointBatch``, CDR) and ``/link/raw_rx``,
-  ``/link/raw_tx`` (``afc_bench/msg/RawBytes``, CDR): batched, one message per chunk and topic,
-  with one array element per setpoint or per read/write (each with its own OBC and host time).
-  MCAP stores a 16-byte uncompressed index entry per message, which Foxglove requires, so a
-  message per setpoint or per serial read would cost more than the data itself.
+- ``/bench/setpoints`` (``afc_bench/msg/SetpointBatch``, CDR), ``/link/raw_rx``
+  (``afc_bench/msg/RawRxBytes``) and ``/link/raw_tx`` (``afc_bench/msg/RawBytes``, CDR):
+  batched, one message per chunk and topic, with one array element per setpoint or per
+  read/write (each with its own OBC and host time). MCAP stores a 16-byte uncompressed index
+  entry per message, which Foxglove requires, so a message per setpoint or per serial read would
+  cost more than the data itself.
+- The raw bytes (format 3) are not stored twice either: ``/link/raw_tx`` has every frame written
+  but the SETPOINT frames, which are re-encoded from ``/bench/setpoints``; each read in
+  ``/link/raw_rx`` keeps only its residue, without the TELEMETRY/TELEMETRY_FULL frames that are
+  re-encoded from ``/obc/telemetry`` (``stream_skip`` places them in the stream; the link's
+  :func:`bench.link.split_read` does the split). :meth:`bench.session.Session.raw` gives both
+  streams back byte-exactly, read by read and write by write.
 - JSON: ``/bench/commands``, ``/obc/replies`` (ACK, NAK), ``/obc/config`` (CONFIG_REPORT),
   ``/obc/ident``, ``/obc/status``, ``/obc/faults``, ``/obc/link_counters``, ``/link/health``,
   ``/bench/events`` (operator notes, link gaps, ...).
@@ -73,7 +80,9 @@ __all__ = [
     "CHUNK_INTERVAL_S",
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "NO_STREAM_OFFSET",
     "RAW_BATCH_SCHEMA",
+    "RAW_RX_BATCH_SCHEMA",
     "SETPOINT_BATCH_SCHEMA",
     "TELEMETRY_DTYPE",
     "TELEMETRY_MESSAGE_DTYPE",
@@ -87,6 +96,7 @@ __all__ = [
     "check_scaling",
     "config_metadata",
     "decode_raw_batch",
+    "decode_raw_rx_batch",
     "decode_setpoint_batch",
     "ident_metadata",
     "metadata_strings",
@@ -97,8 +107,10 @@ __all__ = [
 
 FORMAT_NAME: Final = "afc-bench-session"
 # 2: telemetry without duplicated fields (raw fields scaled back from the floats), batch times as
-# 1 us deltas. Nothing has shipped with 1, so readers know only 2.
-FORMAT_VERSION: Final = "2"
+# 1 us deltas. 3: the raw link bytes without what other records re-create exactly (telemetry
+# frames in /link/raw_rx, SETPOINT frames in /link/raw_tx; see ``Session.raw``). Nothing has
+# shipped with 1 or 2, so readers know only 3.
+FORMAT_VERSION: Final = "4"
 
 # --------------------------------------------------------------------------------------------
 # Topics
@@ -124,23 +136,30 @@ TELEMETRY_SCHEMA: Final = """\
 # (tick * 1e9 / tick_rate_hz ns), the publish time the host receive time of the frame (ns since
 # the Unix epoch), the MCAP sequence the frame's sequence number. The raw protocol fields are
 # these values scaled back and rounded: ref_mdeg = ref_deg * 1000, pot_raw = pot_deg /
-# pot_deg_per_lsb, load_raw = load_nm / load_nm_per_lsb (the session's scaling metadata),
-# u_mv = u_v * 1000, current_ma = current_a * 1000; float32 carries every int16 exactly.
+# pot_deg_per_lsb, load_raw = load_nm / load_nm_per_lsb (the session's scaling metadata);
+# float32 carries every int16 exactly. The controller output and the current are kept in
+# the protocol's integer units (a float of mV / 1000 has an incompressible mantissa).
 uint8 state           # ObcState: 0 disarmed, 1 armed, 2 e-stop, 3 fault
 uint8 flags           # TelemetryFlag bits
 uint8 profile         # 0 standard (TELEMETRY), 1 full-rate (TELEMETRY_FULL)
 uint8 sample_index    # 0..3 within a full-rate frame (3 is the frame's tick); 0 when standard
 int32 encoder_count   # motor encoder, counts (motor deg = encoder_count * 360 / counts_per_rev)
-float32 encoder_fin_deg  # fin angle from the encoder through the gear model, deg
+uint64 stream_skip    # where the frame is in the received byte stream: its offset minus the
+                      # end of the previous frame with a stream_skip (of the first: its offset;
+                      # usually 0). The frame, re-encoded from this message, is left out of
+                      # /link/raw_rx; 18446744073709551615 when it is not (no stream_skip)
+float32 encoder_fin_deg  # fin angle from the encoder through the gear model, deg, for
+                      # display: rounded to 1/4096 deg (the encoder resolves 1/1124 deg);
+                      # encoder_count is exact
 float32 pot_deg       # fin angle from the potentiometer, deg
 float32 load_nm       # torsion-bar torque, N m
 float32 ref_deg       # reference actually applied, deg
-float32 u_v           # controller output, V
-float32 current_a     # commanded driver current, A
+int16 u_mv            # controller output, mV
+int16 current_ma      # commanded driver current, mA
 """
 
 # The CDR body of a telemetry message (after the 4-byte encapsulation header): every field is
-# naturally aligned, so the layout is the packed struct below, 32 bytes. The bytes that change
+# naturally aligned, so the layout is the packed struct below, 36 bytes. The bytes that change
 # from one sample to the next are kept together, after the ones that rarely do.
 TELEMETRY_DTYPE: Final = np.dtype(
     [
@@ -149,17 +168,21 @@ TELEMETRY_DTYPE: Final = np.dtype(
         ("profile", "u1"),
         ("sample_index", "u1"),
         ("encoder_count", "<i4"),
+        ("stream_skip", "<u8"),  # at body offset 8: CDR aligns a u64 to 8
         ("encoder_fin_deg", "<f4"),
         ("pot_deg", "<f4"),
         ("load_nm", "<f4"),
         ("ref_deg", "<f4"),
-        ("u_v", "<f4"),
-        ("current_a", "<f4"),
+        ("u_mv", "<i2"),
+        ("current_ma", "<i2"),
     ]
 )
+ENCODER_FIN_DEG_GRID: Final = 4096.0  # encoder_fin_deg is stored as a multiple of 1/4096 deg
+# TELEMETRY_DTYPE's stream_skip of a frame whose bytes are kept in /link/raw_rx
+NO_STREAM_OFFSET: Final = (1 << 64) - 1
 # A whole telemetry message: the encapsulation header, then the body.
 TELEMETRY_MESSAGE_DTYPE: Final = np.dtype([("cdr_header", "<u4"), *TELEMETRY_DTYPE.descr])
-TELEMETRY_MESSAGE_SIZE: Final = TELEMETRY_MESSAGE_DTYPE.itemsize  # 36 bytes
+TELEMETRY_MESSAGE_SIZE: Final = TELEMETRY_MESSAGE_DTYPE.itemsize  # 40 bytes
 _CDR_HEADER_U32: Final = int.from_bytes(CDR_HEADER, "little")
 
 TELEMETRY_UNITS: Final[dict[str, str]] = {
@@ -172,8 +195,9 @@ TELEMETRY_UNITS: Final[dict[str, str]] = {
     "pot_deg": "deg",
     "load_nm": "N m",
     "ref_deg": "deg",
-    "u_v": "V",
-    "current_a": "A",
+    "u_mv": "mV",
+    "current_ma": "mA",
+    "stream_skip": "byte",
 }
 
 _TIME_FIELDS_DOC = """\
@@ -205,9 +229,11 @@ _SETPOINT_FIELDS: Final = (
 )
 
 RAW_BATCH_SCHEMA: Final = f"""\
-# Bytes of one link direction exactly as read from (rx) or written to (tx) the port, in order:
-# one message per recorder chunk, one array element per read or write (a read or write of more
-# than 65535 bytes is recorded as several items with the same times).
+# Frames written to the port (/link/raw_tx), exactly as written, in order: one message per
+# recorder chunk, one array element per write (a write of more than 65535 bytes is recorded as
+# several items with the same times). SETPOINT frames are not here: each is re-created from its
+# /bench/setpoints element (apply_tick, ref_mdeg, seq), and the whole stream is the two merged
+# by host time (ties by sequence number).
 {_TIMES_DOC}
 uint16[] length          # bytes of each read/write
 {_TIME_FIELDS_DOC}
@@ -215,6 +241,32 @@ uint8[] data             # the bytes, concatenated
 """
 _RAW_FIELDS: Final = (
     ("length", np.dtype("<u2")),
+    ("log_time_delta_us", np.dtype("<i4")),
+    ("host_time_delta_us", np.dtype("<i4")),
+    ("data", np.dtype("u1")),
+)
+RAW_RX_BATCH_SCHEMA: Final = f"""\
+# Bytes read from the port (/link/raw_rx), in order: one message per recorder chunk, one array
+# element per read (a read of more than 65535 bytes is recorded as several items with the same
+# times). Only the residue of each read is stored: its bytes minus those of every TELEMETRY or
+# TELEMETRY_FULL frame of the layout's size that ends in it (that frame is re-created exactly
+# from its /obc/telemetry message, which gives its stream_offset); a frame that began in an
+# earlier read leaves its first part in that read's residue.
+{_TIMES_DOC}
+# Except: a read from which frames were left out (stored < length) is at the publish time of
+# those frames' telemetry messages (the host time of the read, in ns), and its host time
+# delta is 0 unless it is the first item: the next delta is then from the read before it.
+uint64[] offset_skip     # stream offset of the read minus the end of the one before (of the
+                         # first read of the message: its stream offset), bytes; usually 0
+uint16[] length          # bytes of each read
+uint16[] stored          # bytes of each read that are in data (the residue)
+{_TIME_FIELDS_DOC}
+uint8[] data             # the residues, concatenated
+"""
+_RAW_RX_FIELDS: Final = (
+    ("offset_skip", np.dtype("<u8")),
+    ("length", np.dtype("<u2")),
+    ("stored", np.dtype("<u2")),
     ("log_time_delta_us", np.dtype("<i4")),
     ("host_time_delta_us", np.dtype("<i4")),
     ("data", np.dtype("u1")),
@@ -252,7 +304,7 @@ TOPICS: Final[dict[str, Topic]] = {
         _cdr_topic(
             "setpoints", "/bench/setpoints", "afc_bench/msg/SetpointBatch", SETPOINT_BATCH_SCHEMA
         ),
-        _cdr_topic("raw_rx", "/link/raw_rx", "afc_bench/msg/RawBytes", RAW_BATCH_SCHEMA),
+        _cdr_topic("raw_rx", "/link/raw_rx", "afc_bench/msg/RawRxBytes", RAW_RX_BATCH_SCHEMA),
         _cdr_topic("raw_tx", "/link/raw_tx", "afc_bench/msg/RawBytes", RAW_BATCH_SCHEMA),
         _json_topic(
             "commands",
@@ -385,6 +437,21 @@ def _time_deltas(times_ns: np.ndarray) -> np.ndarray:
     return np.diff(us, prepend=us[:1]).astype("<i4")
 
 
+def _rx_host_deltas(times_ns: np.ndarray, rebuilt: np.ndarray) -> np.ndarray:
+    """``host_time_delta_us`` of a run of reads (``RAW_RX_BATCH_SCHEMA``): 0 for a read after
+    the first whose time comes from its telemetry (``rebuilt``), the others from the read before
+    them that is not such a read (or the first). Plain deltas if that would overflow."""
+    keep = ~rebuilt
+    keep[0] = True
+    chain = np.flatnonzero(keep)
+    us = times_ns // 1000
+    deltas = np.zeros(len(us), dtype=np.int64)
+    deltas[chain[1:]] = np.diff(us[chain])
+    if len(deltas) and np.abs(deltas).max() > _I32_MAX:
+        return _time_deltas(times_ns)
+    return deltas.astype("<i4")
+
+
 def _item_times(deltas_us: np.ndarray, first_ns: int) -> np.ndarray:
     """Absolute times (ns) of a batch's items from their deltas and the first item's time."""
     return first_ns + np.cumsum(deltas_us, dtype=np.int64) * 1000
@@ -423,6 +490,32 @@ def decode_raw_batch(
     if total != len(out["data"]):
         raise ValueError(f"raw batch lengths add up to {total} bytes, data has {len(out['data'])}")
     out["data"] = out["data"].tobytes()
+    if log_time_ns is not None:
+        out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
+    if host_time_ns is not None:
+        out["host_time_ns"] = _item_times(out["host_time_delta_us"], host_time_ns)
+    return out
+
+
+def decode_raw_rx_batch(
+    data: bytes, log_time_ns: int | None = None, host_time_ns: int | None = None
+) -> dict[str, Any]:
+    """Arrays of a ``/link/raw_rx`` message (``RAW_RX_BATCH_SCHEMA``), ``data`` (the residues)
+    as ``bytes``, plus ``stream_offset`` (int64, of each read); with the message's log and
+    publish times, also the absolute ``log_time_ns`` and ``host_time_ns`` of each read. Raises
+    ValueError on a malformed message."""
+    out = _decode_sequences(data, _RAW_RX_FIELDS)
+    names = ("offset_skip", "length", "stored", "log_time_delta_us", "host_time_delta_us")
+    _check_lengths(out, names, "raw rx batch")
+    if (out["stored"] > out["length"]).any():
+        raise ValueError("raw rx batch stores more bytes of a read than it has")
+    total = int(out["stored"].sum(dtype=np.int64))
+    if total != len(out["data"]):
+        raise ValueError(f"raw batch lengths add up to {total} bytes, data has {len(out['data'])}")
+    out["data"] = out["data"].tobytes()
+    length = out["length"].astype(np.int64)
+    ends = np.cumsum(out["offset_skip"].astype(np.int64) + length)
+    out["stream_offset"] = ends - length
     if log_time_ns is not None:
         out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
     if host_time_ns is not None:
@@ -471,8 +564,8 @@ def telemetry_raw_fields(rows: np.ndarray, scaling: Scaling) -> dict[str, np.nda
             "ref_mdeg": _scaled_back(rows["ref_deg"], 1e-3),
             "pot_raw": _scaled_back(rows["pot_deg"], scaling.pot_deg_per_lsb),
             "load_raw": _scaled_back(rows["load_nm"], scaling.load_nm_per_lsb),
-            "u_mv": _scaled_back(rows["u_v"], 1e-3),
-            "current_ma": _scaled_back(rows["current_a"], 1e-3),
+            "u_mv": rows["u_mv"].astype(np.int64),
+            "current_ma": rows["current_ma"].astype(np.int64),
         }
 
 
@@ -586,6 +679,43 @@ class RecordingError(BenchError, OSError):
         """A RecordingError carrying the errno of ``cause`` when it has one."""
         errno = getattr(cause, "errno", None)
         return cls(errno, message) if errno is not None else cls(message)
+
+
+# zstd level of the chunks: mcap's writer compresses at zstandard's default (3); 19 makes the
+# files about 12 % smaller (benchmarks/recorder.py) for about 10 ms of one core per 0.75 s chunk
+ZSTD_LEVEL: Final = 19
+
+
+class _LeveledZstd:
+    """What ``mcap.writer`` uses of the ``zstandard`` module, compressing at ``ZSTD_LEVEL``."""
+
+    def __init__(self, module: Any, level: int) -> None:
+        self._module = module
+        self._compressor = threading.local()
+        self.level = level
+
+    def compress(self, data: bytes) -> bytes:
+        compressor = getattr(self._compressor, "value", None)
+        if compressor is None:  # a ZstdCompressor is not thread-safe: one per thread
+            compressor = self._module.ZstdCompressor(level=self.level)
+            self._compressor.value = compressor
+        return compressor.compress(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+
+def _use_zstd_level(level: int) -> None:
+    """Make ``mcap.writer`` compress chunks at ``level`` (it has no option for it)."""
+    import mcap.writer
+
+    module = getattr(mcap.writer, "zstandard", None)
+    if module is None or isinstance(module, _LeveledZstd):
+        return
+    mcap.writer.zstandard = _LeveledZstd(module, level)  # type: ignore[attr-defined]
+
+
+_use_zstd_level(ZSTD_LEVEL)
 
 
 def close_chunk(writer: Writer) -> None:
@@ -706,9 +836,12 @@ class Recorder:
 
         # writer-thread state
         self._last_tick: int | None = None  # unwrapped
-        self._pending_tel: list[tuple[Any, int, int]] = []
+        self._pending_tel: list[tuple[Any, int, int, int]] = []
         self._pending_sp: list[tuple[int, int, int, int, int]] = []
-        self._pending_raw: tuple[list[tuple[bytes, int, int]], ...] = ([], [])
+        # tx: (bytes, log, host); rx: (residue, log, host, stream offset, length)
+        self._pending_raw: tuple[list[tuple[Any, ...]], ...] = ([], [])
+        self._rx_end = 0  # stream offset after the latest read (caller's thread)
+        self._tel_end = 0  # stream offset after the latest re-created telemetry frame (same)
         self._pending_json: list[tuple[int, str, int, int, bytes, int]] = []
         self._chunk_started: float | None = None  # host monotonic time of its first message
         self._chunk_first_tick: int | None = None  # u32 tick of its first telemetry frame
@@ -789,13 +922,30 @@ class Recorder:
         self._queue.put(item)
 
     def write_telemetry(
-        self, msg: p.Telemetry | p.TelemetryFull, host_time_ns: int, *, seq: int = 0
+        self,
+        msg: p.Telemetry | p.TelemetryFull,
+        host_time_ns: int,
+        *,
+        seq: int = 0,
+        stream_offset: int | None = None,
     ) -> None:
         """A TELEMETRY or TELEMETRY_FULL frame; ``host_time_ns`` is its receive time
-        (``time.time_ns()``), ``seq`` its frame sequence number. The log time is its tick."""
+        (``time.time_ns()``), ``seq`` its frame sequence number. The log time is its tick.
+        ``stream_offset``: the frame's offset in the received stream when its bytes were left
+        out of the reads given to :meth:`write_raw` (``bench.link.split_read``)."""
         if not isinstance(msg, p.Telemetry | p.TelemetryFull):
             raise TypeError(f"write_telemetry takes Telemetry or TelemetryFull, not {msg!r}")
-        self._put((_TEL, msg, host_time_ns, seq))
+        if stream_offset is None:
+            skip = NO_STREAM_OFFSET
+        else:
+            skip = stream_offset - self._tel_end
+            if skip < 0:
+                raise ValueError(
+                    f"telemetry frame at stream offset {stream_offset}, before the end of the "
+                    f"previous one ({self._tel_end})"
+                )
+            self._tel_end = stream_offset + p.FRAME_OVERHEAD + msg.LAYOUT.size
+        self._put((_TEL, msg, host_time_ns, seq, skip))
 
     def write_setpoint(
         self, setpoint: p.Setpoint, seq: int, log_time_ns: int, host_time_ns: int
@@ -811,18 +961,46 @@ class Recorder:
         data: bytes | bytearray | memoryview,
         log_time_ns: int,
         host_time_ns: int,
+        *,
+        stream_offset: int | None = None,
+        length: int | None = None,
     ) -> None:
         """Bytes exactly as read from (``"rx"``) or written to (``"tx"``) the port, one call per
         read or write, at estimated OBC time ``log_time_ns`` and host time ``host_time_ns``
         (ns; the file keeps them to 1 us). More than 65535 bytes become several items with the
-        same times."""
+        same times. Do not pass SETPOINT frames: :meth:`write_setpoint` records them.
+
+        A read split by ``bench.link.split_read`` (rx only): ``data`` is its residue,
+        ``length`` the bytes read and ``stream_offset`` the offset of its first byte in the
+        stream; its frames left out come with their offsets to :meth:`write_telemetry`, with
+        ``host_time_ns`` as their receive time (the file keeps the read's time there only).
+        Without them the read is stored whole, right after the previous one."""
         index = _DIRECTIONS.get(direction)
         if index is None:
             raise ValueError(f"direction must be 'rx' or 'tx', not {direction!r}")
         _check_times(log_time_ns, host_time_ns)
         data = bytes(data)
-        for start in range(0, max(len(data), 1), _MAX_RAW_ITEM):  # lengths are uint16
-            self._put((_RAW, index, data[start : start + _MAX_RAW_ITEM], log_time_ns, host_time_ns))
+        if index == 1:
+            if stream_offset is not None or length is not None:
+                raise ValueError("stream_offset and length are for rx reads only")
+            for start in range(0, max(len(data), 1), _MAX_RAW_ITEM):  # lengths are uint16
+                item = (_RAW, index, data[start : start + _MAX_RAW_ITEM], log_time_ns, host_time_ns)
+                self._put(item)
+            return
+        offset = self._rx_end if stream_offset is None else stream_offset
+        if offset < self._rx_end:
+            raise ValueError(f"read at stream offset {offset} before the end of the previous one")
+        if length is None:
+            length = len(data)
+        elif length < len(data) or (length != len(data) and length > _MAX_RAW_ITEM):
+            raise ValueError(f"a split read of {length} bytes with {len(data)} bytes of residue")
+        if length > _MAX_RAW_ITEM:  # only a whole read: stored as items of at most 65535 bytes
+            for start in range(0, length, _MAX_RAW_ITEM):
+                piece = data[start : start + _MAX_RAW_ITEM]
+                self._put((_RAW, 0, piece, log_time_ns, host_time_ns, offset + start, len(piece)))
+        else:
+            self._put((_RAW, 0, data, log_time_ns, host_time_ns, offset, length))
+        self._rx_end = offset + length
 
     def write_command(
         self,
@@ -1110,14 +1288,24 @@ class Recorder:
             host_ns = np.array([s[2] for s in segments], dtype=np.int64)
             for start, stop in _time_runs(log_ns, host_ns):
                 run = segments[start:stop]
-                data = _encode_sequences(
-                    [
-                        np.array([len(s[0]) for s in run], dtype="<u2"),
-                        _time_deltas(log_ns[start:stop]),
-                        _time_deltas(host_ns[start:stop]),
-                        np.frombuffer(b"".join(s[0] for s in run), dtype="u1"),
+                residues = np.frombuffer(b"".join(s[0] for s in run), dtype="u1")
+                times = [_time_deltas(log_ns[start:stop]), _time_deltas(host_ns[start:stop])]
+                if index == 0:
+                    offsets = np.array([s[3] for s in run], dtype=np.int64)
+                    lengths = np.array([s[4] for s in run], dtype=np.int64)
+                    stored = np.array([len(s[0]) for s in run], dtype=np.int64)
+                    skip = offsets - np.concatenate(([0], (offsets + lengths)[:-1]))
+                    times[1] = _rx_host_deltas(host_ns[start:stop], stored < lengths)
+                    arrays = [
+                        skip.astype("<u8"),
+                        lengths.astype("<u2"),
+                        stored.astype("<u2"),
+                        *times,
+                        residues,
                     ]
-                )
+                else:
+                    arrays = [np.array([len(s[0]) for s in run], dtype="<u2"), *times, residues]
+                data = _encode_sequences(arrays)
                 writer.add_message(self._channels[key], run[0][1], data, run[0][2])
                 self._counts[key] += 1
             self._items[key] += len(segments)
@@ -1136,7 +1324,7 @@ class Recorder:
             self._last_fsync = now
 
     def _encode_telemetry(
-        self, pending: list[tuple[Any, int, int]]
+        self, pending: list[tuple[Any, int, int, int]]
     ) -> tuple[list[int], list[bytes], list[int], list[int]]:
         """CDR payloads (engineering units from bench.telemetry) of the pending frames, with
         their log times (the ticks), publish times (host receive times) and MCAP sequences
@@ -1146,7 +1334,8 @@ class Recorder:
         seqs: list[int] = []
         profile: list[int] = []
         sample_index: list[int] = []
-        for msg, host, seq in pending:
+        offsets: list[int] = []
+        for msg, host, seq, offset in pending:
             frames.append(msg._replace(tick=self._unwrap(msg.tick)))
             full = isinstance(msg, p.TelemetryFull)
             n = len(msg.samples) if full else 1
@@ -1154,6 +1343,7 @@ class Recorder:
             seqs.extend([seq & 0xFFFF] * n)
             profile.extend([1 if full else 0] * n)
             sample_index.extend(range(n) if full else (0,))
+            offsets.extend([offset] * n)
         raw, _ = raw_rows(frames)
         eng = TelemetryArrays.from_raw(raw, self.scaling)
         rec = np.empty(len(eng), dtype=TELEMETRY_MESSAGE_DTYPE)
@@ -1163,8 +1353,14 @@ class Recorder:
         rec["profile"] = profile
         rec["sample_index"] = sample_index
         rec["encoder_count"] = raw["encoder_count"]
-        for name in ("encoder_fin_deg", "pot_deg", "load_nm", "ref_deg", "u_v", "current_a"):
+        for name in ("pot_deg", "load_nm", "ref_deg"):
             rec[name] = getattr(eng, name)
+        rec["encoder_fin_deg"] = np.rint(eng.encoder_fin_deg * ENCODER_FIN_DEG_GRID) / (
+            ENCODER_FIN_DEG_GRID
+        )
+        rec["u_mv"] = raw["u_mv"]
+        rec["current_ma"] = raw["current_ma"]
+        rec["stream_skip"] = np.array(offsets, dtype=np.uint64)
         blob = rec.tobytes()
         size = TELEMETRY_MESSAGE_SIZE
         payloads = [blob[i : i + size] for i in range(0, len(blob), size)]

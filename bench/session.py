@@ -15,6 +15,7 @@ Times are on the OBC clock: ``log_time_ns`` in ns since the OBC booted, ``t_s`` 
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import io
 import json
@@ -42,11 +43,13 @@ from bench.errors import UsageError
 from bench.recorder import (
     FORMAT_NAME,
     FORMAT_VERSION,
+    NO_STREAM_OFFSET,
     TELEMETRY_DTYPE,
     TELEMETRY_MESSAGE_DTYPE,
     TELEMETRY_MESSAGE_SIZE,
     TOPICS,
     decode_raw_batch,
+    decode_raw_rx_batch,
     decode_setpoint_batch,
     metadata_strings,
     scaling_from_metadata,
@@ -89,7 +92,11 @@ TELEMETRY_TABLE_DTYPE = np.dtype(
         ("load_raw", "<i2"),
         ("u_mv", "<i2"),
         ("current_ma", "<i2"),
-        *[(name, dtype) for name, dtype in TELEMETRY_DTYPE.descr if name != "encoder_count"],
+        *[
+            (name, dtype)
+            for name, dtype in TELEMETRY_DTYPE.descr
+            if name not in ("encoder_count", "u_mv", "current_ma")
+        ],
         ("host_time_ns", "<i8"),
         ("log_time_ns", "<i8"),
     ]
@@ -123,7 +130,7 @@ class TopicInfo:
     first_log_time_ns: int | None
     last_log_time_ns: int | None
     item_count: int  # elements of the batches (setpoints, reads/writes); message_count otherwise
-    byte_count: int = 0  # raw topics: bytes of link traffic
+    byte_count: int = 0  # raw topics: bytes read (rx) / stored, without SETPOINT frames (tx)
     first_item_log_time_ns: int | None = None  # of the first and last item (batches)
     last_item_log_time_ns: int | None = None
 
@@ -428,12 +435,17 @@ class _ChannelData:
             self.payloads.append(data)
         else:  # a raw topic: count, keep nothing
             try:
-                batch = decode_raw_batch(data, log_time)
+                if self.key == "raw_rx":
+                    batch = decode_raw_rx_batch(data, log_time)
+                    size = int(batch["length"].sum(dtype=np.int64))
+                else:
+                    batch = decode_raw_batch(data, log_time)
+                    size = len(batch["data"])
             except ValueError:
                 self.malformed += 1
                 return
             self.items += len(batch["length"])
-            self.byte_count += len(batch["data"])
+            self.byte_count += size
             self._item_times(batch["log_time_ns"])
         self.log_times.append(log_time)
         self.publish_times.append(publish_time)
@@ -628,8 +640,14 @@ class Session:
     def telemetry_frames(self) -> list[tuple[p.Telemetry | p.TelemetryFull, int, int]]:
         """The telemetry frames as received: ``(message, host_time_ns, seq)``; the four rows of
         a full-rate frame are put back together (a frame cut by a truncation is left out)."""
+        return [frame[:3] for frame in self._telemetry_frames()]  # type: ignore[misc]
+
+    def _telemetry_frames(self) -> list[tuple[p.Telemetry | p.TelemetryFull, int, int, int]]:
+        """``telemetry_frames`` with each frame's ``stream_offset`` (``NO_STREAM_OFFSET``
+        when its bytes are in /link/raw_rx)."""
         table = self.telemetry_table()
-        out: list[tuple[p.Telemetry | p.TelemetryFull, int, int]] = []
+        out: list[tuple[p.Telemetry | p.TelemetryFull, int, int, int]] = []
+        offsets = _stream_offsets(table).tolist()
         columns = [table[name].tolist() for name in RAW_COLUMNS]
         columns[0] = (table["tick"] & 0xFFFFFFFF).tolist()  # the u32 wire tick
         hosts = table["host_time_ns"].tolist()
@@ -639,7 +657,7 @@ class Session:
         i, n = 0, len(table)
         while i < n:
             if profile[i] == 0:
-                out.append((p.Telemetry(*(c[i] for c in columns)), hosts[i], seqs[i]))
+                out.append((p.Telemetry(*(c[i] for c in columns)), hosts[i], seqs[i], offsets[i]))
                 i += 1
                 continue
             k = SAMPLES_PER_FULL_FRAME
@@ -649,7 +667,7 @@ class Session:
                     for j in range(i, i + k)
                 )
                 frame = p.TelemetryFull(columns[0][i + k - 1], columns[7][i + k - 1], samples)
-                out.append((frame, hosts[i], seqs[i]))
+                out.append((frame, hosts[i], seqs[i], offsets[i + k - 1]))
                 i += k
             else:
                 i += 1
@@ -827,11 +845,22 @@ class Session:
         return holes
 
     def raw(self, direction: str) -> list[RawSegment]:
-        """The reads (``"rx"``) or writes (``"tx"``) of the port, in order; times to 1 us
-        (``RAW_BATCH_SCHEMA``). A malformed batch message is left out."""
+        """The reads (``"rx"``) or writes (``"tx"``) of the port, in order, each with its exact
+        bytes; times to 1 us. The file stores only what other records do not give back
+        (``RAW_RX_BATCH_SCHEMA``, ``RAW_BATCH_SCHEMA``): a read is rebuilt from its residue and
+        the telemetry frames that ended in it (re-encoded), the writes are the stored ones and
+        the SETPOINT frames (re-encoded) merged by host time, ties by sequence number. A
+        malformed batch message is left out, and so is a read whose telemetry is missing (the
+        end of a truncated file): ``raw_incomplete`` counts them."""
         if direction not in ("rx", "tx"):
             raise ValueError(f"direction must be 'rx' or 'tx', not {direction!r}")
-        key = f"raw_{direction}"
+        return list(self._raw_rx if direction == "rx" else self._raw_tx)
+
+    raw_incomplete: int = 0
+
+    def _raw_stored(self, key: str) -> list[tuple[RawSegment, int, int]]:
+        """The stored items of a raw topic: (segment, stream offset, length); for tx the
+        offset is -1 and the length that of the data."""
         if self._by_key(key) is None:
             return []
         out = []
@@ -840,14 +869,103 @@ class Session:
             if not isinstance(batch, dict):
                 continue
             pos = 0
-            for length, log_ns, host_ns in zip(
-                batch["length"].tolist(),
+            rx = key == "raw_rx"
+            stored = batch["stored" if rx else "length"].tolist()
+            lengths = batch["length"].tolist()
+            offsets = batch["stream_offset"].tolist() if rx else [-1] * len(lengths)
+            for size, length, offset, log_ns, host_ns in zip(
+                stored,
+                lengths,
+                offsets,
                 batch["log_time_ns"].tolist(),
                 batch["host_time_ns"].tolist(),
                 strict=True,
             ):
-                out.append(RawSegment(log_ns, host_ns, batch["data"][pos : pos + length]))
-                pos += length
+                segment = RawSegment(log_ns, host_ns, batch["data"][pos : pos + size])
+                out.append((segment, offset, length))
+                pos += size
+        return out
+
+    @cached_property
+    def _raw_rx(self) -> list[RawSegment]:
+        stored = self._raw_stored("raw_rx")
+        frames: list[tuple[int, bytes, int]] = []
+        if any(len(s.data) != length for s, _, length in stored):
+            for msg, host, seq, offset in self._telemetry_frames():
+                if offset != NO_STREAM_OFFSET:
+                    frames.append((offset, p.encode_frame(msg.TYPE, seq, msg.payload()), host))
+            frames.sort()
+        starts = [offset for offset, _, _ in frames]
+        ends = [offset + len(frame) for offset, frame, _ in frames]
+        out = []
+        incomplete = 0
+        for segment, start, length in stored:
+            residue = segment.data
+            if len(residue) == length:
+                out.append(segment)
+                continue
+            stop = start + length
+            pieces = []
+            pos = start  # stream offset rebuilt so far
+            used = 0  # residue bytes used
+            ok = True
+            host_ns = segment.host_time_ns
+            for k in range(bisect.bisect_right(ends, start), bisect.bisect_right(ends, stop)):
+                host_ns = frames[k][2]  # a read's frames have its time (RAW_RX_BATCH_SCHEMA)
+                cut = max(starts[k], start)
+                if cut < pos:  # overlapping frames: not what the recorder wrote
+                    ok = False
+                    break
+                pieces.append(residue[used : used + cut - pos])
+                used += cut - pos
+                pieces.append(frames[k][1][cut - starts[k] :])
+                pos = ends[k]
+            pieces.append(residue[used:])
+            data = b"".join(pieces)
+            if not ok or len(data) != length or used > len(residue):
+                incomplete += 1
+                continue
+            out.append(RawSegment(segment.log_time_ns, host_ns, data))
+        self.raw_incomplete += incomplete
+        return out
+
+    @cached_property
+    def _raw_tx(self) -> list[RawSegment]:
+        stored = [segment for segment, _, _ in self._raw_stored("raw_tx")]
+        setpoints = []
+        for batch in self._setpoint_batches():
+            for apply_tick, ref_mdeg, seq, log_ns, host_ns in zip(
+                batch["apply_tick"].tolist(),
+                batch["ref_mdeg"].tolist(),
+                batch["seq"].tolist(),
+                batch["log_time_ns"].tolist(),
+                batch["host_time_ns"].tolist(),
+                strict=True,
+            ):
+                payload = p.Setpoint(apply_tick, ref_mdeg).payload()
+                frame = p.encode_frame(p.MsgType.SETPOINT, seq, payload)
+                setpoints.append((RawSegment(log_ns, host_ns, frame), seq))
+        if not setpoints:
+            return stored
+        out: list[RawSegment] = []
+        i = j = 0
+        while i < len(stored) and j < len(setpoints):
+            a = stored[i]
+            b, b_seq = setpoints[j]
+            a_us, b_us = a.host_time_ns // 1000, b.host_time_ns // 1000
+            if a_us == b_us:
+                a_seq = _frame_seq(a.data)
+                first = a_seq is None or (b_seq - a_seq) & 0xFFFF < 0x8000
+            else:
+                first = a_us < b_us
+            if first:
+                out.append(a)
+                i += 1
+            else:
+                out.append(b)
+                j += 1
+        out.extend(stored[i:])
+        out.extend(s for s, _ in setpoints[j:])
         return out
 
     def raw_bytes(self, direction: str) -> bytes:
@@ -860,6 +978,43 @@ class Session:
             f"Session({str(self.path)!r}, {state}, {self.message_count} messages, "
             f"{self.duration_s:.1f} s)"
         )
+
+
+_FRAME_SIZES = (
+    p.FRAME_OVERHEAD + p.Telemetry.LAYOUT.size,
+    p.FRAME_OVERHEAD + p.TelemetryFull.LAYOUT.size,
+)
+
+
+def _stream_offsets(table: np.ndarray) -> np.ndarray:
+    """The stream offset of each telemetry row's frame from the ``stream_skip`` chain
+    (``TELEMETRY_SCHEMA``); ``NO_STREAM_OFFSET`` for a frame kept in /link/raw_rx. Rows of a
+    full-rate frame all get the frame's offset."""
+    skip = table["stream_skip"]
+    out = np.full(len(table), NO_STREAM_OFFSET, dtype=np.uint64)
+    last = SAMPLES_PER_FULL_FRAME - 1
+    profile = table["profile"]
+    # a frame's last row carries it in the chain
+    ends = (profile == 0) | (table["sample_index"] == last)
+    rows = np.flatnonzero(ends & (skip != NO_STREAM_OFFSET))
+    if len(rows):
+        sizes = np.where(profile[rows] == 0, _FRAME_SIZES[0], _FRAME_SIZES[1]).astype(np.int64)
+        steps = skip[rows].astype(np.int64)
+        starts = np.cumsum(steps) + np.concatenate(([0], np.cumsum(sizes)[:-1]))
+        out[rows] = starts.astype(np.uint64)
+        full = np.flatnonzero(profile[rows] == 1)
+        for back in range(1, SAMPLES_PER_FULL_FRAME):
+            earlier = rows[full] - back
+            ok = earlier >= 0
+            out[earlier[ok]] = out[rows[full][ok]]
+    return out
+
+
+def _frame_seq(data: bytes) -> int | None:
+    """The sequence number of a frame written whole, else None."""
+    if len(data) >= p.FRAME_OVERHEAD and data[:2] == p.SYNC:
+        return data[4] | data[5] << 8
+    return None
 
 
 def _ticks(log_times: np.ndarray, table: np.ndarray, tick_rate_hz: int) -> np.ndarray:
@@ -885,7 +1040,9 @@ def _decoder_for(data: _ChannelData) -> Callable[[bytes, int, int], Any]:
     encoding = data.channel.message_encoding
     if data.key == "setpoints":
         return _tolerant(decode_setpoint_batch)
-    if data.key in ("raw_rx", "raw_tx"):
+    if data.key == "raw_rx":
+        return _tolerant(decode_raw_rx_batch)
+    if data.key == "raw_tx":
         return _tolerant(decode_raw_batch)
     if encoding == "json":
         return _tolerant(lambda payload, _log, _publish: json.loads(payload))

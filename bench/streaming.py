@@ -22,7 +22,9 @@ from bench.errors import BenchError, CommandRefusedError, LinkTimeoutError
 from bench.link import Link
 from bench.setpoints import Waveform, check_limits
 
-REALTIME_LEAD_TICKS = 40  # 20 ms: 10 setpoints in the OBC's queue
+# 50 ms (25 setpoints queued at the OBC): a Python host on a loaded machine stalls for tens
+# of ms at times; the stamped setpoints make the lead invisible in the waveform
+REALTIME_LEAD_TICKS = 100
 LOCKSTEP_LEAD_TICKS = 160  # 80 ms: fewer round trips; below the 100 ms watchdog and queue depth
 MAX_LEAD_TICKS = 240  # 60 setpoints: within the OBC's 64-deep queue (SPEC section 6)
 # A continuous reference faster than this would reach the OBC as a step (its interpolation
@@ -69,7 +71,7 @@ def stream_waveform(link: Link, waveform: Waveform, **kwargs: Any) -> StreamedWa
 
     The cyclic garbage collector is paused while streaming: a full collection over the
     telemetry captured so far (about 100 k tuples after a few minutes) was measured at up to
-    100 ms on a loaded machine, longer than the 20 ms setpoint lead. Captured telemetry holds
+    100 ms on a loaded machine, longer than the 50 ms setpoint lead. Captured telemetry holds
     no reference cycles; reference counting frees everything else meanwhile.
     """
     was_enabled = gc.isenabled()

@@ -32,7 +32,9 @@ class TimingSink:
     def write_setpoint(self, setpoint: p.Setpoint, seq: int, log_ns: int, host_ns: int) -> None:
         self.sent[setpoint.apply_tick] = host_ns
 
-    def write_telemetry(self, msg: Any, host_ns: int, *, seq: int = 0) -> None:
+    def write_telemetry(
+        self, msg: Any, host_ns: int, *, seq: int = 0, stream_offset: int | None = None
+    ) -> None:
         self.echo[msg.tick] = (msg.ref_mdeg, host_ns)
 
     def __getattr__(self, name: str) -> Any:  # every other Sink method: ignore

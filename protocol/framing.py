@@ -119,6 +119,7 @@ class StreamDecoder:
         self._buf = bytearray()
         self._max_payload = max_payload
         self._expected_seq: int | None = None
+        self._base = 0  # stream offset of self._buf[0]: bytes fed before it
         self.counters = DecoderCounters()
         self.last_seq: int | None = None
 
@@ -130,16 +131,30 @@ class StreamDecoder:
     def buffered(self) -> int:
         return len(self._buf)
 
+    @property
+    def bytes_fed(self) -> int:
+        """Bytes fed so far: the stream offset of the next byte fed."""
+        return self._base + len(self._buf)
+
     def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
         """Append ``data`` and return every message now complete."""
-        return self._feed(data, False)
+        return self._feed(data, 0)
 
     def feed_frames(self, data: bytes | bytearray | memoryview) -> list[tuple[int, int, Any]]:
         """Like ``feed``, as ``(seq, msg_type, message)`` per accepted frame of a known type;
         ``message`` is None for a malformed one (so that the receiver can NAK it)."""
-        return self._feed(data, True)
+        return self._feed(data, 1)
 
-    def _feed(self, data: bytes | bytearray | memoryview, detailed: bool) -> list[Any]:
+    def feed_frames_at(
+        self, data: bytes | bytearray | memoryview
+    ) -> list[tuple[int, int, Any, int, int]]:
+        """Like ``feed_frames``, as ``(seq, msg_type, message, stream_offset, length)``:
+        ``stream_offset`` is the offset of the frame's first (sync) byte in the stream, counted
+        from the first byte ever fed; ``length`` is its payload length (a newer minor version
+        may send a longer payload than this decoder's layout)."""
+        return self._feed(data, 2)
+
+    def _feed(self, data: bytes | bytearray | memoryview, detailed: int = 0) -> list[Any]:
         buf = self._buf
         buf += data
         n = len(buf)
@@ -204,15 +219,17 @@ class StreamDecoder:
                 msg = decoder(view, i + HEADER_SIZE, length)
                 if msg is None:
                     c.malformed += 1
-                    if detailed:
-                        append((seq, msg_type, None))
-                elif detailed:
+                if not detailed:
+                    if msg is not None:
+                        append(msg)
+                elif detailed == 1:
                     append((seq, msg_type, msg))
                 else:
-                    append(msg)
+                    append((seq, msg_type, msg, self._base + i, length))
             pos = end
         if pos:
             del buf[:pos]
+            self._base += pos
         c.frames_accepted += accepted
         c.bytes_discarded += discarded
         self._expected_seq = expected

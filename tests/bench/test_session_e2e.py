@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import scipy.io
 
+import protocol as p
 from bench.session import read_session
 
 pytestmark = pytest.mark.e2e
@@ -97,6 +98,20 @@ def test_square_recorded_exported_reference_matches_what_was_streamed(tmp_path):
     during = index >= 0
     assert during.sum() >= 1000
     assert np.array_equal(np.rint(ref_deg[during] * 1000).astype(int), expected[during])
+
+    # the raw link bytes come back from the deduplicated file: every telemetry frame and
+    # setpoint, in order, with valid CRCs and no sequence gap
+    session = read_session(out / "session.mcap")
+    assert session.raw_incomplete == 0
+    rx = p.StreamDecoder()
+    received = [m for m in rx.feed(session.raw_bytes("rx")) if isinstance(m, p.Telemetry)]
+    assert received == [frame for frame, _host, _seq in session.telemetry_frames()]
+    assert rx.counters.crc_failures == 0 and rx.counters.header_failures == 0
+    tx = p.StreamDecoder()
+    sent = tx.feed_frames(session.raw_bytes("tx"))
+    assert tx.counters.frames_accepted == len(sent) and tx.counters.bytes_discarded == 0
+    assert tx.counters.seq_gaps == 0
+    assert [m.apply_tick for _s, _t, m in sent if isinstance(m, p.Setpoint)] == apply_tick.tolist()
 
     mat_path = tmp_path / "session.mat"
     assert (

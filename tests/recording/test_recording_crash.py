@@ -14,6 +14,7 @@ import pytest
 from conftest import Written
 from mcap.reader import make_reader
 
+import protocol as p
 from bench.session import SessionFileError, read_session, recover_session
 
 CHILD = Path(__file__).resolve().parent / "crash_child.py"
@@ -76,6 +77,15 @@ def test_kill_9_loses_at_most_one_second(killed_recording: tuple[Path, int]) -> 
     # what was recovered is whole: consecutive frames, setpoints and raw bytes up to the damage
     assert (tel.tick[1:] - tel.tick[:-1] == 4).all()
     assert len(session.setpoints()) > 0 and len(session.raw_bytes("rx")) > 0
+    # the deduplicated raw bytes come back up to the damage: at most the last read loses the
+    # telemetry it needs (then it is left out, and counted)
+    frames = [frame for frame, _host, _seq in session.telemetry_frames()]
+    decoder = p.StreamDecoder()
+    rebuilt = [m for m in decoder.feed(session.raw_bytes("rx")) if isinstance(m, p.Telemetry)]
+    assert decoder.counters.crc_failures == 0 and session.raw_incomplete <= 1
+    assert rebuilt == frames[: len(rebuilt)] and len(rebuilt) >= len(frames) - 1
+    sent = [m for m in p.StreamDecoder().feed(session.raw_bytes("tx")) if isinstance(m, p.Setpoint)]
+    assert [s.apply_tick for s in sent] == session.setpoints().apply_tick.tolist()
 
 
 def test_recover_writes_a_complete_indexed_file(killed_recording: tuple[Path, int]) -> None:
@@ -92,6 +102,11 @@ def test_recover_writes_a_complete_indexed_file(killed_recording: tuple[Path, in
     recovered = read_session(report.output)
     assert recovered.complete and not recovered.truncated
     assert recovered.telemetry_frames() == session.telemetry_frames()
+    # the deduplicated raw topics are carried over as they are, and rebuild the same bytes
+    for key in ("raw_rx", "raw_tx"):
+        want = [(m.log_time_ns, m.data["data"]) for m in session.messages(key)]
+        assert [(m.log_time_ns, m.data["data"]) for m in recovered.messages(key)] == want
+    assert recovered.raw("rx") == session.raw("rx") and recovered.raw("tx") == session.raw("tx")
     assert recovered.metadata["recovery"]["source_complete"] == "false"
     assert recovered.metadata["session"] == session.metadata["session"]
     with pytest.raises(FileExistsError):

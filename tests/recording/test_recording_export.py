@@ -135,19 +135,10 @@ def _bytes_per_hour(tmp_path: Path) -> float:
     return per_hour
 
 
-def test_file_size_per_hour_regression(tmp_path: Path) -> None:
-    """Measured 165 MB/h (benchmarks/recorder.py: telemetry 83, 29 of them the message index;
-    raw rx 40, raw tx 23, setpoints 16): guard it."""
-    assert _bytes_per_hour(tmp_path) <= 175e6
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="the 100 MB/h budget is not met (165 MB/h measured). Even with nothing in the "
-    "telemetry payload but the state and flag bytes, and no times in the batches, the file "
-    "takes 117 MB/h (106 at zstd level 19): the 16-byte index entry of each of the 500 "
-    "messages/s (29 MB/h), their MCAP record headers (host times, about 15 MB/h) and the raw "
-    "bytes of both directions (zstd leaves rx at about 35 and tx at 18 MB/h) already fill it",
-)
 def test_file_size_per_hour_within_budget(tmp_path: Path) -> None:
+    """500 Hz telemetry, 500 Hz setpoints and the raw bytes of both directions: 97 MB/h measured
+    in format 3 (benchmarks/recorder.py: telemetry 76, 29 of them the message index; setpoints
+    14, raw rx 3, raw tx 1), from 165 MB/h in format 2: the raw link bytes that the telemetry
+    and setpoint records re-create exactly are not stored twice, and chunks are compressed at
+    zstd level 19."""
     assert _bytes_per_hour(tmp_path) <= SIZE_BUDGET_BYTES_PER_HOUR

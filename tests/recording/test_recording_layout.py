@@ -33,8 +33,10 @@ def test_float32_fields_give_every_int16_raw_value_back() -> None:
         raw[name] = I16
     eng = TelemetryArrays.from_raw(raw, SCALING)
     rows = np.zeros(len(I16), dtype=TELEMETRY_DTYPE)
-    for name in ("ref_deg", "pot_deg", "load_nm", "u_v", "current_a"):
+    for name in ("ref_deg", "pot_deg", "load_nm"):
         rows[name] = getattr(eng, name)
+    rows["u_mv"] = I16  # kept as the protocol's integers
+    rows["current_ma"] = I16
     back = telemetry_raw_fields(rows, SCALING)
     for name, values in back.items():
         np.testing.assert_array_equal(values, I16, err_msg=name)

@@ -54,9 +54,12 @@ def test_telemetry_in_engineering_units_uses_bench_telemetry(standard_session: W
         np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
     # and the float32 fields Foxglove plots agree with them
     table = session.telemetry_table()
-    for name in ("ref_deg", "pot_deg", "encoder_fin_deg", "load_nm", "u_v"):
+    for name in ("ref_deg", "pot_deg", "load_nm"):
         np.testing.assert_allclose(table[name], getattr(got, name), rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(table["current_a"], got.current_a, rtol=1e-6)
+    # the encoder-side angle is a display value on a 1/4096 deg grid (the count is exact)
+    np.testing.assert_allclose(table["encoder_fin_deg"], got.encoder_fin_deg, atol=0.5 / 4096)
+    np.testing.assert_array_equal(table["u_mv"], np.rint(got.u_v * 1000))
+    np.testing.assert_array_equal(table["current_ma"], np.rint(got.current_a * 1000))
     assert got.t_s[0] == standard_session.synthetic.tick0 / 2000
 
 
