@@ -118,7 +118,7 @@ def _add_controller_options(parser: argparse.ArgumentParser, *, defaults: bool) 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bench",
-        description="Aerofin actuator test bench. With no command: a live monitor of the OBC "
+        description="Aerofin actuator test bench. With no command: the terminal UI on the OBC "
         "(the embedded emulator unless --port is given).",
     )
     parser.add_argument("--version", action="version", version=f"afc-bench {__version__}")
@@ -126,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     sub.add_parser("ports", help="list serial ports")
+    monitor = sub.add_parser("monitor", help="plain live view of the telemetry (no UI)")
+    _add_link_options(monitor)
     info = sub.add_parser("info", help="summarise a session file (truncated ones too)")
     info.add_argument("session", type=Path)
     info.add_argument("--json", action="store_true", help="machine-readable output")
@@ -468,8 +470,18 @@ def cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_tui(args: argparse.Namespace) -> int:
+    """The terminal UI (the default command). Each UI session records into its own
+    timestamped directory under --out, so that starting it again never meets an old file."""
+    from bench.tui import run_tui
+
+    options = session_options(args)
+    options.out_dir = args.out / time.strftime("bench-%Y%m%d-%H%M%S")
+    return run_tui(options)
+
+
 def cmd_monitor(args: argparse.Namespace) -> int:
-    """Live view of the telemetry until Ctrl-C (the terminal UI will replace this view)."""
+    """Plain live view of the telemetry until Ctrl-C, for a terminal without the UI."""
     with open_session(args, record=False) as session:
         link = session.link
         assert link is not None
@@ -532,7 +544,8 @@ def _monitor_table(link: Any, msg: Any, scaling: Any) -> Table:
 
 
 COMMANDS: dict[str | None, Callable[[argparse.Namespace], int]] = {
-    None: cmd_monitor,
+    None: cmd_tui,
+    "monitor": cmd_monitor,
     "ports": cmd_ports,
     "info": cmd_info,
     "recover": cmd_recover,

@@ -476,7 +476,6 @@ class Link:
     def _dispatch(
         self, msg: Any, host_ns: int, seq: int = 0, stream_offset: int | None = None
     ) -> None:
-        sink = self.sink
         if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
             tick = msg.tick
             self.clock.add(tick, host_ns)
@@ -492,8 +491,7 @@ class Link:
                 if tick > self.latest_obc_tick:
                     self.latest_obc_tick = tick
                 self._telemetry_cond.notify_all()
-            if sink is not None:
-                sink.write_telemetry(msg, host_ns, seq=seq, stream_offset=stream_offset)
+            self._record("write_telemetry", msg, host_ns, seq=seq, stream_offset=stream_offset)
             return
         log_ns = self.obc_time_ns()
         tick = getattr(msg, "tick", None)
@@ -507,12 +505,10 @@ class Link:
                 )
             else:
                 self.state = p.ObcState(msg.state)
-            if sink is not None:
-                sink.write_status(msg, host_ns)
+            self._record("write_status", msg, host_ns)
         elif isinstance(msg, p.LinkCounters):
             self.obc_counters = msg
-            if sink is not None:
-                sink.write_status(msg, host_ns)
+            self._record("write_status", msg, host_ns)
         else:
             if isinstance(msg, p.Nak):
                 self.nak_log.append(msg)
@@ -522,8 +518,7 @@ class Link:
                 self.ident = msg  # also after a reconnect: the OBC may have restarted
             elif isinstance(msg, p.ConfigReport):
                 self.config_report = msg
-            if sink is not None:
-                sink.write_reply(msg, log_ns, host_ns)
+            self._record("write_reply", msg, log_ns, host_ns)
         with self._state_lock:
             for waiter in self._waiters:
                 if not waiter.done.is_set() and waiter.matches(msg, waiter.seq):
@@ -575,12 +570,9 @@ class Link:
                     stream_offset=split.stream_offset,
                     length=split.length,
                 )
-                try:
-                    for seq, _msg_type, msg, offset in split.frames:
-                        if msg is not None:  # malformed frames are counted by the decoder
-                            self._dispatch(msg, host_ns, seq, offset)
-                except Exception as error:  # the recorder failed: the reader must live on
-                    self._sink_failed(error)
+                for seq, _msg_type, msg, offset in split.frames:
+                    if msg is not None:  # malformed frames are counted by the decoder
+                        self._dispatch(msg, host_ns, seq, offset)
             now = time.monotonic()
             if now >= next_health:
                 next_health = now + HEALTH_PERIOD_S

@@ -114,6 +114,7 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
 
     def _disarm(self) -> None:
         link = self.link
+        # only an armed fin: a DISARM after an e-stop would release its latch
         if link is not None and link.connected and link.state == p.ObcState.ARMED:
             self.disarm_acknowledged = link.safe_disarm()
 
@@ -289,7 +290,8 @@ def run_waveform(
         streamed = stream_waveform(link, waveform, progress=progress)
     finally:
         link.stop_capture(capture)
-        if link.connected:
+        # not after an e-stop: DISARM releases the latch, which is the operator's to release
+        if link.connected and link.state != p.ObcState.ESTOP:
             session.disarm_acknowledged = link.safe_disarm()
     telemetry = TelemetryArrays.from_messages(
         capture.messages, session.scaling, capture.host_time_ns

@@ -200,10 +200,12 @@ def serve(
                 if not os.read(lifeline_fd, 4096):
                     break  # the parent is gone
                 readable = [r for r in readable if r != lifeline_fd]
+            received = False
             if readable:
                 data = transport.read()
                 if data:
                     firmware.receive(data)
+                    received = True
             if lockstep:
                 firmware.run_to(
                     min(firmware.lockstep_allowed_tick, firmware.tick + LOCKSTEP_CHUNK_TICKS)
@@ -212,6 +214,10 @@ def serve(
                 target = tick0 + int((time.monotonic() - t0) * rate_hz * speed)
                 if target - firmware.tick > OVERRUN_LAG_TICKS:
                     firmware.overruns += 1
+                    if received:
+                        # the frames waited in the pty while this process was descheduled:
+                        # the host was on time, so they feed the watchdog up to now
+                        firmware.last_rx_tick = target
                 firmware.run_to(target)
             transport.write(output.apply(firmware.take_output(), firmware.tick))
             if disconnect_tick is not None and firmware.tick >= disconnect_tick:

@@ -1,0 +1,301 @@
+"""What the operator's buttons do, without any widget: the test form checked, one test run on
+the session (configure, arm, stream, disarm, analyse) with results.json rewritten after it,
+and the quick commands (E-STOP, DISARM) sent from the UI thread.
+
+Imports no textual: the app calls these from its workers and key handlers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bench.campaign import (
+    Campaign,
+    CampaignAborted,
+    TestSpec,
+    parse_test,
+    results_document,
+    run_campaign,
+)
+from bench.errors import BenchError
+from bench.runner import BenchSession
+
+WAVEFORMS = ("square", "sine", "step")
+CONTROLLERS = ("pid", "mpid")
+FIN_LIMIT_DEG = 10.0
+STEP_DELAY_S = 0.2  # as `bench step`: hold the initial level this long before the step
+MAX_DURATION_S = 3600.0  # a test longer than an hour is a typing mistake
+STOPPED = "stopped by the operator"
+_FORM_FIELDS = {
+    "amplitude_deg": "amplitude",
+    "freq_hz": "freq",
+    "cycles": "cycles",
+    "hold_s": "hold",
+}
+
+
+class FormError(ValueError):
+    """An invalid entry in the test form: ``field`` names the input."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+class TestStopped(BenchError):
+    """The operator stopped the test (Stop, E-STOP or quit)."""
+
+
+@dataclass(frozen=True)
+class TestRequest:
+    """One test as the operator entered it (validated)."""
+
+    kind: str
+    controller: str
+    amplitude_deg: float
+    freq_hz: float | None = None  # square, sine
+    cycles: int | None = None  # square, sine
+    hold_s: float | None = None  # step
+
+    @property
+    def duration_s(self) -> float:
+        if self.kind == "step":
+            assert self.hold_s is not None
+            return STEP_DELAY_S + self.hold_s
+        assert self.freq_hz is not None and self.cycles is not None
+        return self.cycles / self.freq_hz
+
+    def describe(self) -> str:
+        if self.kind == "step":
+            return f"step {self.amplitude_deg:+g} deg, hold {self.hold_s:g} s, {self.controller}"
+        return (
+            f"{self.kind} {self.amplitude_deg:g} deg, {self.freq_hz:g} Hz x {self.cycles}, "
+            f"{self.controller}"
+        )
+
+    def raw_test(self, name: str) -> dict[str, Any]:
+        """The test as ``bench.campaign.parse_test`` takes it (as `bench square|sine|step`)."""
+        raw: dict[str, Any] = {
+            "name": name,
+            "kind": self.kind,
+            "controller": self.controller,
+            "amplitude_deg": self.amplitude_deg,
+            "offset_deg": 0.0,
+        }
+        if self.kind == "step":
+            raw.update(hold_s=self.hold_s, delay_s=STEP_DELAY_S)
+        else:
+            raw.update(freq_hz=self.freq_hz, cycles=self.cycles)
+        return raw
+
+
+def _number(values: Mapping[str, str], name: str, label: str, unit: str) -> float:
+    text = values.get(name, "").strip()
+    if not text:
+        raise FormError(name, f"{label}: enter a number ({unit})")
+    try:
+        value = float(text)
+    except ValueError:
+        raise FormError(name, f"{label}: {text!r} is not a number ({unit})") from None
+    if not math.isfinite(value):
+        raise FormError(name, f"{label}: must be finite, got {text!r}")
+    return value
+
+
+def parse_request(values: Mapping[str, str], fin_limit_deg: float = FIN_LIMIT_DEG) -> TestRequest:
+    """Check the form's text fields; FormError names the first bad field and why."""
+    kind = values.get("waveform", "")
+    if kind not in WAVEFORMS:
+        raise FormError("waveform", f"waveform: pick one of {', '.join(WAVEFORMS)}")
+    controller = values.get("controller", "")
+    if controller not in CONTROLLERS:
+        raise FormError("controller", f"controller: pick one of {', '.join(CONTROLLERS)}")
+    amplitude = _number(values, "amplitude", "amplitude", "deg")
+    if abs(amplitude) > fin_limit_deg + 1e-9:
+        raise FormError(
+            "amplitude",
+            f"amplitude {amplitude:g} deg is beyond the fin limit +-{fin_limit_deg:g} deg",
+        )
+    if kind == "step":
+        hold = _number(values, "hold", "hold", "s")
+        if not hold > 0:
+            raise FormError("hold", f"hold: must be > 0 s, got {hold:g}")
+        request = TestRequest(kind, controller, amplitude, hold_s=hold)
+    else:
+        if amplitude < 0:
+            raise FormError(
+                "amplitude", f"amplitude: the {kind} swings +-amplitude, give it >= 0 deg"
+            )
+        freq = _number(values, "freq", "frequency", "Hz")
+        if not freq > 0:
+            raise FormError("freq", f"frequency: must be > 0 Hz, got {freq:g}")
+        cycles_text = values.get("cycles", "").strip()
+        try:
+            cycles = int(cycles_text)
+        except ValueError:
+            raise FormError("cycles", f"cycles: {cycles_text!r} is not a whole number") from None
+        if cycles < 1:
+            raise FormError("cycles", f"cycles: must be >= 1, got {cycles}")
+        request = TestRequest(kind, controller, amplitude, freq_hz=freq, cycles=cycles)
+    if request.duration_s > MAX_DURATION_S:
+        raise FormError(
+            "cycles" if kind != "step" else "hold",
+            f"the test would last {request.duration_s:.0f} s (more than {MAX_DURATION_S:.0f} s)",
+        )
+    try:
+        parse_test(request.raw_test(kind))  # the core's own checks (sample rate, ...)
+    except ValueError as error:  # "KEY: message"; KEY is "kind" for a stream-rate problem
+        key, _, message = str(error).partition(": ")
+        default = "hold" if kind == "step" else "freq"
+        raise FormError(_FORM_FIELDS.get(key, default), message or str(error)) from None
+    return request
+
+
+@dataclass
+class TestOutcome:
+    """How a test ended: ``status`` is finished, stopped or failed."""
+
+    status: str
+    name: str
+    text: str
+    entry: dict[str, Any] | None = None  # the results.json entry (strict JSON)
+    results_path: Path | None = None
+
+
+@dataclass
+class TestBook:
+    """The tests of one UI session and their results.json (rewritten after each test)."""
+
+    out_dir: Path
+    specs: list[TestSpec] = field(default_factory=list)
+    entries: list[dict[str, Any]] = field(default_factory=list)
+    counter: int = 0
+
+    @property
+    def results_path(self) -> Path:
+        return self.out_dir / "results.json"
+
+    def next_name(self, request: TestRequest) -> str:
+        self.counter += 1
+        return f"{request.kind}-{self.counter}"
+
+    def campaign(self) -> Campaign:
+        return Campaign(
+            "terminal UI",
+            "tests run from the terminal UI",
+            Path("<terminal UI>"),
+            tuple(self.specs),
+        )
+
+    def write(self, session: BenchSession) -> dict[str, Any]:
+        """Write results.json for every test so far (atomically); returns the document."""
+        document = results_document(session, self.campaign(), self.entries)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        temporary = self.results_path.with_suffix(".json.tmp")
+        temporary.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
+        os.replace(temporary, self.results_path)
+        return document
+
+
+def run_request(
+    session: BenchSession,
+    book: TestBook,
+    request: TestRequest,
+    stop: threading.Event,
+    progress: Callable[[float], None] | None = None,
+) -> TestOutcome:
+    """Run one test (blocking: call it from a worker thread) and rewrite results.json.
+
+    ``stop`` set (by Stop, E-STOP or quit) ends the stream at its next batch of setpoints; the
+    runner then disarms. A test that faulted, was refused or stopped is recorded as failed
+    with its error, as ``bench run`` records it.
+    """
+    name = book.next_name(request)
+    spec = parse_test(request.raw_test(name))
+    campaign = Campaign(name, "terminal UI test", Path("<terminal UI>"), (spec,))
+
+    def on_progress(_label: str, fraction: float, _detail: str) -> None:
+        if stop.is_set():
+            raise TestStopped(STOPPED)
+        if progress is not None:
+            progress(fraction)
+
+    status = "finished"
+    try:
+        entries = run_campaign(session, campaign, progress=on_progress)
+    except CampaignAborted as error:  # the link failed
+        entries, status = error.entries, "failed"
+    except (BenchError, ValueError, OSError) as error:  # TestStopped, or stopped mid-command
+        status = "stopped" if stop.is_set() else "failed"
+        entries = [
+            {
+                "name": name,
+                "kind": spec.kind,
+                "repetition": 1,
+                "settings": spec.settings.to_dict(),
+                "controller": request.controller,
+                "error": "" if isinstance(error, TestStopped) else str(error),
+                "limits": [],
+                "passed": False,
+            }
+        ]
+    if stop.is_set() and any("error" in entry for entry in entries):
+        # the operator's Stop or E-STOP: whichever error reached the runner first, say so
+        status = "stopped"
+        for entry in entries:
+            if "error" in entry and not entry["error"].startswith(STOPPED):
+                entry["error"] = f"{STOPPED} ({entry['error']})" if entry["error"] else STOPPED
+    book.specs.append(spec)
+    book.entries.extend(entries)
+    try:
+        document = book.write(session)
+    except OSError as error:
+        return TestOutcome("failed", name, f"results.json was not written: {error}")
+    entry = document["tests"][-1]
+    if "error" in entry:
+        return TestOutcome(
+            "failed" if status == "finished" else status,
+            name,
+            entry["error"],
+            entry,
+            book.results_path,
+        )
+    verdict = "pass" if entry["passed"] else "FAIL"
+    return TestOutcome(status, name, verdict, entry, book.results_path)
+
+
+# ---------------------------------------------------------------------------- quick commands
+
+
+def send_estop(link: Any) -> str:
+    """ESTOP now; returns what happened (LinkError/CommandRefusedError if not acknowledged)."""
+    started = time.monotonic()
+    link.estop()
+    return f"E-STOP acknowledged by the OBC in {(time.monotonic() - started) * 1e3:.0f} ms"
+
+
+def send_disarm(link: Any) -> str:
+    """DISARM now (also what releases a latched e-stop); returns what happened."""
+    started = time.monotonic()
+    link.disarm()
+    return f"DISARM acknowledged by the OBC in {(time.monotonic() - started) * 1e3:.0f} ms"
+
+
+def record_operator_event(session: BenchSession | None, text: str, **fields: Any) -> None:
+    """Put an operator action in the session recording (best effort)."""
+    if session is None or session.recorder is None or session.link is None:
+        return
+    try:
+        session.recorder.write_event(
+            "operator", text, session.link.obc_time_ns(), time.time_ns(), **fields
+        )
+    except (BenchError, ValueError, OSError):  # RecordingError is both
+        pass

@@ -1,0 +1,70 @@
+"""Keep the link's threads on time while the UI draws, in the same Python process.
+
+The reader, heartbeat and setpoint-streaming threads need the GIL within a few ms (the
+real-time setpoint lead is 20 ms, the OBC watchdog 100 ms) while Textual draws in the main
+thread. Measured with the UI on a loaded 2-core PC, 2 s square waves at real time:
+
+* A full (generation 2) garbage collection holds the GIL while it scans every tracked object:
+  with Textual's widgets and the link's ring buffer (tens of thousands of telemetry
+  NamedTuples, which the collector never untracks) 70-150 ms, every few seconds once the UI
+  draws: watchdog faults. ``stream_waveform`` pauses the collector while it streams; this
+  policy also covers the rest (configure, arm, the armed tail of a test, idle time): the
+  objects that exist once the UI is built are frozen, no full collection starts by itself,
+  and one runs every 30 s only while no test runs and the fin is not armed. Young
+  collections (a few ms) stay automatic.
+* With the default 5 ms switch interval the streamer still sent 15-56 late setpoints per test;
+  with 1 ms, none in most runs (the odd one from the OS scheduler on a loaded machine).
+"""
+
+from __future__ import annotations
+
+import gc
+import sys
+import time
+
+IDLE_FULL_COLLECT_PERIOD_S = 30.0
+SWITCH_INTERVAL_S = 0.001
+_NEVER = 1 << 30  # a generation-2 threshold that is never reached
+
+
+class RealtimePolicy:
+    """``start()`` once the UI is built, ``idle()`` from a timer, ``stop()`` on exit."""
+
+    def __init__(self, period_s: float = IDLE_FULL_COLLECT_PERIOD_S) -> None:
+        self.period_s = period_s
+        self._saved: tuple[tuple[int, int, int], float] | None = None
+        self._last_full = time.monotonic()
+        self.full_collections = 0
+
+    @property
+    def active(self) -> bool:
+        return self._saved is not None
+
+    def start(self) -> None:
+        if self._saved is not None:
+            return
+        thresholds = gc.get_threshold()
+        self._saved = (thresholds, sys.getswitchinterval())
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(thresholds[0], thresholds[1], _NEVER)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self._last_full = time.monotonic()
+
+    def idle(self) -> None:
+        """Call when nothing is armed: a full collection if one is due."""
+        if self._saved is None or time.monotonic() - self._last_full < self.period_s:
+            return
+        gc.collect()
+        self.full_collections += 1
+        self._last_full = time.monotonic()
+
+    def stop(self) -> None:
+        """Restore the collector's thresholds and the switch interval; unfreeze."""
+        if self._saved is None:
+            return
+        thresholds, interval = self._saved
+        gc.set_threshold(*thresholds)
+        sys.setswitchinterval(interval)
+        gc.unfreeze()
+        self._saved = None

@@ -1,0 +1,218 @@
+"""The terminal UI driven by Textual's Pilot against the real embedded emulator in lockstep.
+
+Each test opens its own session (a sim-obc on a pty) through the app, as ``run_tui`` does, and
+waits for conditions with a bounded polling loop on ``pilot.pause()``, never a fixed sleep.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from textual.geometry import Region
+from textual.pilot import Pilot
+from textual.widgets import Input
+
+import protocol as p
+from bench.runner import SessionOptions
+from bench.session import read_session
+from bench.tui.app import BenchApp
+
+pytestmark = pytest.mark.e2e
+
+WIDE, NARROW = (120, 35), (80, 24)
+
+
+async def wait_until(
+    pilot: Pilot[Any], condition: Callable[[], bool], what: str, timeout_s: float = 30.0
+) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        await pilot.pause(0.05)
+
+
+def text_of(app: BenchApp, selector: str) -> str:
+    """The text a widget shows on screen now, its lines joined by newlines."""
+    widget = app.query_one(selector)
+    width, height = widget.outer_size
+    return "\n".join(strip.text for strip in widget.render_lines(Region(0, 0, width, height)))
+
+
+def run_app(
+    tmp_path: Path,
+    scenario: Callable[[BenchApp, Pilot[Any]], Awaitable[None]],
+    size: tuple[int, int] = WIDE,
+) -> BenchApp:
+    """Run ``scenario`` on an app with its own lockstep session; always close the session."""
+    app = BenchApp(SessionOptions(lockstep=True, seed=1, out_dir=tmp_path))
+
+    async def main() -> None:
+        async with app.run_test(size=size) as pilot:
+            await wait_until(
+                pilot, lambda: app.trace is not None or bool(app.open_error), "the session"
+            )
+            assert not app.open_error, app.open_error
+            await scenario(app, pilot)
+
+    try:
+        asyncio.run(main())
+    finally:
+        app.close_session()
+    return app
+
+
+def sent_messages(app: BenchApp) -> list[Any]:
+    """Spy on the link: every message sent from now on (heartbeats left out)."""
+    link = app.link
+    sent: list[Any] = []
+    original = link.send
+
+    def spy(msg: Any, **kwargs: Any) -> int:
+        if not isinstance(msg, p.Heartbeat):
+            sent.append(msg)
+        return original(msg, **kwargs)
+
+    link.send = spy
+    return sent
+
+
+def test_shows_identity_state_and_live_telemetry(tmp_path):
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        ident = text_of(app, "#ident")
+        assert "SIM-OBC" in ident and "emulated" in ident and "lockstep" in ident
+        logged = "".join(line.text.strip() for line in app.view.log_view.lines)
+        assert str(tmp_path / "session.mcap") in logged  # the top bar may cut the path
+        await wait_until(pilot, lambda: "DISARMED" in text_of(app, "#state"), "the state")
+        assert app.query_one("#state").has_class("state-disarmed")
+        await wait_until(pilot, lambda: "fin (pot)" in text_of(app, "#live"), "live numbers")
+        assert app.trace is not None
+        first = app.trace.frames
+        # the OBC keeps streaming while idle (lockstep free-run): the view keeps moving
+        await wait_until(pilot, lambda: app.trace.frames > first + 100, "more telemetry")
+        assert len(app.trace.t_s) > 100
+        await wait_until(pilot, lambda: "frames/s" in text_of(app, "#health"), "link health")
+        assert "controller   pid" in text_of(app, "#config")
+
+    run_app(tmp_path, scenario)
+
+
+def test_out_of_range_and_non_numeric_inputs_are_refused_and_nothing_is_sent(tmp_path):
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        assert app.screen.has_class("-narrow")  # the 80x24 layout
+        sent = sent_messages(app)
+        amplitude = app.query_one("#amplitude", Input)
+        amplitude.value = "12"
+        await pilot.click("#start")
+        await wait_until(pilot, lambda: "refused" in text_of(app, "#form-message"), "refusal")
+        message = text_of(app, "#form-message")
+        assert "12 deg is beyond the fin limit +-10 deg" in message
+        assert amplitude.has_class("error")
+        amplitude.value = "-"
+        await pilot.press("f5")
+        await wait_until(pilot, lambda: "not a number" in text_of(app, "#form-message"), "NaN")
+        amplitude.value = "5"
+        app.query_one("#cycles", Input).value = "0"
+        await pilot.press("f5")
+        await wait_until(pilot, lambda: "cycles: must be >= 1" in text_of(app, "#form-message"), "")
+        await pilot.pause(0.3)
+        assert sent == []  # no CONFIG, ARM or SETPOINT went out
+        assert app.running is None and not (tmp_path / "results.json").exists()
+
+    run_app(tmp_path, scenario, size=NARROW)
+
+
+def test_square_test_shows_metrics_writes_results_and_quit_completes_the_session(tmp_path):
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        app.query_one("#amplitude", Input).value = "10"
+        app.query_one("#freq", Input).value = "1"
+        app.query_one("#cycles", Input).value = "2"
+        await pilot.click("#start")
+        await wait_until(
+            pilot, lambda: bool(app.book.entries) and app.running is None, "the test", 40.0
+        )
+        metrics = text_of(app, "#metrics")
+        assert "square-1 pid: pass" in metrics, metrics
+        assert "↑ mean" in metrics and "↓ mean" in metrics
+        results = json.loads((tmp_path / "results.json").read_text())
+        (entry,) = results["tests"]
+        assert entry["name"] == "square-1" and entry["controller"] == "pid"
+        assert entry["run"]["waveform"]["freq_hz"] == 1.0
+        assert entry["fin"]["rising"]["n_edges"] >= 1 and entry["fin"]["falling"]["n_edges"] >= 1
+        assert 0.05 < entry["fin"]["rising"]["rise_time_s"] < 0.5
+        assert results["obc"]["emulated"] is True and results["passed"] is True
+        assert f"{entry['fin']['rising']['rise_time_s']:.3f}" in metrics
+        await pilot.press("q")
+        await wait_until(pilot, lambda: app.return_code is not None, "the app to exit")
+
+    app = run_app(tmp_path, scenario)
+    assert app.return_code == 0 and app.session is None
+    session = read_session(tmp_path / "session.mcap")
+    assert session.truncated is False
+    kinds = [event.kind for event in session.events()]
+    assert "test_start" in kinds and "test_end" in kinds
+
+
+def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path):
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        link = app.link
+        await pilot.press("x")  # idle: the OBC goes to ESTOP and stays there
+        await wait_until(pilot, lambda: link.state == p.ObcState.ESTOP, "ESTOP from the OBC")
+        await wait_until(
+            pilot, lambda: text_of(app, "#state").strip() == "ESTOP", "the ESTOP badge"
+        )
+        assert app.query_one("#state").has_class("state-estop")
+        sent = sent_messages(app)
+        await pilot.press("f5")
+        await wait_until(pilot, lambda: "latched" in text_of(app, "#form-message"), "refusal")
+        assert sent == [] and app.running is None
+        await pilot.press("r")
+        await wait_until(pilot, lambda: link.state == p.ObcState.DISARMED, "the reset")
+        assert not app.estop_latched
+
+        # a long sine: E-STOP while it streams ends it at once
+        await pilot.click("#wave-sine")
+        app.query_one("#freq", Input).value = "0.2"
+        app.query_one("#cycles", Input).value = "40"  # 200 s of OBC time
+        # what F5 does; pilot.press() would wait for the CPU to idle, i.e. for the test to end
+        app.action_start()
+        await wait_until(pilot, lambda: link.state == p.ObcState.ARMED, "the fin to arm")
+        await pilot.press("f12")
+        await wait_until(pilot, lambda: app.running is None, "the test to end")
+        assert "stopped" in text_of(app, "#form-message")
+        assert any(f.code == p.FaultCode.ESTOP for f in link.faults)
+        # latched in the UI whatever the runner's closing DISARM did to the OBC's own latch
+        assert app.estop_latched
+        await wait_until(pilot, lambda: app.query_one("#state").has_class("state-estop"), "badge")
+        entry = json.loads((tmp_path / "results.json").read_text())["tests"][-1]
+        assert entry["kind"] == "sine" and entry["passed"] is False and "error" in entry
+
+        # Stop (s) disarms a running test without latching anything
+        await pilot.press("r")
+        await wait_until(pilot, lambda: not app.estop_latched, "the reset")
+        app.action_start()
+        await wait_until(pilot, lambda: link.state == p.ObcState.ARMED, "the fin to arm")
+        await pilot.press("s")
+        await wait_until(pilot, lambda: app.running is None, "the test to stop")
+        assert "stopped by the operator" in text_of(app, "#form-message")
+        assert link.state == p.ObcState.DISARMED and not app.estop_latched
+        tests = json.loads((tmp_path / "results.json").read_text())["tests"]
+        assert [t["name"] for t in tests] == ["sine-1", "sine-2"]
+
+    run_app(tmp_path, scenario)
+    operator = [
+        e.text for e in read_session(tmp_path / "session.mcap").events() if e.kind == "operator"
+    ]
+    assert operator == [
+        "E-STOP pressed",
+        "Reset pressed",
+        "E-STOP pressed",
+        "Reset pressed",
+        "Stop pressed",
+    ]

@@ -1,0 +1,182 @@
+"""The terminal UI's parts that need no terminal: the form check, the trace buffer, the braille
+plot, the metrics table, the GC/GIL policy, message merging and the import boundary."""
+
+from __future__ import annotations
+
+import gc
+import json
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from rich.console import Console
+
+import protocol as p
+from bench.telemetry import Scaling
+from bench.tui.live import TraceBuffer
+from bench.tui.messages import RunDone, RunProgress
+from bench.tui.operations import FormError, parse_request
+from bench.tui.realtime import RealtimePolicy
+from bench.tui.widgets import braille_cells, metrics_table, nice_limit
+
+SQUARE = {"waveform": "square", "controller": "pid", "amplitude": "10", "freq": "1", "cycles": "2"}
+SCALING = Scaling(
+    tick_rate_hz=2000,
+    encoder_counts_per_rev=1024,
+    gear_ratio=100.0,
+    gear_model=p.GearModel.CONSTANT,
+    pot_deg_per_lsb=0.01,
+    load_nm_per_lsb=0.001,
+    max_current_a=6.0,
+)
+
+
+def frames(start_tick: int, count: int, ref_mdeg: int = 1000) -> list[tuple[int, p.Telemetry]]:
+    return [
+        (0, p.Telemetry(start_tick + 4 * k, ref_mdeg, 0, 50, 0, 0, 0, p.ObcState.ARMED, 0x10))
+        for k in range(count)
+    ]
+
+
+def test_a_valid_form_gives_the_test_the_cli_would_run():
+    request = parse_request(SQUARE)
+    assert (request.kind, request.controller, request.amplitude_deg) == ("square", "pid", 10.0)
+    assert (request.freq_hz, request.cycles, request.duration_s) == (1.0, 2, 2.0)
+    assert request.raw_test("square-1")["freq_hz"] == 1.0
+    step = parse_request({**SQUARE, "waveform": "step", "amplitude": "-5", "hold": "0.5"})
+    assert step.amplitude_deg == -5.0 and step.hold_s == 0.5 and step.duration_s == 0.7
+
+
+@pytest.mark.parametrize(
+    ("changes", "field", "message"),
+    [
+        ({"amplitude": "10.5"}, "amplitude", "10.5 deg is beyond the fin limit +-10 deg"),
+        ({"amplitude": "-12", "waveform": "step", "hold": "1"}, "amplitude", "beyond"),
+        ({"amplitude": "abc"}, "amplitude", "'abc' is not a number"),
+        ({"amplitude": ""}, "amplitude", "enter a number"),
+        ({"amplitude": "nan"}, "amplitude", "must be finite"),
+        ({"amplitude": "-3"}, "amplitude", "give it >= 0 deg"),
+        ({"freq": "0"}, "freq", "must be > 0 Hz"),
+        ({"freq": "300", "waveform": "sine"}, "freq", "Nyquist"),
+        ({"cycles": "2.5"}, "cycles", "not a whole number"),
+        ({"cycles": "0"}, "cycles", "must be >= 1"),
+        ({"freq": "0.001", "cycles": "10"}, "cycles", "more than 3600 s"),
+        ({"waveform": "step", "hold": "0"}, "hold", "must be > 0 s"),
+        ({"waveform": "triangle"}, "waveform", "pick one of"),
+    ],
+)
+def test_invalid_entries_name_the_field_and_why(changes, field, message):
+    with pytest.raises(FormError, match=re.escape(message)) as caught:
+        parse_request({**SQUARE, **changes})
+    assert caught.value.field == field
+
+
+def test_a_smaller_obc_fin_limit_is_honoured():
+    with pytest.raises(FormError, match=re.escape("beyond the fin limit +-8 deg")):
+        parse_request({**SQUARE, "amplitude": "9"}, fin_limit_deg=8.0)
+
+
+def test_trace_buffer_keeps_the_window_and_the_latest_sample():
+    trace = TraceBuffer(SCALING, window_s=1.0)
+    trace.add(frames(0, 1000))  # 2 s of 500 Hz telemetry
+    assert trace.frames == 1000
+    assert trace.t_s[-1] == pytest.approx(3996 / 2000)
+    assert trace.t_s[-1] - trace.t_s[0] <= 1.0 + 1e-9 and len(trace.t_s) == 501
+    assert trace.latest is not None
+    assert trace.latest.ref_deg == 1.0 and trace.latest.pot_deg == pytest.approx(0.5)
+    assert trace.latest.state == p.ObcState.ARMED
+    assert trace.latest.flag_names == ["driver_enabled"]
+    trace.add(frames(0, 10, ref_mdeg=-2000))  # the OBC restarted: its clock began again
+    assert len(trace.t_s) == 10 and trace.ref_deg[-1] == -2.0
+
+
+def test_braille_plot_draws_a_square_edge_as_a_vertical_line():
+    t = np.arange(200) / 100.0  # 2 s
+    y = np.where(t < 1.0, -10.0, 10.0)
+    cells = braille_cells(t, y, t_end=t[-1], window_s=2.0, ylim=12.0, rows=6, cols=20)
+    assert cells.shape == (6, 20)
+    edge_column = cells[:, 9:11]
+    assert np.count_nonzero(edge_column.any(axis=1)) == 6  # the edge spans every row
+    assert cells[0, 15] != 0 and cells[-1, 15] == 0  # high level drawn at the top only
+    assert np.all((cells >= 0) & (cells <= 0xFF))
+    assert not braille_cells(t, y, t_end=100.0, window_s=2.0, ylim=12, rows=3, cols=5).any()
+
+
+def test_nice_axis_limits():
+    assert [nice_limit(v) for v in (0.01, 0.9, 4.0, 9.7, 10.0, 11.5, 60)] == [
+        1.0,
+        1.0,
+        5.0,
+        10.0,
+        12.0,
+        12.0,
+        90.0,
+    ]
+
+
+def render(table) -> str:
+    console = Console(width=60, record=True)
+    console.print(table)
+    return console.export_text()
+
+
+def test_metrics_table_lists_every_square_edge_and_the_means():
+    edge = {"rise_time_s": 0.167, "settling_time_s": 0.3, "overshoot_pct": 0.0}
+    entry = {
+        "kind": "square",
+        "fin": {
+            "rising": {"n_edges": 1, **edge, "edges": [{"t_edge_s": 1.0, **edge}]},
+            "falling": {
+                "n_edges": 1,
+                "rise_time_s": 0.2,
+                "settling_time_s": None,
+                "overshoot_pct": 1.5,
+                "edges": [{"t_edge_s": 0.5, "rise_time_s": 0.2, "overshoot_pct": 1.5}],
+            },
+        },
+    }
+    lines = render(metrics_table(entry)).splitlines()
+    assert lines[1].split()[:2] == ["↓", "0.50"]  # edges in time order
+    assert lines[2].split()[:3] == ["↑", "1.00", "0.167"]
+    assert "n=1" in lines[3] and "\N{EN DASH}" in lines[4]  # an undefined metric
+
+
+def test_metrics_table_for_a_sine_shows_magnitude_and_phase():
+    entry = {
+        "kind": "sine",
+        "fin": {"mag_db": -0.25, "phase_deg": -12.34, "thd_pct": 1.0, "rate_limited": False},
+        "motor_side": {"mag_db": 0.1, "phase_deg": -10.0, "thd_pct": 0.5, "rate_limited": True},
+    }
+    text = render(metrics_table(entry))
+    assert "-0.25" in text and "-12.3" in text and "yes" in text
+
+
+def test_realtime_policy_freezes_and_restores():
+    before = (gc.get_threshold(), sys.getswitchinterval(), gc.get_freeze_count())
+    policy = RealtimePolicy(period_s=0.0)
+    policy.start()
+    try:
+        assert gc.get_threshold()[2] > 1_000_000 and gc.get_freeze_count() > 0
+        assert sys.getswitchinterval() == pytest.approx(0.001)
+        policy.idle()
+        assert policy.full_collections == 1
+    finally:
+        policy.stop()
+    assert (gc.get_threshold(), sys.getswitchinterval()) == before[:2]
+    assert gc.get_freeze_count() == 0
+
+
+def test_progress_messages_merge_but_results_do_not():
+    assert RunProgress(0.6).can_replace(RunProgress(0.5))
+    assert not RunProgress(0.6).can_replace(RunDone(None))  # type: ignore[arg-type]
+
+
+def test_the_ui_helpers_import_no_textual():
+    code = (
+        "import json, sys, bench.tui, bench.tui.operations, bench.tui.live, bench.tui.summary, "
+        "bench.tui.realtime; print(json.dumps('textual' in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) is False
