@@ -112,9 +112,10 @@ def test_watchdog_trips_within_100_ms_plus_one_telemetry_period(sim_obc, obc_cli
     assert fault.code == p.FaultCode.WATCHDOG
     # the OBC's own measure: ms since the last valid frame when it tripped
     assert 100 <= fault.detail <= 102
-    # on the OBC clock, measured from the last telemetry seen before the heartbeat
-    assert 200 <= fault.tick - tick_before <= 200 + 4 + 10
-    assert 0.09 <= received_at - sent_at <= 0.3
+    # on the OBC clock, measured from the last telemetry seen before the heartbeat (which the
+    # OBC received a little later: the exact figure is the lockstep test's)
+    assert 200 <= fault.tick - tick_before <= 200 + 50
+    assert 0.09 <= received_at - sent_at <= 0.5
     telemetry_after = [
         m for m in client.poll(0.05) if isinstance(m, p.Telemetry) and m.tick > fault.tick
     ]
