@@ -372,14 +372,22 @@ class Step(Waveform):
         return None
 
     def _stream_problem(self, sample_rate_hz: float) -> tuple[str, float, float] | None:
-        if self.hold_s < 1.0 / sample_rate_hz:
-            return (
-                f"step hold {_fmt(self.hold_s * 1e3)} ms is shorter than the setpoint period "
-                f"{_fmt(1e3 / sample_rate_hz)} ms at {_fmt(sample_rate_hz)} Hz",
-                self.hold_s,
-                1.0 / sample_rate_hz,
-            )
+        return _shorter_than_period("step hold", self.hold_s, sample_rate_hz)
+
+
+def _shorter_than_period(
+    what: str, duration_s: float, sample_rate_hz: float
+) -> tuple[str, float, float] | None:
+    """The stream problem of a level held for less than one setpoint period, or None."""
+    period_s = 1.0 / sample_rate_hz
+    if duration_s >= period_s:
         return None
+    return (
+        f"{what} {_fmt(duration_s * 1e3)} ms is shorter than the setpoint period "
+        f"{_fmt(period_s * 1e3)} ms at {_fmt(sample_rate_hz)} Hz",
+        duration_s,
+        period_s,
+    )
 
 
 @dataclass(frozen=True)
@@ -449,14 +457,7 @@ class Staircase(Waveform):
         return None
 
     def _stream_problem(self, sample_rate_hz: float) -> tuple[str, float, float] | None:
-        if self.dwell_s < 1.0 / sample_rate_hz:
-            return (
-                f"staircase dwell {_fmt(self.dwell_s * 1e3)} ms is shorter than the setpoint "
-                f"period {_fmt(1e3 / sample_rate_hz)} ms at {_fmt(sample_rate_hz)} Hz",
-                self.dwell_s,
-                1.0 / sample_rate_hz,
-            )
-        return None
+        return _shorter_than_period("staircase dwell", self.dwell_s, sample_rate_hz)
 
 
 @dataclass(frozen=True)
