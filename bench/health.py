@@ -10,7 +10,6 @@ import numpy as np
 
 import protocol as p
 
-TICK_S = 1.0 / 2000.0
 CLOCK_WINDOW = 5000  # telemetry frames kept for the clock fit (10 s at 500 Hz)
 
 
@@ -23,7 +22,8 @@ class ClockEstimator:
     latency: each frame's delay beyond that minimum (the receive jitter the host adds).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, tick_rate_hz: int = 2000) -> None:
+        self.tick_s = 1.0 / tick_rate_hz
         self._ticks: collections.deque[int] = collections.deque(maxlen=CLOCK_WINDOW)
         self._hosts: collections.deque[int] = collections.deque(maxlen=CLOCK_WINDOW)
 
@@ -43,7 +43,7 @@ class ClockEstimator:
                 "rx_latency_p50_ms": None,
                 "rx_latency_p99_ms": None,
             }
-        obc_s = np.asarray(self._ticks, dtype=np.float64) * TICK_S
+        obc_s = np.asarray(self._ticks, dtype=np.float64) * self.tick_s
         host_s = np.asarray(self._hosts, dtype=np.float64) * 1e-9
         diff = host_s - obc_s
         slope, _intercept = np.polyfit(obc_s - obc_s[0], diff, 1)

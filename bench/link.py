@@ -38,7 +38,6 @@ HEALTH_PERIOD_S = 1.0
 RECONNECT_PERIOD_S = 0.25
 RING_SECONDS = 60
 READ_SIZE = 4096
-TICK_NS = 500_000  # one 2 kHz tick
 FIN_LIMIT_MDEG = 10_000  # the bench never sends a reference beyond +-10 deg
 MAX_TIME_SCALE = 10.0
 # lockstep while idle (monitor, record): each heartbeat lets the OBC run this far past the
@@ -208,6 +207,7 @@ class Link:
         self.lockstep_free_run = False
         self.health = LinkHealth()
         self.clock = ClockEstimator()
+        self.tick_ns = 500_000  # one 2 kHz tick until IDENT says otherwise
         self.ring: collections.deque[tuple[int, Any]] = collections.deque(maxlen=500 * RING_SECONDS)
         self.ring_count = 0  # total telemetry frames appended (a cursor for readers)
         self.connected = False
@@ -314,7 +314,7 @@ class Link:
 
     def obc_time_ns(self) -> int:
         """OBC time of the latest telemetry: the log time of host-side events."""
-        return max(self.last_tick, 0) * TICK_NS
+        return max(self.last_tick, 0) * self.tick_ns
 
     def send(self, msg: Any, *, _waiter: _Waiter | None = None) -> int:
         """Frame and write one message; returns its sequence number.
@@ -516,6 +516,9 @@ class Link:
                 self.state = p.ObcState.ARMED  # in stream order: a later FAULT still wins
             elif isinstance(msg, p.Ident):
                 self.ident = msg  # also after a reconnect: the OBC may have restarted
+                if msg.tick_rate_hz:
+                    self.tick_ns = 1_000_000_000 // msg.tick_rate_hz
+                    self.clock.tick_s = 1.0 / msg.tick_rate_hz
             elif isinstance(msg, p.ConfigReport):
                 self.config_report = msg
             self._record("write_reply", msg, log_ns, host_ns)

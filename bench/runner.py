@@ -215,6 +215,7 @@ class WaveformRun:
     streamed: StreamedWaveform
     telemetry: TelemetryArrays
     faults: list[p.Fault]
+    tick_rate_hz: int = 2000  # the OBC's (IDENT)
 
     def summary(self) -> dict[str, Any]:
         """The run's summary for results.json (the analysis adds the metrics)."""
@@ -241,7 +242,7 @@ class WaveformRun:
             "config_hash": f"{self.config.config_hash:08x}",
             "start_tick": self.streamed.start_tick,
             "end_tick": self.streamed.end_tick,
-            "duration_s": (self.streamed.end_tick - self.streamed.start_tick) / 2000.0,
+            "duration_s": (self.streamed.end_tick - self.streamed.start_tick) / self.tick_rate_hz,
             "setpoints_sent": len(self.streamed.apply_ticks),
             "samples": len(tel),
             "telemetry_frames_expected": int(expected),
@@ -298,4 +299,12 @@ def run_waveform(
     ).between_ticks(streamed.start_tick, streamed.end_tick)
     if recorder is not None:
         recorder.write_event("test_end", name, link.obc_time_ns(), time.time_ns())
-    return WaveformRun(name, waveform, report, streamed, telemetry, link.faults[faults_before:])
+    return WaveformRun(
+        name,
+        waveform,
+        report,
+        streamed,
+        telemetry,
+        link.faults[faults_before:],
+        session.scaling.tick_rate_hz,
+    )
