@@ -55,8 +55,8 @@ from bench.experiments import (
     sweep_results,
 )
 from bench.runner import BenchSession, run_waveform
-from bench.setpoints import Waveform, parse_waveform
-from bench.streaming import ObcFaultError
+from bench.setpoints import SetpointLimitError, Waveform, check_limits, parse_waveform
+from bench.streaming import FIN_LIMIT_DEG, MAX_SETPOINT_RATE_DEG_S, ObcFaultError
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
 CONTROL_KEYS = {"kp", "ki", "kd", "feedback", "output_limit_v", "controller", "controllers"}
@@ -79,6 +79,23 @@ _OPS: dict[str, Callable[[float, float], bool]] = {
     ">": operator.gt,
 }
 _LIMIT_RE = re.compile(r"^\s*([A-Za-z_][\w.]*)\s*(<=|>=|==|<|>)\s*([-+0-9.eE]+|nan|inf)\s*$")
+
+
+# the campaign key a limit error points at (the first of these the test sets)
+_LIMIT_KEYS = {
+    "fin": ("amplitude_deg", "offset_deg", "levels_deg", "end_deg", "path"),
+    "rate": ("freq_hz", "f1_hz", "rate_deg_s", "duration_s", "amplitude_deg", "path"),
+    "sample_rate": ("freq_hz", "f1_hz", "hold_s", "dwell_s", "path"),
+}
+
+
+class InvalidSetting(UsageError):
+    """A bad value for a named setting; ``key`` and ``problem`` say which and why."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(f"{key}: {problem}")
+        self.key = key
+        self.problem = problem
 
 
 class CampaignError(UsageError):
@@ -227,9 +244,8 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             raise _KeyProblem(key, f"must be pid or mpid; got {controller!r}")
     try:
         gains = validate_gains(raw)
-    except UsageError as error:
-        key = str(error).split(":", 1)[0]
-        raise _KeyProblem(key, str(error).split(": ", 1)[-1]) from None
+    except InvalidSetting as error:
+        raise _KeyProblem(error.key, error.problem) from None
     repetitions = raw.get("repetitions", 1)
     if not isinstance(repetitions, int) or repetitions < 1:
         raise _KeyProblem("repetitions", f"must be an integer >= 1; got {repetitions!r}")
@@ -287,10 +303,11 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         if sweep["cycles"] < 1:
             raise _KeyProblem("cycles", f"must be >= 1; got {sweep['cycles']}")
         peak = abs(sweep["amplitude_deg"]) + abs(sweep["offset_deg"])
-        if peak > 10.0:
+        if peak > FIN_LIMIT_DEG:
             raise _KeyProblem(
                 "amplitude_deg",
-                f"sweep peak {peak:g} deg exceeds the fin limit +-10 deg by {peak - 10:g} deg",
+                f"sweep peak {peak:g} deg exceeds the fin limit +-{FIN_LIMIT_DEG:g} deg by "
+                f"{peak - FIN_LIMIT_DEG:g} deg",
             )
         waveform_params = {}
     spec = TestSpec(
@@ -307,11 +324,16 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
     )
     if kind != "sweep":
         try:
-            from bench.setpoints import check_limits
-
+            # the same limits the streamer applies, checked when the file is read
             check_limits(
-                spec.waveform(), fin_limit_deg=10.0, rate_limit_deg_s=settings.rate_limit_deg_s
+                spec.waveform(),
+                fin_limit_deg=FIN_LIMIT_DEG,
+                rate_limit_deg_s=MAX_SETPOINT_RATE_DEG_S,
             )
+        except SetpointLimitError as error:
+            keys = _LIMIT_KEYS.get(error.limit, ())
+            key = next((k for k in keys if k in waveform_params), "kind")
+            raise _KeyProblem(key, str(error)) from None
         except ValueError as error:
             key = next((k for k in waveform_params if k in str(error)), "kind")
             raise _KeyProblem(key, str(error)) from None
@@ -336,18 +358,18 @@ def validate_gains(raw: Mapping[str, Any]) -> dict[str, Any]:
             continue
         value = raw[key]
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise UsageError(f"{key}: must be a number in {unit}; got {value!r}")
+            raise InvalidSetting(key, f"must be a number in {unit}; got {value!r}")
         if key == "output_limit_v":
             if not 0 < value <= MAX_OUTPUT_LIMIT_V:
-                raise UsageError(
-                    f"{key}: must be within (0, {MAX_OUTPUT_LIMIT_V:g}] V; got {value!r}"
+                raise InvalidSetting(
+                    key, f"must be within (0, {MAX_OUTPUT_LIMIT_V:g}] V; got {value!r}"
                 )
         elif not (math.isfinite(value) and 0 <= value <= MAX_GAIN):
-            raise UsageError(f"{key}: must be within [0, {MAX_GAIN:g}] {unit}; got {value!r}")
+            raise InvalidSetting(key, f"must be within [0, {MAX_GAIN:g}] {unit}; got {value!r}")
         gains[key] = float(value)
     if raw.get("feedback") is not None:
         if raw["feedback"] not in ("encoder", "pot"):
-            raise UsageError(f"feedback: must be encoder or pot; got {raw['feedback']!r}")
+            raise InvalidSetting("feedback", f"must be encoder or pot; got {raw['feedback']!r}")
         gains["feedback"] = raw["feedback"]
     return gains
 

@@ -9,6 +9,7 @@ Results are plain dicts ready for ``results.json``, with the metric field names 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -156,7 +157,6 @@ def analyse_sine(
 ) -> dict[str, analysis.SineResponse]:
     """Closed-loop response at ``freq_hz`` for the fin and the motor side."""
     tel = run.telemetry
-    flagged_rate_limited = bool(np.any(tel.rate_limited))
     out = {}
     for name, column in SIGNALS.items():
         response = analysis.sine_response(
@@ -173,16 +173,11 @@ def analyse_sine(
         if settings.rate_limit_deg_s is None:
             # the OBC says when the motor is at its speed limit: use that measurement
             window = (tel.t_s >= response.t_start_s) & (tel.t_s < response.t_stop_s)
-            flagged_rate_limited = bool(np.any(tel.rate_limited[window]))
-            response = _replace(response, rate_limited=flagged_rate_limited)
+            response = dataclasses.replace(
+                response, rate_limited=bool(np.any(tel.rate_limited[window]))
+            )
         out[name] = response
     return out
-
-
-def _replace(response: analysis.SineResponse, **changes: Any) -> analysis.SineResponse:
-    import dataclasses
-
-    return dataclasses.replace(response, **changes)
 
 
 def _finite_or_none(value: float) -> float | None:

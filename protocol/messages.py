@@ -442,7 +442,6 @@ class TelemetrySample(NamedTuple):
 
 
 SAMPLES_PER_FULL_FRAME = 4
-_FULL_HEADER = struct.Struct("<IB")
 _FULL_LAYOUT = struct.Struct("<IB" + "hihhhhB" * SAMPLES_PER_FULL_FRAME)
 
 

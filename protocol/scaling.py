@@ -13,11 +13,6 @@ from typing import Any
 from protocol.messages import GearModel
 
 
-def encoder_motor_rad(count: int, counts_per_rev: int) -> float:
-    """Motor shaft angle, rad, of an encoder count."""
-    return count * (2.0 * math.pi / counts_per_rev)
-
-
 def encoder_fin_deg(count: int, counts_per_rev: int, gear_ratio: float, gear_model: int) -> float:
     """Fin-equivalent angle of the gear output (the fin angle without backlash), deg.
 

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import protocol as p
 from protocol.messages import MDEG_PER_DEG
-from protocol.scaling import encoder_fin_deg
 from sim_obc.loop import ActuatorLoop, TickSample
 
 FIRMWARE_ID = b"SIM-OBC\0"
@@ -413,10 +412,8 @@ class Firmware:
                 elif sample.at_end_stop:
                     self._fault(p.FaultCode.LIMIT, round(sample.pot_deg * MDEG_PER_DEG))
                 else:
-                    encoder_side_deg = encoder_fin_deg(
-                        sample.encoder_count, k.encoder_counts_per_rev, k.gear_ratio, k.gear_model
-                    )
-                    difference = abs(sample.pot_deg - encoder_side_deg)
+                    # the loop's conversion is the one IDENT publishes (a test cross-checks it)
+                    difference = abs(loop.sensor_disagreement_deg(sample))
                     if difference > disagreement_deg:
                         self._fault(
                             p.FaultCode.SENSOR_DISAGREEMENT, round(difference * MDEG_PER_DEG)

@@ -24,7 +24,8 @@ def bench(*args: str, cwd: Path | None = None, timeout: float = 60) -> subproces
 def test_out_of_range_square_is_refused_before_anything_starts(tmp_path):
     done = bench("square", "--amplitude-deg", "12", "--freq-hz", "1", "--out", str(tmp_path))
     assert done.returncode == 2
-    assert "fin limit" in done.stderr and "2" in done.stderr
+    expected = "amplitude_deg: square peak 12.0 deg exceeds the fin limit +-10.0 deg by 2.0 deg"
+    assert expected in done.stderr
     assert "Traceback" not in done.stderr
     assert not (tmp_path / "session.mcap").exists()
 
