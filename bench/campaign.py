@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import protocol as p
-from bench.errors import CommandRefusedError, LinkError, UsageError
+from bench.errors import CommandRefusedError, LinkError, ObcFaultError, UsageError
 from bench.experiments import (
     AnalysisSettings,
     analyse_sine,
@@ -56,7 +56,7 @@ from bench.experiments import (
 )
 from bench.runner import BenchSession, run_waveform
 from bench.setpoints import SetpointLimitError, Waveform, check_limits, parse_waveform
-from bench.streaming import FIN_LIMIT_DEG, MAX_SETPOINT_RATE_DEG_S, ObcFaultError
+from bench.streaming import FIN_LIMIT_DEG, MAX_SETPOINT_RATE_DEG_S
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
 CONTROL_KEYS = {"kp", "ki", "kd", "feedback", "output_limit_v", "controller", "controllers"}

@@ -35,13 +35,20 @@ from bench.campaign import (
     run_campaign,
     validate_gains,
 )
-from bench.errors import BenchError, CommandRefusedError, LinkError, LinkTimeoutError, UsageError
+from bench.errors import (
+    BenchError,
+    CommandRefusedError,
+    LinkError,
+    ObcFaultError,
+    UsageError,
+)
 from bench.experiments import write_frequency_response_csv
 from bench.runner import BenchSession, SessionOptions
 from bench.setpoints import Waveform, parse_waveform
-from bench.streaming import ObcFaultError
+from bench.telemetry import TelemetryArrays
 
 EXIT_OK, EXIT_TEST_FAILED, EXIT_USAGE, EXIT_LINK = 0, 1, 2, 3
+RECORD_SILENCE_LIMIT_S = 30.0  # `bench record` gives up on an OBC silent this long
 INTERRUPT_OUTCOME: dict[str, str] = {}  # filled by the session as it closes (see _on_close)
 
 console = Console(stderr=True, soft_wrap=True)  # never break an error message mid-path
@@ -355,26 +362,32 @@ def cmd_config(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    """Free-running recording of ``--duration-s`` of OBC time (summed across OBC restarts); a
+    lockstep emulator runs as fast as it can. Gives up when the OBC has been silent (link down
+    or no telemetry) for RECORD_SILENCE_LIMIT_S."""
     with open_session(args) as session:
         link = session.link
-        assert link is not None and link.ident is not None
-        link.lockstep_free_run = True
+        assert link is not None
+        link.set_free_run("fast")
         ticks_wanted = round(args.duration_s * link.ident.tick_rate_hz)
-        recorded_ticks = 0
-        previous = max(link.last_tick, 0)
+        start = link.obc_ticks_elapsed
+        last_progress, silent_since = start, time.monotonic()
         with progress_bar(f"recording {args.duration_s:g} s") as progress:
-            while recorded_ticks < ticks_wanted:
-                try:
-                    link.wait_for_telemetry(link.last_tick, 5.0)
-                except LinkTimeoutError:
-                    if link.connected:
-                        raise
-                    continue  # the link is down: the reader is reconnecting
-                tick = link.last_tick
-                # OBC time recorded, summed across reconnects (a restarted OBC starts at 0)
-                recorded_ticks += tick - previous if tick >= previous else max(tick, 0)
-                previous = tick
-                progress(min(recorded_ticks / ticks_wanted, 1.0))
+            while (recorded := link.obc_ticks_elapsed - start) < ticks_wanted:
+                session.client.check_alive()
+                progress(min(recorded / ticks_wanted, 1.0))
+                now = time.monotonic()
+                if recorded != last_progress:
+                    last_progress, silent_since = recorded, now
+                elif now - silent_since > RECORD_SILENCE_LIMIT_S:
+                    state = "the link is down" if not link.connected else "no telemetry"
+                    raise LinkError(
+                        f"{state} for {RECORD_SILENCE_LIMIT_S:g} s: the OBC is gone; "
+                        f"{recorded / link.ident.tick_rate_hz:.1f} s of OBC time recorded to "
+                        f"{session.session_path}"
+                    )
+                time.sleep(0.05)
+            progress(1.0)
         out.print(f"recorded {args.duration_s:g} s of OBC time to {session.session_path}")
     return EXIT_OK
 
@@ -482,54 +495,42 @@ def cmd_tui(args: argparse.Namespace) -> int:
 
 def cmd_monitor(args: argparse.Namespace) -> int:
     """Plain live view of the telemetry until Ctrl-C, for a terminal without the UI."""
+    from bench.engine.ring import TelemetryRing
+
     with open_session(args, record=False) as session:
         link = session.link
         assert link is not None
-        link.lockstep_free_run = True
+        link.set_free_run("paced")
         scaling = session.scaling
         console.print("monitoring the OBC; Ctrl-C to stop")
         cursor = 0
         with Live(console=out, refresh_per_second=10) as live:
             while True:
                 time.sleep(0.1)
-                cursor, items = link.telemetry_since(cursor)
-                if not items:
-                    continue
-                _, msg = items[-1]
-                live.update(_monitor_table(link, msg, scaling))
+                session.client.check_alive()
+                cursor, rows = link.telemetry_since(cursor)
+                if len(rows):
+                    latest = TelemetryRing.columns(rows[-1:])
+                    live.update(_monitor_table(link, latest, scaling))
 
 
-def _monitor_table(link: Any, msg: Any, scaling: Any) -> Table:
-    from protocol.scaling import encoder_fin_deg
-
-    if isinstance(msg, p.TelemetryFull):
-        sample = msg.samples[-1]
-        ref_mdeg, enc, pot, load, u_mv, i_ma, flags = sample
-    else:
-        ref_mdeg, enc, pot, load, u_mv, i_ma, flags = (
-            msg.ref_mdeg,
-            msg.encoder_count,
-            msg.pot_raw,
-            msg.load_raw,
-            msg.u_mv,
-            msg.current_ma,
-            msg.flags,
-        )
+def _monitor_table(link: Any, row: dict[str, Any], scaling: Any) -> Table:
+    tel = TelemetryArrays.from_raw(row, scaling)
     ident = link.ident
     table = Table(
         title=f"{ident.firmware_name} {ident.firmware_version} on {link.port}", show_header=False
     )
-    table.add_row("OBC time", f"{msg.tick / scaling.tick_rate_hz:10.3f} s (tick {msg.tick})")
-    table.add_row("state", p.ObcState(msg.state).name)
-    table.add_row("reference", f"{ref_mdeg / 1000:8.3f} deg")
-    table.add_row("fin (pot)", f"{pot * scaling.pot_deg_per_lsb:8.3f} deg")
-    fin_enc = encoder_fin_deg(
-        enc, scaling.encoder_counts_per_rev, scaling.gear_ratio, scaling.gear_model
-    )
-    table.add_row("fin (encoder side)", f"{fin_enc:8.3f} deg  ({enc} counts)")
-    table.add_row("load", f"{load * scaling.load_nm_per_lsb:8.2f} N m")
-    table.add_row("controller output", f"{u_mv / 1000:8.3f} V")
-    table.add_row("current", f"{i_ma / 1000:8.3f} A")
+    tick = int(tel.tick[0])
+    table.add_row("OBC time", f"{tel.t_s[0]:10.3f} s (tick {tick})")
+    table.add_row("state", _enum_name(p.ObcState, int(tel.state[0])))
+    table.add_row("reference", f"{tel.ref_deg[0]:8.3f} deg")
+    table.add_row("fin (pot)", f"{tel.pot_deg[0]:8.3f} deg")
+    count = int(tel.encoder_count[0])
+    table.add_row("fin (encoder side)", f"{tel.encoder_fin_deg[0]:8.3f} deg  ({count} counts)")
+    table.add_row("load", f"{tel.load_nm[0]:8.2f} N m")
+    table.add_row("controller output", f"{tel.u_v[0]:8.3f} V")
+    table.add_row("current", f"{tel.current_a[0]:8.3f} A")
+    flags = int(tel.flags[0])
     names = [flag.name.lower() for flag in p.TelemetryFlag if flags & flag and flag.name]
     table.add_row("flags", ", ".join(names) or "-")
     health = link.health.last
@@ -541,6 +542,13 @@ def _monitor_table(link: Any, msg: Any, scaling: Any) -> Table:
             f"{health.get('rx_frames_lost', 0)} frames lost",
         )
     return table
+
+
+def _enum_name(enum: Any, value: int) -> str:
+    try:
+        return str(enum(value).name)
+    except ValueError:
+        return f"unknown ({value})"
 
 
 COMMANDS: dict[str | None, Callable[[argparse.Namespace], int]] = {

@@ -39,3 +39,20 @@ class CommandRefusedError(BenchError):
 
 class TestLimitError(BenchError):
     """A test ran but failed its pass/fail limits (CLI exit code 1)."""
+
+
+class ObcFaultError(BenchError):
+    """The OBC faulted, was e-stopped or disarmed while a test ran (CLI exit code 1)."""
+
+
+class EStopError(ObcFaultError):
+    """The operator pressed E-STOP during the test: the fin is held where it stands."""
+
+
+class ObcRestartedError(ObcFaultError):
+    """The OBC restarted during the test (its tick counter began again, a new IDENT)."""
+
+
+class TestStopped(BenchError):
+    """The operator stopped the test (Stop, quit, or the client went away); the fin was
+    brought back to rest before DISARM."""

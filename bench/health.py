@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import collections
+import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -100,3 +102,61 @@ class LinkHealth:
         self._prev_host_ns = host_ns
         self.last = stats
         return stats
+
+
+class HostStallMonitor:
+    """How late this process's threads get to run: a thread that sleeps ``period_s`` over and
+    over and records how much longer each sleep took (the OS scheduler, the GIL held by another
+    thread, a garbage-collection pass, a frozen process). The setpoint lead adapts to the
+    recent worst (``recent_worst_s``); link health shows the worst per second and overall."""
+
+    def __init__(self, period_s: float = 0.005, window_s: float = 10.0) -> None:
+        self.period_s = period_s
+        self.window_s = window_s
+        self.worst_s = 0.0  # since start
+        self._period_worst_s = 0.0  # since the last ``take_period_worst_s``
+        self._recent: collections.deque[tuple[float, float]] = collections.deque()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="host-stall-monitor", daemon=True)
+
+    def start(self) -> HostStallMonitor:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(1.0)
+
+    def record(self, stall_s: float, now: float | None = None) -> None:
+        """One measured stall (s); public so that tests can feed it."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self.worst_s = max(self.worst_s, stall_s)
+            self._period_worst_s = max(self._period_worst_s, stall_s)
+            if stall_s >= 0.001:
+                self._recent.append((now, stall_s))
+            while self._recent and self._recent[0][0] < now - self.window_s:
+                self._recent.popleft()
+
+    def recent_worst_s(self) -> float:
+        """The worst stall of the last ``window_s``."""
+        now = time.monotonic()
+        with self._lock:
+            while self._recent and self._recent[0][0] < now - self.window_s:
+                self._recent.popleft()
+            return max((stall for _t, stall in self._recent), default=0.0)
+
+    def take_period_worst_s(self) -> float:
+        with self._lock:
+            worst, self._period_worst_s = self._period_worst_s, 0.0
+            return worst
+
+    def _run(self) -> None:
+        period = self.period_s
+        while not self._stop.is_set():
+            before = time.monotonic()
+            time.sleep(period)
+            after = time.monotonic()
+            self.record(max(0.0, after - before - period), after)

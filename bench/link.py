@@ -1,14 +1,14 @@
 """The OBC link: the port, the handshake, one reader thread, commands and their replies,
-heartbeats, link health, and reconnection.
+heartbeats, link health, reconnection and OBC restarts.
 
-Data flow (ARCHITECTURE.md): the reader thread turns bytes into messages and fans them out to the
-recorder (which only enqueues: it never blocks the reader), to bounded ring buffers and captures
-read by other threads, and to command waiters. Writes go through one lock.
+It runs inside the link engine process (``bench.engine``), never in a UI or CLI process. Data
+flow: the reader thread turns bytes into messages and fans them out to the recorder (which only
+enqueues: it never blocks the reader), to telemetry listeners (the engine's shared-memory ring),
+to captures read by the test thread, and to command waiters. Writes go through one lock.
 """
 
 from __future__ import annotations
 
-import collections
 import threading
 import time
 from collections.abc import Callable
@@ -22,6 +22,7 @@ from bench.errors import (
     CommandRefusedError,
     LinkError,
     LinkTimeoutError,
+    ObcRestartedError,
     PortBusyError,
     ProtocolVersionError,
     UsageError,
@@ -36,14 +37,19 @@ COMMAND_TIMEOUT_S = 1.0
 HEARTBEAT_PERIOD_S = 0.05
 HEALTH_PERIOD_S = 1.0
 RECONNECT_PERIOD_S = 0.25
-RING_SECONDS = 60
 READ_SIZE = 4096
 FIN_LIMIT_MDEG = 10_000  # the bench never sends a reference beyond +-10 deg
 MAX_TIME_SCALE = 10.0
-# lockstep while idle (monitor, record): each heartbeat lets the OBC run this far past the
-# latest telemetry received (75 ms, under the 100 ms watchdog); OBC time then advances in
-# steps as the heartbeats arrive, at roughly 1.5x real time
-LOCKSTEP_FREE_RUN_TICKS = 150
+# Free-running a lockstep OBC (record, monitor, the UI while idle): a grant lets it run this far
+# past the latest telemetry received (95 ms, under the 100 ms watchdog) ...
+FREE_RUN_GRANT_TICKS = 190
+# ... and, running as fast as it can, a new grant goes out as soon as fewer than this many
+# ticks are left, from the reader thread, so the OBC never waits for a heartbeat period
+FREE_RUN_REFILL_TICKS = 130
+FREE_RUN_MODES = (None, "paced", "fast")  # off; about real time; as fast as the OBC can
+# A tick that goes back, or after a reconnect falls short of where the outage should have
+# brought a real-time OBC by more than this, means the OBC restarted
+RESTART_SLACK_S = 1.0
 
 
 class Sink(Protocol):
@@ -126,12 +132,32 @@ def split_read(decoder: p.StreamDecoder, data: bytes) -> ReadSplit:
     return ReadSplit(start, len(data), residue, frames)
 
 
-@dataclass
-class _Waiter:
+@dataclass(eq=False)
+class PendingReply:
+    """A request sent, its reply to come (matched by the reader thread)."""
+
     matches: Callable[[Any, int], bool]  # (received message, seq of the request frame)
+    request: Any = None
     seq: int = -1
     done: threading.Event = field(default_factory=threading.Event)
     reply: Any = None
+    reply_monotonic_ns: int = 0  # when the reader thread matched the reply
+
+    def wait(self, timeout_s: float = COMMAND_TIMEOUT_S, *, check_nak: bool = True) -> Any:
+        """The reply; LinkTimeoutError if none within ``timeout_s``, CommandRefusedError for a
+        NAK (with ``check_nak``)."""
+        name = type(self.request).__name__
+        if not self.done.wait(timeout_s):
+            raise LinkTimeoutError(f"no answer from the OBC to {name} within {timeout_s:.1f} s")
+        reply = self.reply
+        if check_nak and isinstance(reply, p.Nak):
+            raise CommandRefusedError(
+                f"the OBC refused {name}: {_name(p.NakCode, reply.code).lower()}"
+                f" (detail {reply.detail})",
+                reply.code,
+                reply.detail,
+            )
+        return reply
 
 
 class Capture:
@@ -204,19 +230,28 @@ class Link:
         self.nak_log: list[p.Nak] = []
         self.last_tick = -1  # tick of the latest telemetry frame
         self.latest_obc_tick = -1  # latest tick in any message (STATUS carries it on ARM)
-        self.lockstep_free_run = False
+        # the OBC's restarts: ``epoch`` counts them (a wait for a tick of an earlier epoch ends
+        # with ObcRestartedError); ``obc_ticks_elapsed`` sums OBC time across them
+        self.epoch = 0
+        self.obc_ticks_elapsed = 0
+        self.free_run: str | None = None  # one of FREE_RUN_MODES (lockstep only)
+        self._granted_tick = 0  # free-run: the tick the OBC may run to
+        self._pace: tuple[float, int] = (0.0, 0)  # paced free-run: (monotonic s, tick) origin
         self.health = LinkHealth()
+        self.health_sources: list[Callable[[], dict[str, Any]]] = []  # merged into health
         self.clock = ClockEstimator()
         self.tick_ns = 500_000  # one 2 kHz tick until IDENT says otherwise
-        self.ring: collections.deque[tuple[int, Any]] = collections.deque(maxlen=500 * RING_SECONDS)
-        self.ring_count = 0  # total telemetry frames appended (a cursor for readers)
+        # called from the reader thread for every telemetry frame; must not block
+        self.telemetry_listeners: list[Callable[[Any, int], None]] = []
         self.connected = False
         self.disconnects = 0
+        self._outage: tuple[int, float] | None = None  # (tick, monotonic s) when the link went
+        self.tx_commands = 0  # frames sent other than HEARTBEAT and SETPOINT
         self._serial: serial.SerialBase | None = None
         self._write_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._telemetry_cond = threading.Condition()
-        self._waiters: list[_Waiter] = []
+        self._waiters: list[PendingReply] = []
         self._captures: list[Capture] = []
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -316,7 +351,26 @@ class Link:
         """OBC time of the latest telemetry: the log time of host-side events."""
         return max(self.last_tick, 0) * self.tick_ns
 
-    def send(self, msg: Any, *, _waiter: _Waiter | None = None) -> int:
+    def set_free_run(self, mode: str | None) -> None:
+        """Let a lockstep OBC run while no test streams: ``"paced"`` at about real time (the UI
+        while idle), ``"fast"`` as fast as it can (``bench record``), None not at all."""
+        if mode not in FREE_RUN_MODES:
+            raise UsageError(f"free-run mode {mode!r}: one of {FREE_RUN_MODES}")
+        tick = max(self.last_tick, self.latest_obc_tick, 0)
+        self._pace = (time.monotonic(), tick)
+        self.free_run = mode
+        if mode == "fast" and self.lockstep and self.connected:
+            self._grant(tick + FREE_RUN_GRANT_TICKS)
+
+    def _grant(self, until_tick: int) -> None:
+        """Lockstep: let the OBC run up to ``until_tick`` (a HEARTBEAT)."""
+        self._granted_tick = until_tick
+        try:
+            self.send(p.Heartbeat(time.monotonic_ns() // 1000 & 0xFFFFFFFF, until_tick))
+        except LinkError:
+            pass  # the link is down: the reader reconnects, the heartbeat thread grants again
+
+    def send(self, msg: Any, *, _waiter: PendingReply | None = None) -> int:
         """Frame and write one message; returns its sequence number.
 
         Refuses a SETPOINT beyond the +-10 deg fin limit whatever the OBC would accept."""
@@ -348,6 +402,8 @@ class Link:
             except (serial.SerialException, OSError) as error:
                 raise LinkError(f"write to {self.port} failed: {error}") from error
             self._tx_frames += 1
+            if not isinstance(msg, (p.Heartbeat, p.Setpoint)):
+                self.tx_commands += 1
         sink = self.sink
         if sink is not None:
             log_ns = self.obc_time_ns()
@@ -363,6 +419,23 @@ class Link:
                 self._sink_failed(error)
         return seq
 
+    def send_request(self, msg: Any, matches: Callable[[Any, int], bool]) -> PendingReply:
+        """Send ``msg`` and return at once; the reply is the first received message that
+        ``matches(message, seq_of_msg)`` (``PendingReply.wait``)."""
+        pending = PendingReply(matches, msg)
+        try:
+            self.send(msg, _waiter=pending)
+        except BaseException:
+            self.forget(pending)
+            raise
+        return pending
+
+    def forget(self, pending: PendingReply) -> None:
+        """Stop waiting for ``pending``'s reply (it timed out); a matched one is gone already."""
+        with self._state_lock:
+            if pending in self._waiters:
+                self._waiters.remove(pending)
+
     def request(
         self,
         msg: Any,
@@ -373,26 +446,11 @@ class Link:
     ) -> Any:
         """Send ``msg`` and wait for the first received message that ``matches(message,
         seq_of_msg)``."""
-        waiter = _Waiter(matches)
+        pending = self.send_request(msg, matches)
         try:
-            self.send(msg, _waiter=waiter)
-            if not waiter.done.wait(timeout_s):
-                raise LinkTimeoutError(
-                    f"no answer from the OBC to {type(msg).__name__} within {timeout_s:.1f} s"
-                )
+            return pending.wait(timeout_s, check_nak=check_nak)
         finally:
-            with self._state_lock:
-                if waiter in self._waiters:
-                    self._waiters.remove(waiter)
-        reply = waiter.reply
-        if check_nak and isinstance(reply, p.Nak):
-            raise CommandRefusedError(
-                f"the OBC refused {type(msg).__name__}: {p.NakCode(reply.code).name.lower()}"
-                f" (detail {reply.detail})",
-                reply.code,
-                reply.detail,
-            )
-        return reply
+            self.forget(pending)
 
     def command(self, msg: Any, *, timeout_s: float = COMMAND_TIMEOUT_S) -> p.Ack:
         """Send a command and wait for its ACK; NAK raises CommandRefusedError."""
@@ -435,11 +493,19 @@ class Link:
 
     # ------------------------------------------------------------------ receiving
 
-    def wait_for_tick(self, tick: int, timeout_s: float) -> int:
-        """Block until telemetry reaches ``tick``; returns the latest tick."""
+    def wait_for_tick(self, tick: int, timeout_s: float, *, epoch: int | None = None) -> int:
+        """Block until telemetry reaches ``tick``; returns the latest tick. ``epoch``: the
+        OBC epoch ``tick`` belongs to (default: the current one); if the OBC restarts
+        meanwhile, ObcRestartedError."""
+        epoch = self.epoch if epoch is None else epoch
         deadline = time.monotonic() + timeout_s
         with self._telemetry_cond:
-            while self.last_tick < tick:
+            while self.last_tick < tick or self.epoch != epoch:
+                if self.epoch != epoch:
+                    raise ObcRestartedError(
+                        f"the OBC restarted (its clock began again at tick {self.last_tick}) "
+                        f"while the bench waited for tick {tick}"
+                    )
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise LinkTimeoutError(
@@ -448,8 +514,10 @@ class Link:
                 self._telemetry_cond.wait(min(remaining, 0.1))
         return self.last_tick
 
-    def wait_for_telemetry(self, after_tick: int, timeout_s: float) -> int:
-        return self.wait_for_tick(after_tick + 1, timeout_s)
+    def wait_for_telemetry(
+        self, after_tick: int, timeout_s: float, *, epoch: int | None = None
+    ) -> int:
+        return self.wait_for_tick(after_tick + 1, timeout_s, epoch=epoch)
 
     def start_capture(self) -> Capture:
         capture = Capture()
@@ -463,35 +531,49 @@ class Link:
                 self._captures.remove(capture)
         return capture
 
-    def telemetry_since(self, cursor: int) -> tuple[int, list[tuple[int, Any]]]:
-        """Ring-buffer read for consumers polling at their own pace (the UI at ~20 Hz):
-        returns the new cursor and the (host_time_ns, frame) pairs appended since ``cursor``
-        (at most the ring's length)."""
-        with self._state_lock:
-            count = self.ring_count
-            new = min(count - cursor, len(self.ring))
-            items = list(self.ring)[len(self.ring) - new :] if new > 0 else []
-        return count, items
-
     def _dispatch(
         self, msg: Any, host_ns: int, seq: int = 0, stream_offset: int | None = None
     ) -> None:
         if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
             tick = msg.tick
+            previous = self.last_tick
+            restarted = self._restarted(previous, tick)
+            if restarted:
+                self.clock.reset()
             self.clock.add(tick, host_ns)
-            self.state = _enum_or_int(p.ObcState, msg.state)
+            state = _enum_or_int(p.ObcState, msg.state)
+            if state != self.state:
+                self.state = state
+                self._notify("state", _name(p.ObcState, state))
             with self._state_lock:
-                self.ring.append((host_ns, msg))
-                self.ring_count += 1
                 for capture in self._captures:
                     capture.messages.append(msg)
                     capture.host_time_ns.append(host_ns)
             with self._telemetry_cond:
+                if restarted:
+                    self.epoch += 1
+                    self.latest_obc_tick = tick
+                    self.obc_ticks_elapsed += max(tick, 0)
+                elif previous >= 0:
+                    self.obc_ticks_elapsed += (tick - previous) & 0xFFFFFFFF
                 self.last_tick = tick
                 if tick > self.latest_obc_tick:
                     self.latest_obc_tick = tick
                 self._telemetry_cond.notify_all()
             self._record("write_telemetry", msg, host_ns, seq=seq, stream_offset=stream_offset)
+            for listener in self.telemetry_listeners:
+                try:
+                    listener(msg, host_ns)
+                except Exception as error:  # a listener must never stop the reader
+                    self._notify("reader", f"telemetry listener failed: {error!r}")
+            if restarted:
+                self._on_restart(previous, tick, host_ns)
+            if (
+                self.free_run == "fast"
+                and self.lockstep
+                and tick + FREE_RUN_REFILL_TICKS >= self._granted_tick
+            ):
+                self._grant(tick + FREE_RUN_GRANT_TICKS)
             return
         log_ns = self.obc_time_ns()
         tick = getattr(msg, "tick", None)
@@ -501,10 +583,11 @@ class Link:
             if isinstance(msg, p.Fault):
                 self.faults.append(msg)
                 self._notify(
-                    "fault", f"OBC fault {p.FaultCode(msg.code).name} (detail {msg.detail})"
+                    "fault", f"OBC fault {_name(p.FaultCode, msg.code)} at tick {msg.tick}"
                 )
             else:
-                self.state = p.ObcState(msg.state)
+                self.state = _enum_or_int(p.ObcState, msg.state)
+                self._notify("state", _name(p.ObcState, msg.state))
             self._record("write_status", msg, host_ns)
         elif isinstance(msg, p.LinkCounters):
             self.obc_counters = msg
@@ -512,6 +595,7 @@ class Link:
         else:
             if isinstance(msg, p.Nak):
                 self.nak_log.append(msg)
+                self._notify("nak", _name(p.MsgType, msg.cmd_type))
             elif isinstance(msg, p.Ack) and msg.cmd_type == p.MsgType.ARM:
                 self.state = p.ObcState.ARMED  # in stream order: a later FAULT still wins
             elif isinstance(msg, p.Ident):
@@ -521,13 +605,47 @@ class Link:
                     self.clock.tick_s = 1.0 / msg.tick_rate_hz
             elif isinstance(msg, p.ConfigReport):
                 self.config_report = msg
+                self._notify("config", f"configuration {msg.config_hash:08x}")
             self._record("write_reply", msg, log_ns, host_ns)
         with self._state_lock:
             for waiter in self._waiters:
                 if not waiter.done.is_set() and waiter.matches(msg, waiter.seq):
                     waiter.reply = msg
+                    waiter.reply_monotonic_ns = time.monotonic_ns()
                     waiter.done.set()
+                    self._waiters.remove(waiter)
                     break
+
+    def _restarted(self, previous: int, tick: int) -> bool:
+        """Whether telemetry at ``tick`` after ``previous`` means that the OBC restarted."""
+        outage, self._outage = self._outage, None
+        if previous < 0:
+            return False
+        back = (previous - tick) & 0xFFFFFFFF
+        if 0 < back < (1 << 31):  # went back (a u32 wrap goes forward)
+            return True
+        if outage is None or self.lockstep:  # a lockstep OBC does not run while disconnected
+            return False
+        outage_ticks = (time.monotonic() - outage[1]) * (1e9 / self.tick_ns) * self.time_scale
+        slack = RESTART_SLACK_S * 1e9 / self.tick_ns
+        return ((tick - previous) & 0xFFFFFFFF) < outage_ticks - slack
+
+    def _on_restart(self, previous: int, tick: int, host_ns: int) -> None:
+        """Name the restart, mark it in the recording, and read the new OBC's configuration
+        (it starts from its defaults) without holding up the reader."""
+        text = f"the OBC restarted: its clock went from tick {previous} back to {tick}"
+        self._notify("restart", text)
+        at_ns = max(previous, 0) * self.tick_ns
+        self._record("write_event", "obc_restart", text, at_ns, host_ns, from_tick=previous)
+        self._record("mark_gap", at_ns, at_ns, text)
+
+        def reread() -> None:
+            try:
+                self.get_config()
+            except (LinkError, CommandRefusedError) as error:
+                self._notify("reader", f"configuration after the restart not read: {error}")
+
+        threading.Thread(target=reread, name="obc-restart-config", daemon=True).start()
 
     def _notify(self, kind: str, text: str) -> None:
         if self.on_event is not None:
@@ -605,12 +723,20 @@ class Link:
         )
         stats["connected"] = self.connected
         stats["disconnects"] = self.disconnects
+        stats["obc_restarts"] = self.epoch
+        for source in self.health_sources:
+            try:
+                stats.update(source())
+            except Exception as error:  # a health source must never stop the reader
+                self._notify("reader", f"health source failed: {error!r}")
+        self.health.last = stats
         self._record("write_health", stats, self.obc_time_ns(), host_ns)
 
     def _on_disconnect(self, reason: str) -> None:
         """The port vanished: report, retry until it is back, re-handshake, mark the gap."""
         self.connected = False
         self.disconnects += 1
+        self._outage = (self.last_tick, time.monotonic())
         gap_start_ns = self.obc_time_ns()
         gap_host_start_ns = time.time_ns()
         self._notify("disconnected", f"link to {self.port} lost: {reason}")
@@ -633,11 +759,7 @@ class Link:
             self.decoder.reset_sequence()
             self._serial = handle
             self.connected = True
-            # the OBC may have restarted: its tick counter too
-            with self._telemetry_cond:
-                self.last_tick = -1
-                self.latest_obc_tick = -1
-            self.clock.reset()
+            # whether the OBC restarted meanwhile, its first telemetry tells (_restarted)
             try:
                 with self._write_lock:
                     handle.write(self.encoder.encode(p.Hello()))
@@ -671,9 +793,18 @@ class Link:
                 # nobody reads the OBC's answers any more: let its watchdog disarm the fin
                 return
             until = 0
-            if self.lockstep and self.lockstep_free_run:
-                # lockstep while idle: let OBC time run at about real time
-                until = max(self.last_tick, 0) + LOCKSTEP_FREE_RUN_TICKS
+            if self.lockstep and self.free_run is not None:
+                ceiling = max(self.last_tick, 0) + FREE_RUN_GRANT_TICKS
+                if self.free_run == "paced":  # about real time: the origin plus the time since
+                    start_s, start_tick = self._pace
+                    ticks_per_s = 1e9 / self.tick_ns
+                    paced = start_tick + round((time.monotonic() - start_s) * ticks_per_s)
+                    if paced > ceiling:  # fell behind (a stall): do not catch up in a burst
+                        self._pace = (time.monotonic(), max(self.last_tick, 0))
+                    until = min(paced, ceiling)
+                else:  # "fast": the reader grants; this only restarts a stalled exchange
+                    until = ceiling
+                self._granted_tick = max(self._granted_tick, until)
             try:
                 self.send(p.Heartbeat(time.monotonic_ns() // 1000 & 0xFFFFFFFF, until))
             except LinkError:
@@ -690,6 +821,12 @@ def _enum_or_int(enum: Any, value: int) -> Any:
         return enum(value)
     except ValueError:
         return value
+
+
+def _name(enum: Any, value: int) -> str:
+    """The enum member's name, or the number for a value this bench does not know."""
+    member = _enum_or_int(enum, value)
+    return member.name if hasattr(member, "name") else f"unknown {enum.__name__} {value}"
 
 
 def _fields(msg: Any) -> dict[str, Any]:

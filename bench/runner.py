@@ -1,17 +1,17 @@
 """A bench session (port or embedded emulator, link, recording) and the waveform test run on it.
 
-Shared by the headless CLI and (later) the terminal UI. Headless: never imports textual.
+The session's link, heartbeats, streaming and recorder run in the link engine, a process of
+their own (``bench.engine``); ``BenchSession`` is its client, shared by the headless CLI and the
+terminal UI. Headless: never imports textual.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import shlex
 import signal
 import sys
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,12 +20,11 @@ from typing import Any
 import numpy as np
 
 import protocol as p
-from bench import __version__
-from bench.emulator import EmbeddedEmulator
-from bench.errors import LinkError
-from bench.link import DEFAULT_BAUD, Link
+from bench.engine.client import EngineClient, RemoteLink
+from bench.engine.server import EngineOptions, RunOrder
+from bench.link import DEFAULT_BAUD
 from bench.setpoints import Waveform
-from bench.streaming import StreamedWaveform, stream_waveform
+from bench.streaming import RestReturn, StreamedWaveform
 from bench.telemetry import Scaling, TelemetryArrays
 
 
@@ -44,9 +43,29 @@ class SessionOptions:
     campaign: str = ""
     reconnect: bool = True
 
+    def engine_options(self) -> EngineOptions:
+        return EngineOptions(
+            port=self.port,
+            baud=self.baud,
+            speed=self.speed,
+            lockstep=self.lockstep,
+            seed=self.seed,
+            emulator_params=self.emulator_params,
+            emulator_args=list(self.emulator_args),
+            out_dir=self.out_dir,
+            record=self.record,
+            reconnect=self.reconnect,
+            session_metadata={
+                "command_line": shlex.join(sys.argv),
+                "campaign": self.campaign,
+                "operator_note": self.note,
+            },
+        )
+
 
 class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
-    """Emulator (if no port) + link + recorder; closes all of them, in order, whatever happens."""
+    """The link engine (emulator if no port, link, recorder) for one session; closing it
+    stops a running test (the fin returns to rest), disarms and completes the recording."""
 
     def __init__(
         self,
@@ -58,109 +77,37 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
         self.on_event = on_event
         self.on_closed = on_closed  # told, after closing, what became of the fin and the file
         self.disarm_acknowledged: bool | None = None  # None: the fin was not armed
-        self.emulator: EmbeddedEmulator | None = None
-        self.link: Link | None = None
-        self.recorder: Any = None  # bench.recorder.Recorder
+        self.client = EngineClient(options.engine_options(), on_event=self._event)
+        self.link: RemoteLink | None = None
         self.session_path: Path | None = None
-        self._stack = contextlib.ExitStack()
+        self.close_error = ""
+        self._closed = False
+
+    def _event(self, kind: str, text: str) -> None:
+        if self.on_event is not None:
+            self.on_event(kind, text)
 
     def __enter__(self) -> BenchSession:
-        try:
-            self._open()
-        except BaseException:
-            self._stack.close()
-            raise
+        info = self.client.open()
+        self.link = RemoteLink(self.client)
+        self.session_path = info.session_path
         return self
 
-    def _open(self) -> None:
-        o = self.options
-        port = o.port
-        if port is None:
-            self.emulator = EmbeddedEmulator(
-                speed=o.speed,
-                lockstep=o.lockstep,
-                seed=o.seed,
-                params=o.emulator_params,
-                extra_args=o.emulator_args,
-            )
-            self._stack.enter_context(self.emulator)
-            port = self.emulator.port
-        link = Link(
-            port,
-            o.baud,
-            reconnect=o.reconnect,
-            on_event=self.on_event,
-            time_scale=o.speed if o.port is None and not o.lockstep else 1.0,
-        )
-        self._stack.enter_context(link)
-        self.link = link
-        assert link.ident is not None
-        if o.record:
-            from bench.recorder import Recorder
+    @property
+    def emulator_device(self) -> str | None:
+        return self.client.info.emulator_device if self.client.info else None
 
-            o.out_dir.mkdir(parents=True, exist_ok=True)
-            self.session_path = o.out_dir / "session.mcap"
-            self.recorder = Recorder(self.session_path, self._start_metadata(), ident=link.ident)
-            self._stack.enter_context(self.recorder)
-            # closing runs in reverse: disarm, end metadata, detach, then the recorder closes
-            self._stack.callback(self._detach_recorder)
-            self._stack.callback(self._end_metadata)
-            link.sink = self.recorder
-        self._stack.callback(self._disarm)
-
-    def _detach_recorder(self) -> None:
-        if self.link is not None:
-            self.link.sink = None
-
-    def _disarm(self) -> None:
-        link = self.link
-        # only an armed fin: a DISARM after an e-stop would release its latch
-        if link is not None and link.connected and link.state == p.ObcState.ARMED:
-            self.disarm_acknowledged = link.safe_disarm()
-
-    def _start_metadata(self) -> dict[str, dict[str, str]]:
-        link = self.link
-        assert link is not None and link.ident is not None
-        ident = link.ident
-        report = link.config_report
-        o = self.options
-        return {
-            "session": {
-                "software": "afc-bench",
-                "software_version": __version__,
-                "command_line": shlex.join(sys.argv),
-                "campaign": o.campaign,
-                "operator_note": o.note,
-                "port": o.port or "embedded emulator",
-                "baud": str(o.baud),
-                "emulated": "true" if ident.emulated else "false",
-                "lockstep": "true" if link.lockstep else "false",
-                "speed": str(o.speed),
-                "start_time_unix_ns": str(time.time_ns()),
-            },
-            "obc_ident": {
-                name: (value.hex() if isinstance(value, bytes) else str(value))
-                for name, value in zip(ident._fields, ident, strict=True)
-            }
-            | {"firmware_name": ident.firmware_name},
-            "config_start": _config_metadata(report),
-        }
-
-    def _end_metadata(self) -> None:
-        link, recorder = self.link, self.recorder
-        if link is None or recorder is None:
+    def close(self) -> None:
+        """Idempotent: see the class."""
+        if self._closed:
             return
-        report: p.ConfigReport | None
-        try:
-            report = link.get_config() if link.connected else link.config_report
-        except LinkError:
-            report = link.config_report
-        recorder.set_end_metadata("config_end", _config_metadata(report))
-        recorder.set_end_metadata(
-            "link_end",
-            {k: json.dumps(v) for k, v in link.health.last.items()}
-            | {"disconnects": str(link.disconnects)},
-        )
+        self._closed = True
+        info = self.client.close()
+        if info is not None:
+            self.disarm_acknowledged = info.disarm_acknowledged
+            self.close_error = info.error
+        elif self.client.ended:
+            self.close_error = f"the link engine ended: {self.client.ended}"
 
     def __exit__(self, *exc: object) -> None:
         # a second Ctrl-C (or SIGTERM) must not cut the disarm or the recorder's close short
@@ -170,7 +117,7 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
             for sig in (signal.SIGINT, signal.SIGTERM):
                 saved[sig] = signal.signal(sig, signal.SIG_IGN)
         try:
-            self._stack.close()
+            self.close()
         finally:
             for sig, handler in saved.items():
                 signal.signal(sig, handler)
@@ -185,24 +132,22 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
             False: "DISARM was NOT acknowledged: check the fin (the OBC watchdog disarms it "
             "100 ms after the last frame)",
         }[self.disarm_acknowledged]
-        if self.recorder is None:
+        if self.session_path is None:
             return fin
+        if self.close_error:
+            return (
+                f"{fin}; the session file {self.session_path} is NOT complete: {self.close_error}"
+            )
         return f"{fin}; the session file {self.session_path} is closed"
 
     @property
     def scaling(self) -> Scaling:
-        assert self.link is not None and self.link.ident is not None
+        assert self.link is not None
         return Scaling.from_ident(self.link.ident)
 
-
-def _config_metadata(report: p.ConfigReport | None) -> dict[str, str]:
-    if report is None:
-        return {"config_hash": "unknown"}
-    out = {name: str(value) for name, value in zip(report._fields, report, strict=True)}
-    out["config_hash"] = f"{report.config_hash:08x}"
-    out["controller_name"] = p.ControllerKind(report.controller).name.lower()
-    out["feedback_name"] = p.FeedbackSource(report.feedback).name.lower()
-    return out
+    def record_event(self, kind: str, text: str, **fields: Any) -> None:
+        """An event in the session recording (operator notes, campaign steps)."""
+        self.client.call("event", kind=kind, text=text, fields=fields)
 
 
 @dataclass(frozen=True)
@@ -216,6 +161,7 @@ class WaveformRun:
     telemetry: TelemetryArrays
     faults: list[p.Fault]
     tick_rate_hz: int = 2000  # the OBC's (IDENT)
+    rest: RestReturn | None = None  # how the fin was brought back to rest after the run
 
     def summary(self) -> dict[str, Any]:
         """The run's summary for results.json (the analysis adds the metrics)."""
@@ -249,6 +195,15 @@ class WaveformRun:
             "telemetry_frames_missing": int(max(missing, 0)),
             "reference_echo_mismatches": echo,
             "late_setpoints": self.streamed.late_setpoints,
+            "max_setpoint_lead_ms": self.streamed.max_lead_ticks * 1000 / self.tick_rate_hz,
+            "return_to_rest": None
+            if self.rest is None
+            else {
+                "from_deg": self.rest.from_deg,
+                "duration_s": (self.rest.end_tick - self.rest.start_tick) / self.tick_rate_hz,
+                "settled": self.rest.settled,
+                "fin_deg_at_disarm": self.rest.fin_deg if np.isfinite(self.rest.fin_deg) else None,
+            },
             "faults": [
                 {"tick": f.tick, "code": p.FaultCode(f.code).name.lower(), "detail": f.detail}
                 for f in self.faults
@@ -275,36 +230,20 @@ def run_waveform(
     *,
     progress: Callable[[float], None] | None = None,
 ) -> WaveformRun:
-    """Configure, arm, stream ``waveform``, disarm (always), and collect the run's telemetry."""
-    link = session.link
-    assert link is not None
-    report = link.configure(config)
-    recorder = session.recorder
-    if recorder is not None:
-        recorder.write_event(
-            "test_start", name, link.obc_time_ns(), time.time_ns(), waveform=waveform.to_dict()
-        )
-    faults_before = len(link.faults)
-    capture = link.start_capture()
-    try:
-        link.arm()
-        streamed = stream_waveform(link, waveform, progress=progress)
-    finally:
-        link.stop_capture(capture)
-        # not after an e-stop: DISARM releases the latch, which is the operator's to release
-        if link.connected and link.state != p.ObcState.ESTOP:
-            session.disarm_acknowledged = link.safe_disarm()
-    telemetry = TelemetryArrays.from_messages(
-        capture.messages, session.scaling, capture.host_time_ns
-    ).between_ticks(streamed.start_tick, streamed.end_tick)
-    if recorder is not None:
-        recorder.write_event("test_end", name, link.obc_time_ns(), time.time_ns())
+    """Configure, arm, stream ``waveform``, bring the fin back to rest and disarm (all in the
+    link engine), then collect the run's telemetry."""
+    assert session.link is not None
+    result = session.client.run(RunOrder(name, waveform, config), progress)
+    scaling = session.scaling
+    telemetry = TelemetryArrays.from_raw(result.raw, scaling, result.host_time_ns)
+    streamed = result.streamed
     return WaveformRun(
         name,
         waveform,
-        report,
+        result.config,
         streamed,
-        telemetry,
-        link.faults[faults_before:],
-        session.scaling.tick_rate_hz,
+        telemetry.between_ticks(streamed.start_tick, streamed.end_tick),
+        list(result.faults),
+        scaling.tick_rate_hz,
+        result.rest,
     )

@@ -2,6 +2,7 @@
 
 Each waveform is a frozen dataclass with ``duration_s`` and a vectorised
 ``sample(t_s) -> ref_deg`` defined for ``0 <= t_s <= duration_s`` (fin angle in degrees),
+``sample_times_s(rate)`` (the stream's instants, covering ``[0, duration_s)``), ``final_deg()``,
 ``to_dict()`` for the session metadata (``parse_waveform(**w.to_dict())`` rebuilds ``w``),
 ``peak_abs_deg()`` and ``max_rate_deg_s()``. :func:`check_limits` is meant to run before
 anything is sent; :func:`parse_waveform` builds a waveform from a name and keyword parameters
@@ -172,10 +173,18 @@ class Waveform(ABC):
         return self._sample(np.clip(t, 0.0, self.duration_s))
 
     def sample_times_s(self, sample_rate_hz: float = 500.0) -> FloatArray:
-        """Sample instants ``k / sample_rate_hz`` covering ``[0, duration_s]``, s."""
+        """Sample instants ``k / sample_rate_hz`` whose hold periods cover ``[0, duration_s)``:
+        the last one is less than a period before the end, so a stream of them ends on the
+        waveform's own last value (never on ``t = duration_s``, where a periodic waveform
+        would begin its next cycle)."""
         fs = _positive(self.kind, "sample_rate_hz", sample_rate_hz, "Hz")
-        n = math.floor(self.duration_s * fs + 1e-9)
-        return np.arange(n + 1, dtype=np.float64) / fs
+        n = max(1, math.ceil(self.duration_s * fs - 1e-9))
+        return np.arange(n, dtype=np.float64) / fs
+
+    def final_deg(self) -> float:
+        """The value the waveform ends on: its limit as ``t`` approaches ``duration_s`` from
+        below (deg). Where the bench brings the fin back to rest from."""
+        return float(self._sample(np.array([self.duration_s]))[0])
 
     def to_dict(self) -> dict[str, Any]:
         """``{"kind": ..., <fields>}`` with tuples as lists, for the session metadata."""
@@ -278,6 +287,10 @@ class Square(Waveform):
 
     def max_rate_deg_s(self) -> float | None:
         return None
+
+    def final_deg(self) -> float:
+        """The low level: every cycle ends there (at ``t = duration_s`` the next would begin)."""
+        return self.offset_deg - self.amplitude_deg
 
     def _stream_problem(self, sample_rate_hz: float) -> tuple[str, float, float] | None:
         period_s = 1.0 / self.freq_hz

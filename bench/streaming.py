@@ -1,42 +1,60 @@
 """Setpoint streaming: a waveform sampled at the telemetry rate, stamped with the OBC tick at
-which each sample applies, sent a lead ahead of the OBC's clock.
+which each sample applies, sent a lead ahead of the OBC's clock; and the return of the fin to
+rest at the end of every run.
 
-The streamer is clocked by the telemetry it receives, not by the host clock: whenever telemetry
+The stream is clocked by the telemetry it receives, not by the host clock: whenever telemetry
 reaches tick T it sends every setpoint due up to T + lead. Host jitter smaller than the lead never
 reaches the waveform (the OBC applies each sample at its stamped tick), and the same rule drives a
-lockstep emulator, which advances only as far as the setpoints received allow.
+lockstep emulator, which advances only as far as the setpoints received allow. In real time the
+lead adapts to the host stalls measured (``LeadPolicy``), within the OBC's queue depth.
+
+Runs in the link engine process (``bench.engine``), beside the link's reader thread.
 """
 
 from __future__ import annotations
 
 import gc
 import math
+import threading
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
 
 import numpy as np
 
 import protocol as p
-from bench.errors import BenchError, CommandRefusedError, LinkTimeoutError
-from bench.link import Link
-from bench.setpoints import Waveform, check_limits
+from bench.errors import (
+    BenchError,
+    CommandRefusedError,
+    EStopError,
+    LinkTimeoutError,
+    ObcFaultError,
+    TestStopped,
+)
+from bench.health import HostStallMonitor
+from bench.link import Capture, Link
+from bench.setpoints import Ramp, Waveform, check_limits
 
-# 50 ms (25 setpoints queued at the OBC): a Python host on a loaded machine stalls for tens
-# of ms at times; the stamped setpoints make the lead invisible in the waveform
+# 50 ms (25 setpoints queued at the OBC): the least lead in real time; more when the host is
+# seen to stall (LeadPolicy). The stamped setpoints make the lead invisible in the waveform.
 REALTIME_LEAD_TICKS = 100
 LOCKSTEP_LEAD_TICKS = 160  # 80 ms: fewer round trips; below the 100 ms watchdog and queue depth
 MAX_LEAD_TICKS = 240  # 60 setpoints: within the OBC's 64-deep queue (SPEC section 6)
+STALL_LEAD_FACTOR = 1.5  # lead = this x the worst recent host stall (+ the margin below) ...
+STALL_LEAD_MARGIN_S = 0.01  # ... when that exceeds the base lead
 # A continuous reference faster than this would reach the OBC as a step (its interpolation
 # limit, 1 deg per 2 ms; SPEC section 6): refused before streaming. Steps and square waves are
 # steps by design and are not rate-checked. The fin itself follows at most ~144 deg/s.
 MAX_SETPOINT_RATE_DEG_S = 500.0
 FIN_LIMIT_DEG = 10.0
 TELEMETRY_TIMEOUT_S = 2.0
-
-
-class ObcFaultError(BenchError):
-    """The OBC faulted or disarmed while a waveform was streaming."""
+# The end of every run: the fin is ramped back to its rest angle (the torsion bar unloaded) at a
+# rate far below its own limit (~144 deg/s) and the current limit, held there until it settles
+# within the band (or for at most the timeout), and only then disarmed.
+REST_ANGLE_DEG = 0.0
+RETURN_RATE_DEG_S = 20.0
+REST_BAND_DEG = 0.3
+REST_HOLD_S = 0.1  # the fin must stay within the band this long
+REST_SETTLE_TIMEOUT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -48,6 +66,66 @@ class StreamedWaveform:
     apply_ticks: np.ndarray
     ref_mdeg: np.ndarray
     late_setpoints: int  # as counted by the OBC during the run (from LINK_COUNTERS)
+    max_lead_ticks: int = 0  # the largest setpoint lead used (adapted to host stalls)
+
+
+@dataclass(frozen=True)
+class RestReturn:
+    """How the fin was brought back to rest at the end of a run."""
+
+    from_deg: float
+    start_tick: int
+    end_tick: int
+    settled: bool  # within REST_BAND_DEG of the rest angle for REST_HOLD_S before DISARM
+    fin_deg: float  # the potentiometer's last reading before DISARM
+
+
+@dataclass
+class LeadPolicy:
+    """The setpoint lead in OBC ticks: ``base_ticks``, or more when the host has recently stalled
+    (``STALL_LEAD_FACTOR`` x the worst stall of the last seconds), at most ``max_ticks``."""
+
+    base_ticks: int
+    max_ticks: int = MAX_LEAD_TICKS
+    stalls: HostStallMonitor | None = None
+    ticks_per_s: float = 2000.0  # OBC ticks per host second (the tick rate x the time scale)
+
+    def ticks(self) -> int:
+        if self.stalls is None:
+            return self.base_ticks
+        wanted_s = STALL_LEAD_FACTOR * self.stalls.recent_worst_s() + STALL_LEAD_MARGIN_S
+        return min(self.max_ticks, max(self.base_ticks, math.ceil(wanted_s * self.ticks_per_s)))
+
+    @classmethod
+    def for_link(cls, link: Link, stalls: HostStallMonitor | None = None) -> LeadPolicy:
+        if link.lockstep:  # the OBC waits for the setpoints: no host stall can make one late
+            return cls(LOCKSTEP_LEAD_TICKS)
+        ticks_per_s = 1e9 / link.tick_ns * link.time_scale
+        base = min(MAX_LEAD_TICKS, round(REALTIME_LEAD_TICKS * link.time_scale))
+        return cls(base, MAX_LEAD_TICKS, stalls, ticks_per_s)
+
+
+@dataclass
+class StopRequest:
+    """How a running test is asked to end: ``stop`` (the fin returns to rest, then DISARM) or
+    ``estop`` (nothing more is sent: the ESTOP itself went out already)."""
+
+    reason: str = ""
+    estop: bool = False
+    _event: threading.Event = field(default_factory=threading.Event)
+
+    def stop(self, reason: str) -> None:
+        if not self._event.is_set():
+            self.reason = reason
+        self._event.set()
+
+    def emergency(self, reason: str = "E-STOP pressed") -> None:
+        self.reason, self.estop = reason, True
+        self._event.set()
+
+    @property
+    def requested(self) -> bool:
+        return self._event.is_set()
 
 
 def sample_waveform(
@@ -61,29 +139,251 @@ def sample_waveform(
     return apply_ticks, ref_mdeg
 
 
-def stream_waveform(link: Link, waveform: Waveform, **kwargs: Any) -> StreamedWaveform:
-    """Stream ``waveform`` to an armed OBC; returns once its last sample has been applied.
+class SetpointStream:
+    """Setpoints to an armed OBC, in order, stamped ahead of its clock; one per run.
 
-    Raises SetpointLimitError before sending anything if the waveform exceeds the fin limit
-    or the setpoint rate limit; ObcFaultError if the OBC faults or disarms;
-    CommandRefusedError if it refuses a setpoint. Keyword arguments: ``lead_ticks``,
-    ``rate_limit_deg_s``, ``progress``.
-
-    The cyclic garbage collector is paused while streaming: a full collection over the
-    telemetry captured so far (about 100 k tuples after a few minutes) was measured at up to
-    100 ms on a loaded machine, longer than the 50 ms setpoint lead. Captured telemetry holds
-    no reference cycles; reference counting frees everything else meanwhile.
+    ``send`` streams a batch and returns once the last has been sent; ``wait_applied`` waits
+    until the OBC's telemetry has passed a tick; ``return_to_rest`` ramps the fin from the last
+    setpoint sent back to rest. Raises ObcFaultError if the OBC faults or disarms, EStopError
+    or TestStopped when ``stop`` asks, ObcRestartedError if the OBC restarts,
+    CommandRefusedError if it refuses a setpoint.
     """
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        return _stream(link, waveform, **kwargs)
-    finally:
-        if was_enabled:
-            gc.enable()
+
+    def __init__(
+        self, link: Link, lead: LeadPolicy | None = None, stop: StopRequest | None = None
+    ) -> None:
+        ident = link.ident
+        if ident is None:
+            raise BenchError("streaming needs an open link (no IDENT yet)")
+        self.link = link
+        self.lead = lead or LeadPolicy.for_link(link)
+        self.stop = stop or StopRequest()
+        self.tick_rate_hz = ident.tick_rate_hz
+        self.ticks_per_sample = ident.tick_rate_hz // ident.telemetry_rate_hz
+        self.epoch = link.epoch
+        self.naks_before = len(link.nak_log)
+        self.faults_before = len(link.faults)
+        self.last_apply_tick: int | None = None
+        self.last_ref_mdeg = 0
+        self.max_lead_ticks = 0
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return self.tick_rate_hz / self.ticks_per_sample
+
+    def next_start_tick(self) -> int:
+        """The first apply tick of a new stream: the next sample slot after the last one sent,
+        or a lead ahead of the OBC's clock (aligned to the sample grid)."""
+        if self.last_apply_tick is not None:
+            return self.last_apply_tick + self.ticks_per_sample
+        link = self.link
+        now = max(link.last_tick, link.latest_obc_tick, 0)  # lockstep: frozen, no telemetry yet
+        lead = self.lead.ticks()
+        return int(math.ceil((now + lead) / self.ticks_per_sample) * self.ticks_per_sample)
+
+    def send(
+        self,
+        apply_ticks: list[int],
+        refs_mdeg: list[int],
+        *,
+        progress: Callable[[float], None] | None = None,
+        stoppable: bool = True,
+        until: Callable[[], bool] | None = None,
+    ) -> None:
+        """Stream these setpoints (the GC paused meanwhile: a full collection over a long
+        capture was measured at up to 100 ms on a loaded machine). ``stoppable``: a Stop ends
+        the stream (an E-STOP always does). ``until``: asked as the telemetry arrives; once it
+        answers True, the rest is not sent."""
+        was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            self._send(apply_ticks, refs_mdeg, progress, stoppable, until)
+        finally:
+            if was_enabled:
+                gc.enable()
+
+    def _send(
+        self,
+        ticks: list[int],
+        refs: list[int],
+        progress: Callable[[float], None] | None,
+        stoppable: bool,
+        until: Callable[[], bool] | None,
+    ) -> None:
+        link = self.link
+        total = len(ticks)
+        sent = 0
+        while sent < total:
+            self._check_stop(stoppable)
+            if until is not None and until():
+                return
+            seen_tick = link.last_tick  # read once: the reader thread moves it on meanwhile
+            lead = self.lead.ticks()
+            self.max_lead_ticks = max(self.max_lead_ticks, lead)
+            horizon = max(seen_tick + lead, ticks[0])
+            while sent < total and ticks[sent] <= horizon:
+                link.send(p.Setpoint(ticks[sent], refs[sent]))
+                self.last_apply_tick, self.last_ref_mdeg = ticks[sent], refs[sent]
+                sent += 1
+            self.check_run()
+            if progress is not None:
+                progress(sent / total)
+            if sent < total:
+                try:
+                    link.wait_for_telemetry(seen_tick, TELEMETRY_TIMEOUT_S, epoch=self.epoch)
+                except LinkTimeoutError as error:
+                    raise LinkTimeoutError(
+                        f"{error} after {sent} of {total} setpoints: the OBC stopped streaming"
+                    ) from error
+
+    def wait_applied(self, end_tick: int, *, stoppable: bool = True) -> None:
+        """Wait until telemetry reaches ``end_tick`` (a lockstep OBC is let run to it)."""
+        link = self.link
+        if link.lockstep:
+            link.send(p.Heartbeat(0, end_tick + 1))
+        while link.last_tick < end_tick:
+            self._check_stop(stoppable)
+            link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S, epoch=self.epoch)
+            self.check_run()
+
+    def stream_waveform(
+        self,
+        waveform: Waveform,
+        *,
+        rate_limit_deg_s: float | None = None,
+        progress: Callable[[float], None] | None = None,
+        then_rest: bool = False,
+    ) -> StreamedWaveform:
+        """Check ``waveform`` against the limits (before anything is sent), stream it, and wait
+        until its last sample has been applied; with ``then_rest`` return without waiting (the
+        caller streams ``return_to_rest`` straight after, and counts the late setpoints:
+        ``late_setpoints`` is then -1)."""
+        link = self.link
+        obc_limit_mdeg = link.config_report.fin_limit_mdeg if link.config_report else 10_000
+        fin_limit_deg = min(FIN_LIMIT_DEG, obc_limit_mdeg / 1000.0)  # never beyond +-10 deg
+        check_limits(
+            waveform,
+            fin_limit_deg=fin_limit_deg,
+            rate_limit_deg_s=rate_limit_deg_s or MAX_SETPOINT_RATE_DEG_S,
+            sample_rate_hz=self.sample_rate_hz,
+        )
+        start_tick = self.next_start_tick()
+        apply_ticks, ref_mdeg = sample_waveform(
+            waveform, start_tick, self.ticks_per_sample, self.tick_rate_hz
+        )
+        late_before = 0 if then_rest else late_setpoints(link)
+        self.send(apply_ticks.tolist(), ref_mdeg.tolist(), progress=progress)
+        end_tick = int(apply_ticks[-1]) + self.ticks_per_sample
+        if then_rest:
+            late = -1
+        else:
+            self.wait_applied(end_tick)
+            late = late_setpoints(link) - late_before
+        return StreamedWaveform(
+            start_tick, end_tick, apply_ticks, ref_mdeg, late, self.max_lead_ticks
+        )
+
+    def return_to_rest(
+        self, rest_deg: float = REST_ANGLE_DEG, rate_deg_s: float = RETURN_RATE_DEG_S
+    ) -> RestReturn:
+        """Ramp from the last setpoint sent to ``rest_deg`` at ``rate_deg_s``, then hold there
+        until the fin (potentiometer) has stayed within REST_BAND_DEG for REST_HOLD_S, for at
+        most REST_SETTLE_TIMEOUT_S. A Stop cannot cut it short; an E-STOP or a fault can."""
+        link = self.link
+        from_deg = self.last_ref_mdeg / 1000.0
+        rest_mdeg = round(rest_deg * 1000)
+        start_tick = self.next_start_tick()
+        capture = link.start_capture()
+        try:
+            if self.last_ref_mdeg != rest_mdeg:
+                ramp = Ramp(start_deg=from_deg, end_deg=rest_deg, rate_deg_s=rate_deg_s)
+                ticks, refs = sample_waveform(
+                    ramp, start_tick, self.ticks_per_sample, self.tick_rate_hz
+                )
+                self.send(ticks.tolist(), refs.tolist(), stoppable=False)
+            hold_start = self.next_start_tick()
+            count = math.ceil(REST_SETTLE_TIMEOUT_S * self.sample_rate_hz)
+            hold = [hold_start + k * self.ticks_per_sample for k in range(count)]
+            settle = _SettleWatch(
+                capture, link.ident.pot_deg_per_lsb if link.ident else 0.0, rest_deg, hold_start
+            )
+            settle.hold_ticks = round(REST_HOLD_S * self.tick_rate_hz)
+            self.send(hold, [rest_mdeg] * count, stoppable=False, until=settle.settled)
+            end_tick = (self.last_apply_tick or hold_start) + self.ticks_per_sample
+            self.wait_applied(end_tick, stoppable=False)
+            settle.settled()
+            return RestReturn(from_deg, start_tick, end_tick, settle.is_settled, settle.fin_deg)
+        finally:
+            link.stop_capture(capture)
+
+    def _check_stop(self, stoppable: bool) -> None:
+        stop = self.stop
+        if stop.estop:
+            raise EStopError(f"{stop.reason}: the fin is held where it stands (E-STOP latched)")
+        if stoppable and stop.requested:
+            raise TestStopped(stop.reason or "stopped by the operator")
+
+    def check_run(self) -> None:
+        """Raise if the OBC faulted, refused a setpoint or left the armed state."""
+        link = self.link
+        if len(link.faults) > self.faults_before:
+            fault = link.faults[self.faults_before]
+            kind = EStopError if fault.code == p.FaultCode.ESTOP else ObcFaultError
+            raise kind(
+                f"the OBC faulted at tick {fault.tick}: {_name(p.FaultCode, fault.code)} "
+                f"(detail {fault.detail}); the fin is disarmed"
+            )
+        for nak in link.nak_log[self.naks_before :]:
+            if nak.cmd_type == p.MsgType.SETPOINT:
+                raise CommandRefusedError(
+                    f"the OBC refused a setpoint: {_name(p.NakCode, nak.code)} "
+                    f"(ref {nak.detail / 1000:.3f} deg)",
+                    nak.code,
+                    nak.detail,
+                )
+        if link.state != p.ObcState.ARMED:
+            raise ObcFaultError(
+                f"the OBC left the armed state ({_name(p.ObcState, int(link.state))})"
+            )
 
 
-def _stream(
+class _SettleWatch:
+    """Whether the fin has stayed within REST_BAND_DEG of ``rest_deg`` for ``hold_ticks``, from
+    the telemetry captured since ``from_tick`` (read incrementally as it arrives)."""
+
+    def __init__(self, capture: Capture, pot_deg_per_lsb: float, rest_deg: float, from_tick: int):
+        self.capture = capture
+        self.pot_deg_per_lsb = pot_deg_per_lsb
+        self.rest_deg = rest_deg
+        self.from_tick = from_tick
+        self.hold_ticks = 0
+        self.fin_deg = math.nan
+        self.is_settled = False
+        self._seen = 0
+        self._in_band_since: int | None = None
+
+    def settled(self) -> bool:
+        messages = self.capture.messages
+        count = len(messages)  # appended by the reader thread meanwhile: read up to here
+        for msg in messages[self._seen : count]:
+            samples = msg.samples if isinstance(msg, p.TelemetryFull) else (msg,)
+            self.fin_deg = samples[-1].pot_raw * self.pot_deg_per_lsb
+            if msg.tick < self.from_tick:
+                continue
+            if abs(self.fin_deg - self.rest_deg) > REST_BAND_DEG:
+                self._in_band_since = None
+            elif self._in_band_since is None:
+                self._in_band_since = msg.tick
+            if (
+                self._in_band_since is not None
+                and msg.tick - self._in_band_since >= self.hold_ticks
+            ):
+                self.is_settled = True
+        self._seen = count
+        return self.is_settled
+
+
+def stream_waveform(
     link: Link,
     waveform: Waveform,
     *,
@@ -91,84 +391,22 @@ def _stream(
     rate_limit_deg_s: float | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> StreamedWaveform:
-    ident = link.ident
-    if ident is None:
-        raise BenchError("stream_waveform needs an open link (no IDENT yet)")
-    obc_limit_mdeg = link.config_report.fin_limit_mdeg if link.config_report else 10_000
-    fin_limit_deg = min(FIN_LIMIT_DEG, obc_limit_mdeg / 1000.0)  # never beyond +-10 deg
-    check_limits(
-        waveform,
-        fin_limit_deg=fin_limit_deg,
-        rate_limit_deg_s=rate_limit_deg_s or MAX_SETPOINT_RATE_DEG_S,
-    )
-    ticks_per_sample = ident.tick_rate_hz // ident.telemetry_rate_hz
-    if lead_ticks is None:
-        lead_ticks = (
-            LOCKSTEP_LEAD_TICKS
-            if link.lockstep
-            else min(MAX_LEAD_TICKS, round(REALTIME_LEAD_TICKS * link.time_scale))
-        )
-    lead = lead_ticks
-    now = max(link.last_tick, link.latest_obc_tick, 0)  # lockstep: frozen, no telemetry yet
-    start_tick = int(math.ceil((now + lead) / ticks_per_sample) * ticks_per_sample)
-    apply_ticks, ref_mdeg = sample_waveform(
-        waveform, start_tick, ticks_per_sample, ident.tick_rate_hz
-    )
-    late_before = _late_setpoints(link)
-    naks_before = len(link.nak_log)
-    faults_before = len(link.faults)
-    total = len(apply_ticks)
-    sent = 0
-    ticks_list = apply_ticks.tolist()
-    refs_list = ref_mdeg.tolist()
-    while sent < total:
-        seen_tick = link.last_tick  # read once: the reader thread moves it on meanwhile
-        horizon = max(seen_tick + lead, start_tick)
-        while sent < total and ticks_list[sent] <= horizon:
-            link.send(p.Setpoint(ticks_list[sent], refs_list[sent]))
-            sent += 1
-        _check_run(link, naks_before, faults_before)
-        if progress is not None:
-            progress(sent / total)
-        if sent < total:
-            try:
-                link.wait_for_telemetry(seen_tick, TELEMETRY_TIMEOUT_S)
-            except LinkTimeoutError as error:
-                raise LinkTimeoutError(
-                    f"{error} after {sent} of {total} setpoints: the OBC stopped streaming"
-                ) from error
-    end_tick = ticks_list[-1] + ticks_per_sample
-    if link.lockstep:
-        # a lockstep OBC runs only as far as the setpoints allow: let it finish the last hold
-        link.send(p.Heartbeat(0, end_tick + 1))
-    while link.last_tick < end_tick:
-        link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S)
-        _check_run(link, naks_before, faults_before)
-    return StreamedWaveform(
-        start_tick, end_tick, apply_ticks, ref_mdeg, _late_setpoints(link) - late_before
+    """Stream ``waveform`` to an armed OBC (one stream, no return to rest); returns once its
+    last sample has been applied. ``lead_ticks``: a fixed lead instead of the link's policy."""
+    lead = LeadPolicy(lead_ticks) if lead_ticks is not None else None
+    return SetpointStream(link, lead).stream_waveform(
+        waveform, rate_limit_deg_s=rate_limit_deg_s, progress=progress
     )
 
 
-def _late_setpoints(link: Link) -> int:
+def late_setpoints(link: Link) -> int:
     """The OBC's count of late setpoints, asked for now (LINK_COUNTERS is otherwise 1 Hz)."""
     counters = link.request(p.GetCounters(), lambda m, _seq: isinstance(m, p.LinkCounters))
     return int(counters.late_setpoints)
 
 
-def _check_run(link: Link, naks_before: int, faults_before: int) -> None:
-    if len(link.faults) > faults_before:
-        fault = link.faults[faults_before]
-        raise ObcFaultError(
-            f"the OBC faulted at tick {fault.tick}: {p.FaultCode(fault.code).name.lower()} "
-            f"(detail {fault.detail}); the fin is disarmed"
-        )
-    for nak in link.nak_log[naks_before:]:
-        if nak.cmd_type == p.MsgType.SETPOINT:
-            raise CommandRefusedError(
-                f"the OBC refused a setpoint: {p.NakCode(nak.code).name.lower()} "
-                f"(ref {nak.detail / 1000:.3f} deg)",
-                nak.code,
-                nak.detail,
-            )
-    if link.state != p.ObcState.ARMED:
-        raise ObcFaultError(f"the OBC left the armed state ({p.ObcState(link.state).name})")
+def _name(enum: type, value: int) -> str:
+    try:
+        return enum(value).name.lower()  # type: ignore[call-arg]
+    except ValueError:
+        return f"unknown {enum.__name__} {value}"

@@ -1,8 +1,14 @@
 """The bench's terminal UI: one screen on one bench session (emulator or hardware).
 
-The app composes the widgets, binds the keys, polls the link's ring buffer at 20 Hz and runs
-tests in a thread worker that only posts messages back. E-STOP and Stop are sent from the UI
-thread at once (they wait at most a second for the ACK), never queued behind the test.
+The link, its heartbeats, the setpoint streaming and the recorder run in the link engine, a
+process of its own (``bench.engine``): nothing this UI does, draws or waits for can hold them
+up. The app composes the widgets, binds the keys, reads the engine's telemetry ring at 20 Hz and
+runs tests in a thread worker that only posts messages back. E-STOP is written to the engine at
+once from the key handler and shown as sent at once; its ACK is shown when it comes.
+
+Keys are function keys and Ctrl combinations only, so that no field being edited can swallow
+them: F12 E-STOP, Esc Stop, F9 Reset (while an e-stop or fault is latched), F5 Start, Ctrl+Q
+Quit (Ctrl+C too).
 """
 
 from __future__ import annotations
@@ -18,10 +24,13 @@ from textual.binding import Binding, BindingType
 from textual.widgets import Button
 
 import protocol as p
+from bench.engine.client import RemoteLink
 from bench.errors import BenchError, LinkError
 from bench.runner import BenchSession, SessionOptions
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import (
+    CommandDone,
+    EStopDone,
     LinkEvent,
     RunDone,
     RunProgress,
@@ -37,16 +46,13 @@ from bench.tui.operations import (
     TestOutcome,
     TestRequest,
     parse_request,
-    record_operator_event,
     run_request,
-    send_disarm,
-    send_estop,
 )
-from bench.tui.realtime import RealtimePolicy
 from bench.tui.screens import BenchScreen
 
 EXIT_OK, EXIT_USAGE, EXIT_LINK = 0, 2, 3
 POLL_PERIOD_S = 0.05
+ESTOP_ACK_WAIT_S = 2.0
 
 
 class BenchApp(App[int]):
@@ -60,15 +66,18 @@ class BenchApp(App[int]):
     TITLE = "afc-bench"
     ENABLE_COMMAND_PALETTE = False
     BINDINGS: ClassVar[list[BindingType]] = [
-        # the e-stop and stop keys are priority bindings: they work whatever has the focus
-        Binding("f12", "estop", "E-STOP", key_display="x/F12", priority=True),
-        Binding("x", "estop", "E-STOP", show=False, priority=True),
-        Binding("escape", "stop", "Stop", key_display="s/Esc", priority=True),
-        Binding("s", "stop", "Stop", show=False, priority=True),
+        # priority bindings of keys no Input takes: they work whatever has the focus
+        Binding("f12", "estop", "E-STOP", key_display="F12", priority=True),
+        Binding("ctrl+x", "estop", "E-STOP", show=False, priority=True),
+        Binding("escape", "stop", "Stop", key_display="Esc", priority=True),
+        Binding("f9", "reset", "Reset e-stop", key_display="F9", priority=True),
         Binding("f5", "start", "Start", key_display="F5", priority=True),
-        Binding("r", "reset", "Reset e-stop", priority=True),
-        Binding("q", "quit", "Quit", priority=True),
+        Binding("ctrl+q", "quit", "Quit", key_display="^q", priority=True),
         Binding("ctrl+c", "quit", "Quit", show=False, priority=True),
+        # the same keys when their action does not apply now (not in the footer): say why
+        Binding("escape", "explain('stop')", show=False, priority=True),
+        Binding("f9", "explain('reset')", show=False, priority=True),
+        Binding("f5", "explain('start')", show=False, priority=True),
     ]
 
     def __init__(self, source: BenchSession | SessionOptions) -> None:
@@ -79,17 +88,15 @@ class BenchApp(App[int]):
             self.options, self.session, self.owns_session = source, None, True
         self.book = TestBook(self.options.out_dir)
         self.trace: TraceBuffer | None = None
-        self.estop_latched = False  # set by E-STOP, cleared only by Reset
+        self.estop_pending = False  # E-STOP sent, not yet seen latched in the engine's status
         self.open_error = ""  # why the session did not open
         self.running: TestRequest | None = None
-        self._stop = threading.Event()  # ends the running test at its next setpoint batch
-        self._test_idle = threading.Event()
-        self._test_idle.set()
+        self._stop = threading.Event()  # the running test's progress callback stops it
         self._opened = threading.Event()  # the open worker is done (opened or failed)
         self._close_lock = threading.Lock()
         self._shutting_down = False
         self._cursor = 0
-        self.realtime = RealtimePolicy()
+        self._bindings_for: tuple[Any, ...] = ()
         self.view = BenchScreen()
 
     def get_default_screen(self) -> BenchScreen:
@@ -103,8 +110,14 @@ class BenchApp(App[int]):
             self._attach(self.session)
 
     @property
-    def link(self) -> Any:
+    def link(self) -> RemoteLink | None:
         return self.session.link if self.session is not None else None
+
+    @property
+    def estop_latched(self) -> bool:
+        """E-STOP latched: sent from here, or reported by the engine (until Reset)."""
+        link = self.link
+        return self.estop_pending or (link is not None and link.estop_latched)
 
     # ------------------------------------------------------------------ session
 
@@ -135,35 +148,33 @@ class BenchApp(App[int]):
     def _attach(self, session: BenchSession) -> None:
         self._opened.set()
         link = session.link
-        assert link is not None and link.ident is not None
+        assert link is not None
         if not self.owns_session:
-            previous = link.on_event
+            previous = session.on_event
 
             def chained(kind: str, text: str) -> None:
                 self.post_message(LinkEvent(kind, text))
                 if previous is not None:
                     previous(kind, text)
 
-            link.on_event = chained
-        link.lockstep_free_run = True  # lockstep: let OBC time run while idle
+            session.on_event = chained
         self.trace = TraceBuffer(session.scaling)
         self.view.show_session(session)
-        self.call_after_refresh(self.realtime.start)
-
-    def on_unmount(self) -> None:
-        self.realtime.stop()
+        self._command("free-run", lambda: link.set_free_run("paced"))  # lockstep: OBC time runs
 
     def close_session(self) -> str:
-        """Disarm and close an owned session (idempotent, any thread); returns an error."""
+        """Close an owned session (idempotent, any thread): a running test is stopped (the fin
+        returns to rest), the fin disarmed, the recording completed. Returns an error."""
         with self._close_lock:
             session = self.session
             if session is None:
                 return ""
             try:
                 if self.owns_session:
-                    session.__exit__(None, None, None)
-                elif session.link is not None and session.link.state == p.ObcState.ARMED:
-                    session.link.safe_disarm()
+                    session.close()
+                    return session.close_error
+                if session.link is not None and session.link.running:
+                    session.link.stop("the terminal UI quit")
             except (BenchError, OSError) as error:
                 return f"closing the session: {error}"
             finally:
@@ -173,29 +184,47 @@ class BenchApp(App[int]):
     @work(thread=True, group="close", exit_on_error=False)
     def _close_worker(self) -> None:
         self._opened.wait(30.0)
-        self._test_idle.wait(10.0)
         self.post_message(SessionClosed(self.close_session()))
 
     def on_session_closed(self, message: SessionClosed) -> None:
         self.exit(EXIT_OK, EXIT_OK, Text(message.error, "red") if message.error else None)
 
     def on_link_event(self, message: LinkEvent) -> None:
-        style = "bold red" if message.kind in ("disconnected", "recording") else "green"
+        style = "bold red" if message.kind in ("disconnected", "recording", "restart") else "green"
         if message.kind != "fault":  # faults are logged from link.faults by the poll
             self.view.log_event(f"{message.kind}: {message.text}", style)
 
     # ------------------------------------------------------------------ live view
 
     def _poll(self) -> None:
-        """20 Hz: the telemetry since the last poll from the link's ring buffer, then redraw."""
+        """20 Hz: the telemetry since the last poll from the engine's ring, then redraw."""
         link, trace = self.link, self.trace
         if link is None or trace is None:
             return
-        self._cursor, items = link.telemetry_since(self._cursor)
-        trace.add(items)
-        self.view.show_live(link, trace, new_frames=bool(items), latched=self.estop_latched)
-        if self.running is None and link.state != p.ObcState.ARMED:
-            self.realtime.idle()
+        self._cursor, rows = link.telemetry_since(self._cursor)
+        trace.add(rows)
+        if self.estop_pending and link.estop_latched:
+            self.estop_pending = False  # the engine holds the latch now
+        self.view.show_live(link, trace, new_frames=len(rows) > 0, latched=self.estop_latched)
+        context = (self.estop_latched, self.running is None, link.state, link.connected)
+        if context != self._bindings_for:  # the footer shows the keys that apply now
+            self._bindings_for = context
+            self.refresh_bindings()
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        link = self.link
+        if action == "reset":
+            return self.estop_latched or (link is not None and link.state == p.ObcState.FAULT)
+        if action == "start":
+            return self.running is None and not self.estop_latched
+        if action == "stop":
+            return self.running is not None or (link is not None and link.state == p.ObcState.ARMED)
+        return True
+
+    def action_explain(self, action: str) -> None:
+        """A key whose action does not apply now: its handler says why, and sends nothing."""
+        handlers = {"start": self.action_start, "stop": self.action_stop}
+        handlers.get(action, self.action_reset)()
 
     # ------------------------------------------------------------------ tests
 
@@ -224,12 +253,13 @@ class BenchApp(App[int]):
         elif self.running is not None:
             refusal = f"a test is running ({self.running.describe()}): Stop it first"
         elif self.estop_latched or link.state == p.ObcState.ESTOP:
-            refusal = "E-STOP is latched: press r to reset (DISARM) before a new test"
+            refusal = "E-STOP is latched: press F9 to reset (DISARM) before a new test"
         elif not link.connected:
             refusal = "the link is down"
         if refusal:
             self.view.say(f"not started: {refusal}", error=True)
             return
+        assert link is not None
         fin_limit = (link.config_report.fin_limit_mdeg if link.config_report else 10_000) / 1000
         try:
             request = parse_request(message.values, fin_limit_deg=fin_limit)
@@ -239,33 +269,22 @@ class BenchApp(App[int]):
             return
         self.running = request
         self._stop.clear()
-        self._test_idle.clear()
+        self.refresh_bindings()
         self._run_test(request)
 
     @work(thread=True, exclusive=True, group="test", exit_on_error=False)
     def _run_test(self, request: TestRequest) -> None:
         session = self.session
-        assert session is not None and session.link is not None
-        link = session.link
+        assert session is not None
         self.post_message(RunStarted(request))
-        last = {"fraction": -1.0, "time": 0.0}
 
         def progress(fraction: float) -> None:
-            now = time.monotonic()
-            if fraction >= 1.0 or (
-                fraction - last["fraction"] >= 0.01 and now - last["time"] >= POLL_PERIOD_S
-            ):
-                last.update(fraction=fraction, time=now)
-                self.post_message(RunProgress(fraction))
+            self.post_message(RunProgress(fraction))
 
-        link.lockstep_free_run = False  # lockstep: the stream alone clocks the OBC
         try:
             outcome = run_request(session, self.book, request, self._stop, progress)
         except Exception as error:  # a bug here must still reach the operator
             outcome = TestOutcome("failed", request.kind, f"unexpected error: {error!r}")
-        finally:
-            link.lockstep_free_run = True
-            self._test_idle.set()
         self.post_message(RunDone(outcome))
 
     def on_run_started(self, message: RunStarted) -> None:
@@ -277,40 +296,64 @@ class BenchApp(App[int]):
     def on_run_done(self, message: RunDone) -> None:
         self.running = None
         self.view.show_outcome(message.outcome)
+        self.refresh_bindings()
 
     # ------------------------------------------------------------------ stop, e-stop, quit
 
     def action_estop(self) -> None:
-        """ESTOP through the link, now, from the UI thread; latch it in the UI too."""
-        self.estop_latched = True
+        """ESTOP to the engine now (it writes the frame at once); the ACK is awaited in a
+        worker and shown when it comes."""
+        self.estop_pending = True
         self._stop.set()
         link = self.link
         if link is None:
             self.view.log_event("E-STOP: no link to the OBC", "bold red")
             return
         try:
-            text = send_estop(link)
-        except (BenchError, OSError) as error:
-            self.view.log_event(f"E-STOP NOT ACKNOWLEDGED: {error}", "bold red reverse")
-            self.view.say(f"E-STOP not acknowledged: {error}", error=True)
+            call = link.estop(operator="E-STOP pressed")
+        except BenchError as error:
+            self.view.log_event(f"E-STOP NOT SENT: {error}", "bold red reverse")
+            self.view.say(f"E-STOP not sent: {error}", error=True)
+            return
+        self.view.log_event("E-STOP sent", "bold red")
+        self.view.say("E-STOP sent; the fin is held where it stands. F9 resets (DISARM)")
+        self.refresh_bindings()
+        self._await_estop(call)
+
+    @work(thread=True, group="estop", exit_on_error=False)
+    def _await_estop(self, call: Any) -> None:
+        try:
+            ack = call.result(ESTOP_ACK_WAIT_S, "E-STOP")
+        except BenchError as error:
+            self.post_message(EStopDone(error=str(error)))
         else:
-            self.view.log_event(text, "bold red")
-            self.view.say("E-STOP: press r to reset (DISARM) before the next test")
-        record_operator_event(self.session, "E-STOP pressed")
+            self.post_message(EStopDone(latency_ms=ack.latency_ms))
+
+    def on_estop_done(self, message: EStopDone) -> None:
+        if message.error:
+            self.estop_pending = False
+            self.view.log_event(f"E-STOP NOT ACKNOWLEDGED: {message.error}", "bold red reverse")
+            self.view.say(f"E-STOP not acknowledged: {message.error}", error=True)
+        else:
+            self.view.log_event(
+                f"E-STOP acknowledged by the OBC {message.latency_ms:.1f} ms after the key",
+                "bold red",
+            )
 
     def action_stop(self) -> None:
-        """DISARM now if a test runs or the fin is armed (an e-stop needs Reset)."""
+        """Stop a running test: the fin returns to rest, then DISARM (an e-stop needs Reset)."""
         link = self.link
         if link is None:
             return
         if self.running is None and link.state != p.ObcState.ARMED:
             if self.estop_latched or link.state == p.ObcState.ESTOP:
-                self.view.say("E-STOP latched: press r to reset it", error=True)
+                self.view.say("E-STOP latched: press F9 to reset it", error=True)
             else:
                 self.view.say("nothing to stop: no test running, fin disarmed")
             return
         self._stop.set()
-        self._disarm("Stop")
+        self.view.say("stopping: the fin returns to rest, then DISARM")
+        self._command("Stop", lambda: link.stop(operator="Stop pressed"))
 
     def action_reset(self) -> None:
         """Release a latched e-stop or a fault (DISARM) once no test is running."""
@@ -323,32 +366,36 @@ class BenchApp(App[int]):
         if not self.estop_latched and link.state not in (p.ObcState.ESTOP, p.ObcState.FAULT):
             self.view.say("no e-stop or fault to reset")
             return
-        if self._disarm("Reset"):
-            self.estop_latched = False
-            self.view.say("reset: the fin is disarmed, ready")
+        self._command("Reset", lambda: link.reset(operator="Reset pressed"))
 
-    def _disarm(self, why: str) -> bool:
+    @work(thread=True, group="commands", exit_on_error=False)
+    def _command(self, name: str, call: Any) -> None:
+        started = time.monotonic()
         try:
-            text = send_disarm(self.link)
-        except (BenchError, OSError) as error:
-            self.view.log_event(f"{why}: DISARM failed: {error}", "bold red")
-            return False
-        self.view.log_event(f"{why}: {text}", "yellow")
-        record_operator_event(self.session, f"{why} pressed")
-        return True
+            text = call()
+        except BenchError as error:
+            self.post_message(CommandDone(name, f"{error}", failed=True))
+        else:
+            elapsed_ms = (time.monotonic() - started) * 1e3
+            self.post_message(CommandDone(name, f"{text or 'done'} ({elapsed_ms:.0f} ms)"))
+
+    def on_command_done(self, message: CommandDone) -> None:
+        if message.name == "free-run" and not message.failed:
+            return
+        style = "bold red" if message.failed else "yellow"
+        self.view.log_event(f"{message.name}: {message.text}", style)
+        if message.name == "Reset" and not message.failed:
+            self.estop_pending = False
+            self.view.say("reset: the fin is disarmed, ready")
+        elif message.failed:
+            self.view.say(f"{message.name} failed: {message.text}", error=True)
+        self.refresh_bindings()
 
     async def action_quit(self) -> None:
-        """Stop any test, disarm, close the session (recording complete), then exit."""
+        """Stop any test (the fin returns to rest), disarm, complete the recording, exit."""
         if self._shutting_down:
             return
         self._shutting_down = True
         self._stop.set()
-        link = self.link
-        if (
-            link is not None
-            and link.connected
-            and (self.running is not None or link.state == p.ObcState.ARMED)
-        ):
-            self._disarm("Quit")
-        self.view.say("closing the session…")
+        self.view.say("closing the session: the fin returns to rest and is disarmed…")
         self._close_worker()

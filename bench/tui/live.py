@@ -1,18 +1,17 @@
-"""Live data for the display: telemetry frames from the link's ring buffer turned into the
+"""Live data for the display: telemetry rows from the link engine's ring turned into the
 latest sample and a few seconds of trace, in engineering units (deg, N m, V, A, OBC seconds).
 
-Imports no textual. Fed at the UI's poll rate (about 20 Hz) with a batch of frames each time.
+Imports no textual. Fed at the UI's poll rate (about 20 Hz) with a batch of rows each time.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 import protocol as p
+from bench.engine.ring import TelemetryRing
 from bench.telemetry import Scaling, TelemetryArrays
 
 TRACE_WINDOW_S = 8.0
@@ -25,7 +24,7 @@ class LiveSample:
 
     tick: int
     t_s: float
-    state: p.ObcState
+    state: p.ObcState | int
     ref_deg: float
     pot_deg: float
     encoder_fin_deg: float
@@ -51,15 +50,15 @@ class TraceBuffer:
         self.pot_deg = np.empty(0)
         self.encoder_fin_deg = np.empty(0)
         self.latest: LiveSample | None = None
-        self.frames = 0  # frames added in total
+        self.samples = 0  # samples added in total
 
-    def add(self, items: Sequence[tuple[int, Any]]) -> None:
-        """Append ``(host_time_ns, frame)`` pairs as returned by ``Link.telemetry_since``."""
-        messages = [msg for _host, msg in items]
-        if not messages:
+    def add(self, rows: np.ndarray) -> None:
+        """Append rows as ``RemoteLink.telemetry_since`` returns them (ring ROW_COLUMNS)."""
+        if not len(rows):
             return
-        self.frames += len(messages)
-        tel = TelemetryArrays.from_messages(messages, self.scaling)
+        self.samples += len(rows)
+        columns = TelemetryRing.columns(rows)
+        tel = TelemetryArrays.from_raw(columns, self.scaling, columns["host_time_ns"])
         if len(self.t_s) and tel.t_s[0] < self.t_s[-1] - 1.0:
             self.clear()  # the OBC restarted (reconnect): its clock began again
         self.t_s = np.concatenate((self.t_s, tel.t_s))
@@ -79,7 +78,7 @@ class TraceBuffer:
         self.latest = LiveSample(
             tick=int(tel.tick[last]),
             t_s=float(tel.t_s[last]),
-            state=p.ObcState(int(tel.state[last])),
+            state=_state(int(tel.state[last])),
             ref_deg=float(tel.ref_deg[last]),
             pot_deg=float(tel.pot_deg[last]),
             encoder_fin_deg=float(tel.encoder_fin_deg[last]),
@@ -92,3 +91,11 @@ class TraceBuffer:
 
     def clear(self) -> None:
         self.t_s = self.ref_deg = self.pot_deg = self.encoder_fin_deg = np.empty(0)
+
+
+def _state(value: int) -> p.ObcState | int:
+    """A state this bench does not know (a newer OBC) stays a number (SPEC section 4)."""
+    try:
+        return p.ObcState(value)
+    except ValueError:
+        return value

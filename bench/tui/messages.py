@@ -33,6 +33,23 @@ class SessionClosed(Message):
 
 
 @dataclass
+class EStopDone(Message):
+    """The OBC acknowledged E-STOP (``latency_ms`` from the key), or ``error`` says why not."""
+
+    latency_ms: float = 0.0
+    error: str = ""
+
+
+@dataclass
+class CommandDone(Message):
+    """A command sent from a worker (Stop, Reset, ...) was answered (or ``failed``)."""
+
+    name: str
+    text: str
+    failed: bool = False
+
+
+@dataclass
 class LinkEvent(Message):
     """An event from the link's reader thread (disconnected, reconnected, recording)."""
 

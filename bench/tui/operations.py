@@ -1,8 +1,8 @@
-"""What the operator's buttons do, without any widget: the test form checked, one test run on
-the session (configure, arm, stream, disarm, analyse) with results.json rewritten after it,
-and the quick commands (E-STOP, DISARM) sent from the UI thread.
+"""What the operator's buttons do, without any widget: the test form checked, and one test
+run on the session (configure, arm, stream, return to rest, disarm in the link engine; analyse
+here) with results.json rewritten after it.
 
-Imports no textual: the app calls these from its workers and key handlers.
+Imports no textual: the app calls these from its workers.
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ import json
 import math
 import os
 import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,12 +24,12 @@ from bench.campaign import (
     results_document,
     run_campaign,
 )
-from bench.errors import BenchError
+from bench.errors import BenchError, TestStopped, UsageError
 from bench.runner import BenchSession
+from bench.streaming import FIN_LIMIT_DEG
 
 WAVEFORMS = ("square", "sine", "step")
 CONTROLLERS = ("pid", "mpid")
-FIN_LIMIT_DEG = 10.0
 STEP_DELAY_S = 0.2  # as `bench step`: hold the initial level this long before the step
 MAX_DURATION_S = 3600.0  # a test longer than an hour is a typing mistake
 STOPPED = "stopped by the operator"
@@ -42,16 +41,12 @@ _FORM_FIELDS = {
 }
 
 
-class FormError(ValueError):
+class FormError(UsageError):
     """An invalid entry in the test form: ``field`` names the input."""
 
     def __init__(self, field: str, message: str) -> None:
         super().__init__(message)
         self.field = field
-
-
-class TestStopped(BenchError):
-    """The operator stopped the test (Stop, E-STOP or quit)."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +103,33 @@ def _number(values: Mapping[str, str], name: str, label: str, unit: str) -> floa
     if not math.isfinite(value):
         raise FormError(name, f"{label}: must be finite, got {text!r}")
     return value
+
+
+def field_problem(name: str, text: str) -> str | None:
+    """What is wrong with one field's text as typed (None: it is what the field takes); the
+    limits that depend on the other fields are checked by :func:`parse_request`."""
+    label, unit = {
+        "amplitude": ("amplitude", "deg"),
+        "freq": ("frequency", "Hz"),
+        "cycles": ("cycles", ""),
+        "hold": ("hold", "s"),
+    }[name]
+    try:
+        if name == "cycles":
+            text = text.strip()
+            try:
+                cycles = int(text)
+            except ValueError:
+                raise FormError(name, f"cycles: {text!r} is not a whole number") from None
+            if cycles < 1:
+                raise FormError(name, f"cycles: must be >= 1, got {cycles}")
+            return None
+        value = _number({name: text}, name, label, unit)
+        if name in ("freq", "hold") and not value > 0:
+            raise FormError(name, f"{label}: must be > 0 {unit}, got {value:g}")
+    except FormError as error:
+        return str(error)
+    return None
 
 
 def parse_request(values: Mapping[str, str], fin_limit_deg: float = FIN_LIMIT_DEG) -> TestRequest:
@@ -270,32 +292,3 @@ def run_request(
         )
     verdict = "pass" if entry["passed"] else "FAIL"
     return TestOutcome(status, name, verdict, entry, book.results_path)
-
-
-# ---------------------------------------------------------------------------- quick commands
-
-
-def send_estop(link: Any) -> str:
-    """ESTOP now; returns what happened (LinkError/CommandRefusedError if not acknowledged)."""
-    started = time.monotonic()
-    link.estop()
-    return f"E-STOP acknowledged by the OBC in {(time.monotonic() - started) * 1e3:.0f} ms"
-
-
-def send_disarm(link: Any) -> str:
-    """DISARM now (also what releases a latched e-stop); returns what happened."""
-    started = time.monotonic()
-    link.disarm()
-    return f"DISARM acknowledged by the OBC in {(time.monotonic() - started) * 1e3:.0f} ms"
-
-
-def record_operator_event(session: BenchSession | None, text: str, **fields: Any) -> None:
-    """Put an operator action in the session recording (best effort)."""
-    if session is None or session.recorder is None or session.link is None:
-        return
-    try:
-        session.recorder.write_event(
-            "operator", text, session.link.obc_time_ns(), time.time_ns(), **fields
-        )
-    except (BenchError, ValueError, OSError):  # RecordingError is both
-        pass

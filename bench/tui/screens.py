@@ -118,7 +118,7 @@ class BenchScreen(Screen[None]):
             )
         if self._refreshes % LIVE_NUMBERS_EVERY == 0:
             self.live_panel.show(trace.latest, compact=compact)
-        self.state_badge.show(p.ObcState(link.state), connected=link.connected, latched=latched)
+        self.state_badge.show(link.state, connected=link.connected, latched=latched)
         health = link.health.last
         if health is not self._health:  # a new dict once a second
             self._health = health
@@ -130,14 +130,14 @@ class BenchScreen(Screen[None]):
 
     def _log_new_faults_and_naks(self, link: Any) -> None:
         for fault in link.faults[self._seen_faults :]:
-            code = p.FaultCode(fault.code).name
+            code = _name(p.FaultCode, fault.code)
             self.log_event(f"FAULT {code} at tick {fault.tick} (detail {fault.detail})", "bold red")
         self._seen_faults = len(link.faults)
         new_naks = link.nak_log[self._seen_naks :]
         self._seen_naks += len(new_naks)
         counts: dict[tuple[str, str], int] = {}
         for nak in new_naks:  # a refused stream NAKs every setpoint in flight: one line
-            key = (p.MsgType(nak.cmd_type).name, p.NakCode(nak.code).name.lower())
+            key = (_name(p.MsgType, nak.cmd_type), _name(p.NakCode, nak.code).lower())
             counts[key] = counts.get(key, 0) + 1
         for (command, code), count in counts.items():
             times = f"{count} x " if count > 1 else ""
@@ -172,3 +172,11 @@ class BenchScreen(Screen[None]):
     def log_event(self, text: str, style: str = "") -> None:
         """A timestamped line in the event log."""
         self.log_view.log_event(text, style)
+
+
+def _name(enum: Any, value: int) -> str:
+    """The member's name, or the number for a value this bench does not know (a newer OBC)."""
+    try:
+        return str(enum(value).name)
+    except ValueError:
+        return f"{enum.__name__}({value})"

@@ -16,7 +16,7 @@ def describe_session(session: BenchSession) -> Text:
     ident = link.ident
     options = session.options
     if options.port is None:
-        device = session.emulator.device if session.emulator is not None else None
+        device = session.emulator_device
         port = f"embedded emulator ({device})" if device else "embedded emulator"
     else:
         port = options.port

@@ -30,12 +30,13 @@ from textual.widgets import (
 import protocol as p
 from bench.tui.live import LiveSample
 from bench.tui.messages import StartRequested
-from bench.tui.operations import CONTROLLERS, WAVEFORMS
+from bench.tui.operations import CONTROLLERS, WAVEFORMS, field_problem
 
 REF_STYLE = "bold yellow"
 FIN_STYLE = "bold cyan"
 AXIS_STYLE = "grey42"
 NO_VALUE = "\N{EN DASH}"  # an undefined metric
+FORM_FIELDS = ("amplitude", "freq", "cycles", "hold")
 STATE_CLASSES = {
     p.ObcState.DISARMED: "state-disarmed",
     p.ObcState.ARMED: "state-armed",
@@ -56,13 +57,15 @@ class StateBadge(Static):
 
     _text = ""
 
-    def show(self, state: p.ObcState | None, *, connected: bool, latched: bool) -> None:
+    def show(self, state: p.ObcState | int | None, *, connected: bool, latched: bool) -> None:
         if state is None or not connected:
             text, css = ("NO LINK" if state is not None else "CONNECTING"), "state-offline"
+        elif not isinstance(state, p.ObcState):  # a state this bench does not know
+            text, css = f"STATE {state}", "state-fault"
         else:
             text, css = state.name, STATE_CLASSES[state]
             if latched and state != p.ObcState.ESTOP:
-                text = f"{state.name} (E-STOP latched)"
+                text = f"{text} (E-STOP latched)"
                 css = "state-estop"
         if text != self._text:
             self._text = text
@@ -130,10 +133,13 @@ class HealthPanel(Static):
         p99 = _fmt(health.get("rx_latency_p99_ms"), ".1f", " ms")
         drift = _fmt(health.get("clock_drift_ppm"), "+.0f", " ppm")
         late = health.get("obc_late_setpoints", NO_VALUE)
+        stall = _fmt(health.get("host_stall_worst_ms"), ".0f", " ms")
+        stall_now = _fmt(health.get("host_stall_max_ms"), ".0f", " ms")
+        lead = _fmt(health.get("setpoint_lead_ms"), ".0f", " ms")
         if compact:
             self.update(
-                f"rx {rx} frames/s  CRC {crc}\nlost {lost}  p99 {p99}\n"
-                f"drift {drift}  late {late}  disc {disconnects}",
+                f"rx {rx} frames/s  CRC {crc}\nlost {lost}  late {late}  disc {disconnects}\n"
+                f"host stall {stall}  lead {lead}",
                 layout=False,
             )
             return
@@ -145,6 +151,8 @@ class HealthPanel(Static):
             ("clock drift", drift),
             ("late setpoints", str(late)),
             ("disconnects", str(disconnects)),
+            ("host stalls", f"{stall_now} (worst {stall})"),
+            ("setpoint lead", lead),
         ]
         self.update(_rows(rows, 14), layout=False)
 
@@ -306,26 +314,24 @@ class TestForm(Widget):
                     yield RadioButton(name, value=index == 0, id=f"ctrl-{name}")
         with Horizontal(classes="form-row"):
             yield Label("amp deg", classes="form-label")
-            yield Input("10", id="amplitude", compact=True, type="number")
+            # free text, checked as typed: a field never drops or changes what is typed
+            yield Input("10", id="amplitude", compact=True)
             yield Label("f Hz", classes="form-label")
-            yield Input("1", id="freq", compact=True, type="number")
+            yield Input("1", id="freq", compact=True)
             yield Label("cycles", classes="form-label")
-            yield Input("2", id="cycles", compact=True, type="integer")
+            yield Input("2", id="cycles", compact=True)
             yield Label("hold s", classes="form-label")
-            yield Input("1", id="hold", compact=True, type="number", disabled=True)
+            yield Input("1", id="hold", compact=True, disabled=True)
         with Horizontal(classes="form-row"):
             yield Button("Start F5", id="start", variant="success", compact=True)
-            yield Button("Stop s/Esc", id="stop", variant="warning", compact=True)
-            yield Button("E-STOP x/F12", id="estop", variant="error", compact=True)
+            yield Button("Stop Esc", id="stop", variant="warning", compact=True)
+            yield Button("E-STOP F12", id="estop", variant="error", compact=True)
             yield ProgressBar(total=1.0, show_eta=False, id="progress")
         yield Static("", id="form-message")
 
     def values(self) -> dict[str, str]:
         """The form's fields as text (checked by ``operations.parse_request``)."""
-        out = {
-            name: self.query_one(f"#{name}", Input).value
-            for name in ("amplitude", "freq", "cycles", "hold")
-        }
+        out = {name: self.query_one(f"#{name}", Input).value for name in FORM_FIELDS}
         for name, choices in (("waveform", WAVEFORMS), ("controller", CONTROLLERS)):
             index = self.query_one(f"#{name}", RadioSet).pressed_index
             out[name] = choices[index] if 0 <= index < len(choices) else ""
@@ -343,14 +349,25 @@ class TestForm(Widget):
         self.post_message(StartRequested(self.values()))
 
     def on_input_changed(self, event: Input.Changed) -> None:
-        event.input.remove_class("error")
+        """Check the field as typed: a wrong value is named at once, a corrected one clears
+        its error."""
+        name = event.input.id or ""
+        problem = field_problem(name, event.value) if name in FORM_FIELDS else None
+        event.input.set_class(problem is not None, "error")
+        if problem is not None:
+            self.show_message(problem, error=True, field=name)
+        elif self._message_field == name:
+            self.show_message("")
+
+    _message_field = ""
 
     def show_message(self, text: str | Text, *, error: bool = False, field: str = "") -> None:
         message = self.query_one("#form-message", Static)
         message.update(text, layout=False)  # one line, always
         message.set_class(error, "error")
-        for name in ("amplitude", "freq", "cycles", "hold"):
-            self.query_one(f"#{name}", Input).set_class(name == field, "error")
+        self._message_field = field
+        if field:
+            self.query_one(f"#{field}", Input).add_class("error")
 
     def set_progress(self, fraction: float | None) -> None:
         """Show the fraction of the waveform streamed (None: no test)."""

@@ -91,7 +91,24 @@ def test_square_recorded_exported_reference_matches_what_was_streamed(tmp_path):
     assert np.allclose(t_s, tick / 2000.0)  # seconds on the OBC clock
     apply_tick = np.array([int(s["apply_tick"]) for s in setpoints])
     ref_mdeg = np.array([int(s["ref_mdeg"]) for s in setpoints])
-    assert len(setpoints) == test["run"]["setpoints_sent"] == 1001
+    run = test["run"]
+    # the waveform: 2 s at 500 Hz, covering [0, 2 s) and ending on its last level (-10 deg),
+    # never on the +10 deg of a third cycle; then the fin is brought back to rest (0 deg) at a
+    # limited rate and held there before DISARM
+    waveform = apply_tick < run["end_tick"]
+    assert waveform.sum() == run["setpoints_sent"] == 1000
+    assert ref_mdeg[waveform][-1] == -10_000
+    back = ref_mdeg[~waveform]
+    assert back[-1] == 0 and back.size > 0
+    assert np.abs(np.diff(ref_mdeg[np.flatnonzero(~waveform)[0] - 1 :])).max() <= 40  # 20 deg/s
+    assert run["return_to_rest"]["settled"] is True
+    recorded = read_session(out / "session.mcap")
+    disarm_ns = max(
+        m.log_time_ns for m in recorded.messages("/bench/commands") if m.data["name"] == "Disarm"
+    )
+    before_disarm = recorded.telemetry().between_ticks(0, disarm_ns // 500_000)
+    assert np.abs(before_disarm.pot_deg[-50:]).max() < 0.3  # at rest when disarmed
+    assert (before_disarm.state[-50:] == p.ObcState.ARMED).all()
     # sample for sample on the OBC clock: every telemetry sample from the first setpoint on
     # carries exactly the setpoint in force at its tick
     index, expected = setpoint_in_force(apply_tick, ref_mdeg, tick)
@@ -168,16 +185,54 @@ def test_reconnect_after_the_emulator_restarts_mid_recording(sim_obc, tmp_path):
     assert second.process.poll() is None
 
 
-def test_kill_9_mid_recording_then_recover_loses_at_most_one_second(tmp_path):
+def children_of(pid: int) -> list[int]:
+    found = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(child) for child in found.stdout.split()]
+
+
+def wait_gone(pids: list[int], timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(pid_alive(pid) for pid in pids):
+        time.sleep(0.1)
+    assert not any(pid_alive(pid) for pid in pids), f"still running: {pids}"
+
+
+def test_kill_9_of_the_bench_loses_nothing_the_engine_completes_the_file(tmp_path):
+    """The recording runs in the link engine: a bench (client) killed with SIGKILL loses no
+    data; the engine sees its client gone, disarms and completes the file, then exits, and
+    the emulator with it."""
+    out = tmp_path / "client-killed"
+    recording = start_bench("record", "--duration-s", "60", "--out", str(out))
+    wait_for_session_bytes(out / "session.mcap", 50_000)
+    time.sleep(1.0)
+    (engine,) = children_of(recording.pid)
+    emulators = children_of(engine)
+    assert emulators, "the engine had started its emulator"
+    killed_at_ns = time.time_ns()
+    recording.send_signal(signal.SIGKILL)
+    recording.wait(10)
+    wait_gone([engine, *emulators])
+    session = read_session(out / "session.mcap")
+    assert not session.truncated and session.complete
+    telemetry = session.telemetry()
+    assert telemetry.host_time_ns is not None
+    assert int(telemetry.host_time_ns[-1]) >= killed_at_ns  # recorded up to the end
+    assert (np.diff(telemetry.tick) == 4).all()  # nothing lost
+    assert telemetry.state[-1] == p.ObcState.DISARMED
+
+
+def test_kill_9_of_the_engine_then_recover_loses_at_most_one_second(tmp_path):
     out = tmp_path / "crash"
     recording = start_bench("record", "--duration-s", "60", "--out", str(out))
     wait_for_session_bytes(out / "session.mcap", 50_000)
     time.sleep(2.0)
-    children = subprocess.run(["pgrep", "-P", str(recording.pid)], capture_output=True, text=True)
-    emulator_pids = [int(pid) for pid in children.stdout.split()]
+    (engine,) = children_of(recording.pid)
+    emulator_pids = children_of(engine)
     killed_at_ns = time.time_ns()
-    recording.send_signal(signal.SIGKILL)
-    recording.wait(10)
+    os.kill(engine, signal.SIGKILL)
+    _stdout, stderr = recording.communicate(timeout=30)
+    assert recording.returncode == 3, stderr  # a link error, named
+    assert "link engine ended" in stderr
     path = out / "session.mcap"
 
     info = bench("info", str(path), "--json")
@@ -199,12 +254,9 @@ def test_kill_9_mid_recording_then_recover_loses_at_most_one_second(tmp_path):
     with recovered.open("rb") as handle:
         summary = make_reader(handle).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
-    # the embedded emulator does not outlive the bench that started it
-    assert emulator_pids, "the bench had started its emulator"
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and any(pid_alive(pid) for pid in emulator_pids):
-        time.sleep(0.1)
-    assert not any(pid_alive(pid) for pid in emulator_pids), "the emulator was orphaned"
+    # the embedded emulator does not outlive the engine that started it
+    assert emulator_pids, "the engine had started its emulator"
+    wait_gone(emulator_pids, 10.0)
 
 
 def pid_alive(pid: int) -> bool:

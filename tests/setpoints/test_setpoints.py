@@ -43,14 +43,14 @@ def test_sine_values_and_duration() -> None:
     t = np.array([0.0, 1, 2, 3, 4]) * quarter
     assert w.sample(t) == pytest.approx([1.0, 9.0, 1.0, -7.0, 1.0], abs=1e-12)
     times = w.sample_times_s(FS_HZ)
-    assert times[0] == 0.0 and times[-1] == pytest.approx(6.0) and times.size == 3001
+    assert times[0] == 0.0 and times[-1] == pytest.approx(6.0 - DT_S) and times.size == 3000
     assert w.sample(times) == pytest.approx(1.0 + 8.0 * np.sin(2 * np.pi * 0.5 * times))
 
 
 @pytest.mark.parametrize("duty", [0.5, 0.3, 0.8])
 def test_square_levels_and_duty(duty: float) -> None:
     w = Square(amplitude_deg=10.0, freq_hz=2.0, duty=duty, cycles=4, offset_deg=-1.0)
-    t = w.sample_times_s(FS_HZ)[:-1]  # whole cycles, half-open
+    t = w.sample_times_s(FS_HZ)  # whole cycles, half-open
     v = w.sample(t)
     assert set(np.unique(v)) == {9.0, -11.0}
     assert v[0] == 9.0  # starts high
@@ -112,7 +112,7 @@ def test_step_and_staircase() -> None:
         assert v[round(i * 0.1 * FS_HZ)] == level
         if i:
             assert v[round(i * 0.1 * FS_HZ) - 1] == st_.levels_deg[i - 1]
-    assert v[-1] == 3.0  # the end time holds the last level
+    assert v[-1] == 3.0 == st_.final_deg()  # the last sample holds the last level
 
 
 def test_sample_outside_the_waveform_is_refused() -> None:
@@ -305,7 +305,7 @@ def test_csv_profile_reads_and_interpolates(tmp_path: Path) -> None:
     assert w.t_points_s == (0.0, 0.1, 0.4) and w.ref_points_deg == (0.0, 4.0, -2.0)
     assert w.duration_s == 0.4
     t = w.sample_times_s(FS_HZ)
-    assert t.size == 201
+    assert t.size == 200
     assert w.sample(t) == pytest.approx(np.interp(t, [0.0, 0.1, 0.4], [0.0, 4.0, -2.0]))
     assert w.sample([0.05, 0.25]) == pytest.approx([2.0, 1.0])
     assert w.max_rate_deg_s() == pytest.approx(40.0)
@@ -433,3 +433,33 @@ def test_accepted_continuous_waveforms_respect_the_rate_limit(w: Waveform, limit
     t = np.linspace(0.0, w.duration_s, 20_001)  # evenly spaced: no near-zero time steps
     slopes = np.abs(np.diff(w.sample(t)) / np.diff(t))
     assert np.max(slopes) <= limit * (1 + 1e-9) + 1e-9
+
+
+@PROPERTY_SETTINGS
+@given(waveforms)
+def test_streamed_samples_cover_the_waveform_and_end_on_its_last_value(w: Waveform) -> None:
+    """The stream's hold periods cover [0, duration) exactly, and its last setpoint is the
+    waveform's own final value, never the first value of a cycle that is not streamed (the
+    bug: a square test ended with a full-amplitude step)."""
+    try:
+        check_limits(w, fin_limit_deg=1e6, sample_rate_hz=FS_HZ)
+    except SetpointLimitError:
+        return  # not streamable at FS_HZ: refused before anything is sent
+    t = w.sample_times_s(FS_HZ)
+    assert t[0] == 0.0
+    assert np.all(np.diff(t) == pytest.approx(DT_S))
+    assert t[-1] < w.duration_s - 1e-12 or t.size == 1
+    assert t[-1] + DT_S >= w.duration_s - 1e-9  # the last hold reaches the end
+    last = float(w.sample(t)[-1])
+    rate = w.max_rate_deg_s()
+    if rate is None:  # made of levels: exactly the last level
+        assert last == w.final_deg()
+    else:  # continuous: within what it moves in one setpoint period
+        assert abs(last - w.final_deg()) <= rate * DT_S + 1e-9
+
+
+def test_square_stream_ends_on_the_low_level() -> None:
+    w = Square(amplitude_deg=5.0, freq_hz=0.5, cycles=2)
+    v = w.sample(w.sample_times_s(FS_HZ))
+    assert v.size == 2000 and v[-1] == -5.0 == w.final_deg()
+    assert np.count_nonzero(np.diff(v)) == 3  # high, low, high, low: no trailing edge

@@ -39,8 +39,14 @@ async def wait_until(
 
 
 def text_of(app: BenchApp, selector: str) -> str:
-    """The text a widget shows on screen now, its lines joined by newlines."""
-    widget = app.query_one(selector)
+    """The text a widget shows on screen now, its lines joined by newlines (for the footer:
+    the keys it shows)."""
+    if selector == "Footer":
+        return "  ".join(text_of_widget(key) for key in app.screen.query("FooterKey"))
+    return text_of_widget(app.query_one(selector))
+
+
+def text_of_widget(widget: Any) -> str:
     width, height = widget.outer_size
     return "\n".join(strip.text for strip in widget.render_lines(Region(0, 0, width, height)))
 
@@ -68,19 +74,21 @@ def run_app(
     return app
 
 
-def sent_messages(app: BenchApp) -> list[Any]:
-    """Spy on the link: every message sent from now on (heartbeats left out)."""
+async def settled_status(app: BenchApp, pilot: Pilot[Any]) -> None:
+    """Wait for a status from the engine newer than now (the engine sends one every 50 ms)."""
+    client = app.session.client
+    first = client.status
+    await wait_until(pilot, lambda: client.status is not first, "a fresh status")
+    second = client.status
+    await wait_until(pilot, lambda: client.status is not second, "another fresh status")
+
+
+def commands_sent(app: BenchApp) -> Callable[[], int]:
+    """Frames other than heartbeats and setpoints the engine sends from now on (the count the
+    engine itself keeps, as of its latest status)."""
     link = app.link
-    sent: list[Any] = []
-    original = link.send
-
-    def spy(msg: Any, **kwargs: Any) -> int:
-        if not isinstance(msg, p.Heartbeat):
-            sent.append(msg)
-        return original(msg, **kwargs)
-
-    link.send = spy
-    return sent
+    before = link.tx_commands
+    return lambda: link.tx_commands - before
 
 
 def test_shows_identity_state_and_live_telemetry(tmp_path):
@@ -93,12 +101,15 @@ def test_shows_identity_state_and_live_telemetry(tmp_path):
         assert app.query_one("#state").has_class("state-disarmed")
         await wait_until(pilot, lambda: "fin (pot)" in text_of(app, "#live"), "live numbers")
         assert app.trace is not None
-        first = app.trace.frames
+        first = app.trace.samples
         # the OBC keeps streaming while idle (lockstep free-run): the view keeps moving
-        await wait_until(pilot, lambda: app.trace.frames > first + 100, "more telemetry")
+        await wait_until(pilot, lambda: app.trace.samples > first + 100, "more telemetry")
         assert len(app.trace.t_s) > 100
         await wait_until(pilot, lambda: "frames/s" in text_of(app, "#health"), "link health")
         assert "controller   pid" in text_of(app, "#config")
+        footer = text_of(app, "Footer")
+        assert "E-STOP" in footer and "Start" in footer and "Quit" in footer
+        assert "Reset" not in footer  # only while an e-stop or a fault is latched
 
     run_app(tmp_path, scenario)
 
@@ -106,7 +117,8 @@ def test_shows_identity_state_and_live_telemetry(tmp_path):
 def test_out_of_range_and_non_numeric_inputs_are_refused_and_nothing_is_sent(tmp_path):
     async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
         assert app.screen.has_class("-narrow")  # the 80x24 layout
-        sent = sent_messages(app)
+        await settled_status(app, pilot)
+        sent = commands_sent(app)
         amplitude = app.query_one("#amplitude", Input)
         amplitude.value = "12"
         await pilot.click("#start")
@@ -121,8 +133,8 @@ def test_out_of_range_and_non_numeric_inputs_are_refused_and_nothing_is_sent(tmp
         app.query_one("#cycles", Input).value = "0"
         await pilot.press("f5")
         await wait_until(pilot, lambda: "cycles: must be >= 1" in text_of(app, "#form-message"), "")
-        await pilot.pause(0.3)
-        assert sent == []  # no CONFIG, ARM or SETPOINT went out
+        await settled_status(app, pilot)
+        assert sent() == 0  # no CONFIG, ARM or SETPOINT went out
         assert app.running is None and not (tmp_path / "results.json").exists()
 
     run_app(tmp_path, scenario, size=NARROW)
@@ -148,7 +160,7 @@ def test_square_test_shows_metrics_writes_results_and_quit_completes_the_session
         assert 0.05 < entry["fin"]["rising"]["rise_time_s"] < 0.5
         assert results["obc"]["emulated"] is True and results["passed"] is True
         assert f"{entry['fin']['rising']['rise_time_s']:.3f}" in metrics
-        await pilot.press("q")
+        await pilot.press("ctrl+q")
         await wait_until(pilot, lambda: app.return_code is not None, "the app to exit")
 
     app = run_app(tmp_path, scenario)
@@ -162,19 +174,24 @@ def test_square_test_shows_metrics_writes_results_and_quit_completes_the_session
 def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path):
     async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
         link = app.link
-        await pilot.press("x")  # idle: the OBC goes to ESTOP and stays there
+        await pilot.press("f12")  # idle: the OBC goes to ESTOP and stays there
+        assert app.estop_latched  # shown as sent at once, before any answer
         await wait_until(pilot, lambda: link.state == p.ObcState.ESTOP, "ESTOP from the OBC")
         await wait_until(
             pilot, lambda: text_of(app, "#state").strip() == "ESTOP", "the ESTOP badge"
         )
         assert app.query_one("#state").has_class("state-estop")
-        sent = sent_messages(app)
+        await wait_until(pilot, lambda: "acknowledged" in logged(app), "the ACK shown")
+        await wait_until(pilot, lambda: "Reset" in text_of(app, "Footer"), "Reset in the footer")
+        await settled_status(app, pilot)
+        sent = commands_sent(app)
         await pilot.press("f5")
         await wait_until(pilot, lambda: "latched" in text_of(app, "#form-message"), "refusal")
-        assert sent == [] and app.running is None
-        await pilot.press("r")
+        await settled_status(app, pilot)
+        assert sent() == 0 and app.running is None
+        await pilot.press("f9")
         await wait_until(pilot, lambda: link.state == p.ObcState.DISARMED, "the reset")
-        assert not app.estop_latched
+        await wait_until(pilot, lambda: not app.estop_latched, "the latch released")
 
         # a long sine: E-STOP while it streams ends it at once
         await pilot.click("#wave-sine")
@@ -185,30 +202,34 @@ def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path)
         await wait_until(pilot, lambda: link.state == p.ObcState.ARMED, "the fin to arm")
         await pilot.press("f12")
         await wait_until(pilot, lambda: app.running is None, "the test to end")
-        assert "stopped" in text_of(app, "#form-message")
+        assert "stopped" in text_of(app, "#form-message") or "E-STOP" in text_of(
+            app, "#form-message"
+        )
         assert any(f.code == p.FaultCode.ESTOP for f in link.faults)
-        # latched in the UI whatever the runner's closing DISARM did to the OBC's own latch
-        assert app.estop_latched
+        # latched in the engine and on the OBC: no DISARM followed the ESTOP
+        await settled_status(app, pilot)
+        assert app.estop_latched and link.estop_latched
+        assert link.state == p.ObcState.ESTOP
         await wait_until(pilot, lambda: app.query_one("#state").has_class("state-estop"), "badge")
         entry = json.loads((tmp_path / "results.json").read_text())["tests"][-1]
         assert entry["kind"] == "sine" and entry["passed"] is False and "error" in entry
 
-        # Stop (s) disarms a running test without latching anything
-        await pilot.press("r")
+        # Stop (Esc) brings the fin back to rest and disarms, without latching anything
+        await pilot.press("f9")
         await wait_until(pilot, lambda: not app.estop_latched, "the reset")
         app.action_start()
         await wait_until(pilot, lambda: link.state == p.ObcState.ARMED, "the fin to arm")
-        await pilot.press("s")
+        await pilot.press("escape")
         await wait_until(pilot, lambda: app.running is None, "the test to stop")
         assert "stopped by the operator" in text_of(app, "#form-message")
-        assert link.state == p.ObcState.DISARMED and not app.estop_latched
+        await wait_until(pilot, lambda: link.state == p.ObcState.DISARMED, "DISARM")
+        assert not app.estop_latched
         tests = json.loads((tmp_path / "results.json").read_text())["tests"]
         assert [t["name"] for t in tests] == ["sine-1", "sine-2"]
 
     run_app(tmp_path, scenario)
-    operator = [
-        e.text for e in read_session(tmp_path / "session.mcap").events() if e.kind == "operator"
-    ]
+    session = read_session(tmp_path / "session.mcap")
+    operator = [e.text for e in session.events() if e.kind == "operator"]
     assert operator == [
         "E-STOP pressed",
         "Reset pressed",
@@ -216,3 +237,72 @@ def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path)
         "Reset pressed",
         "Stop pressed",
     ]
+    ends = [e for e in session.events() if e.kind == "test_end"]
+    starts = [e for e in session.events() if e.kind == "test_start"]
+    assert len(starts) == len(ends) == 2  # every test_start has its test_end, with the reason
+    assert [e.fields["status"] for e in ends] == ["estop", "stopped"]
+    assert "stopped by the operator" in ends[1].fields["reason"]
+
+
+def logged(app: BenchApp) -> str:
+    return "\n".join(line.text for line in app.view.log_view.lines)
+
+
+FOCUS_TARGETS = ("#amplitude", "#freq", "#cycles", "#waveform", "#controller", "#start", "#stop")
+
+
+def test_safety_keys_work_whatever_has_the_focus_even_while_typing(tmp_path):
+    """E-STOP (F12), Reset (F9), Stop (Esc) and Quit (Ctrl+Q) from every focus position, with
+    a value half typed into the focused field: no field swallows them, and typing never loses
+    or changes a character."""
+
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        link = app.link
+        for target in FOCUS_TARGETS:
+            widget = app.query_one(target)
+            widget.focus()
+            await pilot.pause()
+            assert app.focused is widget, target
+            if isinstance(widget, Input):
+                widget.value = ""
+                await pilot.press(*"2.5")
+                assert widget.value == "2.5"  # typed as is, never "25"
+            await pilot.press("f12")
+            await wait_until(pilot, lambda: link.state == p.ObcState.ESTOP, f"ESTOP at {target}")
+            assert app.focused is widget  # the key did not move the focus either
+            await pilot.press("f9")
+            await wait_until(pilot, lambda: not app.estop_latched, f"reset at {target}")
+            await wait_until(pilot, lambda: link.state == p.ObcState.DISARMED, "DISARMED")
+        # typed values are checked as typed, and a corrected field clears its error
+        cycles = app.query_one("#cycles", Input)
+        cycles.focus()
+        cycles.value = ""
+        await pilot.press(*"2.5")
+        await wait_until(
+            pilot, lambda: "not a whole number" in text_of(app, "#form-message"), "the error"
+        )
+        assert cycles.has_class("error")
+        await pilot.press("backspace", "backspace")
+        await wait_until(pilot, lambda: not cycles.has_class("error"), "the error cleared")
+        assert "not a whole number" not in text_of(app, "#form-message")
+        # Stop from inside a field while a test runs
+        app.query_one("#freq", Input).value = "0.2"
+        app.query_one("#amplitude", Input).value = "5"
+        cycles.value = "40"
+        app.action_start()
+        await wait_until(pilot, lambda: link.state == p.ObcState.ARMED, "the fin to arm")
+        cycles.focus()
+        await pilot.press("escape")
+        await wait_until(pilot, lambda: app.running is None, "the test to stop")
+        await wait_until(pilot, lambda: link.state == p.ObcState.DISARMED, "DISARM")
+        # and Quit from inside a field
+        await pilot.press("ctrl+q")
+        await wait_until(pilot, lambda: app.return_code is not None, "the app to exit")
+
+    app = run_app(tmp_path, scenario)
+    assert app.return_code == 0
+    session = read_session(tmp_path / "session.mcap")
+    assert not session.truncated
+    operator = [e.text for e in session.events() if e.kind == "operator"]
+    assert operator.count("E-STOP pressed") == len(FOCUS_TARGETS)
+    assert operator.count("Reset pressed") == len(FOCUS_TARGETS)

@@ -1,9 +1,8 @@
 """The terminal UI's parts that need no terminal: the form check, the trace buffer, the braille
-plot, the metrics table, the GC/GIL policy, message merging and the import boundary."""
+plot, the metrics table, message merging and the import boundary."""
 
 from __future__ import annotations
 
-import gc
 import json
 import re
 import subprocess
@@ -17,8 +16,7 @@ import protocol as p
 from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
-from bench.tui.operations import FormError, parse_request
-from bench.tui.realtime import RealtimePolicy
+from bench.tui.operations import FormError, field_problem, parse_request
 from bench.tui.widgets import braille_cells, metrics_table, nice_limit
 
 SQUARE = {"waveform": "square", "controller": "pid", "amplitude": "10", "freq": "1", "cycles": "2"}
@@ -33,11 +31,15 @@ SCALING = Scaling(
 )
 
 
-def frames(start_tick: int, count: int, ref_mdeg: int = 1000) -> list[tuple[int, p.Telemetry]]:
-    return [
-        (0, p.Telemetry(start_tick + 4 * k, ref_mdeg, 0, 50, 0, 0, 0, p.ObcState.ARMED, 0x10))
-        for k in range(count)
-    ]
+def frames(start_tick: int, count: int, ref_mdeg: int = 1000) -> np.ndarray:
+    """Telemetry rows as the link engine's ring holds them (ROW_COLUMNS)."""
+    return np.array(
+        [
+            (start_tick + 4 * k, ref_mdeg, 0, 50, 0, 0, 0, p.ObcState.ARMED, 0x10, 0)
+            for k in range(count)
+        ],
+        dtype=np.int64,
+    )
 
 
 def test_a_valid_form_gives_the_test_the_cli_would_run():
@@ -74,6 +76,28 @@ def test_invalid_entries_name_the_field_and_why(changes, field, message):
     assert caught.value.field == field
 
 
+@pytest.mark.parametrize(
+    ("name", "text", "problem"),
+    [
+        ("cycles", "2.5", "cycles: '2.5' is not a whole number"),  # never silently 25
+        ("cycles", "2x", "cycles: '2x' is not a whole number"),  # letters are not dropped
+        ("cycles", "0", "cycles: must be >= 1, got 0"),
+        ("amplitude", "1e", "amplitude: '1e' is not a number (deg)"),
+        ("freq", "-1", "frequency: must be > 0 Hz, got -1"),
+        ("hold", "", "hold: enter a number (s)"),
+    ],
+)
+def test_a_field_is_checked_as_typed(name, text, problem):
+    assert field_problem(name, text) == problem
+
+
+@pytest.mark.parametrize(
+    ("name", "text"), [("cycles", "3"), ("amplitude", "-2.5"), ("freq", "1e-1"), ("hold", ".5")]
+)
+def test_a_corrected_field_has_no_problem(name, text):
+    assert field_problem(name, text) is None
+
+
 def test_a_smaller_obc_fin_limit_is_honoured():
     with pytest.raises(FormError, match=re.escape("beyond the fin limit +-8 deg")):
         parse_request({**SQUARE, "amplitude": "9"}, fin_limit_deg=8.0)
@@ -82,7 +106,7 @@ def test_a_smaller_obc_fin_limit_is_honoured():
 def test_trace_buffer_keeps_the_window_and_the_latest_sample():
     trace = TraceBuffer(SCALING, window_s=1.0)
     trace.add(frames(0, 1000))  # 2 s of 500 Hz telemetry
-    assert trace.frames == 1000
+    assert trace.samples == 1000
     assert trace.t_s[-1] == pytest.approx(3996 / 2000)
     assert trace.t_s[-1] - trace.t_s[0] <= 1.0 + 1e-9 and len(trace.t_s) == 501
     assert trace.latest is not None
@@ -154,21 +178,6 @@ def test_metrics_table_for_a_sine_shows_magnitude_and_phase():
     assert "-0.25" in text and "-12.3" in text and "yes" in text
 
 
-def test_realtime_policy_freezes_and_restores():
-    before = (gc.get_threshold(), sys.getswitchinterval(), gc.get_freeze_count())
-    policy = RealtimePolicy(period_s=0.0)
-    policy.start()
-    try:
-        assert gc.get_threshold()[2] > 1_000_000 and gc.get_freeze_count() > 0
-        assert sys.getswitchinterval() == pytest.approx(0.001)
-        policy.idle()
-        assert policy.full_collections == 1
-    finally:
-        policy.stop()
-    assert (gc.get_threshold(), sys.getswitchinterval()) == before[:2]
-    assert gc.get_freeze_count() == 0
-
-
 def test_progress_messages_merge_but_results_do_not():
     assert RunProgress(0.6).can_replace(RunProgress(0.5))
     assert not RunProgress(0.6).can_replace(RunDone(None))  # type: ignore[arg-type]
@@ -176,8 +185,8 @@ def test_progress_messages_merge_but_results_do_not():
 
 def test_the_ui_helpers_import_no_textual():
     code = (
-        "import json, sys, bench.tui, bench.tui.operations, bench.tui.live, bench.tui.summary, "
-        "bench.tui.realtime; print(json.dumps('textual' in sys.modules))"
+        "import json, sys, bench.tui, bench.tui.operations, bench.tui.live, bench.tui.summary; "
+        "print(json.dumps('textual' in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout) is False

@@ -1,19 +1,20 @@
-"""Keep the link's threads on time while the UI draws, in the same Python process.
+"""Keep the link engine's threads on time, in the engine process (``bench.engine.server``).
 
 The reader, heartbeat and setpoint-streaming threads need the GIL within a few ms (the
-real-time setpoint lead is 20 ms, the OBC watchdog 100 ms) while Textual draws in the main
-thread. Measured with the UI on a loaded 2-core PC, 2 s square waves at real time:
+real-time setpoint lead is 50 ms at least, the OBC watchdog 100 ms). Measured when the link
+still ran in the UI's process, on a loaded 2-core PC, 2 s square waves at real time:
 
 * A full (generation 2) garbage collection holds the GIL while it scans every tracked object:
-  with Textual's widgets and the link's ring buffer (tens of thousands of telemetry
-  NamedTuples, which the collector never untracks) 70-150 ms, every few seconds once the UI
-  draws: watchdog faults. ``stream_waveform`` pauses the collector while it streams; this
-  policy also covers the rest (configure, arm, the armed tail of a test, idle time): the
-  objects that exist once the UI is built are frozen, no full collection starts by itself,
-  and one runs every 30 s only while no test runs and the fin is not armed. Young
+  70-150 ms with a large heap, every few seconds: watchdog faults. The streamer pauses the
+  collector while it streams; this policy also covers the rest (configure, arm, the end of a
+  test, idle time): the objects that exist once the engine is up are frozen, no full
+  collection starts by itself, and one runs every 30 s only while no test runs. Young
   collections (a few ms) stay automatic.
 * With the default 5 ms switch interval the streamer still sent 15-56 late setpoints per test;
-  with 1 ms, none in most runs (the odd one from the OS scheduler on a loaded machine).
+  with 1 ms, none in most runs.
+
+The engine's own process keeps the UI's objects out of its heap altogether (the reason it is
+a process of its own; see ``bench/engine/__init__.py``).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class RealtimePolicy:
         self._last_full = time.monotonic()
 
     def idle(self) -> None:
-        """Call when nothing is armed: a full collection if one is due."""
+        """Call when no test runs: a full collection if one is due."""
         if self._saved is None or time.monotonic() - self._last_full < self.period_s:
             return
         gc.collect()
