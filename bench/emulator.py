@@ -76,7 +76,12 @@ class EmbeddedEmulator:
         reader.start()
         reader.join(STARTUP_TIMEOUT_S)
         if not first_line or not first_line[0].strip():
-            code = self.process.poll()
+            # its stdout closed (or nothing within the timeout): wait for the process to end
+            # before deciding, so that a refusal of its options is read as one
+            try:
+                code = self.process.wait(STARTUP_TIMEOUT_S if first_line else 0.5)
+            except subprocess.TimeoutExpired:
+                code = None
             errors = ""
             if code is not None and self.process.stderr is not None:
                 errors = self.process.stderr.read().strip()
@@ -120,10 +125,6 @@ class EmbeddedEmulator:
                 process.kill()
                 process.wait(5.0)
         shutil.rmtree(self._dir, ignore_errors=True)
-
-    @property
-    def alive(self) -> bool:
-        return self.process is not None and self.process.poll() is None
 
     def __enter__(self) -> EmbeddedEmulator:
         return self.start()

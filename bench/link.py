@@ -538,7 +538,11 @@ class Link:
             tick = msg.tick
             previous = self.last_tick
             restarted = self._restarted(previous, tick)
-            if restarted:
+            if restarted:  # before the state: a stream sees the restart, not a disarm
+                with self._telemetry_cond:
+                    self.epoch += 1
+                    self.latest_obc_tick = tick
+                    self._granted_tick = 0
                 self.clock.reset()
             self.clock.add(tick, host_ns)
             state = _enum_or_int(p.ObcState, msg.state)
@@ -551,8 +555,6 @@ class Link:
                     capture.host_time_ns.append(host_ns)
             with self._telemetry_cond:
                 if restarted:
-                    self.epoch += 1
-                    self.latest_obc_tick = tick
                     self.obc_ticks_elapsed += max(tick, 0)
                 elif previous >= 0:
                     self.obc_ticks_elapsed += (tick - previous) & 0xFFFFFFFF

@@ -28,6 +28,7 @@ from bench.errors import (
     EStopError,
     LinkTimeoutError,
     ObcFaultError,
+    ObcRestartedError,
     TestStopped,
 )
 from bench.health import HostStallMonitor
@@ -324,8 +325,13 @@ class SetpointStream:
             raise TestStopped(stop.reason or "stopped by the operator")
 
     def check_run(self) -> None:
-        """Raise if the OBC faulted, refused a setpoint or left the armed state."""
+        """Raise if the OBC restarted, faulted, refused a setpoint or left the armed state."""
         link = self.link
+        if link.epoch != self.epoch:
+            raise ObcRestartedError(
+                f"the OBC restarted during the test (its clock began again at tick "
+                f"{link.last_tick}); the fin is disarmed"
+            )
         if len(link.faults) > self.faults_before:
             fault = link.faults[self.faults_before]
             kind = EStopError if fault.code == p.FaultCode.ESTOP else ObcFaultError

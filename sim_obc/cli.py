@@ -123,6 +123,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="close the pty after S s of OBC time and reopen it (new path; --link follows)",
     )
+    faults.add_argument(
+        "--reset-after",
+        type=float,
+        default=None,
+        metavar="S",
+        help="reset the OBC after S s of OBC time (tick 0 again, disarmed, default "
+        "configuration), the pty staying open: a brown-out behind a USB adapter",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     add_simulate_parser(sub)
     return parser
@@ -150,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
             stall_ms=args.stall_ms,
             stall_at_s=args.stall_at_s,
             disconnect_after_s=args.disconnect_after,
+            reset_after_s=args.reset_after,
             seed=params.seed + 1,
         )
     except (ParamsError, ValueError) as error:
@@ -170,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
         faults=fault_injection,
         announce=announce_stdout,
         lifeline_fd=sys.stdin.fileno() if args.stdin_lifeline else None,
+        rebuild=lambda: build_firmware(
+            params, lockstep=args.lockstep, watchdog_ms=args.watchdog_ms
+        ),
     )
 
 

@@ -16,6 +16,7 @@ import signal
 import sys
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +40,7 @@ class FaultInjection:
     stall_ms: int = 0  # the OBC goes silent once for this long (frames discarded) ...
     stall_at_s: float = 1.0  # ... starting at this OBC time
     disconnect_after_s: float | None = None  # close the pty at this OBC time, then reopen it
+    reset_after_s: float | None = None  # the OBC resets at this OBC time (the pty stays open)
     seed: int = 1
 
     def __post_init__(self) -> None:
@@ -50,6 +52,8 @@ class FaultInjection:
             raise ValueError(f"--stall-ms must be >= 0, got {self.stall_ms}")
         if self.disconnect_after_s is not None and self.disconnect_after_s <= 0:
             raise ValueError(f"--disconnect-after must be > 0 s, got {self.disconnect_after_s}")
+        if self.reset_after_s is not None and self.reset_after_s <= 0:
+            raise ValueError(f"--reset-after must be > 0 s, got {self.reset_after_s}")
 
 
 class PtyTransport:
@@ -165,9 +169,11 @@ def serve(
     faults: FaultInjection | None = None,
     announce=print,
     lifeline_fd: int | None = None,
+    rebuild: Callable[[], Firmware] | None = None,
 ) -> int:
     """Run the OBC until SIGINT/SIGTERM (or, with ``lifeline_fd``, until that descriptor
-    reaches end of file). Returns the exit code (0)."""
+    reaches end of file). Returns the exit code (0). ``rebuild`` makes the fresh firmware of
+    an OBC reset (``faults.reset_after_s``: a brown-out behind a USB adapter that stays)."""
     stopping = False
 
     def stop(_signum: int, _frame: object) -> None:
@@ -181,6 +187,11 @@ def serve(
     disconnect_tick = (
         round(faults.disconnect_after_s * rate_hz)
         if faults is not None and faults.disconnect_after_s is not None
+        else None
+    )
+    reset_tick = (
+        round(faults.reset_after_s * rate_hz)
+        if faults is not None and faults.reset_after_s is not None and rebuild is not None
         else None
     )
     t0 = time.monotonic()
@@ -220,6 +231,11 @@ def serve(
                         firmware.last_rx_tick = target
                 firmware.run_to(target)
             transport.write(output.apply(firmware.take_output(), firmware.tick))
+            if reset_tick is not None and firmware.tick >= reset_tick and rebuild is not None:
+                reset_tick = None
+                firmware = rebuild()  # tick 0, disarmed, the default configuration
+                announce("reset")
+                t0, tick0 = time.monotonic(), firmware.tick
             if disconnect_tick is not None and firmware.tick >= disconnect_tick:
                 disconnect_tick = None
                 transport.reopen()

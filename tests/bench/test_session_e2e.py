@@ -171,10 +171,11 @@ def test_reconnect_after_the_emulator_restarts_mid_recording(sim_obc, tmp_path):
     _stdout, stderr = recording.communicate(timeout=60)
     assert recording.returncode == 0, stderr
     assert "link to" in stderr and "lost" in stderr and "back" in stderr
+    assert "the OBC restarted" in stderr  # detected and named
     session = read_session(out / "session.mcap")
     assert not session.truncated  # a complete, indexed file
     kinds = [event.kind for event in session.events()]
-    assert "link_lost" in kinds and "link_back" in kinds
+    assert "link_lost" in kinds and "link_back" in kinds and "obc_restart" in kinds
     gaps = session.gaps()
     assert gaps, "the gap must be marked"
     telemetry = session.telemetry()
@@ -288,3 +289,57 @@ def test_ctrl_c_disarms_the_fin_and_closes_the_file(tmp_path):
     telemetry = session.telemetry()
     assert telemetry.state[-1] == 0  # DISARMED at the end of the recording
     assert (telemetry.state == 1).any()
+
+
+def test_an_obc_reset_mid_test_stops_the_test_with_that_reason(sim_obc, tmp_path):
+    """A brown-out behind a USB adapter that stays: the port stays open, the OBC's clock
+    starts again at 0, disarmed. The running test stops naming the restart, the results and
+    the recording keep everything, and the recording goes on after the restart."""
+    obc = sim_obc("--reset-after", "3")
+    out = tmp_path / "reset"
+    done = bench(
+        "sine",
+        "--amplitude-deg",
+        "5",
+        "--freq-hz",
+        "0.5",
+        "--cycles",
+        "10",
+        "--port",
+        obc.port,
+        "--out",
+        str(out),
+        timeout=60,
+    )
+    assert done.returncode == 1, done.stderr  # the test failed, the bench did not
+    assert "restarted" in done.stderr
+    results = json.loads((out / "results.json").read_text())
+    (test,) = results["tests"]
+    assert "OBC restarted" in test["error"] and test["passed"] is False
+    session = read_session(out / "session.mcap")
+    assert not session.truncated
+    events = {event.kind: event for event in session.events()}
+    assert events["test_end"].fields["status"] == "obc_restarted"
+    assert "obc_restart" in events
+    telemetry = session.telemetry()
+    back = np.flatnonzero(np.diff(telemetry.tick) < 0)
+    assert len(back) == 1  # both of the OBC's lives are recorded, one restart between
+    assert telemetry.tick[back[0] + 1] < 4000  # the new clock began near 0
+
+
+def test_a_lockstep_recording_runs_fast_and_carries_on_across_an_obc_reset(sim_obc, tmp_path):
+    obc = sim_obc("--lockstep", "--reset-after", "2")
+    out = tmp_path / "rec"
+    started = time.monotonic()
+    done = bench("record", "--duration-s", "20", "--port", obc.port, "--out", str(out))
+    wall_s = time.monotonic() - started
+    assert done.returncode == 0, done.stderr
+    assert "the OBC restarted" in done.stderr
+    session = read_session(out / "session.mcap")
+    telemetry = session.telemetry()
+    ticks = np.diff(telemetry.tick)
+    assert (ticks[ticks > 0] == 4).all() and (ticks < 0).sum() == 1
+    recorded_s = (ticks[ticks > 0].sum() + telemetry.tick[np.flatnonzero(ticks < 0)[0] + 1]) / 2000
+    assert recorded_s >= 20.0 - 0.01
+    assert "obc_restart" in [event.kind for event in session.events()]
+    print(f"lockstep free-run: {recorded_s:.1f} s of OBC time in {wall_s:.1f} s of wall time")
