@@ -46,6 +46,7 @@ FREEZE_EVERY_S, FREEZE_FOR_S = 2.0, 0.5
 
 def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: Path) -> dict:
     import protocol as p
+    from bench.errors import EStopError
     from bench.runner import BenchSession, SessionOptions, run_waveform
     from bench.session import read_session
     from bench.setpoints import Sine
@@ -67,13 +68,11 @@ def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: P
         results["runs_end_ns"] = time.time_ns()
         long_sine = Sine(amplitude_deg=5.0, freq_hz=0.5, cycles=20)
         for _trial in range(estops):
-            errors: list[BaseException] = []
-
             def stream() -> None:
                 try:
                     run_waveform(session, "estop-trial", long_sine, config)
-                except Exception as error:  # the e-stop ends it: expected
-                    errors.append(error)
+                except EStopError:  # the e-stop ends it, as it should
+                    pass
 
             runner = threading.Thread(target=stream)
             runner.start()
