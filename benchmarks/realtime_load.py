@@ -15,7 +15,8 @@ time from the client's request to the OBC's ACK is measured (the engine stamps t
 monotonic clock), then Reset. Late setpoints are the OBC's own count; watchdog faults are the
 OBC's FAULT frames; frames lost are telemetry frames missing from a run plus sequence gaps in
 either direction; the worst host stall is the engine's stall monitor over the runs (recorded
-per second in the session's link health).
+per second in the session's link health). Emulator overruns (the emulated OBC itself starved
+of CPU and catching up, which no host lead can cover) are reported beside each condition.
 
 Last line: ``late_setpoints=<n> watchdog_faults=<n> frames_lost=<n> worst_host_stall_ms=<x>
 estop_ack_p99_ms=<x>``. Targets: 0, 0, 0 in every condition; E-STOP p99 < 20 ms.
@@ -68,6 +69,7 @@ def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: P
         results["runs_end_ns"] = time.time_ns()
         long_sine = Sine(amplitude_deg=5.0, freq_hz=0.5, cycles=20)
         for _trial in range(estops):
+
             def stream() -> None:
                 try:
                     run_waveform(session, "estop-trial", long_sine, config)
@@ -112,6 +114,7 @@ def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: P
         if results["runs_start_ns"] <= m.data["host_time_ns"] <= results["runs_end_ns"] + 1e9
     ]
     results["worst_host_stall_ms"] = max(stalls, default=0.0)
+    results["obc_overruns"] = int(health.get("obc_overruns") or 0)  # the emulator fell behind
     results["frames_lost"] = results["frames_missing"] + int(
         (health.get("rx_frames_lost") or 0) + (health.get("obc_frames_lost") or 0)
     )
@@ -168,6 +171,7 @@ def main() -> None:
     parser.add_argument("--duration-s", type=float, default=10.0, help="length of each run")
     parser.add_argument("--estops", type=int, default=10, help="E-STOP trials per condition")
     parser.add_argument("--conditions", default=",".join(CONDITIONS))
+    parser.add_argument("--keep", type=Path, help="keep the sessions in this directory")
     parser.add_argument("--client", choices=CONDITIONS, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -176,7 +180,8 @@ def main() -> None:
         return
     conditions = [c for c in args.conditions.split(",") if c]
     rows = []
-    with tempfile.TemporaryDirectory(prefix="afc-realtime-") as root:
+    with tempfile.TemporaryDirectory(prefix="afc-realtime-") as scratch:
+        root = args.keep or Path(scratch)
         for condition in conditions:
             row = run_condition(condition, args, Path(root))
             rows.append(row)
@@ -186,7 +191,7 @@ def main() -> None:
                 f"watchdog_faults={row['watchdog_faults']} frames_lost={row['frames_lost']} "
                 f"worst_host_stall_ms={row['worst_host_stall_ms']:.1f} "
                 f"estop_ack_ms=p50 {np.percentile(acks, 50):.1f} max {max(acks):.1f} "
-                f"faults={row['faults']}",
+                f"emulator_overruns={row['obc_overruns']}",
                 flush=True,
             )
     acks = [ms for row in rows for ms in row["estop_ack_ms"]]
