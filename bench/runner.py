@@ -82,16 +82,35 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
         self.session_path: Path | None = None
         self.close_error = ""
         self._closed = False
+        self._saved_handlers = {}
 
     def _event(self, kind: str, text: str) -> None:
         if self.on_event is not None:
             self.on_event(kind, text)
 
     def __enter__(self) -> BenchSession:
-        info = self.client.open()
+        # in the main thread, a Ctrl-C or SIGTERM while the session is open only sets a flag:
+        # the client's waits end with KeyboardInterrupt where it is safe, never inside a lock
+        self._saved_handlers: dict[int, Any] = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._saved_handlers[sig] = signal.signal(sig, self._interrupted)
+        try:
+            info = self.client.open()
+        except BaseException:
+            self._restore_handlers()
+            raise
         self.link = RemoteLink(self.client)
         self.session_path = info.session_path
         return self
+
+    def _interrupted(self, _signum: int, _frame: object) -> None:
+        self.client.interrupt.set()
+
+    def _restore_handlers(self) -> None:
+        for sig, handler in self._saved_handlers.items():
+            signal.signal(sig, handler)
+        self._saved_handlers = {}
 
     @property
     def emulator_device(self) -> str | None:
@@ -110,17 +129,12 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
             self.close_error = f"the link engine ended: {self.client.ended}"
 
     def __exit__(self, *exc: object) -> None:
-        # a second Ctrl-C (or SIGTERM) must not cut the disarm or the recorder's close short
-        in_main = threading.current_thread() is threading.main_thread()
-        saved = {}
-        if in_main:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                saved[sig] = signal.signal(sig, signal.SIG_IGN)
+        # a second Ctrl-C (or SIGTERM) only sets the flag again: it cannot cut the fin's return
+        # to rest, the disarm or the recorder's close short
         try:
             self.close()
         finally:
-            for sig, handler in saved.items():
-                signal.signal(sig, handler)
+            self._restore_handlers()
         if self.on_closed is not None:
             self.on_closed(self.close_report())
 

@@ -33,6 +33,7 @@ OPEN_TIMEOUT_S = 60.0  # the engine, the emulator, the port and the handshake
 CALL_TIMEOUT_S = 10.0
 CLOSE_TIMEOUT_S = 60.0  # a running test ends with the fin's return to rest first
 STDERR_TAIL_LINES = 40
+POLL_S = 0.1  # how often a waiting client thread looks at its interrupt flag
 
 
 class _Call:
@@ -51,9 +52,16 @@ class _Call:
         if self.progress is not None:
             self.progress.put(reply)
 
-    def result(self, timeout_s: float | None, what: str) -> Any:
-        if not self.done.wait(timeout_s):
-            raise LinkError(f"the link engine did not answer {what} within {timeout_s:g} s")
+    def result(
+        self, timeout_s: float | None, what: str, interrupt: threading.Event | None = None
+    ) -> Any:
+        """The reply's value (its error raised); KeyboardInterrupt once ``interrupt`` is set."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self.done.wait(POLL_S):
+            if interrupt is not None and interrupt.is_set():
+                raise KeyboardInterrupt
+            if deadline is not None and time.monotonic() > deadline:
+                raise LinkError(f"the link engine did not answer {what} within {timeout_s:g} s")
         return _value(self.reply)
 
 
@@ -91,6 +99,10 @@ class EngineClient:
         self.ended = ""  # why the engine ended, once it has
         self.closed_info: CloseInfo | None = None
         self.stderr_tail: list[str] = []
+        # set by a signal handler (the CLI's Ctrl-C, SIGTERM): the client's waits end with
+        # KeyboardInterrupt at a point where no lock is held, and the session's close (which
+        # stops the test, brings the fin to rest and completes the recording) is never cut short
+        self.interrupt = threading.Event()
         self._ids = itertools.count(1)
         self._calls: dict[int, _Call] = {}
         self._calls_lock = threading.Lock()
@@ -127,8 +139,12 @@ class EngineClient:
         connection = Connection(mine.detach())
         self.channel = Channel(connection)
         self.channel.send(self.options)
-        if not connection.poll(OPEN_TIMEOUT_S):
-            raise LinkError(f"the link engine did not open the session within {OPEN_TIMEOUT_S} s")
+        deadline = time.monotonic() + OPEN_TIMEOUT_S
+        while not connection.poll(POLL_S):
+            if self.interrupt.is_set():
+                raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                raise LinkError(f"the link engine did not open the session in {OPEN_TIMEOUT_S} s")
         try:
             reply = self.channel.recv()
         except (EOFError, OSError):
@@ -172,14 +188,18 @@ class EngineClient:
             self.channel.close()
 
     def check_alive(self) -> None:
-        """LinkError if the engine process has ended (crashed, killed)."""
+        """LinkError if the engine process has ended (crashed, killed); KeyboardInterrupt if
+        the client was interrupted (a loop of the caller's own calls this between waits)."""
+        if self.interrupt.is_set():
+            raise KeyboardInterrupt
         if not self.alive:
             raise LinkError(f"the link engine ended: {self.ended or 'not open'}")
 
     # ------------------------------------------------------------------ calls
 
     def send(self, op: str, *, with_progress: bool = False, **args: Any) -> tuple[int, _Call]:
-        self.check_alive()
+        if not self.alive:
+            raise LinkError(f"the link engine ended: {self.ended or 'not open'}")
         assert self.channel is not None
         call = _Call(with_progress)
         request_id = next(self._ids)
@@ -195,7 +215,7 @@ class EngineClient:
 
     def call(self, op: str, *, timeout_s: float | None = CALL_TIMEOUT_S, **args: Any) -> Any:
         _id, call = self.send(op, **args)
-        return call.result(timeout_s, op)
+        return call.result(timeout_s, op, None if op == "close" else self.interrupt)
 
     def estop(self, operator: str = "") -> _Call:
         """Send E-STOP now and return at once; ``result()`` of the call is the EStopAck."""
@@ -209,8 +229,10 @@ class EngineClient:
         assert call.progress is not None
         stopping = False
         while True:
+            if self.interrupt.is_set():
+                raise KeyboardInterrupt  # closing the session stops the test
             try:
-                item = call.progress.get(timeout=0.2)
+                item = call.progress.get(timeout=POLL_S)
             except queue.Empty:
                 continue
             if isinstance(item, Reply):
