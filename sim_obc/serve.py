@@ -160,23 +160,6 @@ class _FaultyOutput:
         return frames
 
 
-OBC_NICENESS = -10  # an emulated OBC stands in for dedicated hardware: run ahead of other work
-
-
-def raise_priority(niceness: int = OBC_NICENESS) -> int:
-    """Lower this process's niceness where the OS allows it (root, CAP_SYS_NICE, RLIMIT_NICE),
-    so that other work on the host does not make the emulated OBC fall behind real time;
-    without the privilege nothing changes. Returns the niceness in effect. (The bench's
-    engine does the same for itself; the two packages share no code.)"""
-    current = os.nice(0)
-    if niceness < current:
-        try:
-            return os.nice(niceness - current)
-        except OSError:
-            pass
-    return current
-
-
 def serve(
     firmware: Firmware,
     transport: PtyTransport,
@@ -198,8 +181,6 @@ def serve(
         stopping = True
 
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    if not lockstep:  # in lockstep the host's timing cannot reach the OBC's clock
-        raise_priority()
     rate_hz = firmware.k.tick_rate_hz
     decimation = firmware.decimation
     output = _FaultyOutput(faults or FaultInjection(), rate_hz)

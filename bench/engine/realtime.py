@@ -20,7 +20,6 @@ a process of its own; see ``bench/engine/__init__.py``).
 from __future__ import annotations
 
 import gc
-import os
 import sys
 import time
 
@@ -70,21 +69,3 @@ class RealtimePolicy:
         sys.setswitchinterval(interval)
         gc.unfreeze()
         self._saved = None
-
-
-ENGINE_NICENESS = -10  # a CFS weight about 9x that of a process at the default 0
-
-
-def raise_priority(niceness: int = ENGINE_NICENESS) -> int:
-    """Ask the OS to schedule this process ahead of ordinary work (other programs on the
-    operator's laptop): the engine mostly sleeps, and must run within milliseconds when the
-    OBC's telemetry arrives. Needs the privilege to lower a niceness (root, CAP_SYS_NICE or an
-    RLIMIT_NICE granted to the user); without it nothing changes. Returns the niceness now in
-    effect (shown in link health)."""
-    current = os.nice(0)
-    if niceness < current:
-        try:
-            return os.nice(niceness - current)
-        except OSError:  # EPERM: an ordinary user
-            pass
-    return current

@@ -34,7 +34,7 @@ import protocol as p
 from bench import __version__
 from bench.emulator import EmbeddedEmulator
 from bench.engine.ipc import Channel, Event, Progress, RemoteError, Reply, Request, Status
-from bench.engine.realtime import RealtimePolicy, raise_priority
+from bench.engine.realtime import RealtimePolicy
 from bench.engine.ring import TelemetryRing
 from bench.errors import (
     BenchError,
@@ -157,7 +157,6 @@ class Engine:
         self.stalls = HostStallMonitor()
         self.realtime = RealtimePolicy()
         self.estop_latched = False
-        self.niceness = 0  # the engine process's, once raised (raise_priority)
         self.disarm_acknowledged: bool | None = None
         self.idle_free_run: str | None = None  # the client's wish while no test runs
         self._stack = contextlib.ExitStack()
@@ -181,7 +180,6 @@ class Engine:
 
     def run(self) -> int:
         sys.setswitchinterval(0.001)
-        self.niceness = raise_priority()
         try:
             info = self._open()
         except BaseException as error:
@@ -600,7 +598,6 @@ class Engine:
             "host_stall_max_ms": self.stalls.take_period_worst_s() * 1e3,
             "host_stall_worst_ms": self.stalls.worst_s * 1e3,
             "setpoint_lead_ms": lead_ms,
-            "engine_niceness": self.niceness,
         }
 
     def _on_link_event(self, kind: str, text: str) -> None:
