@@ -35,9 +35,12 @@ from bench.health import HostStallMonitor
 from bench.link import Capture, Link
 from bench.setpoints import Ramp, Waveform, check_limits
 
-# 50 ms (25 setpoints queued at the OBC): the least lead in real time; more when the host is
+# 100 ms (50 setpoints queued at the OBC): the least lead in real time; more when the host is
 # seen to stall (LeadPolicy). The stamped setpoints make the lead invisible in the waveform.
-REALTIME_LEAD_TICKS = 100
+# Measured on this project's 2-core machines: a process that only sleeps 1 ms at a time still
+# sees a 30-70 ms stall every minute or so on an idle machine (the virtual machine's own
+# scheduling); 50 ms let such a first stall make setpoints late before the lead had seen any.
+REALTIME_LEAD_TICKS = 200
 LOCKSTEP_LEAD_TICKS = 160  # 80 ms: fewer round trips; below the 100 ms watchdog and queue depth
 MAX_LEAD_TICKS = 240  # 60 setpoints: within the OBC's 64-deep queue (SPEC section 6)
 STALL_LEAD_FACTOR = 1.5  # lead = this x the worst recent host stall (+ the margin below) ...

@@ -47,13 +47,13 @@ FREEZE_EVERY_S, FREEZE_FOR_S = 2.0, 0.5
 
 def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: Path) -> dict:
     import protocol as p
-    from bench.errors import EStopError
+    from bench.errors import EStopError, ObcFaultError
     from bench.runner import BenchSession, SessionOptions, run_waveform
     from bench.session import read_session
     from bench.setpoints import Sine
 
     results: dict = {"condition": condition, "late_setpoints": 0, "watchdog_faults": 0}
-    results.update(frames_missing=0, runs=0, estop_ack_ms=[])
+    results.update(frames_missing=0, runs=0, estop_ack_ms=[], errors=[])
     done = threading.Event()
 
     def work(session: BenchSession) -> None:
@@ -61,7 +61,12 @@ def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: P
         config = link.config_report.config()
         sine = Sine(amplitude_deg=10.0, freq_hz=1.0, cycles=round(duration_s))
         for k in range(runs):
-            run = run_waveform(session, f"sine-{k + 1}", sine, config)
+            try:
+                run = run_waveform(session, f"sine-{k + 1}", sine, config)
+            except ObcFaultError as error:  # counted from the OBC's FAULT frames below
+                results["errors"].append(str(error))
+                link.reset(operator="benchmark reset after a fault")
+                continue
             summary = run.summary()
             results["late_setpoints"] += summary["late_setpoints"]
             results["frames_missing"] += summary["telemetry_frames_missing"]
@@ -190,7 +195,7 @@ def main() -> None:
                 f"{condition:8s} runs={row['runs']} late_setpoints={row['late_setpoints']} "
                 f"watchdog_faults={row['watchdog_faults']} frames_lost={row['frames_lost']} "
                 f"worst_host_stall_ms={row['worst_host_stall_ms']:.1f} "
-                f"estop_ack_ms=p50 {np.percentile(acks, 50):.1f} max {max(acks):.1f} "
+                f"estop_ack_ms=p50 {np.percentile(acks or [0], 50):.1f} max {max(acks or [0]):.1f} "
                 f"emulator_overruns={row['obc_overruns']}",
                 flush=True,
             )
@@ -200,7 +205,7 @@ def main() -> None:
         f"watchdog_faults={sum(r['watchdog_faults'] for r in rows)} "
         f"frames_lost={sum(r['frames_lost'] for r in rows)} "
         f"worst_host_stall_ms={max(r['worst_host_stall_ms'] for r in rows):.1f} "
-        f"estop_ack_p99_ms={np.percentile(acks, 99):.1f}"
+        f"estop_ack_p99_ms={np.percentile(acks or [np.nan], 99):.1f}"
     )
 
 

@@ -1,7 +1,7 @@
 """Keep the link engine's threads on time, in the engine process (``bench.engine.server``).
 
 The reader, heartbeat and setpoint-streaming threads need the GIL within a few ms (the
-real-time setpoint lead is 50 ms at least, the OBC watchdog 100 ms). Measured when the link
+real-time setpoint lead is 100 ms at least, the OBC watchdog 100 ms). Measured when the link
 still ran in the UI's process, on a loaded 2-core PC, 2 s square waves at real time:
 
 * A full (generation 2) garbage collection holds the GIL while it scans every tracked object:

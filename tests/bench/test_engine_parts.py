@@ -139,10 +139,12 @@ def test_the_stall_monitor_measures_a_thread_that_holds_the_gil():
 
 def test_the_setpoint_lead_grows_with_host_stalls_within_the_queue_depth():
     monitor = HostStallMonitor()
-    policy = LeadPolicy(base_ticks=100, stalls=monitor, ticks_per_s=2000.0)
-    assert policy.ticks() == 100  # a quiet host: the base lead (50 ms)
-    monitor.record(0.040)  # a 40 ms stall: 1.5 x 40 + 10 = 70 ms
-    assert policy.ticks() == 140
+    policy = LeadPolicy(base_ticks=200, stalls=monitor, ticks_per_s=2000.0)
+    assert policy.ticks() == 200  # a quiet host: the base lead (100 ms)
+    monitor.record(0.060)  # a 60 ms stall: 1.5 x 60 + 10 = 100 ms, the base still
+    assert policy.ticks() == 200
+    monitor.record(0.070)  # 1.5 x 70 + 10 = 115 ms
+    assert policy.ticks() == 230
     monitor.record(0.5)  # a frozen process: as much as the OBC's queue holds
     assert policy.ticks() == MAX_LEAD_TICKS
     assert LeadPolicy(base_ticks=160).ticks() == 160  # lockstep: fixed
