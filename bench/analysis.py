@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import asdict, dataclass, fields, is_dataclass
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "AnalysisSettings",
     "DirectionSummary",
     "MetricStats",
     "SineResponse",
@@ -94,6 +95,66 @@ class _ToDict:
         out = _jsonable(self)
         assert isinstance(out, dict)
         return out
+
+
+# --------------------------------------------------------------------------------------------
+# The settings of an analysis, and its definitions in words
+# --------------------------------------------------------------------------------------------
+
+SIGNALS = {"fin": "pot_deg", "motor_side": "encoder_fin_deg"}
+SIGNAL_DESCRIPTIONS = {
+    "fin": "fin angle from the potentiometer (output shaft, after the backlash)",
+    "motor_side": "fin-equivalent angle of the gear output from the motor encoder "
+    "(before the backlash)",
+}
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    """The definitions used; recorded in results.json beside the metrics."""
+
+    rise_limits: tuple[float, float] = (0.1, 0.9)
+    # a fraction of the step by default; give settling_band_deg for an absolute band (e.g. one
+    # that accounts for the 0.2 deg backlash, the droop and the sensor noise)
+    settling_band_deg: float | None = None
+    settling_band_frac: float | None = 0.05
+    discard_edges: int = 0
+    steady_state_frac: float = 0.1
+    settle_cycles: float = 1.0
+    thd_harmonics: int = 10
+    rate_limit_deg_s: float | None = None  # None: use the OBC's RATE_LIMITED telemetry flag
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["rise_limits"] = list(self.rise_limits)
+        out.update(self.json_extra())
+        return out
+
+    def json_extra(self) -> dict[str, Any]:
+        """The definitions of the metrics in words, written beside the settings."""
+        return {
+            "definitions": {
+                "rise_time_s": f"first crossing of {self.rise_limits[0]:.0%} to first crossing of "
+                f"{self.rise_limits[1]:.0%} of the step, interpolated",
+                "settling_time_s": "from the edge until the output enters and stays within "
+                + (
+                    f"+-{self.settling_band_deg} deg"
+                    if self.settling_band_deg is not None
+                    else f"+-{self.settling_band_frac:.0%} of the step"
+                )
+                + " of the final reference",
+                "overshoot_pct": "peak beyond the final reference in the step's direction, "
+                "% of step",
+                "steady_state_error_deg": "final reference minus the mean output over the last "
+                f"{self.steady_state_frac:.0%} of the edge's segment",
+                "mag_db, phase_deg": "least-squares fit of a sine at the driving frequency (with "
+                f"harmonics up to {self.thd_harmonics}) to the applied (echoed) reference and to "
+                f"the output over whole cycles after {self.settle_cycles:g} settle cycle(s)",
+                "thd_pct": "harmonics 2.. of the output relative to its fundamental",
+                "bandwidth_hz": "lowest frequency where mag_db falls to -3 dB (absolute)",
+                "signals": SIGNAL_DESCRIPTIONS,
+            }
+        }
 
 
 # --------------------------------------------------------------------------------------------

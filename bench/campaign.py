@@ -37,9 +37,11 @@ import operator
 import re
 import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 import protocol as p
 from bench.errors import CommandRefusedError, LinkError, ObcFaultError, UsageError
@@ -53,6 +55,16 @@ from bench.experiments import (
     parse_freqs,
     run_sweep,
     sweep_results,
+)
+from bench.results import (
+    CampaignInfo,
+    DirectionResult,
+    LimitCheck,
+    ObcInfo,
+    ResultsDocument,
+    SweepSpec,
+    TestResult,
+    Tracking,
 )
 from bench.runner import BenchSession, run_waveform
 from bench.setpoints import SetpointLimitError, Waveform, check_limits, parse_waveform
@@ -396,32 +408,37 @@ def config_for(base: p.Config, spec: TestSpec, controller: str) -> p.Config:
 # ---------------------------------------------------------------------------- limits
 
 
-def _values(results: Mapping[str, Any], path: str) -> tuple[list[float | None], str]:
-    """The value(s) a limit checks: every edge's for rising./falling. metrics, else one."""
+def _values(node: Any, path: str) -> tuple[list[float | None], str]:
+    """The value(s) a limit checks, looked up by attribute in a TestResult (or a sweep's
+    SweepResult): every edge's for rising./falling. metrics, else one. A first part that the
+    result does not have is looked up in its fin results."""
     parts = path.split(".")
-    node: Any = results
-    if parts[0] not in results and "fin" in results:
-        node = results["fin"]
+    if not hasattr(node, parts[0]) and getattr(node, "fin", None) is not None:
+        node = node.fin
     for part in parts[:-1]:
-        if not isinstance(node, Mapping) or part not in node:
+        node = getattr(node, part, None)
+        if node is None:
             return [None], f"no {path!r} in the results"
-        node = node[part]
     leaf = parts[-1]
-    if isinstance(node, Mapping) and node.get("edges"):
-        values = [edge.get(leaf) for edge in node["edges"]]
-        return [float(v) if isinstance(v, int | float) else None for v in values], (
-            f"every one of {len(values)} edges"
-        )
-    if not isinstance(node, Mapping) or leaf not in node:
+    if isinstance(node, DirectionResult) and node.edges and hasattr(node.edges[0], leaf):
+        values = [_number(getattr(edge, leaf)) for edge in node.edges]
+        return values, f"every one of {len(values)} edges"
+    if not hasattr(node, leaf):
         return [None], f"no {path!r} in the results"
-    value = node[leaf]
-    if leaf == "bandwidth_hz" and value is None and node.get("bandwidth_is_lower_bound"):
+    value = _number(getattr(node, leaf))
+    if leaf == "bandwidth_hz" and value is None and getattr(node, "bandwidth_is_lower_bound", 0):
         # above the highest frequency swept: a lower bound, good for ">" limits only
-        return [float(node["fin"]["freq_max_hz"])], "lower bound: above the highest frequency"
-    return [float(value) if isinstance(value, int | float) else None], ""
+        return [float(node.fin.freq_max_hz)], "lower bound: above the highest frequency"
+    return [value], ""
 
 
-def evaluate_limits(limits: tuple[Limit, ...], results: Mapping[str, Any]) -> list[dict[str, Any]]:
+def _number(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value) if math.isfinite(value) else None
+
+
+def evaluate_limits(limits: tuple[Limit, ...], results: Any) -> list[LimitCheck]:
     """Check each limit; a metric measured per edge must pass on every edge (the worst edge
     is reported). An undefined metric (nan, missing) fails its limit."""
     out = []
@@ -435,11 +452,8 @@ def evaluate_limits(limits: tuple[Limit, ...], results: Mapping[str, Any]) -> li
         else:
             numbers = [v for v in values if v is not None]
             worst = (max if limit.op in ("<", "<=") else min)(numbers) if numbers else None
-        out.append({"limit": limit.text, "value": worst, "passed": not failing, "note": note})
+        out.append(LimitCheck(limit.text, worst, not failing, note))
     return out
-
-
-# ---------------------------------------------------------------------------- running
 
 
 def campaign_duration_s(campaign: Campaign) -> float:
@@ -460,7 +474,7 @@ def campaign_duration_s(campaign: Campaign) -> float:
 class CampaignAborted(LinkError):
     """The link failed during a campaign; ``entries`` holds the results up to the failure."""
 
-    def __init__(self, message: str, entries: list[dict[str, Any]]) -> None:
+    def __init__(self, message: str, entries: list[TestResult]) -> None:
         super().__init__(message)
         self.entries = entries
 
@@ -471,7 +485,7 @@ def run_campaign(
     *,
     progress: Callable[[str, float, str], None] | None = None,
     sweep_rows: list[dict[str, Any]] | None = None,
-) -> list[dict[str, Any]]:
+) -> list[TestResult]:
     """Run every test of ``campaign``; returns the results.json test entries.
 
     ``progress(test_label, fraction_of_that_test, detail)`` is called as each test streams.
@@ -479,22 +493,22 @@ def run_campaign(
     goes on; a link failure stops it with CampaignAborted, which carries the entries so far.
     """
     link = session.link
-    assert link is not None and link.config_report is not None and link.ident is not None
+    assert link is not None and link.config_report is not None
     base = link.config_report.config()
-    entries: list[dict[str, Any]] = []
+    entries: list[TestResult] = []
     for spec in campaign.tests:
         for repetition in range(1, spec.repetitions + 1):
             label = spec.name + (f" #{repetition}" if spec.repetitions > 1 else "")
             runs = [None] if spec.kind == "sweep" else list(spec.controllers)
             for controller in runs:
-                head: dict[str, Any] = {
-                    "name": spec.name,
-                    "kind": spec.kind,
-                    "repetition": repetition,
-                    "settings": spec.settings.to_dict(),
-                }
-                if controller is not None:
-                    head["controller"] = controller
+                head = TestResult(
+                    name=spec.name,
+                    kind=spec.kind,
+                    repetition=repetition,
+                    settings=spec.settings,
+                    passed=False,
+                    controller=controller,
+                )
                 text = label if controller is None else f"{label} {controller}"
                 try:
                     if spec.kind == "sweep":
@@ -502,13 +516,14 @@ def run_campaign(
                             session, spec, base, head, text, progress, sweep_rows
                         )
                     else:
+                        assert controller is not None
                         entry = _run_waveform_test(
                             session, spec, base, head, controller, text, progress
                         )
                 except (ObcFaultError, CommandRefusedError) as error:
-                    entry = {**head, "error": str(error), "limits": [], "passed": False}
+                    entry = replace(head, error=str(error))
                 except LinkError as error:
-                    entries.append({**head, "error": str(error), "limits": [], "passed": False})
+                    entries.append(replace(head, error=str(error)))
                     raise CampaignAborted(str(error), entries) from error
                 entries.append(entry)
     return entries
@@ -518,13 +533,13 @@ def _run_waveform_test(
     session: BenchSession,
     spec: TestSpec,
     base: p.Config,
-    head: dict[str, Any],
+    head: TestResult,
     controller: str,
     text: str,
     progress: Callable[[str, float, str], None] | None,
-) -> dict[str, Any]:
+) -> TestResult:
     link = session.link
-    assert link is not None and link.ident is not None
+    assert link is not None
     run = run_waveform(
         session,
         f"{spec.name} {controller}",
@@ -532,49 +547,35 @@ def _run_waveform_test(
         config_for(base, spec, controller),
         progress=(lambda f: progress(text, f, "")) if progress else None,
     )
-    entry = {**head, "run": run.summary()}
+    signals: dict[str, Any] = {}
     if spec.kind == "square":
-        entry.update(analyse_square(run, spec.settings))
+        signals = dict(analyse_square(run, spec.settings))
     elif spec.kind == "step":
-        entry.update(analyse_step(run, spec.settings))
+        signals = dict(analyse_step(run, spec.settings))
     elif spec.kind == "sine":
-        responses = analyse_sine(
-            run,
-            float(spec.waveform_params["freq_hz"]),
-            spec.settings,
-            link.ident.max_current_ma / 1000.0,
+        signals = dict(
+            analyse_sine(
+                run,
+                float(spec.waveform_params["freq_hz"]),
+                spec.settings,
+                link.ident.max_current_ma / 1000.0,
+            )
         )
-        entry.update({k: v.to_dict() for k, v in responses.items()})
-    entry.update(tracking_error(run))
-    entry["limits"] = evaluate_limits(spec.limits, entry) + run_validity(entry["run"])
-    entry["passed"] = all(item["passed"] for item in entry["limits"])
-    return entry
-
-
-def run_validity(run: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Checks every run must pass: no OBC fault, every setpoint applied at its stamped tick,
-    no telemetry lost, the echoed reference equal to what was sent."""
-    checks = (
-        ("no OBC fault", len(run["faults"])),
-        ("no late setpoint", run["late_setpoints"]),
-        ("no telemetry frame missing", run["telemetry_frames_missing"]),
-        ("echoed reference = setpoints sent", run["reference_echo_mismatches"]),
-    )
-    return [
-        {"limit": name, "value": count, "passed": count == 0, "note": "run validity"}
-        for name, count in checks
-    ]
+    record = run.summary()
+    entry = replace(head, run=record, tracking=tracking_error(run), **signals)
+    checks = (*evaluate_limits(spec.limits, entry), *record.validity())
+    return replace(entry, limits=checks, passed=all(c.passed for c in checks))
 
 
 def _run_sweep_test(
     session: BenchSession,
     spec: TestSpec,
     base: p.Config,
-    head: dict[str, Any],
+    head: TestResult,
     text: str,
     progress: Callable[[str, float, str], None] | None,
     sweep_rows: list[dict[str, Any]] | None,
-) -> dict[str, Any]:
+) -> TestResult:
     sweeps = []
     for controller in spec.controllers:
         label = f"{text} {controller}"
@@ -594,30 +595,28 @@ def _run_sweep_test(
         )
     if sweep_rows is not None:
         sweep_rows.extend(frequency_response_rows(sweeps))
-    entry: dict[str, Any] = {
-        **head,
-        "sweep": dict(spec.sweep),
-        "controllers": {s.controller: sweep_results(s) for s in sweeps},
-    }
-    if len(sweeps) == 2:
-        entry["comparison"] = compare_results(sweeps[0], sweeps[1])
-    entry["limits"] = []
-    for sweep in sweeps:
-        results = entry["controllers"][sweep.controller]
-        for item in evaluate_limits(_limits_for(spec.limits, sweep.controller), results):
-            entry["limits"].append({**item, "controller": sweep.controller})
-        for run in results["runs"]:
-            for item in run_validity(run):
-                if not item["passed"]:
-                    entry["limits"].append(
-                        {
-                            **item,
-                            "controller": sweep.controller,
-                            "limit": f"{run['test']}: {item['limit']}",
-                        }
+    results = {s.controller: sweep_results(s) for s in sweeps}
+    checks: list[LimitCheck] = []
+    for controller, result in results.items():
+        for item in evaluate_limits(_limits_for(spec.limits, controller), result):
+            checks.append(replace(item, controller=controller))
+        for run in result.runs:
+            for item in run.validity():
+                if not item.passed:
+                    checks.append(
+                        replace(item, controller=controller, limit=f"{run.test}: {item.limit}")
                     )
-    entry["passed"] = all(item["passed"] for item in entry["limits"])
-    return entry
+    sweep = spec.sweep
+    return replace(
+        head,
+        sweep=SweepSpec(
+            tuple(sweep["freqs_hz"]), sweep["amplitude_deg"], sweep["offset_deg"], sweep["cycles"]
+        ),
+        controllers=results,
+        comparison=compare_results(sweeps[0], sweeps[1]) if len(sweeps) == 2 else None,
+        limits=tuple(checks),
+        passed=all(c.passed for c in checks),
+    )
 
 
 def _limits_for(limits: tuple[Limit, ...], controller: str) -> tuple[Limit, ...]:
@@ -634,60 +633,41 @@ def _limits_for(limits: tuple[Limit, ...], controller: str) -> tuple[Limit, ...]
     return tuple(out)
 
 
-def tracking_error(run: Any) -> dict[str, Any]:
-    """RMS and worst |reference - fin| over the run, deg (any waveform)."""
-    import numpy as np
-
+def tracking_error(run: Any) -> Tracking:
+    """RMS and worst |reference - fin| over the run (any waveform)."""
     tel = run.telemetry
     error = tel.ref_deg - tel.pot_deg
     if len(error) == 0:
-        return {"tracking": {"rms_error_deg": None, "max_abs_error_deg": None}}
-    return {
-        "tracking": {
-            "rms_error_deg": float(np.sqrt(np.mean(error**2))),
-            "max_abs_error_deg": float(np.max(np.abs(error))),
-        }
-    }
+        return Tracking(math.nan, math.nan)
+    return Tracking(float(np.sqrt(np.mean(error**2))), float(np.max(np.abs(error))))
 
 
 def results_document(
-    session: BenchSession, campaign: Campaign, entries: list[dict[str, Any]]
-) -> dict[str, Any]:
+    session: BenchSession,
+    campaign: Campaign,
+    entries: list[TestResult],
+    *,
+    aborted: str | None = None,
+) -> ResultsDocument:
     """The whole results.json: identity, configuration hashes, tests, verdict."""
     from bench import __version__
 
     link = session.link
-    assert link is not None and link.ident is not None
+    assert link is not None
     ident = link.ident
-    return {
-        "software_version": __version__,
-        "campaign": {
-            "name": campaign.name,
-            "description": campaign.description,
-            "path": str(campaign.path),
-        },
-        "session": str(session.session_path) if session.session_path else None,
-        "obc": {
-            "firmware": ident.firmware_name,
-            "firmware_version": ident.firmware_version,
-            "protocol": f"{ident.proto_major}.{ident.proto_minor}",
-            "emulated": bool(ident.emulated),
-            "lockstep": link.lockstep,
-        },
-        "config_hash_end": f"{link.config_report.config_hash:08x}" if link.config_report else None,
-        "tests": _json_safe(entries),
-        "passed": all(entry["passed"] for entry in entries),
-    }
-
-
-def _json_safe(value: Any) -> Any:
-    """nan/inf -> None, numpy scalars -> Python, tuples -> lists (strict JSON)."""
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if hasattr(value, "item") and callable(value.item):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+    return ResultsDocument(
+        software_version=__version__,
+        campaign=CampaignInfo(campaign.name, campaign.description, str(campaign.path)),
+        session=str(session.session_path) if session.session_path else None,
+        obc=ObcInfo(
+            firmware=ident.firmware_name,
+            firmware_version=ident.firmware_version,
+            protocol=f"{ident.proto_major}.{ident.proto_minor}",
+            emulated=bool(ident.emulated),
+            lockstep=link.lockstep,
+        ),
+        config_hash_end=f"{link.config_report.config_hash:08x}" if link.config_report else None,
+        tests=tuple(entries),
+        passed=all(entry.passed for entry in entries) and aborted is None,
+        aborted=aborted,
+    )

@@ -18,6 +18,7 @@ from typing import Any
 
 from rich.console import Console
 from rich.live import Live
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -43,6 +44,8 @@ from bench.errors import (
     UsageError,
 )
 from bench.experiments import write_frequency_response_csv
+from bench.junit import write_junit
+from bench.results import ResultsDocument
 from bench.runner import BenchSession, SessionOptions
 from bench.setpoints import Waveform, parse_waveform
 from bench.telemetry import TelemetryArrays
@@ -122,6 +125,15 @@ def _add_controller_options(parser: argparse.ArgumentParser, *, defaults: bool) 
     group.add_argument("--output-limit-v", type=float, help="controller output limit, V (2.5)")
 
 
+def _add_junit_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--junit",
+        type=Path,
+        metavar="FILE",
+        help="also write the limit checks as JUnit XML (one test case per check)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bench",
@@ -157,12 +169,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_link_options(record)
     record.add_argument("--duration-s", type=_positive, required=True)
 
+    tests = []
     for name, help_text in (
         ("square", "square-wave test"),
         ("sine", "sine test"),
         ("step", "step test"),
     ):
         test = sub.add_parser(name, help=help_text)
+        tests.append(test)
         _add_link_options(test)
         _add_controller_options(test, defaults=True)
         test.add_argument("--amplitude-deg", type=float, required=True)
@@ -185,10 +199,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--settle-cycles", type=_non_negative_int, default=1, help="cycles discarded per frequency"
     )
     sweep.add_argument("--compare", action="store_true", help="run both pid and mpid")
+    for test_parser in (*tests, sweep):
+        _add_junit_option(test_parser)
 
     run = sub.add_parser("run", help="run a campaign file (TOML)")
     _add_link_options(run)
     run.add_argument("campaign", type=Path)
+    _add_junit_option(run)
 
     report = sub.add_parser("report", help="figures and an HTML report from a results directory")
     report.add_argument("source", type=Path, help="results directory or session .mcap")
@@ -416,8 +433,9 @@ def _cli_test_spec(args: argparse.Namespace) -> TestSpec:
 
 def run_and_write(
     args: argparse.Namespace, campaign: Campaign
-) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Run a campaign in one session; write results.json (and frequency_response.csv)."""
+) -> tuple[ResultsDocument, list[dict[str, Any]]]:
+    """Run a campaign in one session; write results.json (and frequency_response.csv, and the
+    JUnit XML if asked)."""
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     options = session_options(args)
@@ -433,10 +451,12 @@ def run_and_write(
                 entries = run_campaign(session, campaign, progress=progress, sweep_rows=rows)
             except CampaignAborted as error:  # keep what was measured before the link failed
                 aborted, entries = error, error.entries
-        results = results_document(session, campaign, entries)
-    if aborted is not None:
-        results["aborted"] = str(aborted)
-    (args.out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
+        results = results_document(
+            session, campaign, entries, aborted=str(aborted) if aborted else None
+        )
+    results.write(args.out / "results.json")
+    if getattr(args, "junit", None):
+        write_junit(results, args.junit)
     if rows:
         write_frequency_response_csv(args.out / "frequency_response.csv", rows)
     if aborted is not None:
@@ -444,20 +464,22 @@ def run_and_write(
     return results, rows
 
 
-def _print_outcome(results: dict[str, Any], out_dir: Path) -> int:
+def _print_outcome(results: ResultsDocument, out_dir: Path) -> int:
     table = Table("test", "controller", "result", "limits")
-    for entry in results["tests"]:
-        controller = entry.get("controller") or ", ".join(entry.get("controllers", {}))
-        failed = [item["limit"] for item in entry["limits"] if not item["passed"]]
-        faults = entry.get("run", {}).get("faults", [])
-        verdict = "[green]pass[/]" if entry["passed"] else "[red]FAIL[/]"
-        detail = "; ".join(failed) + (f" faults: {faults}" if faults else "")
-        if entry.get("error"):
-            detail = f"{entry['error']} {detail}".strip()
-        table.add_row(entry["name"], controller, verdict, detail or f"{len(entry['limits'])} ok")
+    for entry in results.tests:
+        controller = entry.controller or ", ".join(entry.controllers or {})
+        failed = [item.limit for item in entry.limits if not item.passed]
+        faults = [f"{f.code} at tick {f.tick}" for f in entry.run.faults] if entry.run else []
+        verdict = "[green]pass[/]" if entry.passed else "[red]FAIL[/]"
+        detail = "; ".join(failed) + (f" faults: {', '.join(faults)}" if faults else "")
+        if entry.error:
+            detail = f"{entry.error} {detail}".strip()
+        table.add_row(
+            escape(entry.name), controller, verdict, escape(detail) or f"{len(entry.limits)} ok"
+        )
     out.print(table)
-    out.print(f"wrote {out_dir / 'results.json'} and {out_dir / 'session.mcap'}")
-    return EXIT_OK if results["passed"] else EXIT_TEST_FAILED
+    out.print(f"wrote {out_dir / 'results.json'} and {out_dir / 'session.mcap'}", markup=False)
+    return EXIT_OK if results.passed else EXIT_TEST_FAILED
 
 
 def cmd_test(args: argparse.Namespace) -> int:

@@ -2,8 +2,8 @@
 sine tests and frequency sweeps analysed at the driving frequency, for the fin (potentiometer)
 and for the motor side (encoder through the gear), so that backlash shows.
 
-Results are plain dicts ready for ``results.json``, with the metric field names of
-``bench.analysis`` and the definitions used.
+Results are the typed values of ``bench.results`` (the metric field names of
+``bench.analysis``), written to ``results.json`` only at the end.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import csv
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,16 +20,12 @@ import numpy as np
 
 import protocol as p
 from bench import analysis
+from bench.analysis import SIGNALS, AnalysisSettings
 from bench.errors import UsageError
-from bench.runner import BenchSession, WaveformRun, run_waveform
+from bench.results import SquareResult, SweepComparisonResult, SweepResult
+from bench.runner import BenchSession, WaveformRun, gains_of, run_waveform
 from bench.setpoints import Sine, Waveform
 
-SIGNALS = {"fin": "pot_deg", "motor_side": "encoder_fin_deg"}
-SIGNAL_DESCRIPTIONS = {
-    "fin": "fin angle from the potentiometer (output shaft, after the backlash)",
-    "motor_side": "fin-equivalent angle of the gear output from the motor encoder "
-    "(before the backlash)",
-}
 FREQUENCY_RESPONSE_COLUMNS = (
     "controller",
     "freq_hz",
@@ -47,51 +43,10 @@ FREQUENCY_RESPONSE_COLUMNS = (
 )
 
 
-@dataclass(frozen=True)
-class AnalysisSettings:
-    """The definitions used; recorded in results.json beside the metrics."""
-
-    rise_limits: tuple[float, float] = (0.1, 0.9)
-    # a fraction of the step by default; give settling_band_deg for an absolute band (e.g. one
-    # that accounts for the 0.2 deg backlash, the droop and the sensor noise)
-    settling_band_deg: float | None = None
-    settling_band_frac: float | None = 0.05
-    discard_edges: int = 0
-    steady_state_frac: float = 0.1
-    settle_cycles: float = 1.0
-    thd_harmonics: int = 10
-    rate_limit_deg_s: float | None = None  # None: use the OBC's RATE_LIMITED telemetry flag
-
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["rise_limits"] = list(self.rise_limits)
-        out["definitions"] = {
-            "rise_time_s": f"first crossing of {self.rise_limits[0]:.0%} to first crossing of "
-            f"{self.rise_limits[1]:.0%} of the step, interpolated",
-            "settling_time_s": "from the edge until the output enters and stays within "
-            + (
-                f"+-{self.settling_band_deg} deg"
-                if self.settling_band_deg is not None
-                else f"+-{self.settling_band_frac:.0%} of the step"
-            )
-            + " of the final reference",
-            "overshoot_pct": "peak beyond the final reference in the step's direction, % of step",
-            "steady_state_error_deg": "final reference minus the mean output over the last "
-            f"{self.steady_state_frac:.0%} of the edge's segment",
-            "mag_db, phase_deg": "least-squares fit of a sine at the driving frequency (with "
-            f"harmonics up to {self.thd_harmonics}) to the applied (echoed) reference and to "
-            f"the output over whole cycles after {self.settle_cycles:g} settle cycle(s)",
-            "thd_pct": "harmonics 2.. of the output relative to its fundamental",
-            "bandwidth_hz": "lowest frequency where mag_db falls to -3 dB (absolute)",
-            "signals": SIGNAL_DESCRIPTIONS,
-        }
-        return out
-
-
-def analyse_square(run: WaveformRun, settings: AnalysisSettings) -> dict[str, Any]:
-    """Per-edge metrics for the fin and the motor side: ``{"fin": {"rising": ...}, ...}``."""
+def analyse_square(run: WaveformRun, settings: AnalysisSettings) -> dict[str, SquareResult]:
+    """Per-edge metrics for the fin and the motor side: ``{"fin": SquareResult, ...}``."""
     tel = run.telemetry
-    out: dict[str, Any] = {}
+    out: dict[str, SquareResult] = {}
     for name, column in SIGNALS.items():
         metrics = analysis.square_wave_metrics(
             tel.t_s,
@@ -103,40 +58,15 @@ def analyse_square(run: WaveformRun, settings: AnalysisSettings) -> dict[str, An
             settling_band_deg=settings.settling_band_deg,
             steady_state_frac=settings.steady_state_frac,
         )
-        out[name] = _square_dict(metrics)
+        out[name] = SquareResult.of(metrics)
     return out
 
 
-def _square_dict(metrics: analysis.SquareWaveMetrics) -> dict[str, Any]:
-    """Every metric under its field name per direction (the mean over that direction's edges),
-    with the statistics and the edges beside it."""
-    out: dict[str, Any] = {"n_edges": len(metrics.edges)}
-    for direction in ("rising", "falling"):
-        summary: analysis.DirectionSummary = getattr(metrics, direction)
-        entry: dict[str, Any] = {"n_edges": summary.n_edges}
-        stats: dict[str, Any] = {}
-        for field in (
-            "rise_time_s",
-            "settling_time_s",
-            "overshoot_pct",
-            "peak_time_s",
-            "steady_state_error_deg",
-            "peak_rate_deg_s",
-        ):
-            value: analysis.MetricStats = getattr(summary, field)
-            entry[field] = _finite_or_none(value.mean)
-            stats[field] = value.to_dict()
-        entry["stats"] = stats
-        entry["edges"] = [edge.to_dict() for edge in summary.edges]
-        out[direction] = entry
-    return out
-
-
-def analyse_step(run: WaveformRun, settings: AnalysisSettings) -> dict[str, Any]:
+def analyse_step(run: WaveformRun, settings: AnalysisSettings) -> dict[str, analysis.StepMetrics]:
     """Step metrics of the one edge of a step test, for the fin and the motor side."""
     tel = run.telemetry
     edge = np.flatnonzero(np.abs(np.diff(tel.ref_deg)) > 1e-9)
-    out: dict[str, Any] = {}
+    out: dict[str, analysis.StepMetrics] = {}
     start = int(edge[0]) if len(edge) else 0
     for name, column in SIGNALS.items():
         metrics = analysis.step_metrics(
@@ -148,7 +78,7 @@ def analyse_step(run: WaveformRun, settings: AnalysisSettings) -> dict[str, Any]
             settling_band_deg=settings.settling_band_deg,
             steady_state_frac=settings.steady_state_frac,
         )
-        out[name] = metrics.to_dict()
+        out[name] = metrics
     return out
 
 
@@ -180,10 +110,6 @@ def analyse_sine(
     return out
 
 
-def _finite_or_none(value: float) -> float | None:
-    return value if value is not None and math.isfinite(value) else None
-
-
 # ---------------------------------------------------------------------------- sweeps
 
 
@@ -208,7 +134,7 @@ def parse_freqs(text: str) -> list[float]:
 
 
 @dataclass(frozen=True)
-class SweepResult:
+class SweepRun:
     controller: str
     config: p.ConfigReport
     runs: tuple[WaveformRun, ...]
@@ -228,7 +154,7 @@ def run_sweep(
     cycles: int,
     settings: AnalysisSettings,
     progress: Callable[[float, str], None] | None = None,
-) -> SweepResult:
+) -> SweepRun:
     """One sine test per frequency (settle cycles + measured cycles), analysed as it goes."""
     waveforms: list[Waveform] = [
         Sine(
@@ -263,10 +189,10 @@ def run_sweep(
         responses.append(analyse_sine(run, freq, settings, max_current_a))
         done_s += waveform.duration_s
     assert report is not None
-    return SweepResult(controller, report, tuple(runs), tuple(responses))
+    return SweepRun(controller, report, tuple(runs), tuple(responses))
 
 
-def frequency_response_rows(sweeps: Sequence[SweepResult]) -> list[dict[str, Any]]:
+def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
     rows = []
     for sweep in sweeps:
         summary = sweep.summary("fin")
@@ -310,34 +236,24 @@ def write_frequency_response_csv(path: Path, rows: Sequence[dict[str, Any]]) -> 
             )
 
 
-def sweep_results(sweep: SweepResult) -> dict[str, Any]:
-    """results.json entry of one controller's sweep."""
+def sweep_results(sweep: SweepRun) -> SweepResult:
+    """The results of one controller's sweep."""
     fin = sweep.summary("fin")
-    motor = sweep.summary("motor_side")
-    return {
-        "controller": sweep.controller,
-        "config_hash": f"{sweep.config.config_hash:08x}",
-        "gains": {
-            "kp_v_per_deg": sweep.config.kp_v_per_deg,
-            "ki_v_per_deg_s": sweep.config.ki_v_per_deg_s,
-            "kd_v_s_per_deg": sweep.config.kd_v_s_per_deg,
-        },
-        "bandwidth_hz": _finite_or_none(fin.bandwidth_hz),
-        "bandwidth_is_lower_bound": fin.bandwidth_is_lower_bound,
-        "phase_90_hz": _finite_or_none(fin.phase_90_hz),
-        "peak_mag_db": _finite_or_none(fin.peak_mag_db),
-        "first_rate_limited_hz": _finite_or_none(fin.first_rate_limited_hz),
-        "fin": fin.to_dict(),
-        "motor_side": motor.to_dict(),
-        "runs": [run.summary() for run in sweep.runs],
-    }
+    return SweepResult(
+        controller=sweep.controller,
+        config_hash=f"{sweep.config.config_hash:08x}",
+        gains=gains_of(sweep.config),
+        bandwidth_hz=fin.bandwidth_hz,
+        bandwidth_is_lower_bound=fin.bandwidth_is_lower_bound,
+        phase_90_hz=fin.phase_90_hz,
+        peak_mag_db=fin.peak_mag_db,
+        first_rate_limited_hz=fin.first_rate_limited_hz,
+        fin=fin,
+        motor_side=sweep.summary("motor_side"),
+        runs=tuple(run.summary() for run in sweep.runs),
+    )
 
 
-def compare_results(a: SweepResult, b: SweepResult) -> dict[str, Any]:
+def compare_results(a: SweepRun, b: SweepRun) -> SweepComparisonResult:
     comparison = analysis.compare_sweeps(a.summary("fin"), b.summary("fin"))
-    out = comparison.to_dict()
-    out.pop("a", None)
-    out.pop("b", None)
-    out["a"] = a.controller
-    out["b"] = b.controller
-    return out
+    return SweepComparisonResult.of(a.controller, b.controller, comparison)

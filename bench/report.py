@@ -25,7 +25,6 @@ from __future__ import annotations
 import base64
 import datetime as _dt
 import html
-import json
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -40,6 +39,7 @@ from matplotlib.figure import Figure
 
 from bench import __version__
 from bench.errors import BenchError, UsageError
+from bench.results import ResultsDocument
 from bench.telemetry import TelemetryArrays
 
 __all__ = [
@@ -182,31 +182,9 @@ def _paths(source: Path) -> tuple[Path, Path]:
 
 
 def load_results(path: Path) -> dict[str, Any]:
-    """Read and check the shape of a results.json; UsageError names the path and the problem."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UsageError(
-            f"{path}: no results.json (a report needs the results of bench run, bench sweep "
-            "or bench square)"
-        ) from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise UsageError(f"{path}: cannot read results: {error}") from error
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise UsageError(
-            f"{path}: not valid JSON: {error.msg} at line {error.lineno} column {error.colno}"
-        ) from None
-    if not isinstance(data, dict):
-        raise UsageError(f"{path}: malformed results: expected a JSON object at the top level")
-    tests = data.get("tests")
-    if not isinstance(tests, list):
-        raise UsageError(f"{path}: malformed results: no 'tests' list")
-    for index, entry in enumerate(tests):
-        if not isinstance(entry, dict):
-            raise UsageError(f"{path}: malformed results: tests[{index}] is not an object")
-    return data
+    """Read results.json through the results model (``bench.results``): its version checked,
+    a version-1 document upgraded; UsageError names the path and the problem."""
+    return ResultsDocument.load(path).to_json()
 
 
 def load_session(path: Path) -> SessionData:

@@ -23,6 +23,7 @@ import protocol as p
 from bench.engine.client import EngineClient, RemoteLink
 from bench.engine.server import EngineOptions, RunOrder
 from bench.link import DEFAULT_BAUD
+from bench.results import FaultRecord, Gains, RestRecord, RunRecord
 from bench.setpoints import Waveform
 from bench.streaming import RestReturn, StreamedWaveform
 from bench.telemetry import Scaling, TelemetryArrays
@@ -177,7 +178,7 @@ class WaveformRun:
     tick_rate_hz: int = 2000  # the OBC's (IDENT)
     rest: RestReturn | None = None  # how the fin was brought back to rest after the run
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> RunRecord:
         """The run's summary for results.json (the analysis adds the metrics)."""
         ticks_per_sample = (
             int(np.median(np.diff(self.streamed.apply_ticks)))
@@ -188,41 +189,48 @@ class WaveformRun:
         tel = self.telemetry
         frames = np.unique(tel.tick[tel.tick % ticks_per_sample == 0])
         missing = expected - len(frames)
-        echo = echo_mismatches(self.streamed, tel)
-        return {
-            "test": self.name,
-            "waveform": self.waveform.to_dict(),
-            "controller": p.ControllerKind(self.config.controller).name.lower(),
-            "gains": {
-                "kp_v_per_deg": self.config.kp_v_per_deg,
-                "ki_v_per_deg_s": self.config.ki_v_per_deg_s,
-                "kd_v_s_per_deg": self.config.kd_v_s_per_deg,
-            },
-            "feedback": p.FeedbackSource(self.config.feedback).name.lower(),
-            "config_hash": f"{self.config.config_hash:08x}",
-            "start_tick": self.streamed.start_tick,
-            "end_tick": self.streamed.end_tick,
-            "duration_s": (self.streamed.end_tick - self.streamed.start_tick) / self.tick_rate_hz,
-            "setpoints_sent": len(self.streamed.apply_ticks),
-            "samples": len(tel),
-            "telemetry_frames_expected": int(expected),
-            "telemetry_frames_missing": int(max(missing, 0)),
-            "reference_echo_mismatches": echo,
-            "late_setpoints": self.streamed.late_setpoints,
-            "max_setpoint_lead_ms": self.streamed.max_lead_ticks * 1000 / self.tick_rate_hz,
-            "return_to_rest": None
-            if self.rest is None
-            else {
-                "from_deg": self.rest.from_deg,
-                "duration_s": (self.rest.end_tick - self.rest.start_tick) / self.tick_rate_hz,
-                "settled": self.rest.settled,
-                "fin_deg_at_disarm": self.rest.fin_deg if np.isfinite(self.rest.fin_deg) else None,
-            },
-            "faults": [
-                {"tick": f.tick, "code": p.FaultCode(f.code).name.lower(), "detail": f.detail}
-                for f in self.faults
-            ],
-        }
+        rest = self.rest
+        return RunRecord(
+            test=self.name,
+            waveform=self.waveform.to_dict(),
+            controller=_name(p.ControllerKind, self.config.controller),
+            gains=gains_of(self.config),
+            feedback=_name(p.FeedbackSource, self.config.feedback),
+            config_hash=f"{self.config.config_hash:08x}",
+            start_tick=self.streamed.start_tick,
+            end_tick=self.streamed.end_tick,
+            duration_s=(self.streamed.end_tick - self.streamed.start_tick) / self.tick_rate_hz,
+            setpoints_sent=len(self.streamed.apply_ticks),
+            samples=len(tel),
+            telemetry_frames_expected=int(expected),
+            telemetry_frames_missing=int(max(missing, 0)),
+            reference_echo_mismatches=echo_mismatches(self.streamed, tel),
+            late_setpoints=self.streamed.late_setpoints,
+            faults=tuple(
+                FaultRecord(f.tick, _name(p.FaultCode, f.code), f.detail) for f in self.faults
+            ),
+            max_setpoint_lead_ms=self.streamed.max_lead_ticks * 1000 / self.tick_rate_hz,
+            return_to_rest=None
+            if rest is None
+            else RestRecord(
+                from_deg=rest.from_deg,
+                duration_s=(rest.end_tick - rest.start_tick) / self.tick_rate_hz,
+                settled=rest.settled,
+                fin_deg_at_disarm=rest.fin_deg,
+            ),
+        )
+
+
+def gains_of(config: p.Config | p.ConfigReport) -> Gains:
+    return Gains(config.kp_v_per_deg, config.ki_v_per_deg_s, config.kd_v_s_per_deg)
+
+
+def _name(enum: Any, value: int) -> str:
+    """The lower-case member name, or ``unknown N`` for a value from a newer OBC."""
+    try:
+        return str(enum(value).name.lower())
+    except ValueError:
+        return f"unknown {value}"
 
 
 def echo_mismatches(streamed: StreamedWaveform, tel: TelemetryArrays) -> int:

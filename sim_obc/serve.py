@@ -224,10 +224,16 @@ def serve(
             else:
                 target = tick0 + int((time.monotonic() - t0) * rate_hz * speed)
                 if target - firmware.tick > OVERRUN_LAG_TICKS:
+                    # this process was descheduled: before its clock jumps ahead, take what the
+                    # host sent meanwhile (it may have come after select() returned), so that
+                    # only a silent host trips the watchdog, never the emulator's own stall
                     firmware.overruns += 1
-                    if received:
-                        # the frames waited in the pty while this process was descheduled:
-                        # the host was on time, so they feed the watchdog up to now
+                    if not received:
+                        data = transport.read()
+                        if data:
+                            firmware.receive(data)
+                            received = True
+                    if received:  # the host was on time: its frames feed the watchdog to now
                         firmware.last_rx_tick = target
                 firmware.run_to(target)
             transport.write(output.apply(firmware.take_output(), firmware.tick))

@@ -7,12 +7,10 @@ Imports no textual: the app calls these from its workers.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import threading
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +23,7 @@ from bench.campaign import (
     run_campaign,
 )
 from bench.errors import BenchError, TestStopped, UsageError
+from bench.results import ResultsDocument, TestResult
 from bench.runner import BenchSession
 from bench.streaming import FIN_LIMIT_DEG
 
@@ -188,7 +187,7 @@ class TestOutcome:
     status: str
     name: str
     text: str
-    entry: dict[str, Any] | None = None  # the results.json entry (strict JSON)
+    entry: TestResult | None = None  # the results.json entry
     results_path: Path | None = None
 
 
@@ -198,7 +197,7 @@ class TestBook:
 
     out_dir: Path
     specs: list[TestSpec] = field(default_factory=list)
-    entries: list[dict[str, Any]] = field(default_factory=list)
+    entries: list[TestResult] = field(default_factory=list)
     counter: int = 0
 
     @property
@@ -217,13 +216,10 @@ class TestBook:
             tuple(self.specs),
         )
 
-    def write(self, session: BenchSession) -> dict[str, Any]:
+    def write(self, session: BenchSession) -> ResultsDocument:
         """Write results.json for every test so far (atomically); returns the document."""
         document = results_document(session, self.campaign(), self.entries)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        temporary = self.results_path.with_suffix(".json.tmp")
-        temporary.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
-        os.replace(temporary, self.results_path)
+        document.write(self.results_path)
         return document
 
 
@@ -236,9 +232,9 @@ def run_request(
 ) -> TestOutcome:
     """Run one test (blocking: call it from a worker thread) and rewrite results.json.
 
-    ``stop`` set (by Stop, E-STOP or quit) ends the stream at its next batch of setpoints; the
-    runner then disarms. A test that faulted, was refused or stopped is recorded as failed
-    with its error, as ``bench run`` records it.
+    ``stop`` set (by Stop, E-STOP or quit) makes the progress callback stop the test (the fin
+    returns to rest in the engine). A test that faulted, was refused or stopped is recorded as
+    failed with its error, as ``bench run`` records it.
     """
     name = book.next_name(request)
     spec = parse_test(request.raw_test(name))
@@ -258,37 +254,39 @@ def run_request(
     except (BenchError, ValueError, OSError) as error:  # TestStopped, or stopped mid-command
         status = "stopped" if stop.is_set() else "failed"
         entries = [
-            {
-                "name": name,
-                "kind": spec.kind,
-                "repetition": 1,
-                "settings": spec.settings.to_dict(),
-                "controller": request.controller,
-                "error": "" if isinstance(error, TestStopped) else str(error),
-                "limits": [],
-                "passed": False,
-            }
+            TestResult(
+                name=name,
+                kind=spec.kind,
+                repetition=1,
+                settings=spec.settings,
+                passed=False,
+                controller=request.controller,
+                error=str(error) or STOPPED,
+            )
         ]
-    if stop.is_set() and any("error" in entry for entry in entries):
+    if stop.is_set() and any(entry.error is not None for entry in entries):
         # the operator's Stop or E-STOP: whichever error reached the runner first, say so
         status = "stopped"
-        for entry in entries:
-            if "error" in entry and not entry["error"].startswith(STOPPED):
-                entry["error"] = f"{STOPPED} ({entry['error']})" if entry["error"] else STOPPED
+        entries = [
+            entry
+            if entry.error is None or entry.error.startswith(STOPPED)
+            else replace(entry, error=f"{STOPPED} ({entry.error})")
+            for entry in entries
+        ]
     book.specs.append(spec)
     book.entries.extend(entries)
     try:
         document = book.write(session)
     except OSError as error:
         return TestOutcome("failed", name, f"results.json was not written: {error}")
-    entry = document["tests"][-1]
-    if "error" in entry:
+    entry = document.tests[-1]
+    if entry.error is not None:
         return TestOutcome(
             "failed" if status == "finished" else status,
             name,
-            entry["error"],
+            entry.error,
             entry,
             book.results_path,
         )
-    verdict = "pass" if entry["passed"] else "FAIL"
+    verdict = "pass" if entry.passed else "FAIL"
     return TestOutcome(status, name, verdict, entry, book.results_path)

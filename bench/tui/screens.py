@@ -155,7 +155,7 @@ class BenchScreen(Screen[None]):
             self.metrics_panel.show_entry(outcome.entry, str(outcome.results_path))
         if outcome.status == "finished" and outcome.entry is not None:
             self.say(f"{outcome.name}: {outcome.text}, {outcome.results_path}")
-            style = "bold green" if outcome.entry.get("passed") else "bold red"
+            style = "bold green" if outcome.entry.passed else "bold red"
             summary = summarise_entry(outcome.entry)
             self.log_event(f"test end: {outcome.name} {outcome.text}; {summary}", style)
         else:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from rich.text import Text
 
+from bench.analysis import SineResponse, StepMetrics
+from bench.results import SquareResult, TestResult
 from bench.runner import BenchSession
 
 
@@ -39,27 +42,30 @@ def describe_session(session: BenchSession) -> Text:
 
 
 def _num(value: Any, spec: str) -> str:
-    return "\N{EN DASH}" if value is None else format(value, spec)
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "\N{EN DASH}"
+    return format(value, spec)
 
 
-def _edge_metrics(metrics: dict[str, Any]) -> str:
-    rise = _num(metrics.get("rise_time_s"), ".3f")
-    settle = _num(metrics.get("settling_time_s"), ".3f")
-    overshoot = _num(metrics.get("overshoot_pct"), ".1f")
+def _edge_metrics(metrics: Any) -> str:
+    rise = _num(metrics.rise_time_s, ".3f")
+    settle = _num(metrics.settling_time_s, ".3f")
+    overshoot = _num(metrics.overshoot_pct, ".1f")
     return f"rise {rise} s, settle {settle} s, OS {overshoot} %"
 
 
-def summarise_entry(entry: dict[str, Any]) -> str:
-    """The headline metrics of a results.json test entry (fin)."""
-    fin = entry.get("fin", {})
-    kind = entry.get("kind")
-    if kind == "square":
+def summarise_entry(entry: TestResult) -> str:
+    """The headline metrics of a test (fin)."""
+    fin = entry.fin
+    if isinstance(fin, SquareResult):
         return "; ".join(
-            f"{direction} {_edge_metrics(fin.get(direction, {}))}"
+            f"{direction} {_edge_metrics(getattr(fin, direction))}"
             for direction in ("rising", "falling")
         )
-    if kind == "step":
+    if isinstance(fin, StepMetrics):
         return _edge_metrics(fin)
-    return (
-        f"mag {_num(fin.get('mag_db'), '+.2f')} dB, phase {_num(fin.get('phase_deg'), '+.1f')} deg"
-    )
+    if isinstance(fin, SineResponse):
+        return f"mag {_num(fin.mag_db, '+.2f')} dB, phase {_num(fin.phase_deg, '+.1f')} deg"
+    if entry.tracking is not None:
+        return f"rms error {_num(entry.tracking.rms_error_deg, '.2f')} deg"
+    return ""

@@ -3,6 +3,7 @@ the test form, the last test's metrics and the event log."""
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -28,6 +29,8 @@ from textual.widgets import (
 )
 
 import protocol as p
+from bench.analysis import SineResponse, StepMetrics
+from bench.results import SquareResult, TestResult
 from bench.tui.live import LiveSample
 from bench.tui.messages import StartRequested
 from bench.tui.operations import CONTROLLERS, WAVEFORMS, field_problem
@@ -46,8 +49,8 @@ STATE_CLASSES = {
 
 
 def _fmt(value: Any, spec: str, unit: str = "") -> str:
-    """``value`` formatted, or an en dash when it is undefined (None)."""
-    if value is None:
+    """``value`` formatted, or an en dash when it is undefined (None or nan)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
         return NO_VALUE
     return f"{value:{spec}}{unit}"
 
@@ -378,14 +381,15 @@ class TestForm(Widget):
 # ---------------------------------------------------------------------------- results
 
 
-def _metric_row(label: str, edge: dict[str, Any], when: str | None = None) -> list[str]:
+def _metric_row(label: str, edge: Any, when: str | None = None) -> list[str]:
+    """A table row of step metrics (an ``analysis.StepMetrics`` or a ``DirectionResult``)."""
     return [
         label,
-        when if when is not None else _fmt(edge.get("t_edge_s"), ".2f"),
-        _fmt(edge.get("rise_time_s"), ".3f"),
-        _fmt(edge.get("settling_time_s"), ".3f"),
-        _fmt(edge.get("overshoot_pct"), ".1f"),
-        _fmt(edge.get("steady_state_error_deg"), "+.2f"),
+        when if when is not None else _fmt(getattr(edge, "t_edge_s", None), ".2f"),
+        _fmt(edge.rise_time_s, ".3f"),
+        _fmt(edge.settling_time_s, ".3f"),
+        _fmt(edge.overshoot_pct, ".1f"),
+        _fmt(edge.steady_state_error_deg, "+.2f"),
     ]
 
 
@@ -397,39 +401,42 @@ def _table(*headers: str) -> Table:
     return table
 
 
-def metrics_table(entry: dict[str, Any]) -> Table:
-    """The fin's metrics of one results.json test entry: per edge (square, step) or at the
-    driving frequency (sine)."""
-    kind = entry.get("kind")
-    fin = entry.get("fin", {})
-    if kind in ("square", "step"):
+def metrics_table(entry: TestResult) -> Table:
+    """The fin's metrics of one test: per edge (square, step) or at the driving frequency
+    (sine)."""
+    fin = entry.fin
+    if isinstance(fin, SquareResult | StepMetrics) or entry.kind in ("square", "step"):
         table = _table("edge", "t", "rise", "settle", "OS", "sse")
-        if kind == "step":
+        if isinstance(fin, StepMetrics):
             table.add_row(*_metric_row("step", fin))
+            return table
+        if not isinstance(fin, SquareResult):
             return table
         arrows = {"rising": "↑", "falling": "↓"}
         edges = [
             (arrows[name], edge)
             for name in ("rising", "falling")
-            for edge in fin.get(name, {}).get("edges", [])
+            for edge in getattr(fin, name).edges
         ]
-        for arrow, edge in sorted(edges, key=lambda item: item[1].get("t_edge_s") or 0.0):
+        for arrow, edge in sorted(edges, key=lambda item: item[1].t_edge_s):
             table.add_row(*_metric_row(arrow, edge))
         for name, arrow in arrows.items():
-            summary = fin.get(name, {})
-            if summary.get("n_edges"):
-                row = _metric_row(f"{arrow} mean", summary, f"n={summary['n_edges']}")
+            summary = getattr(fin, name)
+            if summary.n_edges:
+                row = _metric_row(f"{arrow} mean", summary, f"n={summary.n_edges}")
                 table.add_row(*row, style="bold")
         return table
     table = _table("signal", "mag dB", "phase", "THD %", "rate lim")
     for name in ("fin", "motor_side"):
-        response = entry.get(name, {})
+        response = entry.signal(name)
+        if not isinstance(response, SineResponse):
+            continue
         table.add_row(
             "fin (pot)" if name == "fin" else "motor side",
-            _fmt(response.get("mag_db"), "+.2f"),
-            _fmt(response.get("phase_deg"), "+.1f"),
-            _fmt(response.get("thd_pct"), ".1f"),
-            "yes" if response.get("rate_limited") else "no",
+            _fmt(response.mag_db, "+.2f"),
+            _fmt(response.phase_deg, "+.1f"),
+            _fmt(response.thd_pct, ".1f"),
+            "yes" if response.rate_limited else "no",
         )
     return table
 
@@ -437,31 +444,28 @@ def metrics_table(entry: dict[str, Any]) -> Table:
 class MetricsPanel(Static):
     """The last test's metrics (fin): per edge for square and step, mag/phase for sine."""
 
-    def show_entry(self, entry: dict[str, Any], results_path: str) -> None:
-        tracking = entry.get("tracking", {})
+    def show_entry(self, entry: TestResult, results_path: str) -> None:
         failed = [
-            f"{item['limit']} ({_fmt(item.get('value'), 'g')})"
-            for item in entry.get("limits", [])
-            if not item.get("passed")
+            f"{item.limit} ({_fmt(item.value, 'g')})" for item in entry.limits if not item.passed
         ]
-        head = Text(f"{entry['name']} {entry.get('controller', '')}: ")
+        head = Text(f"{entry.name} {entry.controller or ''}: ")
         head.append(
-            "pass" if entry.get("passed") else "FAIL",
-            "bold green" if entry["passed"] else "bold red",
+            "pass" if entry.passed else "FAIL",
+            "bold green" if entry.passed else "bold red",
         )
-        if tracking:
-            head.append(f"  rms error {_fmt(tracking.get('rms_error_deg'), '.2f', ' deg')}")
+        if entry.tracking is not None:
+            head.append(f"  rms error {_fmt(entry.tracking.rms_error_deg, '.2f', ' deg')}")
         grid = Table.grid()
         grid.add_row(head)
-        if "error" in entry:
-            grid.add_row(Text(entry["error"], "red"))
+        if entry.error is not None:
+            grid.add_row(Text(entry.error, "red"))
             grid.add_row(Text(results_path, AXIS_STYLE, overflow="ellipsis", no_wrap=True))
             self.update(grid)
             return
         if failed:
             grid.add_row(Text("failed: " + "; ".join(failed), "red"))
         grid.add_row(metrics_table(entry))
-        if entry.get("kind") in ("square", "step"):
+        if entry.kind in ("square", "step"):
             grid.add_row(Text("t, rise, settle in s; OS (overshoot) %; sse deg", AXIS_STYLE))
         else:
             grid.add_row(Text("phase in deg", AXIS_STYLE))

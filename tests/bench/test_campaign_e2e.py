@@ -31,6 +31,8 @@ def paper_run(tmp_path_factory) -> Path:
         "1",
         "--out",
         str(out),
+        "--junit",
+        str(out / "junit.xml"),
     )
     assert done.returncode == 0, done.stdout + done.stderr
     return out
@@ -193,3 +195,40 @@ def test_bad_emulator_parameter_file_is_a_usage_error(tmp_path):
     )
     assert done.returncode == 2  # a bad parameter file is a usage error, named
     assert "mechanics.backwards" in done.stderr
+
+
+def test_results_validate_against_the_published_schema_and_read_back(paper_run):
+    import jsonschema
+
+    from bench.results import SCHEMA_PATH, ResultsDocument
+
+    data = json.loads((paper_run / "results.json").read_text())
+    schema = json.loads(SCHEMA_PATH.read_text())
+    jsonschema.Draft202012Validator.check_schema(schema)
+    jsonschema.Draft202012Validator(schema).validate(data)
+    assert data["results_version"] == 2
+    document = ResultsDocument.load(paper_run / "results.json")
+    assert document.to_json() == data  # the model reads back exactly what it wrote
+    sweep = next(test for test in document.tests if test.kind == "sweep")
+    assert sweep.controllers is not None and sweep.controllers["pid"].fin.points[0].freq_hz == 0.1
+    square = next(test for test in document.tests if test.kind == "square")
+    assert square.fin.rising.edges[0].rise_time_s > 0  # typed: attributes, not dict lookups
+
+
+def test_junit_has_one_case_per_limit_check(paper_run):
+    import xml.etree.ElementTree as ET
+
+    results = json.loads((paper_run / "results.json").read_text())
+    checks = [(test, check) for test in results["tests"] for check in test["limits"]]
+    root = ET.parse(paper_run / "junit.xml").getroot()
+    assert root.tag == "testsuites"
+    (suite,) = root.findall("testsuite")
+    cases = suite.findall("testcase")
+    assert len(cases) == len(checks) == int(suite.get("tests"))
+    assert int(suite.get("failures")) == sum(not c["passed"] for _t, c in checks) == 0
+    names = {case.get("name") for case in cases}
+    assert "no late setpoint" in names
+    classnames = {case.get("classname") for case in cases}
+    assert {"paper.square_10deg_0_5hz.pid", "paper.square_10deg_0_5hz.mpid"} <= classnames
+    props = {p.get("name"): p.get("value") for p in suite.find("properties")}
+    assert props["emulated"] == "true" and props["obc"].startswith("SIM-OBC")

@@ -15,6 +15,7 @@ import html
 import json
 import math
 import xml.etree.ElementTree as ET
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, cast
@@ -30,6 +31,16 @@ from bench.errors import UsageError
 from bench.experiments import AnalysisSettings, analyse_square
 from bench.recorder import Recorder
 from bench.report import SessionData, build_report, compare_with_paper, format_value
+from bench.results import (
+    RESULTS_VERSION,
+    Gains,
+    RunRecord,
+    SweepComparisonResult,
+    SweepResult,
+    SweepSpec,
+    TestResult,
+    to_json,
+)
 from bench.runner import WaveformRun
 from bench.telemetry import TelemetryArrays
 from protocol.scaling import fin_deg_to_encoder_count
@@ -98,32 +109,46 @@ def analyse(tel: TelemetryArrays, settings: AnalysisSettings) -> dict[str, Any]:
     return analyse_square(run, settings)
 
 
+def run_record(controller: str, tel: TelemetryArrays) -> RunRecord:
+    start, end = int(tel.tick[0]), int(tel.tick[-1]) + TICKS_PER_SAMPLE
+    waveform = {"kind": "square", "amplitude_deg": AMPLITUDE_DEG, "freq_hz": SQUARE_HZ}
+    return RunRecord(
+        test=f"square {controller}",
+        waveform={**waveform, "offset_deg": 0.0, "duty": 0.5, "cycles": CYCLES},
+        controller=controller,
+        gains=Gains(1.5, 0.1, 0.1),
+        feedback="encoder",
+        config_hash="0badc0de" if controller == "pid" else "feedf00d",
+        start_tick=start,
+        end_tick=end,
+        duration_s=(end - start) / TICK_HZ,
+        setpoints_sent=len(tel),
+        samples=len(tel),
+        telemetry_frames_expected=len(tel),
+        telemetry_frames_missing=0,
+        reference_echo_mismatches=0,
+        late_setpoints=0,
+    )
+
+
 def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettings) -> dict:
     """A results.json square entry as bench.campaign.run_campaign writes it."""
-    start, end = int(tel.tick[0]), int(tel.tick[-1]) + TICKS_PER_SAMPLE
-    entry: dict[str, Any] = {
-        "name": "square",
-        "kind": "square",
-        "controller": controller,
-        "repetition": 1,
-        "settings": settings.to_dict(),
-        "run": {
-            "test": f"square {controller}",
-            "controller": controller,
-            "config_hash": "0badc0de" if controller == "pid" else "feedf00d",
-            "start_tick": start,
-            "end_tick": end,
-            "faults": [],
-        },
-    }
-    entry.update(analyse(tel, settings))
+    entry = TestResult(
+        name="square",
+        kind="square",
+        repetition=1,
+        settings=settings,
+        passed=False,
+        controller=controller,
+        run=run_record(controller, tel),
+        **analyse(tel, settings),
+    )
     limits = (
         Limit.parse("rising.settling_time_s < 0.2"),
         Limit.parse("falling.overshoot_pct <= 5"),
     )
-    entry["limits"] = evaluate_limits(limits, entry)
-    entry["passed"] = all(item["passed"] for item in entry["limits"])
-    return entry
+    checks = tuple(evaluate_limits(limits, entry))
+    return to_json(replace(entry, limits=checks, passed=all(c.passed for c in checks)))
 
 
 def first_order_sweep(corner_hz: float, freqs: np.ndarray) -> analysis.SweepSummary:
@@ -163,51 +188,64 @@ def first_order_sweep(corner_hz: float, freqs: np.ndarray) -> analysis.SweepSumm
     return analysis.summarise_sweep(responses)
 
 
-def sweep_controller(controller: str, summary: analysis.SweepSummary) -> dict[str, Any]:
-    """As bench.experiments.sweep_results (no runs: no telemetry needed for a sweep report)."""
-
-    def value(v: float) -> float | None:
-        return v if math.isfinite(v) else None
-
-    return {
-        "controller": controller,
-        "config_hash": "0badc0de" if controller == "pid" else "feedf00d",
-        "bandwidth_hz": value(summary.bandwidth_hz),
-        "bandwidth_is_lower_bound": summary.bandwidth_is_lower_bound,
-        "phase_90_hz": value(summary.phase_90_hz),
-        "peak_mag_db": value(summary.peak_mag_db),
-        "first_rate_limited_hz": value(summary.first_rate_limited_hz),
-        "fin": summary.to_dict(),
-        "motor_side": summary.to_dict(),
-        "runs": [{"faults": []}],
-    }
+def sweep_controller(controller: str, summary: analysis.SweepSummary) -> SweepResult:
+    """As bench.experiments.sweep_results (one run summary: no telemetry is needed for a sweep
+    report)."""
+    return SweepResult(
+        controller=controller,
+        config_hash="0badc0de" if controller == "pid" else "feedf00d",
+        gains=Gains(1.5, 0.1, 0.1),
+        bandwidth_hz=summary.bandwidth_hz,
+        bandwidth_is_lower_bound=summary.bandwidth_is_lower_bound,
+        phase_90_hz=summary.phase_90_hz,
+        peak_mag_db=summary.peak_mag_db,
+        first_rate_limited_hz=summary.first_rate_limited_hz,
+        fin=summary,
+        motor_side=summary,
+        runs=(
+            RunRecord(
+                test=f"sweep {controller} 1 Hz",
+                waveform={"kind": "sine", "amplitude_deg": AMPLITUDE_DEG, "freq_hz": 1.0},
+                controller=controller,
+                gains=Gains(1.5, 0.1, 0.1),
+                feedback="encoder",
+                config_hash="0badc0de" if controller == "pid" else "feedf00d",
+                start_tick=0,
+                end_tick=6000,
+                duration_s=3.0,
+                setpoints_sent=1500,
+                samples=1500,
+                telemetry_frames_expected=1500,
+                telemetry_frames_missing=0,
+                reference_echo_mismatches=0,
+                late_setpoints=0,
+            ),
+        ),
+    )
 
 
 def sweep_entry(pid_corner_hz: float, mpid_corner_hz: float) -> dict[str, Any]:
     freqs = np.round(np.arange(1, 31) * 0.1, 9)
     pid = first_order_sweep(pid_corner_hz, freqs)
     mpid = first_order_sweep(mpid_corner_hz, freqs)
-    comparison = analysis.compare_sweeps(pid, mpid).to_dict()
-    comparison.pop("a")
-    comparison.pop("b")
-    comparison.update(a="pid", b="mpid")
     controllers = {"pid": sweep_controller("pid", pid), "mpid": sweep_controller("mpid", mpid)}
-    limits = [
-        {**item, "controller": name}
+    limits = tuple(
+        replace(item, controller=name)
         for name, results in controllers.items()
         for item in evaluate_limits((Limit.parse("bandwidth_hz > 1.5"),), results)
-    ]
-    return {
-        "name": "sweep",
-        "kind": "sweep",
-        "repetition": 1,
-        "settings": AnalysisSettings().to_dict(),
-        "sweep": {"freqs_hz": freqs.tolist(), "amplitude_deg": AMPLITUDE_DEG, "cycles": 2},
-        "controllers": controllers,
-        "comparison": comparison,
-        "limits": limits,
-        "passed": all(item["passed"] for item in limits),
-    }
+    )
+    entry = TestResult(
+        name="sweep",
+        kind="sweep",
+        repetition=1,
+        settings=AnalysisSettings(),
+        passed=all(item.passed for item in limits),
+        limits=limits,
+        sweep=SweepSpec(tuple(freqs.tolist()), AMPLITUDE_DEG, 0.0, 2),
+        controllers=controllers,
+        comparison=SweepComparisonResult.of("pid", "mpid", analysis.compare_sweeps(pid, mpid)),
+    )
+    return to_json(entry)
 
 
 def make_case(
@@ -216,16 +254,26 @@ def make_case(
     settings = AnalysisSettings()
     pid_tel = square_run(pid_tau_s, start_tick=100_000)
     mpid_tel = square_run(mpid_tau_s, start_tick=int(pid_tel.tick[-1]) + 4000)
+    tests = [
+        square_entry("pid", pid_tel, settings),
+        square_entry("mpid", mpid_tel, settings),
+        sweep_entry(pid_corner_hz, mpid_corner_hz),
+    ]
     results = {
+        "results_version": RESULTS_VERSION,
         "software_version": "0.1.0",
         "session": "session.mcap",
-        "obc": {"firmware": FIRMWARE, "version": "1.2.3", "emulated": True},
-        "campaign": {"name": "paper"},
-        "tests": [
-            square_entry("pid", pid_tel, settings),
-            square_entry("mpid", mpid_tel, settings),
-            sweep_entry(pid_corner_hz, mpid_corner_hz),
-        ],
+        "obc": {
+            "firmware": FIRMWARE,
+            "firmware_version": "1.2.3",
+            "protocol": "1.0",
+            "emulated": True,
+            "lockstep": True,
+        },
+        "campaign": {"name": "paper", "description": "", "path": "campaigns/paper.toml"},
+        "config_hash_end": END_HASH,
+        "tests": tests,
+        "passed": all(test["passed"] for test in tests),
     }
     # some idle telemetry between the runs, as in a real session
     return results, concatenate([pid_tel, mpid_tel])
@@ -509,7 +557,8 @@ def test_missing_results_json(tmp_path):
         ('{"tests": [', "not valid JSON"),
         ("[1, 2]", "JSON object"),
         ('{"software_version": "0.1.0"}', "no 'tests' list"),
-        ('{"tests": [1]}', r"tests\[0\] is not an object"),
+        ('{"tests": [1]}', r"tests\[0\]: expected an object \(a test\), got 1"),
+        ('{"results_version": 9, "tests": []}', "written by a newer afc-bench"),
     ],
 )
 def test_malformed_results_json(tmp_path, text, problem):

@@ -13,6 +13,8 @@ import pytest
 from rich.console import Console
 
 import protocol as p
+from bench.analysis import AnalysisSettings, MetricStats, SineResponse, StepMetrics
+from bench.results import DirectionResult, DirectionStats, SquareResult, TestResult
 from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
@@ -147,21 +149,34 @@ def render(table) -> str:
     return console.export_text()
 
 
+def _edge(t_s: float, rise_s: float, settling_s: float, overshoot_pct: float) -> StepMetrics:
+    nan = float("nan")
+    return StepMetrics(t_s, 1, -10.0, 10.0, -10.0, 20.0, rise_s, settling_s, 1.0, overshoot_pct,
+                       10.0, nan, 0.1, 140.0, 1.0, 500)  # fmt: skip
+
+
+def _direction(edges: tuple[StepMetrics, ...]) -> DirectionResult:
+    stat = MetricStats(len(edges), 0.0, 0.0, 0.0, 0.0, float("nan"))
+    first = edges[0]
+    return DirectionResult(
+        n_edges=len(edges),
+        rise_time_s=first.rise_time_s,
+        settling_time_s=first.settling_time_s,
+        overshoot_pct=first.overshoot_pct,
+        peak_time_s=first.peak_time_s,
+        steady_state_error_deg=first.steady_state_error_deg,
+        peak_rate_deg_s=first.peak_rate_deg_s,
+        stats=DirectionStats(*(stat,) * 6),
+        edges=edges,
+    )
+
+
 def test_metrics_table_lists_every_square_edge_and_the_means():
-    edge = {"rise_time_s": 0.167, "settling_time_s": 0.3, "overshoot_pct": 0.0}
-    entry = {
-        "kind": "square",
-        "fin": {
-            "rising": {"n_edges": 1, **edge, "edges": [{"t_edge_s": 1.0, **edge}]},
-            "falling": {
-                "n_edges": 1,
-                "rise_time_s": 0.2,
-                "settling_time_s": None,
-                "overshoot_pct": 1.5,
-                "edges": [{"t_edge_s": 0.5, "rise_time_s": 0.2, "overshoot_pct": 1.5}],
-            },
-        },
-    }
+    rising = _direction((_edge(1.0, 0.167, 0.3, 0.0),))
+    falling = _direction((_edge(0.5, 0.2, float("nan"), 1.5),))
+    entry = TestResult(
+        "square", "square", 1, AnalysisSettings(), True, fin=SquareResult(2, rising, falling)
+    )
     lines = render(metrics_table(entry)).splitlines()
     assert lines[1].split()[:2] == ["↓", "0.50"]  # edges in time order
     assert lines[2].split()[:3] == ["↑", "1.00", "0.167"]
@@ -169,11 +184,20 @@ def test_metrics_table_lists_every_square_edge_and_the_means():
 
 
 def test_metrics_table_for_a_sine_shows_magnitude_and_phase():
-    entry = {
-        "kind": "sine",
-        "fin": {"mag_db": -0.25, "phase_deg": -12.34, "thd_pct": 1.0, "rate_limited": False},
-        "motor_side": {"mag_db": 0.1, "phase_deg": -10.0, "thd_pct": 0.5, "rate_limited": True},
-    }
+    def response(mag_db: float, phase_deg: float, rate_limited: bool) -> SineResponse:
+        nan = float("nan")
+        values = (1.0, 1.0, mag_db, phase_deg, 10.0, 10.0, 0.0, 0.0, 1.0, 10, 0.01, 0.0, 0.0)
+        return SineResponse(*values, 50.0, rate_limited, nan, nan, 2, 1.0, 1.0, 3.0, 1000)
+
+    entry = TestResult(
+        "sine",
+        "sine",
+        1,
+        AnalysisSettings(),
+        True,
+        fin=response(-0.25, -12.34, False),
+        motor_side=response(0.1, -10.0, True),
+    )
     text = render(metrics_table(entry))
     assert "-0.25" in text and "-12.3" in text and "yes" in text
 
