@@ -44,7 +44,16 @@ from typing import Any
 import numpy as np
 
 import protocol as p
-from bench.errors import CommandRefusedError, LinkError, ObcFaultError, UsageError
+from bench.errors import (
+    CampaignAborted,
+    CampaignError,
+    CommandRefusedError,
+    InvalidSetting,
+    LinkError,
+    ObcFaultError,
+    SetpointLimitError,
+    UsageError,
+)
 from bench.experiments import (
     AnalysisSettings,
     analyse_sine,
@@ -67,8 +76,8 @@ from bench.results import (
     Tracking,
 )
 from bench.runner import BenchSession, run_waveform
-from bench.setpoints import SetpointLimitError, Waveform, check_limits, parse_waveform
-from bench.streaming import FIN_LIMIT_DEG, MAX_SETPOINT_RATE_DEG_S
+from bench.setpoints import Waveform, check_limits, parse_waveform
+from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
 CONTROL_KEYS = {"kp", "ki", "kd", "feedback", "output_limit_v", "controller", "controllers"}
@@ -99,19 +108,6 @@ _LIMIT_KEYS = {
     "rate": ("freq_hz", "f1_hz", "rate_deg_s", "duration_s", "amplitude_deg", "path"),
     "sample_rate": ("freq_hz", "f1_hz", "hold_s", "dwell_s", "path"),
 }
-
-
-class InvalidSetting(UsageError):
-    """A bad value for a named setting; ``key`` and ``problem`` say which and why."""
-
-    def __init__(self, key: str, problem: str) -> None:
-        super().__init__(f"{key}: {problem}")
-        self.key = key
-        self.problem = problem
-
-
-class CampaignError(UsageError):
-    """A campaign file that cannot be run: names the file, the line and the key."""
 
 
 @dataclass(frozen=True)
@@ -315,11 +311,11 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         if sweep["cycles"] < 1:
             raise _KeyProblem("cycles", f"must be >= 1; got {sweep['cycles']}")
         peak = abs(sweep["amplitude_deg"]) + abs(sweep["offset_deg"])
-        if peak > FIN_LIMIT_DEG:
+        if peak > p.FIN_LIMIT_DEG:
             raise _KeyProblem(
                 "amplitude_deg",
-                f"sweep peak {peak:g} deg exceeds the fin limit +-{FIN_LIMIT_DEG:g} deg by "
-                f"{peak - FIN_LIMIT_DEG:g} deg",
+                f"sweep peak {peak:g} deg exceeds the fin limit +-{p.FIN_LIMIT_DEG:g} deg by "
+                f"{peak - p.FIN_LIMIT_DEG:g} deg",
             )
         waveform_params = {}
     spec = TestSpec(
@@ -339,7 +335,7 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             # the same limits the streamer applies, checked when the file is read
             check_limits(
                 spec.waveform(),
-                fin_limit_deg=FIN_LIMIT_DEG,
+                fin_limit_deg=p.FIN_LIMIT_DEG,
                 rate_limit_deg_s=MAX_SETPOINT_RATE_DEG_S,
             )
         except SetpointLimitError as error:
@@ -353,7 +349,6 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
 
 
 MAX_GAIN = 1e6  # far beyond any sane gain, and well inside float32
-MAX_OUTPUT_LIMIT_V = 10.0  # as the OBC validates it (SPEC section 8)
 _GAIN_FIELDS = (
     ("kp", "kp_v_per_deg", "V/deg"),
     ("ki", "ki_v_per_deg_s", "V/(deg s)"),
@@ -372,9 +367,9 @@ def validate_gains(raw: Mapping[str, Any]) -> dict[str, Any]:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise InvalidSetting(key, f"must be a number in {unit}; got {value!r}")
         if key == "output_limit_v":
-            if not 0 < value <= MAX_OUTPUT_LIMIT_V:
+            if not 0 < value <= p.MAX_OUTPUT_LIMIT_V:
                 raise InvalidSetting(
-                    key, f"must be within (0, {MAX_OUTPUT_LIMIT_V:g}] V; got {value!r}"
+                    key, f"must be within (0, {p.MAX_OUTPUT_LIMIT_V:g}] V; got {value!r}"
                 )
         elif not (math.isfinite(value) and 0 <= value <= MAX_GAIN):
             raise InvalidSetting(key, f"must be within [0, {MAX_GAIN:g}] {unit}; got {value!r}")
@@ -471,14 +466,6 @@ def campaign_duration_s(campaign: Campaign) -> float:
     return total
 
 
-class CampaignAborted(LinkError):
-    """The link failed during a campaign; ``entries`` holds the results up to the failure."""
-
-    def __init__(self, message: str, entries: list[TestResult]) -> None:
-        super().__init__(message)
-        self.entries = entries
-
-
 def run_campaign(
     session: BenchSession,
     campaign: Campaign,
@@ -558,7 +545,7 @@ def _run_waveform_test(
                 run,
                 float(spec.waveform_params["freq_hz"]),
                 spec.settings,
-                link.ident.max_current_ma / 1000.0,
+                link.ident.max_current_a,
             )
         )
     record = run.summary()

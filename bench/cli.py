@@ -1,7 +1,8 @@
-"""``bench``: the headless command line of the bench (and, with no command, a live monitor).
+"""``bench``: the headless command line of the bench (and, with no command, the terminal UI).
 
-Exit codes: 0 ok, 1 a test failed (its limits, or the OBC faulted during it), 2 usage or input
-error, 3 link error. Errors name what was wrong, without a traceback.
+Exit codes (``bench.errors.ExitCode``): 0 ok, 1 a test failed (its limits, or the OBC faulted
+during it), 2 usage or input error, 3 link error, 130 interrupted (the fin brought to rest and
+disarmed). Errors name what was wrong, without a traceback.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from rich.live import Live
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
 import protocol as p
 from bench import __version__
@@ -36,21 +38,16 @@ from bench.campaign import (
     run_campaign,
     validate_gains,
 )
-from bench.errors import (
-    BenchError,
-    CommandRefusedError,
-    LinkError,
-    ObcFaultError,
-    UsageError,
-)
+from bench.errors import BenchError, ExitCode, LinkError
 from bench.experiments import write_frequency_response_csv
 from bench.junit import write_junit
+from bench.link import DEFAULT_BAUD
 from bench.results import ResultsDocument
 from bench.runner import BenchSession, SessionOptions
 from bench.setpoints import Waveform, parse_waveform
 from bench.telemetry import TelemetryArrays
 
-EXIT_OK, EXIT_TEST_FAILED, EXIT_USAGE, EXIT_LINK = 0, 1, 2, 3
+EXIT_OK, EXIT_TEST_FAILED = ExitCode.OK, ExitCode.TEST_FAILED  # the commands' normal ends
 RECORD_SILENCE_LIMIT_S = 30.0  # `bench record` gives up on an OBC silent this long
 INTERRUPT_OUTCOME: dict[str, str] = {}  # filled by the session as it closes (see _on_close)
 
@@ -88,7 +85,9 @@ def _add_link_options(parser: argparse.ArgumentParser) -> None:
         help="serial device or pyserial URL (socket://host:port, rfc2217://...); "
         "default: start the embedded emulated OBC",
     )
-    group.add_argument("--baud", type=int, default=921_600, help="baud rate (default 921600)")
+    group.add_argument(
+        "--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate (default {DEFAULT_BAUD})"
+    )
     clock = group.add_mutually_exclusive_group()
     clock.add_argument(
         "--speed", type=_positive, default=1.0, help="embedded emulator: run X times real time"
@@ -260,9 +259,9 @@ def format_config(report: p.ConfigReport) -> Table:
     table.add_row("Ki", f"{report.ki_v_per_deg_s:g} V/(deg s)")
     table.add_row("Kd", f"{report.kd_v_s_per_deg:g} V s/deg")
     table.add_row("output limit", f"{report.output_limit_v:g} V")
-    table.add_row("fin limit", f"{report.fin_limit_mdeg / 1000:g} deg")
+    table.add_row("fin limit", f"{report.fin_limit_deg:g} deg")
     table.add_row("watchdog", f"{report.watchdog_ms} ms")
-    table.add_row("sensor disagreement limit", f"{report.disagreement_limit_mdeg / 1000:g} deg")
+    table.add_row("sensor disagreement limit", f"{report.disagreement_limit_deg:g} deg")
     return table
 
 
@@ -282,7 +281,7 @@ def _progress() -> Progress:
 def progress_bar(description: str) -> Iterator[Callable[[float], None]]:
     """One bar: ``update(fraction)``."""
     with _progress() as bar:
-        task = bar.add_task(description, total=1.0, detail="")
+        task = bar.add_task(escape(description), total=1.0, detail="")
         yield lambda fraction: bar.update(task, completed=fraction)
 
 
@@ -294,14 +293,14 @@ def progress_per_test() -> Iterator[Callable[[str, float, str], None]]:
 
         def update(label: str, fraction: float, detail: str) -> None:
             if label not in tasks:
-                tasks[label] = bar.add_task(label, total=1.0, detail="")
-            bar.update(tasks[label], completed=fraction, detail=detail)
+                tasks[label] = bar.add_task(escape(label), total=1.0, detail="")
+            bar.update(tasks[label], completed=fraction, detail=escape(detail))
 
         yield update
 
 
 def _event_printer(kind: str, text: str) -> None:
-    console.print(f"[yellow]{kind}[/]: {text}")
+    console.print(Text.assemble((kind, "yellow"), ": ", text))
 
 
 def waveform_from_args(args: argparse.Namespace) -> Waveform:
@@ -334,7 +333,7 @@ def cmd_ports(args: argparse.Namespace) -> int:
         return EXIT_OK
     table = Table("device", "description", "hardware id")
     for port in ports:
-        table.add_row(port.device, port.description, port.hwid)
+        table.add_row(escape(port.device), escape(port.description), escape(port.hwid))
     out.print(table)
     return EXIT_OK
 
@@ -346,7 +345,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     if args.json:
         out.print_json(json.dumps(info, default=str))
     else:
-        out.print(json.dumps(info, indent=2, default=str))
+        out.print(json.dumps(info, indent=2, default=str), markup=False, highlight=False)
     return EXIT_OK
 
 
@@ -354,7 +353,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
     from bench.session import recover_session
 
     report = recover_session(args.session, args.output)
-    out.print(report)
+    out.print(report, markup=False)
     return EXIT_OK
 
 
@@ -362,7 +361,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from bench.export import export_session
 
     for path in export_session(args.session, args.format, args.export_out):
-        out.print(str(path))
+        out.print(str(path), markup=False)
     return EXIT_OK
 
 
@@ -405,7 +404,9 @@ def cmd_record(args: argparse.Namespace) -> int:
                     )
                 time.sleep(0.05)
             progress(1.0)
-        out.print(f"recorded {args.duration_s:g} s of OBC time to {session.session_path}")
+        out.print(
+            f"recorded {args.duration_s:g} s of OBC time to {session.session_path}", markup=False
+        )
     return EXIT_OK
 
 
@@ -444,7 +445,8 @@ def run_and_write(
     aborted: CampaignAborted | None = None
     with BenchSession(options, _event_printer, _remember_close) as session:
         console.print(
-            f"{campaign.name}: {len(campaign.tests)} test(s), {total_s:.0f} s of OBC time"
+            f"{campaign.name}: {len(campaign.tests)} test(s), {total_s:.0f} s of OBC time",
+            markup=False,
         )
         with progress_per_test() as progress:
             try:
@@ -501,7 +503,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     source: Path = args.source
     default_out = (source if source.is_dir() else source.parent) / "report"
     result = build_report(source, args.report_out or default_out)
-    out.print(f"wrote {result.html}")
+    out.print(f"wrote {result.html}", markup=False)
     return EXIT_OK
 
 
@@ -598,35 +600,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        console.print("[yellow]interrupted[/]: " + INTERRUPT_OUTCOME.get("text", "stopped"))
-        return 130
-    except p.LinkBudgetError as error:
-        console.print(f"[red]error[/]: {error}")
-        return EXIT_USAGE
-    except UsageError as error:
-        console.print(f"[red]error[/]: {error}")
-        return EXIT_USAGE
-    except CommandRefusedError as error:
-        if error.code in (p.NakCode.BAD_CONFIG, p.NakCode.OUT_OF_RANGE, p.NakCode.UNSUPPORTED):
-            console.print(f"[red]error[/]: {error}")  # the input was wrong
-            return EXIT_USAGE
-        console.print(f"[red]test failed[/]: {error}")
-        return EXIT_TEST_FAILED
-    except ObcFaultError as error:
-        console.print(f"[red]test failed[/]: {error}")
-        return EXIT_TEST_FAILED
-    except LinkError as error:
-        console.print(f"[red]link error[/]: {error}")
-        return EXIT_LINK
-    except BenchError as error:
-        console.print(f"[red]error[/]: {error}")
-        return EXIT_USAGE
-    except ValueError as error:  # bad input files raise ValueError subclasses
-        console.print(f"[red]error[/]: {error}")
-        return EXIT_USAGE
-    except OSError as error:
-        console.print(f"[red]error[/]: {error}")
-        return EXIT_USAGE
+        report = INTERRUPT_OUTCOME.get("text", "stopped")
+        return _failed("interrupted", report, ExitCode.INTERRUPTED, "yellow")
+    except BenchError as error:  # each error knows its exit code and label
+        return _failed(error.label, str(error), error.exit_code)
+    except (ValueError, OSError) as error:  # bad input files, protocol.LinkBudgetError
+        return _failed("error", str(error), ExitCode.USAGE)
+
+
+def _failed(label: str, message: str, code: int, style: str = "red") -> int:
+    """Print ``label: message`` to stderr (the message literally: paths and values may hold
+    square brackets) and return the exit code."""
+    console.print(Text.assemble((label, style), ": ", message))
+    return int(code)
 
 
 if __name__ == "__main__":

@@ -171,7 +171,7 @@ def run_sweep(
     controller = p.ControllerKind(config.controller).name.lower()
     link = session.link
     assert link is not None and link.ident is not None
-    max_current_a = link.ident.max_current_ma / 1000.0
+    max_current_a = link.ident.max_current_a
     report = None
     for freq, waveform in zip(freqs_hz, waveforms, strict=True):
 

@@ -25,10 +25,10 @@ from bench.errors import (
     ObcRestartedError,
     PortBusyError,
     ProtocolVersionError,
+    SetpointLimitError,
     UsageError,
 )
 from bench.health import ClockEstimator, LinkHealth
-from bench.setpoints import SetpointLimitError
 
 DEFAULT_BAUD = 921_600
 HANDSHAKE_TIMEOUT_S = 1.0
@@ -38,7 +38,6 @@ HEARTBEAT_PERIOD_S = 0.05
 HEALTH_PERIOD_S = 1.0
 RECONNECT_PERIOD_S = 0.25
 READ_SIZE = 4096
-FIN_LIMIT_MDEG = 10_000  # the bench never sends a reference beyond +-10 deg
 MAX_TIME_SCALE = 10.0
 # Free-running a lockstep OBC (record, monitor, the UI while idle): a grant lets it run this far
 # past the latest telemetry received (95 ms, under the 100 ms watchdog) ...
@@ -374,14 +373,14 @@ class Link:
         """Frame and write one message; returns its sequence number.
 
         Refuses a SETPOINT beyond the +-10 deg fin limit whatever the OBC would accept."""
-        if isinstance(msg, p.Setpoint) and abs(msg.ref_mdeg) > FIN_LIMIT_MDEG:
+        if isinstance(msg, p.Setpoint) and abs(msg.ref_mdeg) > p.FIN_LIMIT_MDEG:
             raise SetpointLimitError(
-                f"setpoint {msg.ref_mdeg / 1000:.3f} deg exceeds the fin limit +-10 deg by "
-                f"{(abs(msg.ref_mdeg) - FIN_LIMIT_MDEG) / 1000:.3f} deg: not sent",
+                f"setpoint {msg.ref_deg:.3f} deg exceeds the fin limit +-{p.FIN_LIMIT_DEG:g} deg "
+                f"by {abs(msg.ref_deg) - p.FIN_LIMIT_DEG:.3f} deg: not sent",
                 limit="fin",
-                value=abs(msg.ref_mdeg) / 1000,
-                limit_value=FIN_LIMIT_MDEG / 1000,
-                excess=(abs(msg.ref_mdeg) - FIN_LIMIT_MDEG) / 1000,
+                value=abs(msg.ref_deg),
+                limit_value=p.FIN_LIMIT_DEG,
+                excess=abs(msg.ref_deg) - p.FIN_LIMIT_DEG,
             )
         if self.sink_error is not None and not isinstance(msg, (p.Disarm, p.EStop, p.Heartbeat)):
             raise self.sink_error

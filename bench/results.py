@@ -37,7 +37,7 @@ from bench.analysis import (
     StepMetrics,
     SweepSummary,
 )
-from bench.errors import UsageError
+from bench.errors import ResultsFormatError
 
 RESULTS_VERSION = 2
 SCHEMA_PATH = Path(__file__).with_name("results.schema.json")
@@ -52,11 +52,6 @@ STEP_FIELDS = (
 )
 
 T = TypeVar("T")
-
-
-class ResultsFormatError(UsageError):
-    """A results document that this bench cannot read: names the file, the path of the value at
-    fault and what was expected."""
 
 
 # ---------------------------------------------------------------------------- the codec

@@ -27,6 +27,7 @@ from bench.results import FaultRecord, Gains, RestRecord, RunRecord
 from bench.setpoints import Waveform
 from bench.streaming import RestReturn, StreamedWaveform
 from bench.telemetry import Scaling, TelemetryArrays
+from protocol.messages import MDEG_PER_DEG
 
 
 @dataclass
@@ -180,12 +181,10 @@ class WaveformRun:
 
     def summary(self) -> RunRecord:
         """The run's summary for results.json (the analysis adds the metrics)."""
-        ticks_per_sample = (
-            int(np.median(np.diff(self.streamed.apply_ticks)))
-            if len(self.streamed.apply_ticks) > 1
-            else 4
-        )
-        expected = (self.streamed.end_tick - self.streamed.start_tick) // ticks_per_sample
+        streamed = self.streamed
+        # the setpoints' spacing is the telemetry period (IDENT's rates), 1 setpoint or many
+        ticks_per_sample = (streamed.end_tick - streamed.start_tick) // len(streamed.apply_ticks)
+        expected = (streamed.end_tick - streamed.start_tick) // ticks_per_sample
         tel = self.telemetry
         frames = np.unique(tel.tick[tel.tick % ticks_per_sample == 0])
         missing = expected - len(frames)
@@ -240,7 +239,7 @@ def echo_mismatches(streamed: StreamedWaveform, tel: TelemetryArrays) -> int:
     index = np.searchsorted(streamed.apply_ticks, tel.tick, side="right") - 1
     valid = index >= 0
     expected = streamed.ref_mdeg[index[valid]]
-    echoed = np.rint(tel.ref_deg[valid] * 1000).astype(np.int64)
+    echoed = np.rint(tel.ref_deg[valid] * MDEG_PER_DEG).astype(np.int64)
     return int(np.count_nonzero(expected != echoed))
 
 

@@ -30,7 +30,8 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from bench.errors import UsageError
+import protocol as p
+from bench.errors import ProfileFormatError, SetpointLimitError, UsageError
 
 __all__ = [
     "Chirp",
@@ -57,37 +58,6 @@ LIMIT_TOL = 1e-9
 TIME_TOL_S = 1e-9
 
 _BOUNDARY_TOL = 1e-9
-
-
-class SetpointLimitError(UsageError):
-    """A waveform exceeds a limit; raised by :func:`check_limits` before streaming.
-
-    A :class:`bench.errors.UsageError`, hence also a ValueError (CLI exit code 2).
-
-    ``limit`` is ``"fin"`` (angle), ``"rate"`` (deg/s) or ``"sample_rate"`` (the waveform
-    cannot be represented by the setpoint stream); ``value``, ``limit_value`` and ``excess``
-    are in the limit's unit.
-    """
-
-    def __init__(
-        self, message: str, *, limit: str, value: float, limit_value: float, excess: float
-    ) -> None:
-        super().__init__(message)
-        self.limit = limit
-        self.value = value
-        self.limit_value = limit_value
-        self.excess = excess
-
-
-class ProfileFormatError(UsageError):
-    """A custom profile CSV file is malformed or unreadable; the message starts with
-    ``path:line:`` (``path:`` when no line applies). A UsageError, hence a ValueError."""
-
-    def __init__(self, path: str, line: int | None, message: str) -> None:
-        where = f"{path}:{line}" if line is not None else path
-        super().__init__(f"{where}: {message}")
-        self.path = path
-        self.line = line
 
 
 # --------------------------------------------------------------------------------------------
@@ -754,7 +724,7 @@ def parse_waveform(kind: str, **kwargs: Any) -> Waveform:
 def check_limits(
     waveform: Waveform,
     *,
-    fin_limit_deg: float = 10.0,
+    fin_limit_deg: float = p.FIN_LIMIT_DEG,
     rate_limit_deg_s: float | None = None,
     sample_rate_hz: float = 500.0,
 ) -> None:

@@ -42,14 +42,13 @@ from bench.setpoints import Ramp, Waveform, check_limits
 # scheduling); 50 ms let such a first stall make setpoints late before the lead had seen any.
 REALTIME_LEAD_TICKS = 200
 LOCKSTEP_LEAD_TICKS = 160  # 80 ms: fewer round trips; below the 100 ms watchdog and queue depth
-MAX_LEAD_TICKS = 240  # 60 setpoints: within the OBC's 64-deep queue (SPEC section 6)
+MAX_LEAD_TICKS = 240  # 60 setpoints at 500 Hz: within the OBC's queue (p.SETPOINT_QUEUE_DEPTH)
 STALL_LEAD_FACTOR = 1.5  # lead = this x the worst recent host stall (+ the margin below) ...
 STALL_LEAD_MARGIN_S = 0.01  # ... when that exceeds the base lead
 # A continuous reference faster than this would reach the OBC as a step (its interpolation
 # limit, 1 deg per 2 ms; SPEC section 6): refused before streaming. Steps and square waves are
 # steps by design and are not rate-checked. The fin itself follows at most ~144 deg/s.
 MAX_SETPOINT_RATE_DEG_S = 500.0
-FIN_LIMIT_DEG = 10.0
 TELEMETRY_TIMEOUT_S = 2.0
 # The end of every run: the fin is ramped back to its rest angle (the torsion bar unloaded) at a
 # rate far below its own limit (~144 deg/s) and the current limit, held there until it settles
@@ -263,8 +262,9 @@ class SetpointStream:
         caller streams ``return_to_rest`` straight after, and counts the late setpoints:
         ``late_setpoints`` is then -1)."""
         link = self.link
-        obc_limit_mdeg = link.config_report.fin_limit_mdeg if link.config_report else 10_000
-        fin_limit_deg = min(FIN_LIMIT_DEG, obc_limit_mdeg / 1000.0)  # never beyond +-10 deg
+        report = link.config_report
+        obc_limit_deg = report.fin_limit_deg if report else p.FIN_LIMIT_DEG
+        fin_limit_deg = min(p.FIN_LIMIT_DEG, obc_limit_deg)  # never beyond +-10 deg
         check_limits(
             waveform,
             fin_limit_deg=fin_limit_deg,
@@ -294,8 +294,8 @@ class SetpointStream:
         until the fin (potentiometer) has stayed within REST_BAND_DEG for REST_HOLD_S, for at
         most REST_SETTLE_TIMEOUT_S. A Stop cannot cut it short; an E-STOP or a fault can."""
         link = self.link
-        from_deg = self.last_ref_mdeg / 1000.0
-        rest_mdeg = round(rest_deg * 1000)
+        from_deg = p.messages.mdeg_to_deg(self.last_ref_mdeg)
+        rest_mdeg = p.messages.deg_to_mdeg(rest_deg)
         start_tick = self.next_start_tick()
         capture = link.start_capture()
         try:
@@ -346,7 +346,7 @@ class SetpointStream:
             if nak.cmd_type == p.MsgType.SETPOINT:
                 raise CommandRefusedError(
                     f"the OBC refused a setpoint: {_name(p.NakCode, nak.code)} "
-                    f"(ref {nak.detail / 1000:.3f} deg)",
+                    f"(ref {p.messages.mdeg_to_deg(nak.detail):.3f} deg)",
                     nak.code,
                     nak.detail,
                 )

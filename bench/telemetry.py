@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 import protocol as p
+from protocol.messages import MA_PER_A, MDEG_PER_DEG, MV_PER_V
 from protocol.scaling import encoder_fin_deg_array
 
 # raw columns, in protocol units, as recorded
@@ -50,7 +51,7 @@ class Scaling:
             gear_model=ident.gear_model,
             pot_deg_per_lsb=ident.pot_deg_per_lsb,
             load_nm_per_lsb=ident.load_nm_per_lsb,
-            max_current_a=ident.max_current_ma / 1000.0,
+            max_current_a=ident.max_current_a,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -114,7 +115,7 @@ class TelemetryArrays:
         return cls(
             tick=tick,
             t_s=tick / float(scaling.tick_rate_hz),
-            ref_deg=np.asarray(raw["ref_mdeg"], dtype=np.float64) / 1000.0,
+            ref_deg=np.asarray(raw["ref_mdeg"], dtype=np.float64) / MDEG_PER_DEG,
             encoder_count=encoder,
             motor_deg=encoder * (360.0 / scaling.encoder_counts_per_rev),
             encoder_fin_deg=encoder_fin_deg_array(
@@ -122,8 +123,8 @@ class TelemetryArrays:
             ),
             pot_deg=np.asarray(raw["pot_raw"], dtype=np.float64) * scaling.pot_deg_per_lsb,
             load_nm=np.asarray(raw["load_raw"], dtype=np.float64) * scaling.load_nm_per_lsb,
-            u_v=np.asarray(raw["u_mv"], dtype=np.float64) / 1000.0,
-            current_a=np.asarray(raw["current_ma"], dtype=np.float64) / 1000.0,
+            u_v=np.asarray(raw["u_mv"], dtype=np.float64) / MV_PER_V,
+            current_a=np.asarray(raw["current_ma"], dtype=np.float64) / MA_PER_A,
             state=np.asarray(raw["state"], dtype=np.int64),
             flags=np.asarray(raw["flags"], dtype=np.int64),
             host_time_ns=None if host_time_ns is None else np.asarray(host_time_ns, np.int64),

@@ -18,6 +18,16 @@ from protocol.framing import (
     crc16,
     encode_frame,
 )
+from protocol.limits import (
+    DEFAULT_WATCHDOG_MS,
+    FIN_LIMIT_DEG,
+    FIN_LIMIT_MDEG,
+    INTERPOLATE_MAX_STEP_MDEG,
+    INTERPOLATE_MAX_TICKS,
+    MAX_OUTPUT_LIMIT_V,
+    MIN_DISAGREEMENT_LIMIT_MDEG,
+    SETPOINT_QUEUE_DEPTH,
+)
 from protocol.messages import (
     MESSAGE_CLASSES,
     PROTOCOL_MAJOR,
@@ -61,12 +71,20 @@ from protocol.messages import (
 __all__ = [
     "CRC_CHECK_VALUE",
     "CRC_INIT",
+    "DEFAULT_WATCHDOG_MS",
+    "FIN_LIMIT_DEG",
+    "FIN_LIMIT_MDEG",
     "FRAME_OVERHEAD",
     "HEADER_SIZE",
+    "INTERPOLATE_MAX_STEP_MDEG",
+    "INTERPOLATE_MAX_TICKS",
+    "MAX_OUTPUT_LIMIT_V",
     "MAX_PAYLOAD",
     "MESSAGE_CLASSES",
+    "MIN_DISAGREEMENT_LIMIT_MDEG",
     "PROTOCOL_MAJOR",
     "PROTOCOL_MINOR",
+    "SETPOINT_QUEUE_DEPTH",
     "SYNC",
     "Ack",
     "Arm",

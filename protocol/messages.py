@@ -21,7 +21,9 @@ from typing import Any, NamedTuple
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0
 
-MDEG_PER_DEG = 1000
+MDEG_PER_DEG = 1000  # the wire's units: angles in mdeg, voltages in mV, currents in mA
+MV_PER_V = 1000
+MA_PER_A = 1000
 
 
 class MsgType(IntEnum):
@@ -174,6 +176,10 @@ def decode_payload(msg_type: int, payload: bytes) -> Any:
 
 def _fixed_payload(self: Any) -> bytes:
     return self.LAYOUT.pack(*self)
+
+
+def mdeg_to_deg(angle_mdeg: int) -> float:
+    return angle_mdeg / MDEG_PER_DEG
 
 
 def deg_to_mdeg(angle_deg: float) -> int:
@@ -346,6 +352,14 @@ class Ident(NamedTuple):
     def firmware_version(self) -> str:
         return f"{self.fw_major}.{self.fw_minor}.{self.fw_patch}"
 
+    @property
+    def max_current_a(self) -> float:
+        return self.max_current_ma / MA_PER_A
+
+    @property
+    def fin_limit_deg(self) -> float:
+        return self.fin_limit_mdeg / MDEG_PER_DEG
+
 
 class Ack(NamedTuple):
     cmd_type: int
@@ -395,6 +409,14 @@ class ConfigReport(NamedTuple):
 
     def config(self) -> Config:
         return Config(*self[: len(Config._fields)])
+
+    @property
+    def fin_limit_deg(self) -> float:
+        return self.fin_limit_mdeg / MDEG_PER_DEG
+
+    @property
+    def disagreement_limit_deg(self) -> float:
+        return self.disagreement_limit_mdeg / MDEG_PER_DEG
 
 
 class Telemetry(NamedTuple):

@@ -20,7 +20,6 @@ from sim_obc.serve import FaultInjection, PtyTransport, announce_stdout, serve
 from sim_obc.simulate import add_simulate_parser, run_simulate
 
 EXIT_USAGE = 2
-PROTOCOL_FIN_LIMIT_DEG = 10.0  # SPEC: no reference beyond +-10 deg, whatever the mechanics
 
 
 def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcConstants:
@@ -34,7 +33,7 @@ def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcCon
         ki_v_per_deg_s=ctl.ki_v_per_deg_s,
         kd_v_s_per_deg=ctl.kd_v_s_per_deg,
         output_limit_v=ctl.output_limit_v,
-        fin_limit_mdeg=round(min(mech.delta_max_deg, PROTOCOL_FIN_LIMIT_DEG) * 1000),
+        fin_limit_mdeg=round(min(mech.delta_max_deg, p.FIN_LIMIT_DEG) * 1000),
         watchdog_ms=watchdog_ms,
     )
     return ObcConstants(
@@ -46,7 +45,7 @@ def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcCon
         pot_deg_per_lsb=sensors.pot_deg_per_lsb,
         load_nm_per_lsb=sensors.load_nm_per_lsb,
         max_current_a=params.driver.i_max_a,
-        fin_limit_deg=min(mech.delta_max_deg, PROTOCOL_FIN_LIMIT_DEG),
+        fin_limit_deg=min(mech.delta_max_deg, p.FIN_LIMIT_DEG),
         default_config=default_config,
         emulated=True,
         lockstep=lockstep,

@@ -20,18 +20,10 @@ from sim_obc.loop import ActuatorLoop, TickSample
 
 FIRMWARE_ID = b"SIM-OBC\0"
 FIRMWARE_VERSION = (0, 1, 0)
-SETPOINT_QUEUE_DEPTH = 64
-# Reference mode LINEAR (protocol/SPEC.md section 6): interpolate between consecutive setpoints
-# at most this many ticks apart (two 500 Hz periods) and at most this far apart in value (a
-# larger jump, 1 deg in 2 ms = 500 deg/s, beyond the fin's rate, is a step by intent).
-INTERPOLATE_MAX_TICKS = 8
-INTERPOLATE_MAX_STEP_MDEG = 1000
 # lockstep: one frame may let the OBC run at most this far ahead of where it is (2 s), so a
 # stray far-future stamp cannot freeze the emulator in a long run without I/O
 LOCKSTEP_MAX_AHEAD_TICKS = 4000
 LINK_COUNTERS_PERIOD_S = 1.0
-MAX_OUTPUT_LIMIT_V = 10.0
-MIN_DISAGREEMENT_LIMIT_MDEG = 200  # the 0.2 deg backlash: a tighter limit would always trip
 
 _CONFIG_FIELD_INDEX = {name: i for i, name in enumerate(p.Config._fields)}
 _CONTROLLER_NAMES = {p.ControllerKind.PID: "pid", p.ControllerKind.MPID: "mpid"}
@@ -191,7 +183,7 @@ class Firmware:
             self._late_since_frame = True
             self._apply_setpoint(self.tick, msg.ref_mdeg)
         else:
-            if len(self._queue_ticks) >= SETPOINT_QUEUE_DEPTH:
+            if len(self._queue_ticks) >= p.SETPOINT_QUEUE_DEPTH:
                 self._nak(msg, seq, p.NakCode.BUSY, msg.ref_mdeg)
                 return
             at = bisect.bisect_right(self._queue_ticks, msg.apply_tick)
@@ -212,7 +204,7 @@ class Firmware:
             next_tick = self._queue_ticks[0]
             span = next_tick - self._segment_tick
             delta = self._queue_refs[0] - ref
-            if 0 < span <= INTERPOLATE_MAX_TICKS and abs(delta) <= INTERPOLATE_MAX_STEP_MDEG:
+            if 0 < span <= p.INTERPOLATE_MAX_TICKS and abs(delta) <= p.INTERPOLATE_MAX_STEP_MDEG:
                 # integers only, rounded half away from zero, as SPEC section 6 gives it in C
                 step = (2 * abs(delta) * (tick - self._segment_tick) + span) // (2 * span)
                 ref += step if delta >= 0 else -step
@@ -239,7 +231,7 @@ class Firmware:
             (
                 "output_limit_v",
                 math.isfinite(config.output_limit_v)
-                and 0 < config.output_limit_v <= MAX_OUTPUT_LIMIT_V,
+                and 0 < config.output_limit_v <= p.MAX_OUTPUT_LIMIT_V,
             ),
             (
                 "fin_limit_mdeg",
@@ -247,7 +239,7 @@ class Firmware:
             ),
             (
                 "disagreement_limit_mdeg",
-                config.disagreement_limit_mdeg >= MIN_DISAGREEMENT_LIMIT_MDEG,
+                config.disagreement_limit_mdeg >= p.MIN_DISAGREEMENT_LIMIT_MDEG,
             ),
         )
         for name, ok in checks:

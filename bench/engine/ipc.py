@@ -17,6 +17,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 import protocol as p
+from bench.errors import EngineError
 
 # the modules whose exception classes a client may raise again as they are
 _ERROR_MODULES = ("bench.", "protocol.", "builtins", "serial")
@@ -71,10 +72,6 @@ class RemoteError:
 
 def _plain(value: Any) -> bool:
     return isinstance(value, (str, int, float, bool, type(None), tuple, list, dict))
-
-
-class EngineError(Exception):
-    """An error in the engine of a class the client does not know."""
 
 
 @dataclass(frozen=True)

@@ -62,6 +62,8 @@ STATUS_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.05
 ESTOP_ACK_TIMEOUT_S = 1.0
 CLOSE_TEST_TIMEOUT_S = 30.0
+FINAL_STATE_FRAMES = 5  # telemetry frames recorded after the last command, before closing
+FINAL_STATE_WAIT_S = 1.0
 # link events the operator sees (the others only refresh the status)
 OPERATOR_EVENTS = ("disconnected", "reconnected", "restart", "fault", "recording", "reader")
 
@@ -284,6 +286,7 @@ class Engine:
             link.set_free_run(None)
             if link.connected and link.state == p.ObcState.ARMED:
                 self._guarded_disarm()
+            self._record_final_state(link)
         try:
             self._stack.close()
         except (BenchError, OSError) as exc:  # RecordingError: the file could not be completed
@@ -291,6 +294,21 @@ class Engine:
         if self.ring is not None:
             self.ring.close()
         return CloseInfo(self.disarm_acknowledged, self.session_path, error)
+
+    def _record_final_state(self, link: Link) -> None:
+        """Let the recording end on telemetry sent after the last command (the fin's final,
+        disarmed state), a few frames, waited for at most FINAL_STATE_WAIT_S; a lockstep OBC
+        is let run that far."""
+        if not link.connected or link.ident is None:
+            return
+        ticks = FINAL_STATE_FRAMES * (link.ident.tick_rate_hz // link.ident.telemetry_rate_hz)
+        target = max(link.last_tick, link.latest_obc_tick, 0) + ticks
+        try:
+            if link.lockstep:
+                link.send(p.Heartbeat(0, target + 1))
+            link.wait_for_tick(target, FINAL_STATE_WAIT_S)
+        except BenchError:  # the link went meanwhile: nothing more to record
+            pass
 
     # ------------------------------------------------------------------ requests
 

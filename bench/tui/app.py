@@ -25,7 +25,7 @@ from textual.widgets import Button
 
 import protocol as p
 from bench.engine.client import RemoteLink
-from bench.errors import BenchError, LinkError
+from bench.errors import BenchError, ExitCode
 from bench.runner import BenchSession, SessionOptions
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import (
@@ -50,7 +50,6 @@ from bench.tui.operations import (
 )
 from bench.tui.screens import BenchScreen
 
-EXIT_OK, EXIT_USAGE, EXIT_LINK = 0, 2, 3
 POLL_PERIOD_S = 0.05
 ESTOP_ACK_WAIT_S = 2.0
 
@@ -128,10 +127,10 @@ class BenchApp(App[int]):
         )
         try:
             session.__enter__()
-        except LinkError as error:
-            self.post_message(SessionFailed(f"link error: {error}", EXIT_LINK))
-        except (BenchError, ValueError, OSError) as error:
-            self.post_message(SessionFailed(f"error: {error}", EXIT_USAGE))
+        except BenchError as error:
+            self.post_message(SessionFailed(f"{error.label}: {error}", int(error.exit_code)))
+        except (ValueError, OSError) as error:
+            self.post_message(SessionFailed(f"error: {error}", int(ExitCode.USAGE)))
         else:
             self.session = session
             self.post_message(SessionOpened(session))
@@ -187,7 +186,7 @@ class BenchApp(App[int]):
         self.post_message(SessionClosed(self.close_session()))
 
     def on_session_closed(self, message: SessionClosed) -> None:
-        self.exit(EXIT_OK, EXIT_OK, Text(message.error, "red") if message.error else None)
+        self.exit(0, 0, Text(message.error, "red") if message.error else None)
 
     def on_link_event(self, message: LinkEvent) -> None:
         style = "bold red" if message.kind in ("disconnected", "recording", "restart") else "green"
@@ -260,7 +259,8 @@ class BenchApp(App[int]):
             self.view.say(f"not started: {refusal}", error=True)
             return
         assert link is not None
-        fin_limit = (link.config_report.fin_limit_mdeg if link.config_report else 10_000) / 1000
+        report = link.config_report
+        fin_limit = report.fin_limit_deg if report else p.FIN_LIMIT_DEG
         try:
             request = parse_request(message.values, fin_limit_deg=fin_limit)
         except FormError as error:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import protocol as p
 from bench.campaign import (
     Campaign,
     CampaignAborted,
@@ -22,10 +23,9 @@ from bench.campaign import (
     results_document,
     run_campaign,
 )
-from bench.errors import BenchError, TestStopped, UsageError
+from bench.errors import BenchError, FormError, TestStopped
 from bench.results import ResultsDocument, TestResult
 from bench.runner import BenchSession
-from bench.streaming import FIN_LIMIT_DEG
 
 WAVEFORMS = ("square", "sine", "step")
 CONTROLLERS = ("pid", "mpid")
@@ -38,14 +38,6 @@ _FORM_FIELDS = {
     "cycles": "cycles",
     "hold_s": "hold",
 }
-
-
-class FormError(UsageError):
-    """An invalid entry in the test form: ``field`` names the input."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(message)
-        self.field = field
 
 
 @dataclass(frozen=True)
@@ -131,7 +123,7 @@ def field_problem(name: str, text: str) -> str | None:
     return None
 
 
-def parse_request(values: Mapping[str, str], fin_limit_deg: float = FIN_LIMIT_DEG) -> TestRequest:
+def parse_request(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_DEG) -> TestRequest:
     """Check the form's text fields; FormError names the first bad field and why."""
     kind = values.get("waveform", "")
     if kind not in WAVEFORMS:

@@ -177,7 +177,7 @@ class ConfigPanel(Static):
         )
         table.add_row("feedback", p.FeedbackSource(report.feedback).name.lower())
         table.add_row("output limit", f"{report.output_limit_v:g} V")
-        table.add_row("fin limit", f"+-{report.fin_limit_mdeg / 1000:g} deg")
+        table.add_row("fin limit", f"+-{report.fin_limit_deg:g} deg")
         table.add_row("watchdog", f"{report.watchdog_ms} ms")
         table.add_row("config hash", f"{report.config_hash:08x}")
         self.update(table)

@@ -14,13 +14,18 @@ from pathlib import Path
 import pytest
 
 import protocol as p
-from bench.engine.ipc import EngineError, RemoteError
+from bench.engine.ipc import RemoteError
 from bench.engine.realtime import RealtimePolicy
 from bench.engine.ring import ROW_COLUMNS, TelemetryRing, create_ring_file
 from bench.engine.server import Engine, EngineOptions
-from bench.errors import CommandRefusedError, LinkTimeoutError, ObcRestartedError
+from bench.errors import (
+    CommandRefusedError,
+    EngineError,
+    LinkTimeoutError,
+    ObcRestartedError,
+    SetpointLimitError,
+)
 from bench.health import HostStallMonitor
-from bench.setpoints import SetpointLimitError
 from bench.streaming import MAX_LEAD_TICKS, LeadPolicy, StopRequest
 
 

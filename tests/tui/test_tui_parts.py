@@ -14,11 +14,12 @@ from rich.console import Console
 
 import protocol as p
 from bench.analysis import AnalysisSettings, MetricStats, SineResponse, StepMetrics
+from bench.errors import FormError
 from bench.results import DirectionResult, DirectionStats, SquareResult, TestResult
 from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
-from bench.tui.operations import FormError, field_problem, parse_request
+from bench.tui.operations import field_problem, parse_request
 from bench.tui.widgets import braille_cells, metrics_table, nice_limit
 
 SQUARE = {"waveform": "square", "controller": "pid", "amplitude": "10", "freq": "1", "cycles": "2"}
