@@ -1,4 +1,4 @@
-"""Message types of the PC <-> OBC link: one immutable NamedTuple per message, with its codec.
+"""Message types of the PC <-> OBC link: one immutable named tuple per message, with its codec.
 
 Fields hold the values exactly as they travel (integers in the units their names carry:
 ``ref_mdeg`` is millidegrees, ``u_mv`` millivolts, ``current_ma`` milliamperes), so a decode is a
@@ -16,7 +16,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 from enum import IntEnum, IntFlag
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0
@@ -175,7 +175,8 @@ def decode_payload(msg_type: int, payload: bytes) -> Any:
 
 
 def _fixed_payload(self: Any) -> bytes:
-    return self.LAYOUT.pack(*self)
+    layout: struct.Struct = self.LAYOUT
+    return layout.pack(*self)
 
 
 def mdeg_to_deg(angle_mdeg: int) -> float:
@@ -192,26 +193,34 @@ def deg_to_mdeg(angle_deg: float) -> int:
 # PC -> OBC
 
 
-class Hello(NamedTuple):
-    """Opens a session; the OBC answers IDENT (or NAK VERSION on a major mismatch)."""
-
+class _HelloFields(NamedTuple):
     proto_major: int = PROTOCOL_MAJOR
     proto_minor: int = PROTOCOL_MINOR
     reserved: int = 0
 
-    TYPE = MsgType.HELLO
-    LAYOUT = struct.Struct("<BBH")
+
+class Hello(_HelloFields):
+    """Opens a session; the OBC answers IDENT (or NAK VERSION on a major mismatch)."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.HELLO
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<BBH")
     payload = _fixed_payload
 
 
-class Setpoint(NamedTuple):
-    """Fin angle reference, applied at OBC tick ``apply_tick`` and held until the next one."""
-
+class _SetpointFields(NamedTuple):
     apply_tick: int
     ref_mdeg: int
 
-    TYPE = MsgType.SETPOINT
-    LAYOUT = struct.Struct("<Ih")
+
+class Setpoint(_SetpointFields):
+    """Fin angle reference, applied at OBC tick ``apply_tick`` and held until the next one."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.SETPOINT
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<Ih")
     payload = _fixed_payload
 
     @classmethod
@@ -226,10 +235,7 @@ class Setpoint(NamedTuple):
 _CONFIG_FORMAT = "BBBBffffHHHH"
 
 
-class Config(NamedTuple):
-    """Controller and safety configuration. Gains are continuous-time, on the error in fin
-    degrees with the output in volts: Kp V/deg, Ki V/(deg s), Kd V s/deg."""
-
+class _ConfigFields(NamedTuple):
     controller: int = ControllerKind.PID
     feedback: int = FeedbackSource.ENCODER
     telemetry_profile: int = TelemetryProfile.STANDARD
@@ -243,8 +249,15 @@ class Config(NamedTuple):
     disagreement_limit_mdeg: int = 1_000  # |pot - encoder-side angle| that raises a FAULT
     reserved2: int = 0
 
-    TYPE = MsgType.CONFIG
-    LAYOUT = struct.Struct("<" + _CONFIG_FORMAT)
+
+class Config(_ConfigFields):
+    """Controller and safety configuration. Gains are continuous-time, on the error in fin
+    degrees with the output in volts: Kp V/deg, Ki V/(deg s), Kd V s/deg."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.CONFIG
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<" + _CONFIG_FORMAT)
     payload = _fixed_payload
 
     def config_hash(self) -> int:
@@ -254,52 +267,83 @@ class Config(NamedTuple):
         return binascii.crc32(self.LAYOUT.pack(*self))
 
 
-class GetConfig(NamedTuple):
-    TYPE = MsgType.GET_CONFIG
-    LAYOUT = struct.Struct("<")
+class _GetConfigFields(NamedTuple):
+    pass
+
+
+class GetConfig(_GetConfigFields):
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.GET_CONFIG
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<")
     payload = _fixed_payload
 
 
-class Arm(NamedTuple):
-    TYPE = MsgType.ARM
-    LAYOUT = struct.Struct("<")
+class _ArmFields(NamedTuple):
+    pass
+
+
+class Arm(_ArmFields):
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.ARM
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<")
     payload = _fixed_payload
 
 
-class Disarm(NamedTuple):
-    TYPE = MsgType.DISARM
-    LAYOUT = struct.Struct("<")
+class _DisarmFields(NamedTuple):
+    pass
+
+
+class Disarm(_DisarmFields):
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.DISARM
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<")
     payload = _fixed_payload
 
 
-class EStop(NamedTuple):
-    TYPE = MsgType.ESTOP
-    LAYOUT = struct.Struct("<")
+class _EStopFields(NamedTuple):
+    pass
+
+
+class EStop(_EStopFields):
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.ESTOP
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<")
     payload = _fixed_payload
 
 
-class GetCounters(NamedTuple):
-    TYPE = MsgType.GET_COUNTERS
-    LAYOUT = struct.Struct("<")
+class _GetCountersFields(NamedTuple):
+    pass
+
+
+class GetCounters(_GetCountersFields):
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.GET_COUNTERS
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<")
     payload = _fixed_payload
 
 
-class Heartbeat(NamedTuple):
-    """Keeps the OBC watchdog fed. ``lockstep_until_tick`` lets a lockstep emulator advance its
-    clock while no setpoints stream (0: no request); hardware ignores it."""
-
+class _HeartbeatFields(NamedTuple):
     host_time_us: int = 0  # low 32 bits of the host's monotonic clock, microseconds
     lockstep_until_tick: int = 0
 
-    TYPE = MsgType.HEARTBEAT
-    LAYOUT = struct.Struct("<II")
+
+class Heartbeat(_HeartbeatFields):
+    """Keeps the OBC watchdog fed. ``lockstep_until_tick`` lets a lockstep emulator advance its
+    clock while no setpoints stream (0: no request); hardware ignores it."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.HEARTBEAT
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<II")
     payload = _fixed_payload
 
 
-class Waveform(NamedTuple):
-    """On-OBC waveform generator: the OBC computes the reference itself from ``start_tick``.
-    Setpoints received while it runs are refused with NAK BUSY."""
-
+class _WaveformFields(NamedTuple):
     kind: int = WaveformKind.STOP
     reserved: int = 0
     amplitude_mdeg: int = 0
@@ -308,8 +352,15 @@ class Waveform(NamedTuple):
     freq_mhz: int = 0  # millihertz
     start_tick: int = 0
 
-    TYPE = MsgType.WAVEFORM
-    LAYOUT = struct.Struct("<BBhhHII")
+
+class Waveform(_WaveformFields):
+    """On-OBC waveform generator: the OBC computes the reference itself from ``start_tick``.
+    Setpoints received while it runs are refused with NAK BUSY."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.WAVEFORM
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<BBhhHII")
     payload = _fixed_payload
 
 
@@ -317,9 +368,7 @@ class Waveform(NamedTuple):
 # OBC -> PC
 
 
-class Ident(NamedTuple):
-    """The OBC's identity and the scalings the PC needs to convert raw telemetry."""
-
+class _IdentFields(NamedTuple):
     proto_major: int
     proto_minor: int
     emulated: int  # 1: emulated OBC, 0: hardware
@@ -340,8 +389,14 @@ class Ident(NamedTuple):
     output_limit_mv: int
     capabilities: int  # Capability bits
 
-    TYPE = MsgType.IDENT
-    LAYOUT = struct.Struct("<BBBB8sBBBBHHHHfffHHI")
+
+class Ident(_IdentFields):
+    """The OBC's identity and the scalings the PC needs to convert raw telemetry."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.IDENT
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<BBBB8sBBBBHHHHfffHHI")
     payload = _fixed_payload
 
     @property
@@ -361,30 +416,36 @@ class Ident(NamedTuple):
         return self.fin_limit_mdeg / MDEG_PER_DEG
 
 
-class Ack(NamedTuple):
+class _AckFields(NamedTuple):
     cmd_type: int
     reserved: int
     cmd_seq: int  # sequence number of the acknowledged frame
 
-    TYPE = MsgType.ACK
-    LAYOUT = struct.Struct("<BBH")
+
+class Ack(_AckFields):
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.ACK
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<BBH")
     payload = _fixed_payload
 
 
-class Nak(NamedTuple):
+class _NakFields(NamedTuple):
     cmd_type: int
     code: int  # NakCode
     cmd_seq: int
     detail: int  # the offending value in its wire unit, or a field index (see NakCode)
 
-    TYPE = MsgType.NAK
-    LAYOUT = struct.Struct("<BBHi")
+
+class Nak(_NakFields):
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.NAK
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<BBHi")
     payload = _fixed_payload
 
 
-class ConfigReport(NamedTuple):
-    """The active configuration (CONFIG's fields in CONFIG's order) and its CRC-32 hash."""
-
+class _ConfigReportFields(NamedTuple):
     controller: int
     feedback: int
     telemetry_profile: int
@@ -399,8 +460,14 @@ class ConfigReport(NamedTuple):
     reserved2: int
     config_hash: int
 
-    TYPE = MsgType.CONFIG_REPORT
-    LAYOUT = struct.Struct("<" + _CONFIG_FORMAT + "I")
+
+class ConfigReport(_ConfigReportFields):
+    """The active configuration (CONFIG's fields in CONFIG's order) and its CRC-32 hash."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.CONFIG_REPORT
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<" + _CONFIG_FORMAT + "I")
     payload = _fixed_payload
 
     @classmethod
@@ -408,7 +475,7 @@ class ConfigReport(NamedTuple):
         return cls(*config, config.config_hash())
 
     def config(self) -> Config:
-        return Config(*self[: len(Config._fields)])
+        return Config._make(self[: len(Config._fields)])
 
     @property
     def fin_limit_deg(self) -> float:
@@ -419,9 +486,7 @@ class ConfigReport(NamedTuple):
         return self.disagreement_limit_mdeg / MDEG_PER_DEG
 
 
-class Telemetry(NamedTuple):
-    """Standard profile, 500 Hz: the control-loop sample of the frame's tick."""
-
+class _TelemetryFields(NamedTuple):
     tick: int  # OBC 2 kHz tick of the sample
     ref_mdeg: int  # reference actually applied
     encoder_count: int  # motor encoder, 1024 counts/rev (IDENT)
@@ -432,8 +497,14 @@ class Telemetry(NamedTuple):
     state: int  # ObcState
     flags: int  # TelemetryFlag bits
 
-    TYPE = MsgType.TELEMETRY
-    LAYOUT = struct.Struct("<IhihhhhBB")
+
+class Telemetry(_TelemetryFields):
+    """Standard profile, 500 Hz: the control-loop sample of the frame's tick."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.TELEMETRY
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<IhihhhhBB")
     payload = _fixed_payload
 
     @property
@@ -449,9 +520,7 @@ class Telemetry(NamedTuple):
         return self.current_ma / 1000.0
 
 
-class TelemetrySample(NamedTuple):
-    """One 2 kHz control-loop sample inside TELEMETRY_FULL (same units as TELEMETRY)."""
-
+class _TelemetrySampleFields(NamedTuple):
     ref_mdeg: int
     encoder_count: int
     pot_raw: int
@@ -460,22 +529,32 @@ class TelemetrySample(NamedTuple):
     current_ma: int
     flags: int
 
-    LAYOUT = struct.Struct("<hihhhhB")
+
+class TelemetrySample(_TelemetrySampleFields):
+    """One 2 kHz control-loop sample inside TELEMETRY_FULL (same units as TELEMETRY)."""
+
+    __slots__ = ()
+
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<hihhhhB")
 
 
 SAMPLES_PER_FULL_FRAME = 4
 _FULL_LAYOUT = struct.Struct("<IB" + "hihhhhB" * SAMPLES_PER_FULL_FRAME)
 
 
-class TelemetryFull(NamedTuple):
-    """Full-rate profile, 500 Hz: the four 2 kHz samples at ticks tick-3 .. tick."""
-
+class _TelemetryFullFields(NamedTuple):
     tick: int  # tick of the last sample
     state: int
     samples: tuple[TelemetrySample, ...]
 
-    TYPE = MsgType.TELEMETRY_FULL
-    LAYOUT = _FULL_LAYOUT
+
+class TelemetryFull(_TelemetryFullFields):
+    """Full-rate profile, 500 Hz: the four 2 kHz samples at ticks tick-3 .. tick."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.TELEMETRY_FULL
+    LAYOUT: ClassVar[struct.Struct] = _FULL_LAYOUT
 
     def payload(self) -> bytes:
         if len(self.samples) != SAMPLES_PER_FULL_FRAME:
@@ -498,37 +577,43 @@ def _decode_full(buf: Any, offset: int, length: int) -> TelemetryFull | None:
     return TelemetryFull(values[0], values[1], samples)
 
 
-class Status(NamedTuple):
-    """State transition of the OBC (sent on every change)."""
-
+class _StatusFields(NamedTuple):
     tick: int
     state: int  # ObcState after the change
     prev_state: int
     reason: int  # StatusReason
     reserved: int = 0
 
-    TYPE = MsgType.STATUS
-    LAYOUT = struct.Struct("<IBBBB")
+
+class Status(_StatusFields):
+    """State transition of the OBC (sent on every change)."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.STATUS
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<IBBBB")
     payload = _fixed_payload
 
 
-class Fault(NamedTuple):
-    """A fault event; the OBC has already disarmed (zero current) when it sends this."""
-
+class _FaultFields(NamedTuple):
     tick: int
     code: int  # FaultCode
     state: int  # ObcState after the fault
     reserved: int
     detail: int  # see FaultCode
 
-    TYPE = MsgType.FAULT
-    LAYOUT = struct.Struct("<IBBHi")
+
+class Fault(_FaultFields):
+    """A fault event; the OBC has already disarmed (zero current) when it sends this."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.FAULT
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<IBBHi")
     payload = _fixed_payload
 
 
-class LinkCounters(NamedTuple):
-    """The OBC's own link statistics for the PC -> OBC direction (1 Hz and on GET_COUNTERS)."""
-
+class _LinkCountersFields(NamedTuple):
     tick: int
     frames_rx: int
     crc_failures: int
@@ -542,8 +627,14 @@ class LinkCounters(NamedTuple):
     frames_tx: int
     overruns: int
 
-    TYPE = MsgType.LINK_COUNTERS
-    LAYOUT = struct.Struct("<12I")
+
+class LinkCounters(_LinkCountersFields):
+    """The OBC's own link statistics for the PC -> OBC direction (1 Hz and on GET_COUNTERS)."""
+
+    __slots__ = ()
+
+    TYPE: ClassVar[MsgType] = MsgType.LINK_COUNTERS
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<12I")
     payload = _fixed_payload
 
 
