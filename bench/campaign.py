@@ -421,7 +421,11 @@ def _values(node: Any, path: str) -> tuple[list[float | None], str]:
     if not hasattr(node, leaf):
         return [None], f"no {path!r} in the results"
     value = _number(getattr(node, leaf))
-    if leaf == "bandwidth_hz" and value is None and getattr(node, "bandwidth_is_lower_bound", 0):
+    if (
+        leaf == "bandwidth_hz"
+        and value is None
+        and getattr(node, "bandwidth_is_lower_bound", False)
+    ):
         # above the highest frequency swept: a lower bound, good for ">" limits only
         return [float(node.fin.freq_max_hz)], "lower bound: above the highest frequency"
     return [value], ""
@@ -566,6 +570,9 @@ def _run_sweep_test(
     sweeps = []
     for controller in spec.controllers:
         label = f"{text} {controller}"
+        step_progress: Callable[[float, str], None] | None = None
+        if progress is not None:
+            step_progress = lambda f, detail, _l=label: progress(_l, f, detail)  # noqa: E731
         sweeps.append(
             run_sweep(
                 session,
@@ -575,9 +582,7 @@ def _run_sweep_test(
                 offset_deg=spec.sweep["offset_deg"],
                 cycles=spec.sweep["cycles"],
                 settings=spec.settings,
-                progress=(lambda f, detail, _l=label: progress(_l, f, detail))
-                if progress
-                else None,
+                progress=step_progress,
             )
         )
     if sweep_rows is not None:

@@ -17,7 +17,7 @@ def junit_tree(document: ResultsDocument) -> ET.ElementTree:
     suite = ET.SubElement(suites, "testsuite", name=document.campaign.name)
     properties = ET.SubElement(suite, "properties")
     obc = document.obc
-    for name, value in (
+    for name, text in (
         ("obc", f"{obc.firmware} {obc.firmware_version}"),
         ("protocol", obc.protocol),
         ("emulated", str(obc.emulated).lower()),
@@ -26,7 +26,7 @@ def junit_tree(document: ResultsDocument) -> ET.ElementTree:
         ("session", document.session or ""),
         ("software_version", document.software_version),
     ):
-        ET.SubElement(properties, "property", name=name, value=value)
+        ET.SubElement(properties, "property", name=name, value=text)
     counts = {"tests": 0, "failures": 0, "errors": 0}
     for test in document.tests:
         classname = _classname(document, test)

@@ -535,9 +535,9 @@ def _upgrade_v1_document(data: dict[str, Any]) -> dict[str, Any]:
     """Version 1 predates the model: what an early writer left out is filled in as unknown."""
     data = dict(data)
     data.setdefault("software_version", "")
-    campaign = data.get("campaign") if isinstance(data.get("campaign"), dict) else {}
+    campaign: dict[str, Any] = data["campaign"] if isinstance(data.get("campaign"), dict) else {}
     data["campaign"] = {"name": "", "description": "", "path": "", **campaign}
-    obc = data.get("obc") if isinstance(data.get("obc"), dict) else {}
+    obc: dict[str, Any] = data["obc"] if isinstance(data.get("obc"), dict) else {}
     if "version" in obc and "firmware_version" not in obc:
         obc = {**obc, "firmware_version": obc["version"]}
     data["obc"] = {

@@ -84,7 +84,7 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
         self.session_path: Path | None = None
         self.close_error = ""
         self._closed = False
-        self._saved_handlers = {}
+        self._saved_handlers: dict[int, Any] = {}
 
     def _event(self, kind: str, text: str) -> None:
         if self.on_event is not None:
@@ -93,7 +93,7 @@ class BenchSession(contextlib.AbstractContextManager["BenchSession"]):
     def __enter__(self) -> BenchSession:
         # in the main thread, a Ctrl-C or SIGTERM while the session is open only sets a flag:
         # the client's waits end with KeyboardInterrupt where it is safe, never inside a lock
-        self._saved_handlers: dict[int, Any] = {}
+        self._saved_handlers = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._saved_handlers[sig] = signal.signal(sig, self._interrupted)

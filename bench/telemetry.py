@@ -92,7 +92,7 @@ class TelemetryArrays:
         return (self.flags & p.TelemetryFlag.RATE_LIMITED) != 0
 
     def select(self, mask: np.ndarray) -> TelemetryArrays:
-        values = {
+        values: dict[str, Any] = {
             name: (None if getattr(self, name) is None else getattr(self, name)[mask])
             for name in self.__dataclass_fields__
         }

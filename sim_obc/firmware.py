@@ -13,6 +13,7 @@ import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import protocol as p
 from protocol.messages import MDEG_PER_DEG
@@ -79,7 +80,7 @@ class Firmware:
         self._out: list[bytes] = []
         self._last_sample: TickSample | None = None
         self._counters_period_ticks = int(LINK_COUNTERS_PERIOD_S * constants.tick_rate_hz)
-        self._handlers: dict[type, Callable[[object, int], None]] = {
+        self._handlers: dict[type, Callable[[Any, int], None]] = {
             p.Hello: self._on_hello,
             p.Setpoint: self._on_setpoint,
             p.Config: self._on_config,

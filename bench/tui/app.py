@@ -81,6 +81,7 @@ class BenchApp(App[int]):
 
     def __init__(self, source: BenchSession | SessionOptions) -> None:
         super().__init__()
+        self.session: BenchSession | None
         if isinstance(source, BenchSession):
             self.options, self.session, self.owns_session = source.options, source, False
         else:
@@ -106,7 +107,7 @@ class BenchApp(App[int]):
         if self.session is None:
             self._open_session()
         else:
-            self._attach(self.session)
+            self._attach_session(self.session)
 
     @property
     def link(self) -> RemoteLink | None:
@@ -122,9 +123,7 @@ class BenchApp(App[int]):
 
     @work(thread=True, group="session", exit_on_error=False)
     def _open_session(self) -> None:
-        session = BenchSession(
-            self.options, lambda kind, text: self.post_message(LinkEvent(kind, text))
-        )
+        session = BenchSession(self.options, self._post_link_event)
         try:
             session.__enter__()
         except BenchError as error:
@@ -137,14 +136,17 @@ class BenchApp(App[int]):
         finally:
             self._opened.set()
 
+    def _post_link_event(self, kind: str, text: str) -> None:
+        self.post_message(LinkEvent(kind, text))
+
     def on_session_opened(self, message: SessionOpened) -> None:
-        self._attach(message.session)
+        self._attach_session(message.session)
 
     def on_session_failed(self, message: SessionFailed) -> None:
         self.open_error = message.error
         self.exit(message.return_code, message.return_code, Text(message.error, "red"))
 
-    def _attach(self, session: BenchSession) -> None:
+    def _attach_session(self, session: BenchSession) -> None:
         self._opened.set()
         link = session.link
         assert link is not None

@@ -3,7 +3,7 @@ operator sees (the app decides, this shows)."""
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 from rich.text import Text
 from textual.app import ComposeResult
@@ -37,14 +37,8 @@ class BenchScreen(Screen[None]):
     """Identity and state, live numbers, link health, configuration, the trace, the test form,
     the last test's metrics and the event log; laid out for 120x35, usable at 80x24."""
 
-    HORIZONTAL_BREAKPOINTS: ClassVar[list[tuple[int, str]]] = [
-        (0, "-narrow"),
-        (WIDE_MIN_COLUMNS, "-wide"),
-    ]
-    VERTICAL_BREAKPOINTS: ClassVar[list[tuple[int, str]]] = [
-        (0, "-short"),
-        (TALL_MIN_ROWS, "-tall"),
-    ]
+    HORIZONTAL_BREAKPOINTS = [(0, "-narrow"), (WIDE_MIN_COLUMNS, "-wide")]  # noqa: RUF012
+    VERTICAL_BREAKPOINTS = [(0, "-short"), (TALL_MIN_ROWS, "-tall")]  # noqa: RUF012
 
     def __init__(self) -> None:
         super().__init__()
