@@ -4,7 +4,8 @@ Pure numpy. Every function takes plain arrays on one time base (the OBC clock, `
 seconds), the reference the OBC actually applied (``ref_deg``) and one measured angle
 (``out_deg``), and returns a frozen dataclass whose fields carry their unit in their name.
 The functions are signal-agnostic: ``out_deg`` may be the potentiometer (fin side) or the
-encoder converted to a fin-equivalent angle with :func:`motor_side_fin_deg`; the difference
+encoder converted to a fin-equivalent angle (``bench.telemetry.TelemetryArrays.encoder_fin_deg``,
+from ``protocol.scaling``); the difference
 between the two shows the backlash of the gear train.
 
 A metric that is undefined for the data given (the output never entered the settling band,
