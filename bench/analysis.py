@@ -125,6 +125,65 @@ class AnalysisSettings:
     thd_harmonics: int = 10
     rate_limit_deg_s: float | None = None  # None: use the OBC's RATE_LIMITED telemetry flag
 
+    def __post_init__(self) -> None:
+        """Every setting checked when it is made (before any test runs): InvalidSetting names
+        the setting and what it must be."""
+        from bench.errors import InvalidSetting
+
+        def number(key: str, value: Any) -> float:
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise InvalidSetting(key, f"must be a number; got {value!r}")
+            if not math.isfinite(value):
+                raise InvalidSetting(key, f"must be finite; got {value!r}")
+            return float(value)
+
+        def whole(key: str, value: Any, minimum: int) -> None:
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise InvalidSetting(key, f"must be a whole number >= {minimum}; got {value!r}")
+
+        limits = self.rise_limits
+        if not isinstance(limits, tuple | list) or len(limits) != 2:
+            raise InvalidSetting(
+                "rise_limits", f"must be two fractions [low, high]; got {limits!r}"
+            )
+        low, high = (number("rise_limits", v) for v in limits)
+        if not 0 < low < high < 1:
+            raise InvalidSetting("rise_limits", f"must satisfy 0 < low < high < 1; got {limits!r}")
+        if (
+            self.settling_band_deg is not None
+            and not number("settling_band_deg", self.settling_band_deg) > 0
+        ):
+            raise InvalidSetting(
+                "settling_band_deg", f"must be > 0 deg; got {self.settling_band_deg!r}"
+            )
+        if (
+            self.settling_band_frac is not None
+            and not 0 < number("settling_band_frac", self.settling_band_frac) < 1
+        ):
+            raise InvalidSetting(
+                "settling_band_frac", f"must be within (0, 1); got {self.settling_band_frac!r}"
+            )
+        if self.settling_band_deg is None and self.settling_band_frac is None:
+            raise InvalidSetting(
+                "settling_band_deg", "give settling_band_deg or settling_band_frac"
+            )
+        whole("discard_edges", self.discard_edges, 0)
+        if not 0 < number("steady_state_frac", self.steady_state_frac) <= 1:
+            raise InvalidSetting(
+                "steady_state_frac", f"must be within (0, 1]; got {self.steady_state_frac!r}"
+            )
+        if number("settle_cycles", self.settle_cycles) < 0:
+            raise InvalidSetting("settle_cycles", f"must be >= 0; got {self.settle_cycles!r}")
+        whole("thd_harmonics", self.thd_harmonics, 2)
+        if (
+            self.rate_limit_deg_s is not None
+            and not number("rate_limit_deg_s", self.rate_limit_deg_s) > 0
+        ):
+            raise InvalidSetting(
+                "rate_limit_deg_s", f"must be > 0 deg/s; got {self.rate_limit_deg_s!r}"
+            )
+        object.__setattr__(self, "rise_limits", (low, high))
+
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["rise_limits"] = list(self.rise_limits)

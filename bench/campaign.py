@@ -76,7 +76,7 @@ from bench.results import (
     Tracking,
 )
 from bench.runner import BenchSession, run_waveform
-from bench.setpoints import Waveform, check_limits, parse_waveform
+from bench.setpoints import MAX_DURATION_S, Waveform, check_limits, parse_waveform
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
@@ -107,6 +107,7 @@ _LIMIT_KEYS = {
     "fin": ("amplitude_deg", "offset_deg", "levels_deg", "end_deg", "path"),
     "rate": ("freq_hz", "f1_hz", "rate_deg_s", "duration_s", "amplitude_deg", "path"),
     "sample_rate": ("freq_hz", "f1_hz", "hold_s", "dwell_s", "path"),
+    "duration": ("cycles", "freq_hz", "hold_s", "delay_s", "duration_s", "dwell_s", "path"),
 }
 
 
@@ -206,6 +207,8 @@ def load_campaign(path: Path) -> Campaign:
     tests: list[TestSpec] = []
     seen: set[str] = set()
     for index, raw in enumerate(tests_data):
+        if not isinstance(raw, dict):
+            raise fail(None, "test", f"must be [[test]] tables; entry {index + 1} is {raw!r}")
         merged = {**defaults, **raw}
         line = _key_line(text, index, "kind")
         try:
@@ -243,22 +246,26 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         raise _KeyProblem("kind", f"must be one of {', '.join(TEST_KINDS)}; got {kind!r}")
     if "controller" in raw and "controllers" in raw:
         raise _KeyProblem("controllers", "give controller or controllers, not both")
+    key = "controllers" if "controllers" in raw else "controller"
     controllers = raw.get("controllers", [raw.get("controller", "pid")])
     if isinstance(controllers, str):
         controllers = [controllers]
+    if not isinstance(controllers, list) or not controllers:
+        raise _KeyProblem(key, f"must be pid, mpid or a list of them; got {controllers!r}")
     for controller in controllers:
         if controller not in ("pid", "mpid"):
-            key = "controllers" if "controllers" in raw else "controller"
             raise _KeyProblem(key, f"must be pid or mpid; got {controller!r}")
+    if len(set(controllers)) != len(controllers):
+        raise _KeyProblem(key, f"names a controller twice: {controllers!r}")
     try:
         gains = validate_gains(raw)
     except InvalidSetting as error:
         raise _KeyProblem(error.key, error.problem) from None
     repetitions = raw.get("repetitions", 1)
-    if not isinstance(repetitions, int) or repetitions < 1:
+    if isinstance(repetitions, bool) or not isinstance(repetitions, int) or repetitions < 1:
         raise _KeyProblem("repetitions", f"must be an integer >= 1; got {repetitions!r}")
     limits_raw = raw.get("limits", [])
-    if not isinstance(limits_raw, list):
+    if not isinstance(limits_raw, list) or not all(isinstance(x, str) for x in limits_raw):
         raise _KeyProblem("limits", "must be a list of strings like 'settling_time_s < 0.4'")
     try:
         limits = tuple(Limit.parse(str(item)) for item in limits_raw)
@@ -270,17 +277,13 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             raise _KeyProblem(
                 "limits", f"limit {limit.text!r} is for {scope}, which this test does not run"
             )
-    settings_kwargs: dict[str, Any] = {}
-    for key in ANALYSIS_KEYS:
-        if key in raw:
-            value = raw[key]
-            settings_kwargs[key] = tuple(value) if key == "rise_limits" else value
+    settings_kwargs = {key: raw[key] for key in ANALYSIS_KEYS if key in raw}
     if "settling_band_deg" in settings_kwargs and "settling_band_frac" not in settings_kwargs:
         settings_kwargs["settling_band_frac"] = None  # an absolute band replaces the default
     try:
-        settings = AnalysisSettings(**settings_kwargs)
-    except TypeError as error:
-        raise _KeyProblem(next(iter(settings_kwargs)), str(error)) from None
+        settings = AnalysisSettings(**settings_kwargs)  # every setting checked (InvalidSetting)
+    except InvalidSetting as error:
+        raise _KeyProblem(error.key, error.problem) from None
     waveform_params = {
         k: v for k, v in raw.items() if k not in TEST_KEYS | CONTROL_KEYS | ANALYSIS_KEYS
     }
@@ -316,6 +319,14 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
                 "amplitude_deg",
                 f"sweep peak {peak:g} deg exceeds the fin limit +-{p.FIN_LIMIT_DEG:g} deg by "
                 f"{peak - p.FIN_LIMIT_DEG:g} deg",
+            )
+        cycles_per_point = math.ceil(settings.settle_cycles) + sweep["cycles"]
+        slowest = min(sweep["freqs_hz"])
+        if cycles_per_point / slowest > MAX_DURATION_S:
+            raise _KeyProblem(
+                "freqs",
+                f"the {slowest:g} Hz point lasts {cycles_per_point / slowest:.6g} s, more than "
+                f"the {MAX_DURATION_S:g} s a test may stream",
             )
         waveform_params = {}
     spec = TestSpec(

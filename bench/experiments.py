@@ -26,6 +26,7 @@ from bench.results import SquareResult, SweepComparisonResult, SweepResult
 from bench.runner import BenchSession, WaveformRun, gains_of, run_waveform
 from bench.setpoints import Sine, Waveform
 
+MAX_SWEEP_POINTS = 1000  # frequencies in one sweep (the paper's has 30)
 FREQUENCY_RESPONSE_COLUMNS = (
     "controller",
     "freq_hz",
@@ -114,22 +115,35 @@ def analyse_sine(
 
 
 def parse_freqs(text: str) -> list[float]:
-    """``START:STOP:STEP`` (inclusive) or a comma list, in Hz."""
+    """``START:STOP:STEP`` (inclusive) or a comma list, in Hz; at most MAX_SWEEP_POINTS."""
     try:
         if ":" in text:
             start, stop, step = (float(part) for part in text.split(":"))
+            if not all(math.isfinite(v) for v in (start, stop, step)):
+                raise ValueError
             if step <= 0 or stop < start or start <= 0:
                 raise ValueError
             count = math.floor((stop - start) / step + 1e-9) + 1
+            if count > MAX_SWEEP_POINTS:
+                raise UsageError(
+                    f"{text!r} gives {count:.3g} frequencies, more than the "
+                    f"{MAX_SWEEP_POINTS} a sweep may have"
+                )
             return [round(start + k * step, 9) for k in range(count)]
         freqs = [float(part) for part in text.split(",") if part.strip()]
-    except ValueError:
+    except ValueError as error:
+        if isinstance(error, UsageError):
+            raise
         raise UsageError(
-            f"--freqs: expected START:STOP:STEP with 0 < START <= STOP and STEP > 0, or a comma "
+            f"expected START:STOP:STEP with 0 < START <= STOP and STEP > 0, or a comma "
             f"list of frequencies in Hz; got {text!r}"
         ) from None
-    if not freqs or any(not f > 0 for f in freqs):
-        raise UsageError(f"--freqs: frequencies must be > 0 Hz; got {text!r}")
+    if not freqs or any(not (f > 0 and math.isfinite(f)) for f in freqs):
+        raise UsageError(f"frequencies must be finite and > 0 Hz; got {text!r}")
+    if len(freqs) > MAX_SWEEP_POINTS:
+        raise UsageError(
+            f"{len(freqs)} frequencies, more than the {MAX_SWEEP_POINTS} a sweep may have"
+        )
     return freqs
 
 

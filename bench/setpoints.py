@@ -59,6 +59,11 @@ TIME_TOL_S = 1e-9
 
 _BOUNDARY_TOL = 1e-9
 
+#: The longest waveform one test streams, s: the link engine keeps a test's telemetry in memory
+#: (about 0.1 GB an hour at 500 Hz) and a longer one is a typing mistake far more often than an
+#: endurance test (which is a ``bench record`` or repetitions of a shorter test).
+MAX_DURATION_S = 3600.0
+
 
 # --------------------------------------------------------------------------------------------
 # Parameter validation
@@ -758,6 +763,15 @@ def check_limits(
     )
     kind = waveform.kind
 
+    if waveform.duration_s > MAX_DURATION_S:
+        raise SetpointLimitError(
+            f"{kind} lasts {waveform.duration_s:.6g} s, more than the {MAX_DURATION_S:g} s a "
+            "test may stream",
+            limit="duration",
+            value=waveform.duration_s,
+            limit_value=MAX_DURATION_S,
+            excess=waveform.duration_s - MAX_DURATION_S,
+        )
     peak = waveform.peak_abs_deg()
     if peak - fin > LIMIT_TOL:
         raise SetpointLimitError(

@@ -26,11 +26,11 @@ from bench.campaign import (
 from bench.errors import BenchError, FormError, TestStopped
 from bench.results import ResultsDocument, TestResult
 from bench.runner import BenchSession
+from bench.setpoints import MAX_DURATION_S
 
 WAVEFORMS = ("square", "sine", "step")
 CONTROLLERS = ("pid", "mpid")
 STEP_DELAY_S = 0.2  # as `bench step`: hold the initial level this long before the step
-MAX_DURATION_S = 3600.0  # a test longer than an hour is a typing mistake
 STOPPED = "stopped by the operator"
 _FORM_FIELDS = {
     "amplitude_deg": "amplitude",

@@ -144,3 +144,87 @@ def test_campaign_limit_expression_errors(tmp_path):
     done = bench("run", str(campaign))
     assert done.returncode == 2
     assert f"{campaign}:6: limits" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("sine", "--amplitude-deg", "5", "--freq-hz", "1e-9"), "more than the 3600 s"),
+        (("sine", "--amplitude-deg", "5", "--freq-hz", "1", "--cycles", "99999999"), "3600 s"),
+        (("step", "--amplitude-deg", "5", "--hold-s", "1e9"), "more than the 3600 s"),
+        (("step", "--amplitude-deg", "5", "--delay-s", "1e12"), "more than the 3600 s"),
+        (("sweep", "--freqs", "1e-9"), "the 1e-09 Hz point lasts"),
+        (("sweep", "--freqs", "1:3:1e-9"), "gives 2e+09 frequencies, more than the 1000"),
+        (("sweep", "--freqs", "1:inf:1"), "expected START:STOP:STEP"),
+    ],
+)
+def test_a_run_too_large_to_measure_is_refused_naming_the_limit(args, message, tmp_path):
+    """Before: a numpy MemoryError or an OverflowError traceback."""
+    done = bench(*args, "--lockstep", "--out", str(tmp_path / "out"))
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "out" / "session.mcap").exists()  # refused before the link opened
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ("test = [1, 2]", "test: must be [[test]] tables; entry 1 is 1"),
+        (
+            '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\ncontrollers = 5',
+            "must be pid, mpid or a list",
+        ),
+        (
+            '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\ncontrollers = []',
+            "must be pid, mpid or a list",
+        ),
+        (
+            '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\nrise_limits = 5',
+            "rise_limits: must be two fractions",
+        ),
+        (
+            '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\nrepetitions = true',
+            "repetitions: must be an integer",
+        ),
+        (
+            '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\nsettling_band_deg = -1',
+            "settling_band_deg: must be > 0 deg",
+        ),
+        (
+            '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\nlimits = [3]',
+            "limits: must be a list of strings",
+        ),
+    ],
+)
+def test_campaign_settings_of_the_wrong_type_are_named_with_their_line(body, message, tmp_path):
+    campaign = tmp_path / "c.toml"
+    campaign.write_text(f'name = "c"\n{body}\n')
+    done = bench("run", str(campaign), "--lockstep", "--out", str(tmp_path / "out"))
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and f"{campaign}:" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_every_test_of_a_campaign_is_checked_before_the_first_runs(tmp_path):
+    """Before: the first test ran, then the second's bad setting ended the campaign with exit
+    2 and no results.json: what was measured was lost."""
+    campaign = tmp_path / "two.toml"
+    campaign.write_text(
+        'name = "two"\n[[test]]\nname = "ok"\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\n'
+        '[[test]]\nname = "bad"\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\n'
+        "settling_band_deg = -1\n"
+    )
+    done = bench("run", str(campaign), "--lockstep", "--out", str(tmp_path / "out"))
+    assert done.returncode == 2
+    assert f"{campaign}:12: settling_band_deg: must be > 0 deg" in done.stderr
+    assert not (tmp_path / "out" / "session.mcap").exists()  # nothing ran
+
+
+def test_paths_and_values_are_printed_literally_not_as_markup(tmp_path):
+    """Before: `bench info 'out/[/x]/s.mcap'` was a Rich MarkupError traceback and `[bold]`
+    vanished from a path."""
+    for name in ("[/x]", "[bold]", "[[test]]"):
+        path = tmp_path / name / "s.mcap"
+        done = bench("info", str(path))
+        assert done.returncode == 2, done.stderr
+        assert str(path) in done.stderr and "Traceback" not in done.stderr
