@@ -10,11 +10,12 @@ is replaced by one returning the synthetic telemetry.
 
 from __future__ import annotations
 
-import copy
 import html
 import json
 import math
+import re
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -24,6 +25,7 @@ import numpy as np
 import pytest
 
 import bench.report as report
+import bench.report.build
 import protocol as p
 from bench import analysis
 from bench.campaign import Limit, evaluate_limits
@@ -31,15 +33,19 @@ from bench.errors import UsageError
 from bench.experiments import AnalysisSettings, analyse_square
 from bench.recorder import Recorder
 from bench.report import SessionData, build_report, compare_with_paper, format_value
+from bench.report.contents import sweeps
+from bench.report.html import SECTIONS
 from bench.results import (
-    RESULTS_VERSION,
+    CampaignInfo,
     Gains,
+    ObcInfo,
+    ResultsDocument,
     RunRecord,
+    SquareResult,
     SweepComparisonResult,
     SweepResult,
     SweepSpec,
     TestResult,
-    to_json,
 )
 from bench.runner import WaveformRun
 from bench.telemetry import TelemetryArrays
@@ -131,7 +137,7 @@ def run_record(controller: str, tel: TelemetryArrays) -> RunRecord:
     )
 
 
-def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettings) -> dict:
+def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettings) -> TestResult:
     """A results.json square entry as bench.campaign.run_campaign writes it."""
     entry = TestResult(
         name="square",
@@ -148,7 +154,7 @@ def square_entry(controller: str, tel: TelemetryArrays, settings: AnalysisSettin
         Limit.parse("falling.overshoot_pct <= 5"),
     )
     checks = tuple(evaluate_limits(limits, entry))
-    return to_json(replace(entry, limits=checks, passed=all(c.passed for c in checks)))
+    return replace(entry, limits=checks, passed=all(c.passed for c in checks))
 
 
 def first_order_sweep(corner_hz: float, freqs: np.ndarray) -> analysis.SweepSummary:
@@ -224,7 +230,7 @@ def sweep_controller(controller: str, summary: analysis.SweepSummary) -> SweepRe
     )
 
 
-def sweep_entry(pid_corner_hz: float, mpid_corner_hz: float) -> dict[str, Any]:
+def sweep_entry(pid_corner_hz: float, mpid_corner_hz: float) -> TestResult:
     freqs = np.round(np.arange(1, 31) * 0.1, 9)
     pid = first_order_sweep(pid_corner_hz, freqs)
     mpid = first_order_sweep(mpid_corner_hz, freqs)
@@ -245,38 +251,38 @@ def sweep_entry(pid_corner_hz: float, mpid_corner_hz: float) -> dict[str, Any]:
         controllers=controllers,
         comparison=SweepComparisonResult.of("pid", "mpid", analysis.compare_sweeps(pid, mpid)),
     )
-    return to_json(entry)
+    return entry
 
 
 def make_case(
     pid_tau_s: float, mpid_tau_s: float, pid_corner_hz: float, mpid_corner_hz: float
-) -> tuple[dict[str, Any], TelemetryArrays]:
+) -> tuple[ResultsDocument, TelemetryArrays]:
     settings = AnalysisSettings()
     pid_tel = square_run(pid_tau_s, start_tick=100_000)
     mpid_tel = square_run(mpid_tau_s, start_tick=int(pid_tel.tick[-1]) + 4000)
-    tests = [
+    tests = (
         square_entry("pid", pid_tel, settings),
         square_entry("mpid", mpid_tel, settings),
         sweep_entry(pid_corner_hz, mpid_corner_hz),
-    ]
-    results = {
-        "results_version": RESULTS_VERSION,
-        "software_version": "0.1.0",
-        "session": "session.mcap",
-        "obc": {
-            "firmware": FIRMWARE,
-            "firmware_version": "1.2.3",
-            "protocol": "1.0",
-            "emulated": True,
-            "lockstep": True,
-        },
-        "campaign": {"name": "paper", "description": "", "path": "campaigns/paper.toml"},
-        "config_hash_end": END_HASH,
-        "tests": tests,
-        "passed": all(test["passed"] for test in tests),
-    }
+    )
+    results = ResultsDocument(
+        software_version="0.1.0",
+        campaign=CampaignInfo("paper", "", "campaigns/paper.toml"),
+        session="session.mcap",
+        obc=ObcInfo(FIRMWARE, "1.2.3", "1.0", emulated=True, lockstep=True),
+        config_hash_end=END_HASH,
+        tests=tests,
+        passed=all(test.passed for test in tests),
+    )
     # some idle telemetry between the runs, as in a real session
     return results, concatenate([pid_tel, mpid_tel])
+
+
+def edited(document: ResultsDocument, edit: Callable[[dict[str, Any]], None]) -> ResultsDocument:
+    """``document`` with ``edit`` applied to its results.json, read back through the model."""
+    data = document.to_json()
+    edit(data)
+    return ResultsDocument.from_json(data)
 
 
 METADATA = {
@@ -287,9 +293,12 @@ METADATA = {
 }
 
 
-def write_source(directory: Path, results: dict[str, Any]) -> Path:
+def write_source(directory: Path, results: ResultsDocument | dict[str, Any]) -> Path:
+    """``results.json`` (a document, or raw JSON as an older writer left it) and an empty
+    session file in ``directory``."""
     directory.mkdir(parents=True, exist_ok=True)
-    (directory / "results.json").write_text(json.dumps(results, indent=2))
+    text = results.dumps() if isinstance(results, ResultsDocument) else json.dumps(results)
+    (directory / "results.json").write_text(text)
     (directory / "session.mcap").write_bytes(b"")  # read by the fake loader only
     return directory
 
@@ -302,27 +311,46 @@ def fake_loader(
             calls.append(Path(path))
         return SessionData(telemetry=telemetry, metadata=METADATA, path=Path(path))
 
-    monkeypatch.setattr(report, "load_session", load)
+    monkeypatch.setattr(bench.report.build, "load_session", load)
 
 
-def settling(results: dict[str, Any], controller: str, direction: str) -> float:
-    entry = next(t for t in results["tests"] if t.get("controller") == controller)
-    return float(entry["fin"][direction]["settling_time_s"])
+def fin(results: ResultsDocument, controller: str) -> SquareResult:
+    test = next(t for t in results.tests if t.controller == controller)
+    assert isinstance(test.fin, SquareResult)
+    return test.fin
+
+
+def settling(results: ResultsDocument, controller: str, direction: str) -> float:
+    side = getattr(fin(results, controller), direction)
+    return side.settling_time_s
+
+
+def sweep_results(results: ResultsDocument) -> dict[str, SweepResult]:
+    controllers = results.tests[2].controllers
+    assert controllers is not None
+    return controllers
+
+
+def section(text: str, anchor: str) -> str:
+    """The HTML of the page's section ``anchor``."""
+    found = re.search(rf'<section id="{anchor}">(.*?)</section>', text, re.S)
+    assert found, anchor
+    return found.group(1)
 
 
 # ---------------------------------------------------------------------------- fixtures
 
 
 @pytest.fixture(scope="module")
-def faster_case() -> tuple[dict[str, Any], TelemetryArrays]:
+def faster_case() -> tuple[ResultsDocument, TelemetryArrays]:
     """The paper's outcome: the modified PID settles sooner and has the wider bandwidth."""
     return make_case(pid_tau_s=0.08, mpid_tau_s=0.05, pid_corner_hz=1.6, mpid_corner_hz=2.2)
 
 
 @pytest.fixture(scope="module")
 def built(
-    tmp_path_factory: pytest.TempPathFactory, faster_case: tuple[dict[str, Any], TelemetryArrays]
-) -> tuple[report.ReportResult, dict[str, Any], str]:
+    tmp_path_factory: pytest.TempPathFactory, faster_case: tuple[ResultsDocument, TelemetryArrays]
+) -> tuple[report.ReportResult, ResultsDocument, str]:
     results, telemetry = faster_case
     source = write_source(tmp_path_factory.mktemp("results"), results)
     with pytest.MonkeyPatch.context() as monkeypatch:
@@ -333,29 +361,35 @@ def built(
 
 # ---------------------------------------------------------------------------- tests
 
+#: Every figure of the synthetic case, in the order of the page: Figs 6 and 8, 7 and 9, 10, 11,
+#: and the Bode view.
+FIGURE_STEMS = (
+    "square_rising",
+    "square_rising_zoom",
+    "square_falling",
+    "square_falling_zoom",
+    "sweep_magnitude",
+    "sweep_phase",
+    "sweep_bode",
+)
+SWEEP_FIGURES = {f"{stem}.{suffix}" for stem in FIGURE_STEMS[4:] for suffix in ("png", "svg")}
+
 
 def test_synthetic_case_is_what_the_comparison_expects(faster_case):
     results, _ = faster_case
     for direction in ("rising", "falling"):
         assert settling(results, "mpid", direction) < settling(results, "pid", direction) - 0.05
-    controllers = results["tests"][2]["controllers"]
-    assert controllers["mpid"]["bandwidth_hz"] > controllers["pid"]["bandwidth_hz"]
+    controllers = sweep_results(results)
+    assert controllers["mpid"].bandwidth_hz > controllers["pid"].bandwidth_hz
     for values in controllers.values():
-        assert values["first_rate_limited_hz"] is not None
+        assert math.isfinite(values.first_rate_limited_hz)
 
 
 def test_figures_are_valid_png_and_svg(built):
     result, _, _ = built
-    names = {path.name for path in result.figures}
-    for stem in (
-        "square_rising",
-        "square_rising_zoom",
-        "square_falling",
-        "square_falling_zoom",
-        "sweep_magnitude",
-        "sweep_phase",
-    ):
-        assert {f"{stem}.png", f"{stem}.svg"} <= names
+    assert [path.name for path in result.figures] == [
+        f"{stem}.{suffix}" for stem in FIGURE_STEMS for suffix in ("png", "svg")
+    ]
     for path in result.figures:
         assert path.parent == result.out_dir and path.stat().st_size > 1000
         if path.suffix == ".png":
@@ -370,12 +404,120 @@ def test_html_is_self_contained(built):
     assert result.html == result.out_dir / "report.html"
     assert text.startswith("<!DOCTYPE html>")
     assert "<style>" in text
-    assert text.count('src="data:image/png;base64,') == 12 // 2
-    # no external assets: every src is a data URI, every link a file beside the page
+    assert text.count('src="data:image/png;base64,') == len(FIGURE_STEMS)
+    # no external assets: every src is a data URI, every link a file beside the page or an
+    # anchor in it
     assert 'src="http' not in text and "<link" not in text and "<script" not in text
+    ids = set(re.findall(r' id="([^"]+)"', text))
     for href in text.split('href="')[1:]:
         target = href.split('"')[0]
-        assert (result.out_dir / target).is_file()
+        if target.startswith("#"):
+            assert target[1:] in ids, target
+        else:
+            assert (result.out_dir / target).is_file()
+
+
+def test_sections_in_reading_order(built):
+    """The verdict, the paper and the figures first; the tables next; identity and definitions
+    last."""
+    _, _, text = built
+    order = re.findall(r'<section id="([^"]+)">', text)
+    assert order == [
+        "verdict",
+        "paper",
+        "figures",
+        "steps",
+        "sweeps",
+        "session",
+        "obc",
+        "definitions",
+    ]
+    assert order == [anchor for anchor, _ in SECTIONS]
+    positions = [
+        text.index(marker)
+        for marker in (
+            "checks passed",
+            "[agrees]",
+            'src="data:image/png',
+            "<small>settling_time_s</small>",
+            "<small>bandwidth_hz</small>",
+            "configuration hash at start",
+            "<td>firmware_name</td>",
+            "<td>rise_time_s</td>",
+        )
+    ]
+    assert positions == sorted(positions)
+    # the headline figures are Figs 6-9 then 10-11 and the Bode view
+    figures = section(text, "figures")
+    stems = re.findall(r'<figure id="fig-([^"]+)">', figures)
+    assert stems == list(FIGURE_STEMS)
+    assert figures.index('id="figures-time"') < figures.index('id="figures-frequency"')
+    assert figures.index('id="figures-frequency"') < figures.index('id="fig-sweep_magnitude"')
+
+
+def test_table_of_contents(built):
+    _, _, text = built
+    nav = re.search(r'<nav class="toc".*?</nav>', text, re.S)
+    assert nav is not None
+    assert nav.start() < text.index("<section")  # at the top
+    links = re.findall(r'<a href="#([^"]+)">([^<]+)</a>', nav.group(0))
+    sections = [anchor for anchor, _ in links if anchor in dict(SECTIONS)]
+    assert sections == [anchor for anchor, _ in SECTIONS]
+    for anchor, heading in links:
+        assert f'id="{anchor}"' in text, anchor
+        if anchor in dict(SECTIONS):
+            assert f'<section id="{anchor}"><h2>{heading}</h2>' in text
+    assert {"figures-time", "figures-frequency"} <= {anchor for anchor, _ in links}
+    assert "#notes" not in nav.group(0)  # nothing was left out: no notes
+    assert "Comparison with the paper" in dict(links).values()
+
+
+def test_notes_come_first(tmp_path, faster_case):
+    """What the report left out is said above the verdict, and listed in the contents."""
+    results, _ = faster_case
+    text = report.render_report(results, None, tmp_path).html.read_text()
+    head = text.split('<section id="verdict">')[0]
+    assert '<div class="note" id="notes">' in head and '<a href="#notes">Notes</a>' in head
+    assert "Time-response figures omitted: no session telemetry was read." in head
+
+
+def test_bode_figure(built):
+    """Magnitude over phase on one logarithmic frequency axis, both controllers, the
+    rate-limited points ringed as in Figs 10-11."""
+    result, results, _ = built
+    for suffix in ("png", "svg"):
+        path = result.out_dir / f"sweep_bode.{suffix}"
+        assert path in result.figures and path.stat().st_size > 1000
+    assert (result.out_dir / "sweep_bode.png").read_bytes().startswith(PNG_SIGNATURE)
+    svg = ET.parse(result.out_dir / "sweep_bode.svg").getroot()
+    assert svg.tag.endswith("svg")
+    axes_groups = [
+        element
+        for element in svg.iter()
+        if element.tag.endswith("}g") and re.fullmatch(r"axes_\d+", element.get("id", ""))
+    ]
+    assert len(axes_groups) == 2  # two stacked axes in the saved file
+
+    figure = report.bode_figure(sweeps(results.tests)[0])
+    magnitude, phase = figure.axes
+    assert magnitude.get_xscale() == phase.get_xscale() == "log"
+    assert magnitude.get_shared_x_axes().joined(magnitude, phase)
+    assert magnitude.get_position().y0 > phase.get_position().y0  # magnitude on top
+    assert magnitude.get_ylabel() == "magnitude (dB)" and phase.get_ylabel() == "phase (deg)"
+    low, high = phase.get_xlim()
+    assert low < 0.1 and high > 3.0
+    controllers = sweep_results(results)
+    for ax, quantity in ((magnitude, "mag_db"), (phase, "phase_deg")):
+        labels = [line.get_label() for line in ax.get_lines()]
+        for controller, name in (("pid", "PID"), ("mpid", "modified PID")):
+            assert name in labels and f"{name}: rate-limited" in labels
+            ringed = next(
+                line for line in ax.get_lines() if line.get_label() == f"{name}: rate-limited"
+            )
+            points = controllers[controller].fin.points
+            expected = [getattr(point, quantity) for point in points if point.rate_limited]
+            assert list(ringed.get_ydata()) == pytest.approx(expected)
+            assert ringed.get_marker() == "o" and ringed.get_markerfacecolor() == "none"
 
 
 def test_html_has_session_metadata_and_definitions(built):
@@ -384,66 +526,93 @@ def test_html_has_session_metadata_and_definitions(built):
     assert f"{FIRMWARE} 1.2.3" in text
     assert "emulated OBC" in text
     assert START_HASH in text and END_HASH in text
-    for definition in results["tests"][0]["settings"]["definitions"].values():
+    for definition in results.tests[0].settings.json_extra()["definitions"].values():
         if isinstance(definition, str):
-            assert html.escape(definition) in text
+            assert html.escape(definition) in section(text, "definitions")
 
 
 def test_html_step_table_has_the_results_numbers(built):
     _, results, text = built
-    for entry in results["tests"][:2]:
+    steps = section(text, "steps")
+    for controller in ("pid", "mpid"):
         for direction in ("rising", "falling"):
-            side = entry["fin"][direction]
-            row = [format_value(side[key]) for key, _, _ in report.STEP_METRICS]
+            side = getattr(fin(results, controller), direction)
+            row = [format_value(getattr(side, key)) for key, _, _ in report.STEP_METRICS]
             cells = "".join(f'<td class="num">{html.escape(cell)}</td>' for cell in row)
-            assert cells in text, (entry["controller"], direction)
+            assert cells in steps, (controller, direction)
     for key, _, _ in report.STEP_METRICS:
-        assert f"<small>{key}</small>" in text
+        assert f"<small>{key}</small>" in steps
 
 
 def test_step_table_says_when_an_edge_left_a_metric_undefined(tmp_path, faster_case):
     results, _ = faster_case
-    partial = copy.deepcopy(results)
-    falling = partial["tests"][0]["fin"]["falling"]
-    assert falling["n_edges"] == 2 and falling["stats"]["settling_time_s"]["n"] == 2
-    falling["stats"]["settling_time_s"]["n"] = 1  # as if one edge never settled
+    falling = fin(results, "pid").falling
+    assert falling.n_edges == 2 and falling.stats.settling_time_s.n == 2
+
+    def one_never_settled(data: dict[str, Any]) -> None:
+        data["tests"][0]["fin"]["falling"]["stats"]["settling_time_s"]["n"] = 1
+
+    partial = edited(results, one_never_settled)
     text = report.render_report(partial, None, tmp_path).html.read_text()
-    expected = f"{format_value(falling['settling_time_s'])} (1 of 2 edges)"
+    expected = f"{format_value(falling.settling_time_s)} (1 of 2 edges)"
     assert f'<td class="num">{expected}</td>' in text
 
 
 def test_html_sweep_table_and_comparison(built):
     _, results, text = built
-    sweep = results["tests"][2]
-    for controller in ("pid", "mpid"):
-        values = sweep["controllers"][controller]
+    table = section(text, "sweeps")
+    for values in sweep_results(results).values():
         for key, _, _ in report.SWEEP_METRICS:
-            assert f'<td class="num">{format_value(values[key])}</td>' in text
-    assert format_value(sweep["comparison"]["delta_bandwidth_hz"]) in text
+            assert f'<td class="num">{format_value(getattr(values, key))}</td>' in table
+    comparison = results.tests[2].comparison
+    assert comparison is not None
+    assert format_value(comparison.delta_bandwidth_hz) in table
 
 
 def test_html_limit_checks(built):
     _, results, text = built
-    checks = [item for entry in results["tests"] for item in entry["limits"]]
-    assert any(not item["passed"] for item in checks)  # pid's 0.2 s settling limit fails
-    assert "rising.settling_time_s &lt; 0.2" in text
-    assert "PASS" in text and "FAIL" in text
+    verdict = section(text, "verdict")
+    checks = [item for entry in results.tests for item in entry.limits]
+    assert any(not item.passed for item in checks)  # pid's 0.2 s settling limit fails
+    assert "rising.settling_time_s &lt; 0.2" in verdict
+    assert "PASS" in verdict and "FAIL" in verdict
     n_faults = 3  # one "no OBC fault" check per square entry and one for the sweep
-    passed = sum(item["passed"] for item in checks) + n_faults
-    assert f"{passed} of {len(checks) + n_faults} checks passed" in text
+    passed = sum(item.passed for item in checks) + n_faults
+    assert f"{passed} of {len(checks) + n_faults} checks passed" in verdict
+
+
+def test_verdict_counts_a_test_stopped_by_an_error(tmp_path, faster_case):
+    """A test the OBC stopped (no run, no limits) and an aborted campaign fail the verdict."""
+    results, _ = faster_case
+    stopped = replace(
+        results.tests[1],
+        run=None,
+        fin=None,
+        motor_side=None,
+        limits=(),
+        passed=False,
+        error="OBC fault: OVERCURRENT",
+    )
+    document = replace(
+        results, tests=(results.tests[0], stopped), passed=False, aborted="link lost"
+    )
+    verdict = section(report.render_report(document, None, tmp_path).html.read_text(), "verdict")
+    assert "the test ran to its end" in verdict and "OBC fault: OVERCURRENT" in verdict
+    assert "2 of 4 checks passed" in verdict  # pid: 2 limits (1 fails), no fault; mpid: error
+    assert "The campaign was aborted: link lost" in verdict
 
 
 def test_comparison_when_mpid_is_faster(built):
     _, results, text = built
-    paper = text.split("Comparison with the paper")[1]
+    paper = html.unescape(section(text, "paper"))
     for direction in ("rising", "falling"):
         gain_ms = (settling(results, "pid", direction) - settling(results, "mpid", direction)) * 1e3
         assert (
             f"On the {direction} edge (square) the modified PID settled {gain_ms:.0f} ms faster"
-            in (html.unescape(paper))
+            in paper
         )
-    controllers = results["tests"][2]["controllers"]
-    wider = controllers["mpid"]["bandwidth_hz"] - controllers["pid"]["bandwidth_hz"]
+    controllers = sweep_results(results)
+    wider = controllers["mpid"].bandwidth_hz - controllers["pid"].bandwidth_hz
     assert f"bandwidth is wider by {wider:.2f} Hz" in paper
     assert "[disagrees]" not in paper and paper.count("[agrees]") == 4
 
@@ -461,22 +630,19 @@ def test_comparison_when_mpid_is_slower(tmp_path):
     assert "narrower" in statements[3].text and "disagree with the paper" in statements[3].text
     # and the page says so (no session: the time figures are left out, the verdict is not)
     result = report.render_report(results, None, tmp_path / "out")
-    assert "[disagrees]" in result.html.read_text()
-    assert {p.name for p in result.figures} == {
-        "sweep_magnitude.png",
-        "sweep_magnitude.svg",
-        "sweep_phase.png",
-        "sweep_phase.svg",
-    }
+    assert "[disagrees]" in section(result.html.read_text(), "paper")
+    assert {p.name for p in result.figures} == SWEEP_FIGURES
 
 
 def test_steady_state_error_beyond_the_backlash(faster_case):
     results, _ = faster_case
     statement = compare_with_paper(results, emulated=True)[2]
     assert statement.agrees is True and "within the 0.2 deg gear backlash" in statement.text
-    pid = copy.deepcopy(results)
-    pid["tests"][0]["fin"]["rising"]["steady_state_error_deg"] = 0.72
-    statement = compare_with_paper(pid, emulated=True)[2]
+
+    def beyond(data: dict[str, Any]) -> None:
+        data["tests"][0]["fin"]["rising"]["steady_state_error_deg"] = 0.72
+
+    statement = compare_with_paper(edited(results, beyond), emulated=True)[2]
     assert statement.agrees is False
     assert "exceeds the 0.2 deg gear backlash for the PID on the rising edge" in statement.text
     assert "PID rising +0.720 deg" in statement.text
@@ -484,16 +650,16 @@ def test_steady_state_error_beyond_the_backlash(faster_case):
 
 def test_bandwidth_above_the_sweep_is_a_lower_bound(tmp_path):
     results, _ = make_case(pid_tau_s=0.08, mpid_tau_s=0.05, pid_corner_hz=1.6, mpid_corner_hz=40.0)
-    mpid = results["tests"][2]["controllers"]["mpid"]
-    assert mpid["bandwidth_hz"] is None and mpid["bandwidth_is_lower_bound"]
+    mpid = sweep_results(results)["mpid"]
+    assert math.isnan(mpid.bandwidth_hz) and mpid.bandwidth_is_lower_bound
     statement = compare_with_paper(results, emulated=False)[3]
     assert statement.agrees is True and "above 3 Hz (not reached)" in statement.text
     text = report.render_report(results, None, tmp_path).html.read_text()
-    assert "&gt; 3 (lower bound)" in text
+    assert "&gt; 3 (lower bound)" in section(text, "sweeps")
     # both above the sweep: no verdict, but the magnitudes at the top frequency are given
     both, _ = make_case(0.08, 0.05, pid_corner_hz=30.0, mpid_corner_hz=40.0)
     statement = compare_with_paper(both, emulated=True)[3]
-    pid_top = both["tests"][2]["controllers"]["pid"]["fin"]["points"][-1]["mag_db"]
+    pid_top = sweep_results(both)["pid"].fin.points[-1].mag_db
     assert statement.agrees is None and "cannot show which bandwidth is wider" in statement.text
     assert f"{pid_top:.2f} dB with the PID" in statement.text
 
@@ -505,22 +671,24 @@ def test_session_file_as_source_and_cut_by_ticks(tmp_path, monkeypatch, faster_c
     fake_loader(monkeypatch, telemetry, calls)
     result = build_report(source / "session.mcap", tmp_path / "out")
     assert calls == [source / "session.mcap"]
-    assert (tmp_path / "out" / "report.html").is_file() and len(result.figures) == 12
+    assert (tmp_path / "out" / "report.html").is_file()
+    assert len(result.figures) == 2 * len(FIGURE_STEMS)
     # each controller's trace comes from its own run's ticks
-    for entry in results["tests"][:2]:
+    for entry in results.tests[:2]:
         trace = report.edge_trace(telemetry, entry, "rising")
-        assert trace is not None and trace.controller == entry["controller"]
+        assert trace is not None and trace.controller == entry.controller
         assert trace.t_rel_s[0] == pytest.approx(-report.PRE_EDGE_S, abs=0.002)
         assert np.all(trace.ref_deg[trace.t_rel_s >= 0] == AMPLITUDE_DEG)
         assert np.all(trace.ref_deg[trace.t_rel_s < 0] == -AMPLITUDE_DEG)
-        own = telemetry.between_ticks(entry["run"]["start_tick"], entry["run"]["end_tick"])
+        assert entry.run is not None
+        own = telemetry.between_ticks(entry.run.start_tick, entry.run.end_tick)
         assert np.isin(trace.pot_deg, own.pot_deg).all()
 
 
 def test_no_square_no_sweep(tmp_path, monkeypatch, faster_case):
     _, telemetry = faster_case
     results = {"software_version": "0.1.0", "tests": [{"name": "sine", "kind": "sine"}]}
-    source = write_source(tmp_path / "r", results)
+    source = write_source(tmp_path / "r", results)  # as a version-1 writer left it
     fake_loader(monkeypatch, telemetry)
     result = build_report(source, tmp_path / "out")
     text = result.html.read_text()
@@ -533,12 +701,12 @@ def test_missing_session_is_stated(tmp_path, faster_case):
     results, _ = faster_case
     source = tmp_path / "r"
     source.mkdir()
-    (source / "results.json").write_text(json.dumps(results))
+    (source / "results.json").write_text(results.dumps())
     result = build_report(source, tmp_path / "out")
     text = result.html.read_text()
     assert "session.mcap not found" in text
     assert "Time-response figures omitted" in text
-    assert len(result.figures) == 4  # the sweep needs no telemetry
+    assert {p.name for p in result.figures} == SWEEP_FIGURES  # the sweep needs no telemetry
 
 
 def test_missing_results_json(tmp_path):
@@ -574,12 +742,12 @@ def test_unreadable_session_is_stated_not_fatal(tmp_path, faster_case):
     results, _ = faster_case
     source = tmp_path / "r"
     source.mkdir()
-    (source / "results.json").write_text(json.dumps(results))
+    (source / "results.json").write_text(results.dumps())
     (source / "session.mcap").write_bytes(b"not an mcap file")
     result = build_report(source, tmp_path / "out")
     assert any("session.mcap not read" in note for note in result.notes)
     assert "session.mcap not read" in result.html.read_text()
-    assert len(result.figures) == 4
+    assert {p.name for p in result.figures} == SWEEP_FIGURES
 
 
 def synthetic_ident() -> p.Ident:
@@ -642,11 +810,11 @@ def test_report_from_a_recorded_session(tmp_path, faster_case):
     results, telemetry = faster_case
     source = tmp_path / "run"
     source.mkdir()
-    (source / "results.json").write_text(json.dumps(results))
+    (source / "results.json").write_text(results.dumps())
     record_session(source / "session.mcap", telemetry)
     result = build_report(source / "session.mcap", tmp_path / "out")
     assert result.notes == ()
-    assert len(result.figures) == 12
+    assert len(result.figures) == 2 * len(FIGURE_STEMS)
     text = result.html.read_text()
     assert "SYNTH 1.2.3" in text and "emulated OBC" in text
     assert START_HASH in text and END_HASH in text
