@@ -13,7 +13,10 @@ from __future__ import annotations
 import html
 import json
 import math
+import os
 import re
+import shutil
+import subprocess
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import replace
@@ -23,6 +26,7 @@ from typing import Any, cast
 
 import numpy as np
 import pytest
+from matplotlib import image
 
 import bench.report as report
 import bench.report.build
@@ -819,3 +823,97 @@ def test_report_from_a_recorded_session(tmp_path, faster_case):
     assert "SYNTH 1.2.3" in text and "emulated OBC" in text
     assert START_HASH in text and END_HASH in text
     assert "[agrees]" in text
+
+
+# ---------------------------------------------------------------------------- in a real browser
+
+#: Written into the page by the check script once every image has loaded or failed.
+BROWSER_CHECK_SCRIPT = """<script>
+window.addEventListener("load", function () {
+  var images = Array.prototype.slice.call(document.querySelectorAll("figure img"));
+  var loaded = images.filter(function (img) { return img.complete && img.naturalWidth > 0; });
+  var control = document.getElementById("broken-control");
+  var anchors = Array.prototype.slice.call(document.querySelectorAll('a[href^="#"]'));
+  var dangling = anchors.filter(function (a) {
+    return !document.getElementById(a.getAttribute("href").slice(1));
+  });
+  var out = document.createElement("pre");
+  out.id = "browser-check";
+  out.textContent = "loaded " + loaded.length + " of " + images.length + " figures;" +
+    " control " + (control.complete && control.naturalWidth > 0 ? "loaded" : "broken") + ";" +
+    " dangling anchors " + dangling.length + " of " + anchors.length;
+  document.body.appendChild(out);
+});
+</script>"""
+#: An image that cannot load: shows the check above can fail.
+BROKEN_CONTROL = '<img id="broken-control" src="data:image/png;base64,AAAA" alt="">'
+
+
+def chromium() -> str:
+    """The Chromium binary; the test fails without one (CI installs it: .ci/run)."""
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        found = shutil.which(name)
+        if found:
+            return found
+    pytest.fail("no Chromium on PATH: apt-get install -y chromium (.ci/run installs it)")
+
+
+def run_chromium(page: Path, profile: Path, *args: str) -> subprocess.CompletedProcess:
+    """Headless Chromium on ``page``, nothing fetched from the network (every host name
+    unresolvable), its profile and home in ``profile``."""
+    profile.mkdir(parents=True, exist_ok=True)
+    command = [
+        chromium(),
+        "--headless",
+        "--no-sandbox",  # CI runs as root
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--no-first-run",
+        "--disable-component-update",
+        "--disable-sync",
+        "--host-resolver-rules=MAP * ~NOTFOUND",
+        f"--user-data-dir={profile / 'user-data'}",
+        "--virtual-time-budget=5000",
+        *args,
+        page.as_uri(),
+    ]
+    environment = {**os.environ, "HOME": str(profile)}
+    done = subprocess.run(command, capture_output=True, text=True, timeout=90, env=environment)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
+def test_report_in_a_real_browser(built, tmp_path):
+    """Chromium loads every figure of the page (and fails on a broken image), every anchor of
+    the contents has its target, and a screenshot of the page is a real, non-blank image."""
+    result, _, text = built
+    copy = tmp_path / "report"
+    shutil.copytree(result.out_dir, copy)
+    checked = copy / "checked.html"
+    checked.write_text(text.replace("</body>", BROKEN_CONTROL + BROWSER_CHECK_SCRIPT + "</body>"))
+
+    dom = run_chromium(checked, tmp_path / "profile-dom", "--dump-dom").stdout
+    found = re.search(r"loaded (\d+) of (\d+) figures; control (\w+); dangling anchors (\d+)", dom)
+    assert found, dom[-2000:]
+    loaded, total, control, dangling = found.groups()
+    assert int(total) == len(FIGURE_STEMS) and int(loaded) == int(total)
+    assert control == "broken" and int(dangling) == 0
+
+    screenshot = tmp_path / "report.png"
+    run_chromium(
+        copy / "report.html",
+        tmp_path / "profile-shot",
+        "--hide-scrollbars",
+        "--window-size=1280,2400",
+        f"--screenshot={screenshot}",
+    )
+    assert screenshot.read_bytes().startswith(PNG_SIGNATURE)
+    pixels = image.imread(screenshot)[..., :3]
+    assert pixels.shape == (2400, 1280, 3)
+    not_white = np.any(pixels < 0.9, axis=-1).mean()
+    colours = len(np.unique((pixels * 255).astype(np.uint8).reshape(-1, 3), axis=0))
+    assert not_white > 0.03 and colours > 100, (not_white, colours)
+    # the controllers' colours of the figures (tab:blue, tab:red) are on screen
+    for rgb in ((31, 119, 180), (214, 39, 40)):
+        distance = np.abs(pixels * 255 - np.array(rgb)).max(axis=-1)
+        assert np.count_nonzero(distance < 12) > 200, rgb
