@@ -236,22 +236,18 @@ def compare_with_paper(document: ResultsDocument, *, emulated: bool | None) -> l
             statements.append(_settling_statement(group, direction, source))
         statements.append(_steady_state_statement(group, source))
     if not groups:
-        statements.append(
-            PaperStatement(
-                "No square-wave test with both the PID and the modified PID in the results: the "
-                "settling-time claim cannot be checked.",
-                None,
-            )
-        )
+        statements.append(_cannot_check("square-wave test", "settling-time"))
     sweeps = [s for s in sweeps_of(document.tests) if {"pid", "mpid"} <= s.controllers.keys()]
     for sweep in sweeps:
         statements.append(_bandwidth_statement(sweep, source))
     if not sweeps:
-        statements.append(
-            PaperStatement(
-                "No sweep with both the PID and the modified PID in the results: the bandwidth "
-                "claim cannot be checked.",
-                None,
-            )
-        )
+        statements.append(_cannot_check("sweep", "bandwidth"))
     return statements
+
+
+def _cannot_check(test: str, claim: str) -> PaperStatement:
+    return PaperStatement(
+        f"No {test} with both the PID and the modified PID in the results: the {claim} claim "
+        "cannot be checked.",
+        None,
+    )
