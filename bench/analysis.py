@@ -192,28 +192,30 @@ class AnalysisSettings:
 
     def json_extra(self) -> dict[str, Any]:
         """The definitions of the metrics in words, written beside the settings."""
+        return {"definitions": self.definitions}
+
+    @property
+    def definitions(self) -> dict[str, Any]:
+        """The definitions of the metrics in words."""
         return {
-            "definitions": {
-                "rise_time_s": f"first crossing of {self.rise_limits[0]:.0%} to first crossing of "
-                f"{self.rise_limits[1]:.0%} of the step, interpolated",
-                "settling_time_s": "from the edge until the output enters and stays within "
-                + (
-                    f"+-{self.settling_band_deg} deg"
-                    if self.settling_band_deg is not None
-                    else f"+-{self.settling_band_frac:.0%} of the step"
-                )
-                + " of the final reference",
-                "overshoot_pct": "peak beyond the final reference in the step's direction, "
-                "% of step",
-                "steady_state_error_deg": "final reference minus the mean output over the last "
-                f"{self.steady_state_frac:.0%} of the edge's segment",
-                "mag_db, phase_deg": "least-squares fit of a sine at the driving frequency (with "
-                f"harmonics up to {self.thd_harmonics}) to the applied (echoed) reference and to "
-                f"the output over whole cycles after {self.settle_cycles:g} settle cycle(s)",
-                "thd_pct": "harmonics 2.. of the output relative to its fundamental",
-                "bandwidth_hz": "lowest frequency where mag_db falls to -3 dB (absolute)",
-                "signals": SIGNAL_DESCRIPTIONS,
-            }
+            "rise_time_s": f"first crossing of {self.rise_limits[0]:.0%} to first crossing of "
+            f"{self.rise_limits[1]:.0%} of the step, interpolated",
+            "settling_time_s": "from the edge until the output enters and stays within "
+            + (
+                f"+-{self.settling_band_deg} deg"
+                if self.settling_band_deg is not None
+                else f"+-{self.settling_band_frac:.0%} of the step"
+            )
+            + " of the final reference",
+            "overshoot_pct": "peak beyond the final reference in the step's direction, % of step",
+            "steady_state_error_deg": "final reference minus the mean output over the last "
+            f"{self.steady_state_frac:.0%} of the edge's segment",
+            "mag_db, phase_deg": "least-squares fit of a sine at the driving frequency (with "
+            f"harmonics up to {self.thd_harmonics}) to the applied (echoed) reference and to "
+            f"the output over whole cycles after {self.settle_cycles:g} settle cycle(s)",
+            "thd_pct": "harmonics 2.. of the output relative to its fundamental",
+            "bandwidth_hz": "lowest frequency where mag_db falls to -3 dB (absolute)",
+            "signals": SIGNAL_DESCRIPTIONS,
         }
 
 

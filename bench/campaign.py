@@ -428,7 +428,7 @@ def _values(node: Any, path: str) -> tuple[list[float | None], str]:
     leaf = parts[-1]
     if isinstance(node, DirectionResult) and node.edges and hasattr(node.edges[0], leaf):
         values = [_number(getattr(edge, leaf)) for edge in node.edges]
-        return values, f"every one of {len(values)} edges"
+        return values, f"every one of {len(values)} edges" if len(values) > 1 else "the one edge"
     if not hasattr(node, leaf):
         return [None], f"no {path!r} in the results"
     value = _number(getattr(node, leaf))

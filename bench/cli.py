@@ -546,7 +546,7 @@ def _monitor_table(link: Any, row: dict[str, Any], scaling: Any) -> Table:
     )
     tick = int(tel.tick[0])
     table.add_row("OBC time", f"{tel.t_s[0]:10.3f} s (tick {tick})")
-    table.add_row("state", _enum_name(p.ObcState, int(tel.state[0])))
+    table.add_row("state", p.enum_name(p.ObcState, int(tel.state[0])))
     table.add_row("reference", f"{tel.ref_deg[0]:8.3f} deg")
     table.add_row("fin (pot)", f"{tel.pot_deg[0]:8.3f} deg")
     count = int(tel.encoder_count[0])
@@ -566,13 +566,6 @@ def _monitor_table(link: Any, row: dict[str, Any], scaling: Any) -> Table:
             f"{health.get('rx_frames_lost', 0)} frames lost",
         )
     return table
-
-
-def _enum_name(enum: Any, value: int) -> str:
-    try:
-        return str(enum(value).name)
-    except ValueError:
-        return f"unknown ({value})"
 
 
 COMMANDS: dict[str | None, Callable[[argparse.Namespace], int]] = {

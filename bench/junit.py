@@ -20,7 +20,7 @@ def junit_tree(document: ResultsDocument) -> ET.ElementTree:
     for name, text in (
         ("obc", f"{obc.firmware} {obc.firmware_version}"),
         ("protocol", obc.protocol),
-        ("emulated", str(obc.emulated).lower()),
+        ("emulated", "unknown" if obc.emulated is None else str(obc.emulated).lower()),
         ("lockstep", str(obc.lockstep).lower()),
         ("config_hash_end", document.config_hash_end or ""),
         ("session", document.session or ""),

@@ -151,7 +151,7 @@ class PendingReply:
         reply = self.reply
         if check_nak and isinstance(reply, p.Nak):
             raise CommandRefusedError(
-                f"the OBC refused {name}: {_name(p.NakCode, reply.code).lower()}"
+                f"the OBC refused {name}: {p.enum_name(p.NakCode, reply.code).lower()}"
                 f" (detail {reply.detail})",
                 reply.code,
                 reply.detail,
@@ -544,10 +544,10 @@ class Link:
                     self._granted_tick = 0
                 self.clock.reset()
             self.clock.add(tick, host_ns)
-            state = _enum_or_int(p.ObcState, msg.state)
+            state = p.enum_or_int(p.ObcState, msg.state)
             if state != self.state:
                 self.state = state
-                self._notify("state", _name(p.ObcState, state))
+                self._notify("state", p.enum_name(p.ObcState, state))
             with self._state_lock:
                 for capture in self._captures:
                     capture.messages.append(msg)
@@ -584,11 +584,11 @@ class Link:
             if isinstance(msg, p.Fault):
                 self.faults.append(msg)
                 self._notify(
-                    "fault", f"OBC fault {_name(p.FaultCode, msg.code)} at tick {msg.tick}"
+                    "fault", f"OBC fault {p.enum_name(p.FaultCode, msg.code)} at tick {msg.tick}"
                 )
             else:
-                self.state = _enum_or_int(p.ObcState, msg.state)
-                self._notify("state", _name(p.ObcState, msg.state))
+                self.state = p.enum_or_int(p.ObcState, msg.state)
+                self._notify("state", p.enum_name(p.ObcState, msg.state))
             self._record("write_status", msg, host_ns)
         elif isinstance(msg, p.LinkCounters):
             self.obc_counters = msg
@@ -596,7 +596,7 @@ class Link:
         else:
             if isinstance(msg, p.Nak):
                 self.nak_log.append(msg)
-                self._notify("nak", _name(p.MsgType, msg.cmd_type))
+                self._notify("nak", p.enum_name(p.MsgType, msg.cmd_type))
             elif isinstance(msg, p.Ack) and msg.cmd_type == p.MsgType.ARM:
                 self.state = p.ObcState.ARMED  # in stream order: a later FAULT still wins
             elif isinstance(msg, p.Ident):
@@ -814,20 +814,6 @@ class Link:
 
 def _answers_seq(msg: Any, seq: int) -> bool:
     return isinstance(msg, (p.Ack, p.Nak)) and msg.cmd_seq == seq
-
-
-def _enum_or_int(enum: Any, value: int) -> Any:
-    """A newer minor version may send values this bench does not know (SPEC section 4)."""
-    try:
-        return enum(value)
-    except ValueError:
-        return value
-
-
-def _name(enum: Any, value: int) -> str:
-    """The enum member's name, or the number for a value this bench does not know."""
-    member = _enum_or_int(enum, value)
-    return member.name if hasattr(member, "name") else f"unknown {enum.__name__} {value}"
 
 
 def _fields(msg: Any) -> dict[str, Any]:

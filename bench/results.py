@@ -450,7 +450,7 @@ class ObcInfo:
     firmware: str
     firmware_version: str
     protocol: str
-    emulated: bool
+    emulated: bool | None  # None: not recorded (a version-1 document from an early writer)
     lockstep: bool
 
 
@@ -544,7 +544,7 @@ def _upgrade_v1_document(data: dict[str, Any]) -> dict[str, Any]:
         "firmware": "unknown",
         "firmware_version": "",
         "protocol": "",
-        "emulated": False,
+        "emulated": None,
         "lockstep": False,
         **{k: v for k, v in obc.items() if k != "version"},
     }

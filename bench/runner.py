@@ -192,9 +192,9 @@ class WaveformRun:
         return RunRecord(
             test=self.name,
             waveform=self.waveform.to_dict(),
-            controller=_name(p.ControllerKind, self.config.controller),
+            controller=p.enum_name(p.ControllerKind, self.config.controller).lower(),
             gains=gains_of(self.config),
-            feedback=_name(p.FeedbackSource, self.config.feedback),
+            feedback=p.enum_name(p.FeedbackSource, self.config.feedback).lower(),
             config_hash=f"{self.config.config_hash:08x}",
             start_tick=self.streamed.start_tick,
             end_tick=self.streamed.end_tick,
@@ -206,7 +206,8 @@ class WaveformRun:
             reference_echo_mismatches=echo_mismatches(self.streamed, tel),
             late_setpoints=self.streamed.late_setpoints,
             faults=tuple(
-                FaultRecord(f.tick, _name(p.FaultCode, f.code), f.detail) for f in self.faults
+                FaultRecord(f.tick, p.enum_name(p.FaultCode, f.code).lower(), f.detail)
+                for f in self.faults
             ),
             max_setpoint_lead_ms=self.streamed.max_lead_ticks * 1000 / self.tick_rate_hz,
             return_to_rest=None
@@ -222,14 +223,6 @@ class WaveformRun:
 
 def gains_of(config: p.Config | p.ConfigReport) -> Gains:
     return Gains(config.kp_v_per_deg, config.ki_v_per_deg_s, config.kd_v_s_per_deg)
-
-
-def _name(enum: Any, value: int) -> str:
-    """The lower-case member name, or ``unknown N`` for a value from a newer OBC."""
-    try:
-        return str(enum(value).name.lower())
-    except ValueError:
-        return f"unknown {value}"
 
 
 def echo_mismatches(streamed: StreamedWaveform, tel: TelemetryArrays) -> int:

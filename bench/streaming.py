@@ -338,21 +338,22 @@ class SetpointStream:
         if len(link.faults) > self.faults_before:
             fault = link.faults[self.faults_before]
             kind = EStopError if fault.code == p.FaultCode.ESTOP else ObcFaultError
+            code = p.enum_name(p.FaultCode, fault.code).lower()
             raise kind(
-                f"the OBC faulted at tick {fault.tick}: {_name(p.FaultCode, fault.code)} "
-                f"(detail {fault.detail}); the fin is disarmed"
+                f"the OBC faulted at tick {fault.tick}: {code} (detail {fault.detail}); "
+                "the fin is disarmed"
             )
         for nak in link.nak_log[self.naks_before :]:
             if nak.cmd_type == p.MsgType.SETPOINT:
                 raise CommandRefusedError(
-                    f"the OBC refused a setpoint: {_name(p.NakCode, nak.code)} "
+                    f"the OBC refused a setpoint: {p.enum_name(p.NakCode, nak.code).lower()} "
                     f"(ref {p.messages.mdeg_to_deg(nak.detail):.3f} deg)",
                     nak.code,
                     nak.detail,
                 )
         if link.state != p.ObcState.ARMED:
             raise ObcFaultError(
-                f"the OBC left the armed state ({_name(p.ObcState, int(link.state))})"
+                f"the OBC left the armed state ({p.enum_name(p.ObcState, int(link.state))})"
             )
 
 
@@ -412,10 +413,3 @@ def late_setpoints(link: Link) -> int:
     """The OBC's count of late setpoints, asked for now (LINK_COUNTERS is otherwise 1 Hz)."""
     counters = link.request(p.GetCounters(), lambda m, _seq: isinstance(m, p.LinkCounters))
     return int(counters.late_setpoints)
-
-
-def _name(enum: type, value: int) -> str:
-    try:
-        return enum(value).name.lower()  # type: ignore[call-arg]
-    except ValueError:
-        return f"unknown {enum.__name__} {value}"

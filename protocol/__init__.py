@@ -66,6 +66,8 @@ from protocol.messages import (
     TelemetrySample,
     Waveform,
     WaveformKind,
+    enum_name,
+    enum_or_int,
 )
 
 __all__ = [
@@ -128,5 +130,7 @@ __all__ = [
     "check_profile_fits",
     "crc16",
     "encode_frame",
+    "enum_name",
+    "enum_or_int",
     "link_budget",
 ]

@@ -132,6 +132,21 @@ class WaveformKind(IntEnum):
     SINE = 2
 
 
+def enum_or_int(enum: type[IntEnum], value: int) -> IntEnum | int:
+    """The member, or the number itself for a value this end does not know: a newer minor
+    version may send one, and it is tolerated (SPEC section 4)."""
+    try:
+        return enum(value)
+    except ValueError:
+        return value
+
+
+def enum_name(enum: type[IntEnum], value: int) -> str:
+    """The member's name, or ``unknown <Enum> <value>`` for a value this end does not know."""
+    member = enum_or_int(enum, value)
+    return member.name if isinstance(member, IntEnum) else f"unknown {enum.__name__} {value}"
+
+
 # --------------------------------------------------------------------------------------------
 # Registry
 

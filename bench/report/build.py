@@ -123,7 +123,9 @@ def render_report(
     if not groups:
         notes_list.append("No square-wave tests: the time-response figures are omitted.")
     time_figures: list[html.FigureFile] = []
-    for group in groups if telemetry is not None else ():
+    for group in groups:
+        if telemetry is None:
+            break
         for direction, number, zoom_number in zip(DIRECTIONS, (6, 7), (8, 9), strict=True):
             traces = [
                 trace

@@ -101,7 +101,7 @@ def sweeps(tests: Sequence[TestResult]) -> list[Sweep]:
     ]
 
 
-def emulated(document: ResultsDocument, session_info: Mapping[str, str]) -> bool:
+def emulated(document: ResultsDocument, session_info: Mapping[str, str]) -> bool | None:
     """Whether the data come from the emulated OBC: the session's own record when it has one,
     else the results' OBC identity."""
     recorded = session_info.get("emulated")

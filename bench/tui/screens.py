@@ -124,14 +124,14 @@ class BenchScreen(Screen[None]):
 
     def _log_new_faults_and_naks(self, link: Any) -> None:
         for fault in link.faults[self._seen_faults :]:
-            code = _name(p.FaultCode, fault.code)
+            code = p.enum_name(p.FaultCode, fault.code)
             self.log_event(f"FAULT {code} at tick {fault.tick} (detail {fault.detail})", "bold red")
         self._seen_faults = len(link.faults)
         new_naks = link.nak_log[self._seen_naks :]
         self._seen_naks += len(new_naks)
         counts: dict[tuple[str, str], int] = {}
         for nak in new_naks:  # a refused stream NAKs every setpoint in flight: one line
-            key = (_name(p.MsgType, nak.cmd_type), _name(p.NakCode, nak.code).lower())
+            key = (p.enum_name(p.MsgType, nak.cmd_type), p.enum_name(p.NakCode, nak.code).lower())
             counts[key] = counts.get(key, 0) + 1
         for (command, code), count in counts.items():
             times = f"{count} x " if count > 1 else ""
@@ -166,11 +166,3 @@ class BenchScreen(Screen[None]):
     def log_event(self, text: str, style: str = "") -> None:
         """A timestamped line in the event log."""
         self.log_view.log_event(text, style)
-
-
-def _name(enum: Any, value: int) -> str:
-    """The member's name, or the number for a value this bench does not know (a newer OBC)."""
-    try:
-        return str(enum(value).name)
-    except ValueError:
-        return f"{enum.__name__}({value})"
