@@ -487,12 +487,15 @@ def run_campaign(
     *,
     progress: Callable[[str, float, str], None] | None = None,
     sweep_rows: list[dict[str, Any]] | None = None,
+    on_entry: Callable[[list[TestResult]], None] | None = None,
 ) -> list[TestResult]:
     """Run every test of ``campaign``; returns the results.json test entries.
 
-    ``progress(test_label, fraction_of_that_test, detail)`` is called as each test streams.
-    A test the OBC faults or refuses is recorded as failed (with the error) and the campaign
-    goes on; a link failure stops it with CampaignAborted, which carries the entries so far.
+    ``progress(test_label, fraction_of_that_test, detail)`` is called as each test streams;
+    ``on_entry(entries_so_far)`` as each test ends (the CLI rewrites results.json then, so that
+    a campaign cut short keeps what it measured). A test the OBC faults or refuses is recorded
+    as failed (with the error) and the campaign goes on; a link failure stops it with
+    CampaignAborted, which carries the entries so far.
     """
     link = session.link
     assert link is not None and link.config_report is not None
@@ -528,6 +531,8 @@ def run_campaign(
                     entries.append(replace(head, error=str(error)))
                     raise CampaignAborted(str(error), entries) from error
                 entries.append(entry)
+                if on_entry is not None:
+                    on_entry(entries)
     return entries
 
 

@@ -42,7 +42,7 @@ from bench.errors import BenchError, ExitCode, LinkError
 from bench.experiments import write_frequency_response_csv
 from bench.junit import write_junit
 from bench.link import DEFAULT_BAUD
-from bench.results import ResultsDocument
+from bench.results import ResultsDocument, TestResult
 from bench.runner import BenchSession, SessionOptions
 from bench.setpoints import Waveform, parse_waveform
 from bench.telemetry import TelemetryArrays
@@ -66,6 +66,16 @@ def _positive(text: str) -> float:
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
     return value
+
+
+def _directory(text: str) -> Path:
+    """An output directory: not empty, not an existing file."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("give a directory (an empty path would write here)")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a directory")
+    return path
 
 
 def _non_negative_int(text: str) -> int:
@@ -106,7 +116,7 @@ def _add_link_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--out",
-        type=Path,
+        type=_directory,
         default=Path("out"),
         metavar="DIR",
         help="output directory (default ./out)",
@@ -381,6 +391,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     """Free-running recording of ``--duration-s`` of OBC time (summed across OBC restarts); a
     lockstep emulator runs as fast as it can. Gives up when the OBC has been silent (link down
     or no telemetry) for RECORD_SILENCE_LIMIT_S."""
+    from bench.recorder import RecordingError
+
     with open_session(args) as session:
         link = session.link
         assert link is not None
@@ -391,6 +403,11 @@ def cmd_record(args: argparse.Namespace) -> int:
         with progress_bar(f"recording {args.duration_s:g} s") as progress:
             while (recorded := link.obc_ticks_elapsed - start) < ticks_wanted:
                 session.client.check_alive()
+                if link.recording_error:  # a full disk: what is on it so far is kept
+                    raise RecordingError(
+                        f"the recording stopped after {recorded / link.ident.tick_rate_hz:.1f} s "
+                        f"of OBC time: {link.recording_error}"
+                    )
                 progress(min(recorded / ticks_wanted, 1.0))
                 now = time.monotonic()
                 if recorded != last_progress:
@@ -448,9 +465,19 @@ def run_and_write(
             f"{campaign.name}: {len(campaign.tests)} test(s), {total_s:.0f} s of OBC time",
             markup=False,
         )
+
+        def so_far(entries: list[TestResult]) -> None:
+            """After each test: what was measured, should the campaign not finish."""
+            unfinished = f"interrupted after {len(entries)} of the campaign's tests"
+            results_document(session, campaign, entries, aborted=unfinished).write(
+                args.out / "results.json"
+            )
+
         with progress_per_test() as progress:
             try:
-                entries = run_campaign(session, campaign, progress=progress, sweep_rows=rows)
+                entries = run_campaign(
+                    session, campaign, progress=progress, sweep_rows=rows, on_entry=so_far
+                )
             except CampaignAborted as error:  # keep what was measured before the link failed
                 aborted, entries = error, error.entries
         results = results_document(

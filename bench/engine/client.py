@@ -410,6 +410,12 @@ class RemoteLink:
         return status.running if status is not None else ""
 
     @property
+    def recording_error(self) -> str:
+        """Why the recording stopped ("" while it records)."""
+        status = self._status
+        return status.recording_error if status is not None else ""
+
+    @property
     def tx_commands(self) -> int:
         status = self._status
         return status.tx_commands if status is not None else 0

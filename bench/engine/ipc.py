@@ -110,6 +110,7 @@ class Status:
     estop_latched: bool
     running: str  # the test running, "" if none
     tx_commands: int  # frames sent other than HEARTBEAT and SETPOINT, since the session opened
+    recording_error: str = ""  # why the recording stopped (a full disk, ...), "" while it records
     new_faults: tuple[p.Fault, ...] = ()
     new_naks: tuple[p.Nak, ...] = ()
     health: dict[str, Any] | None = None

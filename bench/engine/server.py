@@ -685,6 +685,7 @@ class Engine:
             estop_latched=self.estop_latched,
             running=self._running,
             tx_commands=link.tx_commands,
+            recording_error=str(link.sink_error) if link.sink_error is not None else "",
             new_faults=new_faults,
             new_naks=new_naks,
             health=dict(health) if health is not self._health_sent else None,
