@@ -160,6 +160,24 @@ class PendingReply:
         return reply
 
 
+class Transport(Protocol):
+    """What the link uses of an open port: a pyserial object (:func:`open_port`), or a test's
+    in-process fake. ``read`` returns within a short timeout (b"" if nothing came) and, like
+    ``write``, ``in_waiting`` and ``close``, raises ``serial.SerialException`` or OSError when
+    the port is gone."""
+
+    @property
+    def in_waiting(self) -> int: ...
+    def read(self, size: int = 1) -> bytes: ...
+    def write(self, data: bytes, /) -> int | None: ...
+    def close(self) -> None: ...
+
+
+# opens a port for ``Link(port, baud)``: the first open and every reconnect attempt; raises
+# LinkError (PortBusyError) when it cannot, as :func:`open_port` does
+PortOpener = Callable[[str, int], Transport]
+
+
 class Capture:
     """Telemetry collected by the reader thread between ``start`` and ``stop``."""
 
@@ -191,7 +209,10 @@ def open_port(port: str, baud: int) -> serial.SerialBase:
 
 
 class Link:
-    """One session with an OBC. Use as a context manager; ``close()`` is idempotent."""
+    """One session with an OBC. Use as a context manager; ``close()`` is idempotent.
+
+    ``port_opener(port, baud)`` opens the port, at ``open()`` and at every reconnect attempt
+    (default :func:`open_port`; the tests' in-process fake OBC passes its own)."""
 
     def __init__(
         self,
@@ -203,8 +224,10 @@ class Link:
         reconnect: bool = True,
         on_event: Callable[[str, str], None] | None = None,
         time_scale: float = 1.0,
+        port_opener: PortOpener = open_port,
     ) -> None:
         self.port = port
+        self.port_opener = port_opener
         self.baud = baud
         p.check_profile_fits(profile, baud)  # LinkBudgetError before the port is touched
         self.profile = profile
@@ -247,7 +270,7 @@ class Link:
         self.disconnects = 0
         self._outage: tuple[int, float] | None = None  # (tick, monotonic s) when the link went
         self.tx_commands = 0  # frames sent other than HEARTBEAT and SETPOINT
-        self._serial: serial.SerialBase | None = None
+        self._serial: Transport | None = None
         self._write_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._telemetry_cond = threading.Condition()
@@ -263,7 +286,7 @@ class Link:
     # ------------------------------------------------------------------ lifecycle
 
     def open(self) -> Link:
-        self._serial = open_port(self.port, self.baud)
+        self._serial = self.port_opener(self.port, self.baud)
         self.connected = True
         reader = threading.Thread(target=self._reader, name="obc-link-reader", daemon=True)
         reader.start()
@@ -755,7 +778,7 @@ class Link:
         while not self._stop.is_set():
             time.sleep(RECONNECT_PERIOD_S)
             try:
-                handle = open_port(self.port, self.baud)
+                handle = self.port_opener(self.port, self.baud)
             except LinkError:
                 continue
             self.decoder.reset_sequence()
