@@ -1,4 +1,5 @@
-"""Shared fixtures: a real ``sim-obc`` on a pseudo-terminal, and a minimal client on protocol/."""
+"""Shared fixtures: a real ``sim-obc`` on a pseudo-terminal, a minimal client on protocol/, and
+the in-process fake OBC of ``tests/fakes``."""
 
 from __future__ import annotations
 
@@ -12,6 +13,12 @@ import pytest
 import serial
 
 import protocol as p
+
+# the test doubles (``from fakes.fake_port import FakeObc``); appended, so that they shadow
+# nothing (``import bench`` is the package, not tests/bench)
+TESTS = str(Path(__file__).resolve().parent)
+if TESTS not in sys.path:
+    sys.path.append(TESTS)
 
 
 class SimObc:
