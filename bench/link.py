@@ -315,12 +315,17 @@ class Link:
         for thread in self._threads:
             if thread is not threading.current_thread():
                 thread.join(2.0)
-        if self._serial is not None:
+        self._drop_port()
+        self.connected = False
+
+    def _drop_port(self) -> None:
+        """Forget the port, then close it (it may be gone already)."""
+        handle, self._serial = self._serial, None
+        if handle is not None:
             try:
-                self._serial.close()
+                handle.close()
             except (serial.SerialException, OSError):
                 pass
-        self.connected = False
 
     # ------------------------------------------------------------------ handshake
 
@@ -690,6 +695,8 @@ class Link:
         next_health = time.monotonic() + HEALTH_PERIOD_S
         while not self._stop.is_set():
             handle = self._serial
+            if handle is None:  # lost, and not reconnecting: idle (health is still published)
+                self._stop.wait(RECONNECT_PERIOD_S)
             try:
                 data = handle.read(max(1, min(handle.in_waiting, READ_SIZE))) if handle else b""
                 if len(data) == 1 and handle is not None:
@@ -765,14 +772,10 @@ class Link:
         gap_start_ns = self.obc_time_ns()
         gap_host_start_ns = time.time_ns()
         self._notify("disconnected", f"link to {self.port} lost: {reason}")
-        if self.sink is not None:
-            self.sink.write_event("link_lost", reason, gap_start_ns, time.time_ns(), port=self.port)
-        try:
-            if self._serial is not None:
-                self._serial.close()
-        except (serial.SerialException, OSError):
-            pass
-        self._serial = None
+        self._record(
+            "write_event", "link_lost", reason, gap_start_ns, time.time_ns(), port=self.port
+        )
+        self._drop_port()
         if not self.reconnect_enabled:
             return
         while not self._stop.is_set():
@@ -790,6 +793,7 @@ class Link:
                     handle.write(self.encoder.encode(p.Hello()))
             except (serial.SerialException, OSError):
                 self.connected = False
+                self._drop_port()  # an open port left behind would keep the next open busy
                 continue
             self._notify("reconnected", f"link to {self.port} back")
             # the OBC clock of the new connection is not known yet (a restarted OBC starts

@@ -20,6 +20,7 @@ import bench.link as link_module
 import protocol as p
 from bench.errors import (
     CommandRefusedError,
+    LinkError,
     LinkTimeoutError,
     ObcRestartedError,
     ProtocolVersionError,
@@ -251,6 +252,44 @@ def test_a_read_error_reconnects_at_once(connect):
     events(link).wait("reconnected")
     assert link.disconnects == 1 and obc.ports[0].closed and len(obc.ports) == 2
     assert link.command(p.Arm()).cmd_type == p.MsgType.ARM
+
+
+def test_a_failed_write_to_a_reopened_port_closes_it_before_the_next_attempt(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    obc.fail_writes(1, msg_type=p.MsgType.HELLO)  # the HELLO after reopening fails
+    obc.fail_reads(1)
+    events(link).wait("reconnected")  # the port it could not write to held it busy before
+    assert [port.closed for port in obc.ports] == [True, True, False]
+    assert obc.wait_for(p.Hello, after=2).connection == 2
+    assert link.command(p.Arm()).cmd_type == p.MsgType.ARM
+
+
+def test_a_sink_failing_on_the_link_lost_event_does_not_stop_the_reader(connect):
+    obc = FakeObc()
+    sink = RecordingSink(fail_on="write_event")
+    link = connect(obc, sink=sink)
+    obc.fail_reads(1)
+    events(link).wait("reconnected")  # the error escaped the reader thread before
+    assert link.reader_error is None
+    assert link.sink_error is sink.error and link.sink is None
+    last = obc.emit_telemetry(3)
+    assert link.wait_for_tick(last, WAIT_S) == last
+
+
+def test_without_reconnection_a_lost_link_leaves_the_reader_idle(connect):
+    obc = FakeObc()
+    link = connect(obc, reconnect=False)
+    obc.pull_cable()
+    events(link).wait("disconnected")
+    reader = link._threads[0]
+    clock = time.pthread_getcpuclockid(reader.ident)
+    cpu_s = time.clock_gettime(clock)
+    time.sleep(0.2)  # the window the reader's CPU time is measured over (no synchronisation)
+    assert time.clock_gettime(clock) - cpu_s < 0.02  # it spun on a closed port before
+    assert reader.is_alive() and link.disconnects == 1 and obc.open_attempts == 1
+    with pytest.raises(LinkError, match="is down"):
+        link.send(p.Arm())
 
 
 # ---------------------------------------------------------------------------- OBC restarts
