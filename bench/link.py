@@ -319,13 +319,15 @@ class Link:
         self.connected = False
 
     def _drop_port(self) -> None:
-        """Forget the port, then close it (it may be gone already)."""
-        handle, self._serial = self._serial, None
-        if handle is not None:
-            try:
-                handle.close()
-            except (serial.SerialException, OSError):
-                pass
+        """Forget the port and close it (it may be gone already), never in the middle of a
+        write: a writer sees either the open port or None (send)."""
+        with self._write_lock:
+            handle, self._serial = self._serial, None
+            if handle is not None:
+                try:
+                    handle.close()
+                except (serial.SerialException, OSError):
+                    pass
 
     # ------------------------------------------------------------------ handshake
 
@@ -413,9 +415,10 @@ class Link:
             )
         if self.sink_error is not None and not isinstance(msg, (p.Disarm, p.EStop, p.Heartbeat)):
             raise self.sink_error
-        if not self.connected or self._serial is None:
-            raise LinkError(f"link to {self.port} is down")
         with self._write_lock:
+            handle = self._serial  # checked under the lock: the reader drops it on a disconnect
+            if not self.connected or handle is None:
+                raise LinkError(f"link to {self.port} is down")
             frame = self.encoder.encode(msg)
             seq = self.encoder.last_seq
             if _waiter is not None:
@@ -426,7 +429,7 @@ class Link:
                     self._waiters.append(_waiter)
             host_ns = time.time_ns()
             try:
-                self._serial.write(frame)
+                handle.write(frame)
             except (serial.SerialException, OSError) as error:
                 raise LinkError(f"write to {self.port} failed: {error}") from error
             self._tx_frames += 1

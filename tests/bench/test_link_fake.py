@@ -77,6 +77,14 @@ def pool() -> Iterator[ThreadPoolExecutor]:
         yield executor
 
 
+def eventually(condition: Callable[[], bool], timeout_s: float = WAIT_S) -> None:
+    """Poll ``condition`` (on state that no single event tells) for at most ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not met in time"
+        time.sleep(0.005)
+
+
 def events(link: Link) -> LinkEvents:
     assert isinstance(link.on_event, LinkEvents)
     return link.on_event
@@ -275,6 +283,61 @@ def test_a_sink_failing_on_the_link_lost_event_does_not_stop_the_reader(connect)
     assert link.sink_error is sink.error and link.sink is None
     last = obc.emit_telemetry(3)
     assert link.wait_for_tick(last, WAIT_S) == last
+
+
+class ContendedLock:
+    """The link's write lock, telling which threads had to wait for it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._cond = threading.Condition()
+        self.waiters: set[str] = set()
+
+    def __enter__(self) -> ContendedLock:
+        if not self._lock.acquire(blocking=False):
+            with self._cond:
+                self.waiters.add(threading.current_thread().name)
+                self._cond.notify_all()
+            self._lock.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._lock.release()
+
+    def wait_for_waiter(self, name: str) -> None:
+        with self._cond:
+            assert self._cond.wait_for(lambda: name in self.waiters, WAIT_S)
+
+
+def test_a_send_that_waited_for_the_write_lock_while_the_link_went_down_raises_link_error(
+    connect,
+):
+    obc = FakeObc()
+    link = connect(obc)
+    lock = link._write_lock = ContendedLock()  # type: ignore[assignment]
+    outcome: list[BaseException | int] = []
+
+    def send() -> None:
+        try:
+            outcome.append(link.send(p.Arm()))
+        except BaseException as error:
+            outcome.append(error)
+
+    sender = threading.Thread(target=send, name="sender")
+    with lock:  # another thread's write in progress
+        sender.start()
+        lock.wait_for_waiter("sender")  # past the "link is up" check, waiting for the lock
+        obc.pull_cable()
+        # the reader drops the port, without the lock (the bug: the sender then found None) or
+        # waiting for it (the port is dropped between two writes, not during one)
+        eventually(lambda: obc.open_attempts >= 2 or "obc-link-reader" in lock.waiters)
+    sender.join(WAIT_S)
+    assert len(outcome) == 1 and isinstance(outcome[0], LinkError), outcome  # AttributeError
+    assert "is down" in str(outcome[0]) or "write to fake://obc failed" in str(outcome[0])
+    obc.plug_in()
+    events(link).wait("reconnected")
+    # the heartbeat thread, which may have waited for the lock too, still beats
+    obc.wait_for(lambda r: isinstance(r.msg, p.Heartbeat) and r.connection == 1)
 
 
 def test_without_reconnection_a_lost_link_leaves_the_reader_idle(connect):
