@@ -351,7 +351,7 @@ class Link:
                         f"the OBC on {self.port} speaks protocol {reply.detail}.x, this bench "
                         f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}: incompatible major version"
                     )
-                raise LinkError(f"the OBC refused HELLO: {p.NakCode(reply.code).name}")
+                raise LinkError(f"the OBC refused HELLO: {_name(p.NakCode, reply.code)}")
             if reply.proto_major != p.PROTOCOL_MAJOR:
                 raise ProtocolVersionError(
                     f"the OBC on {self.port} speaks protocol {reply.proto_major}."
@@ -675,7 +675,7 @@ class Link:
         def reread() -> None:
             try:
                 self.get_config()
-            except (LinkError, CommandRefusedError) as error:
+            except Exception as error:  # also a failed recording's error, which send raises
                 self._notify("reader", f"configuration after the restart not read: {error}")
 
         threading.Thread(target=reread, name="obc-restart-config", daemon=True).start()

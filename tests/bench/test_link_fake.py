@@ -125,6 +125,15 @@ def test_an_ident_of_another_major_version_is_refused(connect):
     assert obc.ports[0].closed
 
 
+@pytest.mark.parametrize(("code", "name"), [(p.NakCode.BUSY, "BUSY"), (99, "unknown NakCode 99")])
+def test_a_hello_refused_for_another_reason_is_a_link_error_naming_it(connect, code, name):
+    obc = FakeObc()
+    obc.nak(p.MsgType.HELLO, code)
+    with pytest.raises(LinkError, match=f"the OBC refused HELLO: {name}$"):
+        connect(obc)  # an unknown code was a ValueError from NakCode(99)
+    assert obc.ports[0].closed
+
+
 def test_the_handshake_retries_through_a_lost_and_a_corrupted_ident(connect, monkeypatch):
     monkeypatch.setattr(link_module, "HANDSHAKE_TIMEOUT_S", 0.3)
     obc = FakeObc()
@@ -409,6 +418,26 @@ def test_after_an_outage_a_realtime_obc_behind_its_clock_restarted_one_on_time_d
     obc.advance(round((time.monotonic() - started + 0.05) * 2000 * 10))
     last = obc.emit_telemetry(1)
     assert link.wait_for_tick(last, WAIT_S) == last and link.epoch == 1
+
+
+def test_a_restart_after_the_recording_failed_is_reported_not_raised_in_a_thread(
+    connect, monkeypatch
+):
+    unhandled: list[Any] = []
+    monkeypatch.setattr(threading, "excepthook", unhandled.append)
+    obc = FakeObc()
+    sink = RecordingSink(fail_on="write_telemetry")
+    link = connect(obc, sink=sink)
+    last = obc.emit_telemetry(5)
+    link.wait_for_tick(last, WAIT_S)
+    assert link.sink_error is sink.error
+    obc.restart()
+    obc.emit_telemetry(1)
+    events(link).wait("restart")
+    # the configuration is not read again (a recording that failed stops the commands) ...
+    text = events(link).wait("reader")
+    assert text.startswith("configuration after the restart not read: ")
+    assert unhandled == []  # ... said as an event, not a traceback from a dying thread
 
 
 # ---------------------------------------------------------------------------- a failing sink
