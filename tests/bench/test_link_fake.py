@@ -261,6 +261,33 @@ def test_a_cable_pull_is_marked_counted_and_reconnected_with_a_new_hello(connect
     assert link.wait_for_tick(last, WAIT_S) == last and link.epoch == 0
 
 
+def test_a_frame_torn_by_a_cable_pull_does_not_swallow_the_frames_after_the_reconnect(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    frame = obc.encoder.encode(obc.telemetry(0))
+    obc.emit_bytes(frame[:10])  # header and 3 bytes of the payload, then the cable goes
+    eventually(lambda: link.decoder.buffered == 10)
+    obc.pull_cable()
+    events(link).wait("disconnected")
+    obc.plug_in()
+    events(link).wait("reconnected")
+    last = obc.emit_telemetry(3)
+    assert link.wait_for_tick(last, WAIT_S) == last
+    assert link.command(p.Arm()).cmd_type == p.MsgType.ARM
+    assert link.decoder.counters.crc_failures == 1  # the torn frame, and nothing else
+
+
+def test_a_reader_that_dies_stops_the_heartbeats_so_the_obc_watchdog_disarms(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    reader, heartbeat = link._threads
+    obc.fail_reads(1, ValueError("a bug"))  # not a port error: nothing to reconnect
+    assert events(link).wait("reader") == "link reader stopped: ValueError('a bug')"
+    assert isinstance(link.reader_error, ValueError)
+    heartbeat.join(WAIT_S)
+    assert not reader.is_alive() and not heartbeat.is_alive()
+
+
 def test_a_read_error_reconnects_at_once(connect):
     obc = FakeObc()
     link = connect(obc)
@@ -472,6 +499,54 @@ def test_a_sink_that_raises_on_a_command_fails_the_next_send(connect):
     with pytest.raises(OSError, match="No space left"):
         link.command(p.Arm())
     assert not obc.received_of(p.Arm) and link.command(p.Disarm()).cmd_type == p.MsgType.DISARM
+
+
+# ---------------------------------------------------------------------------- health
+
+
+def test_health_carries_the_counters_of_both_ends_disconnects_and_restarts(connect, monkeypatch):
+    monkeypatch.setattr(link_module, "HEALTH_PERIOD_S", 0.02)
+    obc = FakeObc()
+    sink = RecordingSink()
+    link = connect(obc, sink=sink)
+    counters = link.request(p.GetCounters(), lambda m, _seq: isinstance(m, p.LinkCounters))
+    assert link.obc_counters == counters and counters.frames_rx >= 3  # HELLO, GET_CONFIG, ..
+    obc.fail_reads(1)
+    events(link).wait("reconnected")
+    obc.emit_telemetry(5)
+    obc.restart()
+    obc.emit_telemetry(1)
+    events(link).wait("restart")
+    mark = len(sink.calls)
+    health = sink.wait_for(lambda call: call.method == "write_health", after=mark).args[0]
+    assert (health["connected"], health["disconnects"], health["obc_restarts"]) == (True, 1, 1)
+    assert health["obc_rx_frames"] == counters.frames_rx
+    assert health["rx_frames_accepted"] == link.decoder.counters.frames_accepted
+    assert link.health.last["disconnects"] == 1
+
+
+def test_a_failing_telemetry_listener_or_health_source_is_reported_and_the_reader_reads_on(
+    connect, monkeypatch
+):
+    monkeypatch.setattr(link_module, "HEALTH_PERIOD_S", 0.02)
+    obc = FakeObc()
+    link = connect(obc)
+
+    def listener(_msg: Any, _host_ns: int) -> None:
+        raise RuntimeError("listener")
+
+    def source() -> dict[str, Any]:
+        raise RuntimeError("source")
+
+    link.telemetry_listeners.append(listener)
+    link.health_sources.append(source)
+    last = obc.emit_telemetry(5)
+    assert link.wait_for_tick(last, WAIT_S) == last
+    events(link).wait("reader", count=6)  # five frames, one health record at least
+    texts = set(events(link).of("reader"))
+    assert "telemetry listener failed: RuntimeError('listener')" in texts
+    assert "health source failed: RuntimeError('source')" in texts
+    assert link.reader_error is None and link.command(p.Arm()).cmd_type == p.MsgType.ARM
 
 
 # ---------------------------------------------------------------------------- unknown values
