@@ -771,7 +771,8 @@ class Link:
         """The port vanished: report, retry until it is back, re-handshake, mark the gap."""
         self.connected = False
         self.disconnects += 1
-        self._outage = (self.last_tick, time.monotonic())
+        if self._outage is None:  # else no telemetry since the last outage: it goes on
+            self._outage = (self.last_tick, time.monotonic())
         gap_start_ns = self.obc_time_ns()
         gap_host_start_ns = time.time_ns()
         self._notify("disconnected", f"link to {self.port} lost: {reason}")

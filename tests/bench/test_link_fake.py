@@ -418,6 +418,17 @@ def test_an_obc_restart_is_detected_recorded_and_ends_a_wait_for_an_earlier_tick
     assert link.obc_ticks_elapsed == before + after
 
 
+def outage(link: Link, obc: FakeObc, during: Callable[[], None] = lambda: None) -> None:
+    """Pull the cable for 20 refused reopenings (10 ms apart: 0.2 s at least), run ``during``,
+    plug it in again and wait for the reconnection."""
+    refused = obc.refused_opens
+    obc.pull_cable()
+    obc.wait_until(lambda: obc.refused_opens >= refused + 20)
+    during()
+    obc.plug_in()
+    events(link).wait("reconnected", count=link.disconnects)
+
+
 def test_after_an_outage_a_realtime_obc_behind_its_clock_restarted_one_on_time_did_not(
     connect,
 ):
@@ -425,26 +436,31 @@ def test_after_an_outage_a_realtime_obc_behind_its_clock_restarted_one_on_time_d
     link = connect(obc, time_scale=10.0)  # an outage of 0.2 s host time: 2 s of OBC time
     previous = obc.emit_telemetry(26)
     link.wait_for_tick(previous, WAIT_S)
-
-    def outage(during: Callable[[], None]) -> None:
-        refused = obc.refused_opens
-        obc.pull_cable()
-        obc.wait_until(lambda: obc.refused_opens >= refused + 20)  # 20 attempts 10 ms apart
-        during()
-        obc.plug_in()
-        events(link).wait("reconnected", count=link.disconnects)
-
     # restarted meanwhile: its clock is ahead of where it was, but by less than the outage
-    outage(lambda: (obc.restart(), obc.advance(400)))
+    outage(link, obc, lambda: (obc.restart(), obc.advance(400)))
     last = obc.emit_telemetry(1)
     events(link).wait("restart")
     assert last > previous and link.epoch == 1 and link.last_tick == last
     # ran on meanwhile: its clock is where the outage took it
     started = time.monotonic()
-    outage(lambda: None)
+    outage(link, obc)
     obc.advance(round((time.monotonic() - started + 0.05) * 2000 * 10))
     last = obc.emit_telemetry(1)
     assert link.wait_for_tick(last, WAIT_S) == last and link.epoch == 1
+
+
+def test_two_outages_with_no_telemetry_between_are_one_for_the_restart_rule(connect):
+    obc = FakeObc()
+    link = connect(obc, time_scale=10.0)
+    previous = obc.emit_telemetry(26)
+    link.wait_for_tick(previous, WAIT_S)
+    outage(link, obc, obc.restart)  # restarted meanwhile, silent when the link is back ...
+    obc.fail_reads(1)  # ... which goes again at once, for a moment
+    events(link).wait("reconnected", count=2)
+    obc.advance(400)
+    last = obc.emit_telemetry(1)  # ahead of the tick before the outages, far short of their time
+    events(link).wait("restart")  # the second outage's start had replaced the first's
+    assert last > previous and link.epoch == 1
 
 
 def test_a_restart_after_the_recording_failed_is_reported_not_raised_in_a_thread(
