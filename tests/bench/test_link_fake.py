@@ -215,6 +215,27 @@ def test_replies_are_matched_by_sequence_number_under_concurrent_requests(connec
     assert len(set(waveforms.result()) | set(arms.result())) == 2 * rounds
 
 
+def test_configure_returns_the_obc_report_and_refuses_one_that_differs(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    config = p.Config(
+        controller=p.ControllerKind.MPID,
+        kp_v_per_deg=2.0,
+        telemetry_profile=p.TelemetryProfile.FULL_RATE,
+    )
+    report = link.configure(config)
+    assert report.config().payload() == config.payload() == obc.config.payload()  # float32
+    assert link.config_report == report
+    assert link.profile == p.TelemetryProfile.FULL_RATE
+    # an OBC that acknowledges a configuration and applies another
+    other = p.ConfigReport.of(p.Config())
+    obc.script(p.MsgType.CONFIG, lambda _m, seq: [p.Ack(p.MsgType.CONFIG, 0, seq), other])
+    obc.script(p.MsgType.GET_CONFIG, lambda _m, _seq: [other])
+    with pytest.raises(LinkError, match="reports a configuration other than the one sent"):
+        link.configure(config._replace(kp_v_per_deg=3.0))
+    assert link.profile == p.TelemetryProfile.FULL_RATE  # unchanged
+
+
 @pytest.mark.parametrize("max_read", [1, 3])
 def test_reads_split_into_tiny_pieces_lose_nothing(connect, max_read):
     obc = FakeObc()
