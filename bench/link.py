@@ -159,6 +159,24 @@ class PendingReply:
         return reply
 
 
+class Transport(Protocol):
+    """What the link uses of an open port: a pyserial object (:func:`open_port`), or a test's
+    in-process fake. ``read`` returns within a short timeout (b"" if nothing came) and, like
+    ``write``, ``in_waiting`` and ``close``, raises ``serial.SerialException`` or OSError when
+    the port is gone."""
+
+    @property
+    def in_waiting(self) -> int: ...
+    def read(self, size: int = 1) -> bytes: ...
+    def write(self, data: bytes, /) -> int | None: ...
+    def close(self) -> None: ...
+
+
+# opens a port for ``Link(port, baud)``: the first open and every reconnect attempt; raises
+# LinkError (PortBusyError) when it cannot, as :func:`open_port` does
+PortOpener = Callable[[str, int], Transport]
+
+
 class Capture:
     """Telemetry collected by the reader thread between ``start`` and ``stop``."""
 
@@ -190,7 +208,10 @@ def open_port(port: str, baud: int) -> serial.SerialBase:
 
 
 class Link:
-    """One session with an OBC. Use as a context manager; ``close()`` is idempotent."""
+    """One session with an OBC. Use as a context manager; ``close()`` is idempotent.
+
+    ``port_opener(port, baud)`` opens the port, at ``open()`` and at every reconnect attempt
+    (default :func:`open_port`; the tests' in-process fake OBC passes its own)."""
 
     def __init__(
         self,
@@ -202,8 +223,10 @@ class Link:
         reconnect: bool = True,
         on_event: Callable[[str, str], None] | None = None,
         time_scale: float = 1.0,
+        port_opener: PortOpener = open_port,
     ) -> None:
         self.port = port
+        self.port_opener = port_opener
         self.baud = baud
         p.check_profile_fits(profile, baud)  # LinkBudgetError before the port is touched
         self.profile = profile
@@ -246,7 +269,7 @@ class Link:
         self.disconnects = 0
         self._outage: tuple[int, float] | None = None  # (tick, monotonic s) when the link went
         self.tx_commands = 0  # frames sent other than HEARTBEAT and SETPOINT
-        self._serial: serial.SerialBase | None = None
+        self._serial: Transport | None = None
         self._write_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._telemetry_cond = threading.Condition()
@@ -262,7 +285,7 @@ class Link:
     # ------------------------------------------------------------------ lifecycle
 
     def open(self) -> Link:
-        self._serial = open_port(self.port, self.baud)
+        self._serial = self.port_opener(self.port, self.baud)
         self.connected = True
         reader = threading.Thread(target=self._reader, name="obc-link-reader", daemon=True)
         reader.start()
@@ -291,12 +314,19 @@ class Link:
         for thread in self._threads:
             if thread is not threading.current_thread():
                 thread.join(2.0)
-        if self._serial is not None:
-            try:
-                self._serial.close()
-            except (serial.SerialException, OSError):
-                pass
+        self._drop_port()
         self.connected = False
+
+    def _drop_port(self) -> None:
+        """Forget the port and close it (it may be gone already), never in the middle of a
+        write: a writer sees either the open port or None (send)."""
+        with self._write_lock:
+            handle, self._serial = self._serial, None
+            if handle is not None:
+                try:
+                    handle.close()
+                except (serial.SerialException, OSError):
+                    pass
 
     # ------------------------------------------------------------------ handshake
 
@@ -320,7 +350,7 @@ class Link:
                         f"the OBC on {self.port} speaks protocol {reply.detail}.x, this bench "
                         f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}: incompatible major version"
                     )
-                raise LinkError(f"the OBC refused HELLO: {p.NakCode(reply.code).name}")
+                raise LinkError(f"the OBC refused HELLO: {_name(p.NakCode, reply.code)}")
             if reply.proto_major != p.PROTOCOL_MAJOR:
                 raise ProtocolVersionError(
                     f"the OBC on {self.port} speaks protocol {reply.proto_major}."
@@ -384,9 +414,10 @@ class Link:
             )
         if self.sink_error is not None and not isinstance(msg, (p.Disarm, p.EStop, p.Heartbeat)):
             raise self.sink_error
-        if not self.connected or self._serial is None:
-            raise LinkError(f"link to {self.port} is down")
         with self._write_lock:
+            handle = self._serial  # checked under the lock: the reader drops it on a disconnect
+            if not self.connected or handle is None:
+                raise LinkError(f"link to {self.port} is down")
             frame = self.encoder.encode(msg)
             seq = self.encoder.last_seq
             if _waiter is not None:
@@ -397,7 +428,7 @@ class Link:
                     self._waiters.append(_waiter)
             host_ns = time.time_ns()
             try:
-                self._serial.write(frame)
+                handle.write(frame)
             except (serial.SerialException, OSError) as error:
                 raise LinkError(f"write to {self.port} failed: {error}") from error
             self._tx_frames += 1
@@ -643,7 +674,7 @@ class Link:
         def reread() -> None:
             try:
                 self.get_config()
-            except (LinkError, CommandRefusedError) as error:
+            except Exception as error:  # also a failed recording's error, which send raises
                 self._notify("reader", f"configuration after the restart not read: {error}")
 
         threading.Thread(target=reread, name="obc-restart-config", daemon=True).start()
@@ -666,6 +697,8 @@ class Link:
         next_health = time.monotonic() + HEALTH_PERIOD_S
         while not self._stop.is_set():
             handle = self._serial
+            if handle is None:  # lost, and not reconnecting: idle (health is still published)
+                self._stop.wait(RECONNECT_PERIOD_S)
             try:
                 data = handle.read(max(1, min(handle.in_waiting, READ_SIZE))) if handle else b""
                 if len(data) == 1 and handle is not None:
@@ -737,24 +770,21 @@ class Link:
         """The port vanished: report, retry until it is back, re-handshake, mark the gap."""
         self.connected = False
         self.disconnects += 1
-        self._outage = (self.last_tick, time.monotonic())
+        if self._outage is None:  # else no telemetry since the last outage: it goes on
+            self._outage = (self.last_tick, time.monotonic())
         gap_start_ns = self.obc_time_ns()
         gap_host_start_ns = time.time_ns()
         self._notify("disconnected", f"link to {self.port} lost: {reason}")
-        if self.sink is not None:
-            self.sink.write_event("link_lost", reason, gap_start_ns, time.time_ns(), port=self.port)
-        try:
-            if self._serial is not None:
-                self._serial.close()
-        except (serial.SerialException, OSError):
-            pass
-        self._serial = None
+        self._record(
+            "write_event", "link_lost", reason, gap_start_ns, time.time_ns(), port=self.port
+        )
+        self._drop_port()
         if not self.reconnect_enabled:
             return
         while not self._stop.is_set():
             time.sleep(RECONNECT_PERIOD_S)
             try:
-                handle = open_port(self.port, self.baud)
+                handle = self.port_opener(self.port, self.baud)
             except LinkError:
                 continue
             self.decoder.reset_sequence()
@@ -766,6 +796,7 @@ class Link:
                     handle.write(self.encoder.encode(p.Hello()))
             except (serial.SerialException, OSError):
                 self.connected = False
+                self._drop_port()  # an open port left behind would keep the next open busy
                 continue
             self._notify("reconnected", f"link to {self.port} back")
             # the OBC clock of the new connection is not known yet (a restarted OBC starts
