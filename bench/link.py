@@ -185,7 +185,7 @@ class Capture:
         self.host_time_ns: list[int] = []
 
 
-def open_port(port: str, baud: int) -> serial.SerialBase:
+def open_port(port: str, baud: int) -> Transport:
     """Open a device path or pyserial URL exclusively, with clear errors."""
     try:
         handle = serial.serial_for_url(
@@ -247,7 +247,7 @@ class Link:
         self.ident: p.Ident | None = None
         self.config_report: p.ConfigReport | None = None
         self.obc_counters: p.LinkCounters | None = None
-        self.state = p.ObcState.DISARMED
+        self.state: p.ObcState | int = p.ObcState.DISARMED  # a number from a newer OBC
         self.faults: list[p.Fault] = []
         self.nak_log: list[p.Nak] = []
         self.last_tick = -1  # tick of the latest telemetry frame
@@ -350,7 +350,7 @@ class Link:
                         f"the OBC on {self.port} speaks protocol {reply.detail}.x, this bench "
                         f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}: incompatible major version"
                     )
-                raise LinkError(f"the OBC refused HELLO: {_name(p.NakCode, reply.code)}")
+                raise LinkError(f"the OBC refused HELLO: {p.enum_name(p.NakCode, reply.code)}")
             if reply.proto_major != p.PROTOCOL_MAJOR:
                 raise ProtocolVersionError(
                     f"the OBC on {self.port} speaks protocol {reply.proto_major}."
@@ -608,9 +608,9 @@ class Link:
                 self._grant(tick + FREE_RUN_GRANT_TICKS)
             return
         log_ns = self.obc_time_ns()
-        tick = getattr(msg, "tick", None)
-        if tick is not None and tick > self.latest_obc_tick:
-            self.latest_obc_tick = tick
+        message_tick: int | None = getattr(msg, "tick", None)
+        if message_tick is not None and message_tick > self.latest_obc_tick:
+            self.latest_obc_tick = message_tick
         if isinstance(msg, (p.Status, p.Fault)):
             if isinstance(msg, p.Fault):
                 self.faults.append(msg)
