@@ -5,7 +5,9 @@ The bench talks to it over the pty exactly as to hardware; it never imports ``si
 
 from __future__ import annotations
 
-import shutil
+import contextlib
+import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -33,8 +35,10 @@ class EmbeddedEmulator:
         params: Path | None = None,
         extra_args: list[str] | None = None,
     ) -> None:
-        self._dir = Path(tempfile.mkdtemp(prefix="afc-bench-obc-"))
-        self.port = str(self._dir / "obc")
+        # the emulator makes this symlink to its pty and removes it when it exits (also when
+        # its parent was killed: the lifeline ends it): no directory of ours is left behind
+        name = f"afc-bench-obc-{os.getpid()}-{secrets.token_hex(4)}"
+        self.port = str(Path(tempfile.gettempdir()) / name)
         # --stdin-lifeline: the emulator exits when our end of its stdin closes, so it never
         # outlives the bench, even one killed with SIGKILL
         self.args = [
@@ -124,7 +128,8 @@ class EmbeddedEmulator:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait(5.0)
-        shutil.rmtree(self._dir, ignore_errors=True)
+        with contextlib.suppress(OSError):  # the emulator removes it; if it could not
+            Path(self.port).unlink(missing_ok=True)
 
     def __enter__(self) -> EmbeddedEmulator:
         return self.start()

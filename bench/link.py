@@ -271,6 +271,7 @@ class Link:
         self.tx_commands = 0  # frames sent other than HEARTBEAT and SETPOINT
         self._serial: Transport | None = None
         self._write_lock = threading.Lock()
+        self._health_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._telemetry_cond = threading.Condition()
         self._waiters: list[PendingReply] = []
@@ -731,7 +732,7 @@ class Link:
             now = time.monotonic()
             if now >= next_health:
                 next_health = now + HEALTH_PERIOD_S
-                self._publish_health(host_ns)
+                self.publish_health(host_ns)
 
     def _sink_failed(self, error: Exception) -> None:
         """Keep reading (the watchdog and the fin need the link) and stop recording; the next
@@ -751,7 +752,14 @@ class Link:
         except Exception as error:
             self._sink_failed(error)
 
-    def _publish_health(self, host_ns: int) -> None:
+    def publish_health(self, host_ns: int | None = None) -> dict[str, Any]:
+        """Link health now (the reader publishes it once a second; the session's end takes
+        a last one, so that its counters are the closing ones): recorded, and returned."""
+        host_ns = time.time_ns() if host_ns is None else host_ns
+        with self._health_lock:
+            return self._publish_health(host_ns)
+
+    def _publish_health(self, host_ns: int) -> dict[str, Any]:
         stats = self.health.update(
             self.decoder.counters, self._tx_frames, self.obc_counters, self.clock, host_ns
         )
@@ -765,6 +773,7 @@ class Link:
                 self._notify("reader", f"health source failed: {error!r}")
         self.health.last = stats
         self._record("write_health", stats, self.obc_time_ns(), host_ns)
+        return stats
 
     def _on_disconnect(self, reason: str) -> None:
         """The port vanished: report, retry until it is back, re-handshake, mark the gap."""

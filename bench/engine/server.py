@@ -588,9 +588,12 @@ class Engine:
         except LinkError:
             report = link.config_report
         recorder.set_end_metadata("config_end", config_metadata(report))
+        if link.connected:  # the closing counters, not the last 1 Hz snapshot
+            with contextlib.suppress(BenchError):
+                link.request(p.GetCounters(), lambda m, _seq: isinstance(m, p.LinkCounters))
         recorder.set_end_metadata(
             "link_end",
-            {k: json.dumps(v) for k, v in link.health.last.items()}
+            {k: json.dumps(v) for k, v in link.publish_health().items()}
             | {"disconnects": str(link.disconnects)},
         )
 

@@ -109,6 +109,10 @@ def test_square_recorded_exported_reference_matches_what_was_streamed(tmp_path):
     before_disarm = recorded.telemetry().between_ticks(0, disarm_ns // 500_000)
     assert np.abs(before_disarm.pot_deg[-50:]).max() < 0.3  # at rest when disarmed
     assert (before_disarm.state[-50:] == p.ObcState.ARMED).all()
+    # the closing counters are taken at the end, not the last 1 Hz snapshot (12% short)
+    accepted = int(recorded.metadata["link_end"]["rx_frames_accepted"])
+    frames = len(list(recorded.telemetry_frames()))
+    assert frames <= accepted <= frames + 100
     # sample for sample on the OBC clock: every telemetry sample from the first setpoint on
     # carries exactly the setpoint in force at its tick
     index, expected = setpoint_in_force(apply_tick, ref_mdeg, tick)
@@ -255,9 +259,13 @@ def test_kill_9_of_the_engine_then_recover_loses_at_most_one_second(tmp_path):
     with recovered.open("rb") as handle:
         summary = make_reader(handle).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
-    # the embedded emulator does not outlive the engine that started it
+    # the embedded emulator does not outlive the engine that started it, and leaves nothing
     assert emulator_pids, "the engine had started its emulator"
     wait_gone(emulator_pids, 10.0)
+    import tempfile
+
+    left = list(Path(tempfile.gettempdir()).glob(f"afc-bench-obc-{engine}-*"))
+    assert left == [], f"the emulator's port link was left behind: {left}"
 
 
 def pid_alive(pid: int) -> bool:
