@@ -80,7 +80,17 @@ from bench.setpoints import MAX_DURATION_S, Waveform, check_limits, parse_wavefo
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
-CONTROL_KEYS = {"kp", "ki", "kd", "feedback", "output_limit_v", "controller", "controllers"}
+CONTROL_KEYS = {
+    "kp",
+    "ki",
+    "kd",
+    "feedback",
+    "output_limit_v",
+    "profile",
+    "controller",
+    "controllers",
+}
+PROFILES = {"standard": p.TelemetryProfile.STANDARD, "full-rate": p.TelemetryProfile.FULL_RATE}
 ANALYSIS_KEYS = {
     "settling_band_deg",
     "settling_band_frac",
@@ -368,8 +378,8 @@ _GAIN_FIELDS = (
 
 
 def validate_gains(raw: Mapping[str, Any]) -> dict[str, Any]:
-    """The controller settings present in ``raw`` (kp, ki, kd, output_limit_v, feedback),
-    checked before anything is sent; UsageError names the key and its unit."""
+    """The controller settings present in ``raw`` (kp, ki, kd, output_limit_v, feedback, and
+    the telemetry profile), checked before anything is sent; UsageError names the key."""
     gains: dict[str, Any] = {}
     for key, _field, unit in (*_GAIN_FIELDS, ("output_limit_v", "", "V")):
         if raw.get(key) is None:
@@ -389,6 +399,12 @@ def validate_gains(raw: Mapping[str, Any]) -> dict[str, Any]:
         if raw["feedback"] not in ("encoder", "pot"):
             raise InvalidSetting("feedback", f"must be encoder or pot; got {raw['feedback']!r}")
         gains["feedback"] = raw["feedback"]
+    if raw.get("profile") is not None:
+        if raw["profile"] not in PROFILES:
+            raise InvalidSetting(
+                "profile", f"must be standard (500 Hz) or full-rate (2 kHz); got {raw['profile']!r}"
+            )
+        gains["profile"] = raw["profile"]
     return gains
 
 
@@ -404,6 +420,8 @@ def apply_gains(base: p.Config, gains: Mapping[str, Any], controller: str | None
         changes["output_limit_v"] = gains["output_limit_v"]
     if "feedback" in gains:
         changes["feedback"] = p.FeedbackSource[gains["feedback"].upper()]
+    if "profile" in gains:
+        changes["telemetry_profile"] = PROFILES[gains["profile"]]
     return base._replace(**changes)
 
 

@@ -132,6 +132,11 @@ def _add_controller_options(parser: argparse.ArgumentParser, *, defaults: bool) 
     group.add_argument("--kd", type=float, help="Kd, V s/deg (paper: 0.1)")
     group.add_argument("--feedback", choices=("encoder", "pot"))
     group.add_argument("--output-limit-v", type=float, help="controller output limit, V (2.5)")
+    group.add_argument(
+        "--profile",
+        choices=("standard", "full-rate"),
+        help="telemetry: standard (500 Hz) or full-rate (the 2 kHz samples, 4 per frame)",
+    )
 
 
 def _add_junit_option(parser: argparse.ArgumentParser) -> None:
@@ -172,7 +177,6 @@ def build_parser() -> argparse.ArgumentParser:
     config = sub.add_parser("config", help="read or set the OBC configuration")
     _add_link_options(config)
     _add_controller_options(config, defaults=False)
-    config.add_argument("--profile", choices=("standard", "full-rate"))
 
     record = sub.add_parser("record", help="free-running recording")
     _add_link_options(record)
@@ -249,15 +253,7 @@ def session_options(args: argparse.Namespace, *, record: bool = True) -> Session
 
 def config_from_args(base: p.Config, args: argparse.Namespace) -> p.Config:
     """``base`` with the controller options of the command line (checked first)."""
-    config = apply_gains(base, validate_gains(vars(args)), getattr(args, "controller", None))
-    if getattr(args, "profile", None):
-        profile = (
-            p.TelemetryProfile.FULL_RATE
-            if args.profile == "full-rate"
-            else (p.TelemetryProfile.STANDARD)
-        )
-        config = config._replace(telemetry_profile=profile)
-    return config
+    return apply_gains(base, validate_gains(vars(args)), getattr(args, "controller", None))
 
 
 def format_config(report: p.ConfigReport) -> Table:
@@ -443,7 +439,7 @@ def _cli_test_spec(args: argparse.Namespace) -> TestSpec:
         raw.update(waveform.to_dict())
         raw["kind"] = args.command
         raw["controller"] = args.controller
-    for key in ("kp", "ki", "kd", "feedback", "output_limit_v"):
+    for key in ("kp", "ki", "kd", "feedback", "output_limit_v", "profile"):
         if getattr(args, key, None) is not None:
             raw[key] = getattr(args, key)
     return parse_test(raw)

@@ -242,6 +242,7 @@ class RunRecord:
     faults: tuple[FaultRecord, ...] = ()
     max_setpoint_lead_ms: float = math.nan
     return_to_rest: RestRecord | None = None
+    telemetry_profile: str = "standard"  # or "full-rate": the rate the analysis had
 
     def validity(self) -> tuple[LimitCheck, ...]:
         """Checks every run must pass: no OBC fault, every setpoint applied at its stamped

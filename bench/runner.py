@@ -210,6 +210,9 @@ class WaveformRun:
                 for f in self.faults
             ),
             max_setpoint_lead_ms=self.streamed.max_lead_ticks * 1000 / self.tick_rate_hz,
+            telemetry_profile=p.enum_name(p.TelemetryProfile, self.config.telemetry_profile)
+            .lower()
+            .replace("_", "-"),
             return_to_rest=None
             if rest is None
             else RestRecord(

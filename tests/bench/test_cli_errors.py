@@ -191,6 +191,10 @@ def test_a_run_too_large_to_measure_is_refused_naming_the_limit(args, message, t
             "settling_band_deg: must be > 0 deg",
         ),
         (
+            '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\nprofile = "fast"',
+            "profile: must be standard (500 Hz) or full-rate (2 kHz)",
+        ),
+        (
             '[[test]]\nkind = "square"\namplitude_deg = 5\nfreq_hz = 1\nlimits = [3]',
             "limits: must be a list of strings",
         ),

@@ -351,3 +351,20 @@ def test_a_lockstep_recording_runs_fast_and_carries_on_across_an_obc_reset(sim_o
     assert recorded_s >= 20.0 - 0.01
     assert "obc_restart" in [event.kind for event in session.events()]
     print(f"lockstep free-run: {recorded_s:.1f} s of OBC time in {wall_s:.1f} s of wall time")
+
+
+def test_a_full_rate_test_is_analysed_at_the_rate_recorded(tmp_path):
+    out = tmp_path / "full"
+    done = bench(
+        "square", "--amplitude-deg", "5", "--freq-hz", "1", "--cycles", "2", "--profile",
+        "full-rate", "--lockstep", "--out", str(out),
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    (test,) = json.loads((out / "results.json").read_text())["tests"]
+    run = test["run"]
+    assert run["telemetry_profile"] == "full-rate"
+    assert run["samples"] == 4 * run["telemetry_frames_expected"] == 4000  # every 2 kHz tick
+    assert run["telemetry_frames_missing"] == 0 and test["passed"] is True
+    telemetry = read_session(out / "session.mcap").telemetry()
+    during = telemetry.between_ticks(run["start_tick"], run["end_tick"])
+    assert (np.diff(during.tick) == 1).all()
