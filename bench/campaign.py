@@ -506,14 +506,16 @@ def run_campaign(
     progress: Callable[[str, float, str], None] | None = None,
     sweep_rows: list[dict[str, Any]] | None = None,
     on_entry: Callable[[list[TestResult]], None] | None = None,
+    on_point: Callable[[str, float, dict[str, Any]], None] | None = None,
 ) -> list[TestResult]:
     """Run every test of ``campaign``; returns the results.json test entries.
 
     ``progress(test_label, fraction_of_that_test, detail)`` is called as each test streams;
     ``on_entry(entries_so_far)`` as each test ends (the CLI rewrites results.json then, so that
-    a campaign cut short keeps what it measured). A test the OBC faults or refuses is recorded
-    as failed (with the error) and the campaign goes on; a link failure stops it with
-    CampaignAborted, which carries the entries so far.
+    a campaign cut short keeps what it measured); ``on_point(controller, freq_hz, responses)``
+    as each frequency of a sweep is analysed (``responses``: ``analyse_sine``'s, by signal).
+    A test the OBC faults or refuses is recorded as failed (with the error) and the campaign
+    goes on; a link failure stops it with CampaignAborted, which carries the entries so far.
     """
     link = session.link
     assert link is not None and link.config_report is not None
@@ -536,7 +538,7 @@ def run_campaign(
                 try:
                     if spec.kind == "sweep":
                         entry = _run_sweep_test(
-                            session, spec, base, head, text, progress, sweep_rows
+                            session, spec, base, head, text, progress, sweep_rows, on_point
                         )
                     else:
                         assert controller is not None
@@ -600,6 +602,7 @@ def _run_sweep_test(
     text: str,
     progress: Callable[[str, float, str], None] | None,
     sweep_rows: list[dict[str, Any]] | None,
+    on_point: Callable[[str, float, dict[str, Any]], None] | None = None,
 ) -> TestResult:
     sweeps = []
     for controller in spec.controllers:
@@ -607,6 +610,9 @@ def _run_sweep_test(
         step_progress: Callable[[float, str], None] | None = None
         if progress is not None:
             step_progress = lambda f, detail, _l=label: progress(_l, f, detail)  # noqa: E731
+        point: Callable[[float, dict[str, Any]], None] | None = None
+        if on_point is not None:
+            point = lambda f, r, _c=controller: on_point(_c, f, r)  # noqa: E731
         sweeps.append(
             run_sweep(
                 session,
@@ -617,6 +623,7 @@ def _run_sweep_test(
                 cycles=spec.sweep["cycles"],
                 settings=spec.settings,
                 progress=step_progress,
+                on_point=point,
             )
         )
     if sweep_rows is not None:

@@ -168,8 +168,11 @@ def run_sweep(
     cycles: int,
     settings: AnalysisSettings,
     progress: Callable[[float, str], None] | None = None,
+    on_point: Callable[[float, dict[str, analysis.SineResponse]], None] | None = None,
 ) -> SweepRun:
-    """One sine test per frequency (settle cycles + measured cycles), analysed as it goes."""
+    """One sine test per frequency (settle cycles + measured cycles), analysed as it goes;
+    ``on_point(freq_hz, responses)`` is called as each frequency's analysis is done (the
+    terminal UI's Bode view fills in with it), ``responses`` as ``analyse_sine`` returns them."""
     waveforms: list[Waveform] = [
         Sine(
             amplitude_deg=amplitude_deg,
@@ -200,7 +203,10 @@ def run_sweep(
         )
         report = run.config
         runs.append(run)
-        responses.append(analyse_sine(run, freq, settings, max_current_a))
+        response = analyse_sine(run, freq, settings, max_current_a)
+        responses.append(response)
+        if on_point is not None:
+            on_point(freq, response)
         done_s += waveform.duration_s
     assert report is not None
     return SweepRun(controller, report, tuple(runs), tuple(responses))

@@ -416,6 +416,12 @@ class RemoteLink:
         return status.recording_error if status is not None else ""
 
     @property
+    def recording_messages(self) -> int:
+        """MCAP messages written to the session file so far (batches count once)."""
+        status = self._status
+        return status.recording_messages if status is not None else 0
+
+    @property
     def tx_commands(self) -> int:
         status = self._status
         return status.tx_commands if status is not None else 0

@@ -111,6 +111,7 @@ class Status:
     running: str  # the test running, "" if none
     tx_commands: int  # frames sent other than HEARTBEAT and SETPOINT, since the session opened
     recording_error: str = ""  # why the recording stopped (a full disk, ...), "" while it records
+    recording_messages: int = 0  # MCAP messages the recorder has written (batches count once)
     new_faults: tuple[p.Fault, ...] = ()
     new_naks: tuple[p.Nak, ...] = ()
     health: dict[str, Any] | None = None

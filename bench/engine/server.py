@@ -668,6 +668,10 @@ class Engine:
             if stopping:
                 return
 
+    def _recording_messages(self) -> int:
+        recorder = self.recorder
+        return sum(recorder.messages_written.values()) if recorder is not None else 0
+
     def _status(self) -> Status:
         link = self.link
         assert link is not None
@@ -689,6 +693,7 @@ class Engine:
             running=self._running,
             tx_commands=link.tx_commands,
             recording_error=str(link.sink_error) if link.sink_error is not None else "",
+            recording_messages=self._recording_messages(),
             new_faults=new_faults,
             new_naks=new_naks,
             health=dict(health) if health is not self._health_sent else None,
