@@ -5,12 +5,15 @@ from __future__ import annotations
 from bench.runner import SessionOptions
 
 
-def run_tui(options: SessionOptions) -> int:
-    """Open a session with ``options``, run the UI on it until quit; returns an exit code
-    (0, 2 usage/input error, 3 link error). The session is closed whatever happens."""
+def run_tui(options: SessionOptions, *, connect: bool | None = None) -> int:
+    """Run the UI until quit; returns an exit code (0, 2 usage/input error, 3 link error).
+
+    With a port in ``options`` the session opens at once (a failure lands on the connect
+    screen with the reason); without one the connect screen opens with the embedded emulated
+    OBC preselected (Enter connects). The session is closed whatever happens."""
     from bench.tui.app import BenchApp
 
-    app = BenchApp(options)
+    app = BenchApp(options, connect=options.port is None if connect is None else connect)
     try:
         result = app.run()
     finally:

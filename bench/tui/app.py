@@ -1,69 +1,101 @@
-"""The bench's terminal UI: one screen on one bench session (emulator or hardware).
+"""The bench's terminal UI: the connect screen, the console of a live session, replay, help.
 
 The link, its heartbeats, the setpoint streaming and the recorder run in the link engine, a
 process of its own (``bench.engine``): nothing this UI does, draws or waits for can hold them
-up. The app composes the widgets, binds the keys, reads the engine's telemetry ring at 20 Hz and
-runs tests in a thread worker that only posts messages back. E-STOP is written to the engine at
-once from the key handler and shown as sent at once; its ACK is shown when it comes.
+up. The app owns the session, the keys and the 20 Hz poll of the engine's telemetry ring; the
+work the operator starts runs in thread workers (``bench.tui.runs``) that only post messages.
+E-STOP is written to the engine at once from the key handler and shown as sent at once; its
+ACK is shown when it comes.
 
-Keys are function keys and Ctrl combinations only, so that no field being edited can swallow
-them: F12 E-STOP, Esc Stop, F9 Reset (while an e-stop or fault is latched), F5 Start, Ctrl+Q
-Quit (Ctrl+C too).
+Keys are function keys and Ctrl combinations only (``?`` opens help only when no field has
+the focus), so that no field being edited can swallow them: F12 E-STOP, Esc Stop, F9 Reset
+(while an e-stop or fault is latched), F5 Start, Ctrl+Q Quit (Ctrl+C too); the rest are in the
+footer, the help (F1) and the command palette (Ctrl+P).
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterable
+from pathlib import Path
 from typing import Any, ClassVar
 
 from rich.text import Text
 from textual import on, work
-from textual.app import App
+from textual.app import App, SystemCommand
 from textual.binding import Binding, BindingType
+from textual.screen import ModalScreen, Screen
 from textual.widgets import Button
 
 import protocol as p
+from bench.campaign import Campaign
 from bench.engine.client import RemoteLink
 from bench.errors import BenchError, ExitCode
 from bench.runner import BenchSession, SessionOptions
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import (
     CommandDone,
+    ConnectRequested,
     EStopDone,
     LinkEvent,
-    RunDone,
-    RunProgress,
-    RunStarted,
     SessionClosed,
     SessionFailed,
     SessionOpened,
     StartRequested,
 )
-from bench.tui.operations import (
-    FormError,
-    TestBook,
-    TestOutcome,
-    TestRequest,
-    parse_request,
-    run_request,
-)
-from bench.tui.screens import BenchScreen
+from bench.tui.operations import TestBook
+from bench.tui.runs import RunsMixin
+from bench.tui.screens.connect import ConnectScreen
+from bench.tui.screens.console import ConsoleScreen
+from bench.tui.screens.help import HelpScreen
+from bench.tui.screens.note import NoteScreen
+from bench.tui.screens.replay import ReplayScreen
+from bench.tui.summary import describe_session
 
 POLL_PERIOD_S = 0.05
 ESTOP_ACK_WAIT_S = 2.0
+SAFETY_ACTIONS = ("estop", "stop", "reset", "start", "quit")
+
+#: (action, palette title, help): every action the palette offers
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("estop", "E-STOP (F12)", "Send ESTOP now; latched until Reset"),
+    ("stop", "Stop (Esc)", "Stop the test: the fin returns to rest, then DISARM"),
+    ("reset", "Reset E-STOP or fault (F9)", "DISARM, releasing a latched e-stop or fault"),
+    ("start", "Start (F5)", "Start the test, sweep or campaign of the tab shown"),
+    ("tab('test')", "Test tab (F2)", "Square, sine, step, chirp, CSV"),
+    ("tab('sweep')", "Sweep tab (F3)", "Frequency sweep and its Bode view"),
+    ("tab('campaign')", "Campaign tab (F4)", "Run a campaign file"),
+    ("tab('controller')", "Controller tab (F6)", "PID or modified PID, gains, feedback"),
+    ("tab('results')", "Results tab (Ctrl+R)", "Step, sweep and limit tables"),
+    ("tab('log')", "Log tab (Ctrl+L)", "Events, faults, NAKs, notes"),
+    ("pause", "Pause / resume the trace (F7)", "The recording never pauses"),
+    ("window", "Trace window: 2, 10, 60 s (F8)", "Cycle the trace's time window"),
+    ("zoom", "Zoom (F10)", "The trace, then the tabs, over the whole screen"),
+    ("note", "Operator note (Ctrl+N)", "Add a note to the session recording"),
+    ("replay", "Replay a recording (Ctrl+O)", "Open a session file, scrub, analyse a span"),
+    ("help", "Help (F1)", "Keys and what they do"),
+    ("quit", "Quit (Ctrl+Q)", "Stop, fin to rest, DISARM, close the recording, exit"),
+)
 
 
-class BenchApp(App[int]):
-    """Live view, test runner and e-stop of one bench session.
+class BenchApp(RunsMixin, App[int]):
+    """The terminal UI of one bench session.
 
     ``source``: options to open (and close, on quit) a session of its own, or an open
-    BenchSession the caller closes.
+    BenchSession the caller closes. ``connect=True`` starts on the connect screen with the
+    options preselected (``bench`` without ``--port``); ``connect_error`` shows there.
     """
 
-    CSS_PATH = "bench.tcss"
+    # every screen's styles (a default screen's own CSS_PATH would not be loaded)
+    CSS_PATH: ClassVar = [
+        "app.tcss",
+        "screens/console.tcss",
+        "screens/connect.tcss",
+        "screens/replay.tcss",
+    ]
     TITLE = "afc-bench"
-    ENABLE_COMMAND_PALETTE = False
+    ENABLE_COMMAND_PALETTE = True
     BINDINGS: ClassVar[list[BindingType]] = [
         # priority bindings of keys no Input takes: they work whatever has the focus
         Binding("f12", "estop", "E-STOP", key_display="F12", priority=True),
@@ -73,41 +105,75 @@ class BenchApp(App[int]):
         Binding("f5", "start", "Start", key_display="F5", priority=True),
         Binding("ctrl+q", "quit", "Quit", key_display="^q", priority=True),
         Binding("ctrl+c", "quit", "Quit", show=False, priority=True),
+        Binding("f1", "help", "Help", key_display="F1", priority=True),
+        Binding("f2", "tab('test')", "Test", key_display="F2", show=False, priority=True),
+        Binding("f3", "tab('sweep')", "Sweep", key_display="F3", show=False, priority=True),
+        Binding("f4", "tab('campaign')", "Campaign", key_display="F4", show=False, priority=True),
+        Binding("f6", "tab('controller')", "Ctrl", key_display="F6", show=False, priority=True),
+        Binding("ctrl+r", "tab('results')", "Results", show=False, priority=True),
+        Binding("ctrl+l", "tab('log')", "Log", show=False, priority=True),
+        Binding("f7", "pause", "Pause", key_display="F7", priority=True),
+        Binding("f8", "window", "Window", key_display="F8", priority=True),
+        Binding("f10", "zoom", "Zoom", key_display="F10", priority=True),
+        Binding("ctrl+n", "note", "Note", key_display="^n", priority=True),
+        Binding("ctrl+o", "replay", "Replay", key_display="^o", priority=True),
+        Binding("question_mark", "help", "Help", show=False),  # a field takes "?" first
         # the same keys when their action does not apply now (not in the footer): say why
         Binding("escape", "explain('stop')", show=False, priority=True),
         Binding("f9", "explain('reset')", show=False, priority=True),
         Binding("f5", "explain('start')", show=False, priority=True),
+        Binding("f7", "explain('pause')", show=False, priority=True),
+        Binding("f8", "explain('window')", show=False, priority=True),
+        Binding("f10", "explain('zoom')", show=False, priority=True),
+        Binding("ctrl+n", "explain('note')", show=False, priority=True),
+        Binding("f2,f3,f4,f6,ctrl+r,ctrl+l", "explain('tab')", show=False, priority=True),
     ]
 
-    def __init__(self, source: BenchSession | SessionOptions) -> None:
+    def __init__(
+        self,
+        source: BenchSession | SessionOptions,
+        *,
+        connect: bool = False,
+        connect_error: str = "",
+    ) -> None:
         super().__init__()
         self.session: BenchSession | None
         if isinstance(source, BenchSession):
             self.options, self.session, self.owns_session = source.options, source, False
+            connect = False
         else:
             self.options, self.session, self.owns_session = source, None, True
+        self.start_on_connect = connect
+        self.connect_error = connect_error
         self.book = TestBook(self.options.out_dir)
         self.trace: TraceBuffer | None = None
         self.estop_pending = False  # E-STOP sent, not yet seen latched in the engine's status
         self.open_error = ""  # why the session did not open
-        self.running: TestRequest | None = None
+        self.running: Any = None  # a TestRequest, SweepRequest or CampaignRequest
+        self.campaign: Campaign | None = None  # the campaign file loaded
         self._stop = threading.Event()  # the running test's progress callback stops it
-        self._opened = threading.Event()  # the open worker is done (opened or failed)
+        self._opened = threading.Event()  # no open worker is running (opened or failed)
+        self._opened.set()
         self._close_lock = threading.Lock()
         self._shutting_down = False
         self._cursor = 0
         self._bindings_for: tuple[Any, ...] = ()
-        self.view = BenchScreen()
+        self.polls = 0  # polls that found the console on screen (the benchmark reads it)
+        self.view = ConsoleScreen()
+        self.connect_screen: ConnectScreen | None = None
 
-    def get_default_screen(self) -> BenchScreen:
+    def get_default_screen(self) -> Screen[Any]:
+        if self.start_on_connect:
+            self.connect_screen = ConnectScreen(self.options, self.connect_error)
+            return self.connect_screen
         return self.view
 
     def on_mount(self) -> None:
         self.set_interval(POLL_PERIOD_S, self._poll)
-        if self.session is None:
-            self._open_session()
-        else:
+        if self.session is not None:
             self._attach_session(self.session)
+        elif not self.start_on_connect:
+            self._open(self.options)
 
     @property
     def link(self) -> RemoteLink | None:
@@ -121,9 +187,20 @@ class BenchApp(App[int]):
 
     # ------------------------------------------------------------------ session
 
+    def on_connect_requested(self, message: ConnectRequested) -> None:
+        if self.session is not None or not self._opened.is_set():
+            return
+        self.options = message.options
+        self.book = TestBook(self.options.out_dir)
+        self._open(message.options)
+
+    def _open(self, options: SessionOptions) -> None:
+        self._opened.clear()
+        self._open_session(options)
+
     @work(thread=True, group="session", exit_on_error=False)
-    def _open_session(self) -> None:
-        session = BenchSession(self.options, self._post_link_event)
+    def _open_session(self, options: SessionOptions) -> None:
+        session = BenchSession(options, self._post_link_event)
         try:
             session.__enter__()
         except BenchError as error:
@@ -140,14 +217,21 @@ class BenchApp(App[int]):
         self.post_message(LinkEvent(kind, text))
 
     def on_session_opened(self, message: SessionOpened) -> None:
+        if self.connect_screen is not None:
+            self.connect_screen.show_identity(describe_session(message.session))
+            self.push_screen(self.view)
         self._attach_session(message.session)
 
     def on_session_failed(self, message: SessionFailed) -> None:
+        """A failed connection never exits: the connect screen shows the reason."""
         self.open_error = message.error
-        self.exit(message.return_code, message.return_code, Text(message.error, "red"))
+        if self.connect_screen is None:
+            self.connect_screen = ConnectScreen(self.options, message.error)
+            self.push_screen(self.connect_screen)
+        else:
+            self.connect_screen.show_failure(message.error)
 
     def _attach_session(self, session: BenchSession) -> None:
-        self._opened.set()
         link = session.link
         assert link is not None
         if not self.owns_session:
@@ -159,9 +243,11 @@ class BenchApp(App[int]):
                     previous(kind, text)
 
             session.on_event = chained
+        self.open_error = ""
         self.trace = TraceBuffer(session.scaling)
         self.view.show_session(session)
         self._command("free-run", lambda: link.set_free_run("paced"))  # lockstep: OBC time runs
+        self.refresh_bindings()
 
     def close_session(self) -> str:
         """Close an owned session (idempotent, any thread): a running test is stopped (the fin
@@ -184,7 +270,7 @@ class BenchApp(App[int]):
 
     @work(thread=True, group="close", exit_on_error=False)
     def _close_worker(self) -> None:
-        self._opened.wait(30.0)
+        self._opened.wait(90.0)
         self.post_message(SessionClosed(self.close_session()))
 
     def on_session_closed(self, message: SessionClosed) -> None:
@@ -198,7 +284,8 @@ class BenchApp(App[int]):
     # ------------------------------------------------------------------ live view
 
     def _poll(self) -> None:
-        """20 Hz: the telemetry since the last poll from the engine's ring, then redraw."""
+        """20 Hz: the telemetry since the last poll from the engine's ring, then redraw the
+        console if it is on screen (the buffer fills whatever is shown)."""
         link, trace = self.link, self.trace
         if link is None or trace is None:
             return
@@ -206,35 +293,125 @@ class BenchApp(App[int]):
         trace.add(rows)
         if self.estop_pending and link.estop_latched:
             self.estop_pending = False  # the engine holds the latch now
-        self.view.show_live(link, trace, new_frames=len(rows) > 0, latched=self.estop_latched)
-        context = (self.estop_latched, self.running is None, link.state, link.connected)
+        if self.screen is self.view:
+            self.polls += 1
+            self.view.show_live(link, trace, new_frames=len(rows) > 0, latched=self.estop_latched)
+        context = (
+            self.estop_latched,
+            self.running is None,
+            link.state,
+            link.connected,
+            self.screen,
+        )
         if context != self._bindings_for:  # the footer shows the keys that apply now
             self._bindings_for = context
             self.refresh_bindings()
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
         link = self.link
+        on_console = self.screen is self.view
         if action == "reset":
             return self.estop_latched or (link is not None and link.state == p.ObcState.FAULT)
         if action == "start":
-            return self.running is None and not self.estop_latched
+            return link is not None and self.running is None and not self.estop_latched
         if action == "stop":
             return self.running is not None or (link is not None and link.state == p.ObcState.ARMED)
+        if action in ("tab", "pause", "zoom"):
+            return on_console
+        if action == "window":
+            return on_console or isinstance(self.screen, ReplayScreen)
+        if action == "note":
+            return link is not None and not isinstance(self.screen, ModalScreen)
         return True
 
     def action_explain(self, action: str) -> None:
-        """A key whose action does not apply now: its handler says why, and sends nothing."""
-        handlers = {"start": self.action_start, "stop": self.action_stop}
-        handlers.get(action, self.action_reset)()
+        """A key whose action does not apply now: say why, and send nothing."""
+        if action in ("stop", "reset", "start"):
+            if action == "stop" and isinstance(self.screen, ModalScreen | ReplayScreen):
+                self.pop_screen()  # Esc with nothing to stop closes a dialog or the replay
+                return
+            {"start": self.action_start, "stop": self.action_stop}.get(action, self.action_reset)()
+            return
+        reason = {
+            "note": "a note needs a session: connect first",
+            "window": "the trace's window is set on the console or the replay",
+        }.get(action, "the console's keys work once connected, on the console")
+        self.notify(reason, severity="warning", timeout=3)
+
+    def get_system_commands(self, screen: Screen[Any]) -> Iterable[SystemCommand]:
+        """Every action of the app by name (the command palette, Ctrl+P)."""
+        for action, title, text in COMMANDS:
+            yield SystemCommand(title, text, lambda a=action: self.run_action(a))
+        yield from super().get_system_commands(screen)
+
+    # ------------------------------------------------------------------ view actions
+
+    def action_tab(self, name: str) -> None:
+        self.view.show_tab(name)
+
+    def action_pause(self) -> None:
+        paused = self.view.toggle_pause(self.trace)
+        self.view.log_event("trace paused" if paused else "trace resumed (nothing was lost)")
+
+    def action_window(self) -> None:
+        if isinstance(self.screen, ReplayScreen):
+            self.screen.next_window()
+            return
+        seconds = self.view.trace_view.next_window()
+        self.view.set_window(seconds, self.trace)
+
+    def action_zoom(self) -> None:
+        self.notify(f"zoom: {self.view.cycle_zoom()} (F10 again: next)", timeout=2)
+
+    def action_help(self) -> None:
+        if isinstance(self.screen, HelpScreen):
+            self.pop_screen()
+            return
+        context = ""
+        session = self.session
+        if session is not None and session.session_path is not None:
+            context = f"recording to {session.session_path}; results in {self.book.results_path}"
+        self.push_screen(HelpScreen(context))
+
+    def action_note(self) -> None:
+        self.push_screen(NoteScreen())
+
+    def action_replay(self) -> None:
+        if isinstance(self.screen, ReplayScreen):
+            self.pop_screen()
+            return
+        path = ""
+        session = self.session
+        if session is not None and session.session_path is not None:
+            path = str(session.session_path)
+        else:
+            found = sorted(Path(self.options.out_dir).parent.glob("*/session.mcap"))
+            path = str(found[-1]) if found else ""
+        self.push_screen(ReplayScreen(path))
 
     # ------------------------------------------------------------------ tests
 
     def action_start(self) -> None:
-        self.post_message(StartRequested(self.view.form.values()))
+        if self.session is None:
+            if self.connect_screen is not None and self.screen is self.connect_screen:
+                self.connect_screen.connect()
+            else:
+                self.notify("connect first", severity="warning")
+            return
+        if self.screen is not self.view:
+            self.notify("Start works on the console (Ctrl+O leaves the replay)", timeout=3)
+            return
+        tab = self.view.active_tab
+        if tab == "sweep":
+            self.post_message(StartRequested("sweep", self.view.sweep_form.values()))
+        elif tab == "campaign":
+            self.post_message(StartRequested("campaign"))
+        else:
+            self.post_message(StartRequested("test", self.view.form.values()))
 
     @on(Button.Pressed, "#start")
     def _start_pressed(self) -> None:
-        self.action_start()
+        self.post_message(StartRequested("test", self.view.form.values()))
 
     @on(Button.Pressed, "#stop")
     def _stop_pressed(self) -> None:
@@ -243,62 +420,6 @@ class BenchApp(App[int]):
     @on(Button.Pressed, "#estop")
     def _estop_pressed(self) -> None:
         self.action_estop()
-
-    def on_start_requested(self, message: StartRequested) -> None:
-        link = self.link
-        refusal = ""
-        if self._shutting_down:
-            refusal = "closing the session"
-        elif link is None:
-            refusal = "no OBC link yet"
-        elif self.running is not None:
-            refusal = f"a test is running ({self.running.describe()}): Stop it first"
-        elif self.estop_latched or link.state == p.ObcState.ESTOP:
-            refusal = "E-STOP is latched: press F9 to reset (DISARM) before a new test"
-        elif not link.connected:
-            refusal = "the link is down"
-        if refusal:
-            self.view.say(f"not started: {refusal}", error=True)
-            return
-        assert link is not None
-        report = link.config_report
-        fin_limit = report.fin_limit_deg if report else p.FIN_LIMIT_DEG
-        try:
-            request = parse_request(message.values, fin_limit_deg=fin_limit)
-        except FormError as error:
-            self.view.say(f"refused, nothing sent: {error}", error=True, field=error.field)
-            self.view.log_event(f"input refused: {error}", "yellow")
-            return
-        self.running = request
-        self._stop.clear()
-        self.refresh_bindings()
-        self._run_test(request)
-
-    @work(thread=True, exclusive=True, group="test", exit_on_error=False)
-    def _run_test(self, request: TestRequest) -> None:
-        session = self.session
-        assert session is not None
-        self.post_message(RunStarted(request))
-
-        def progress(fraction: float) -> None:
-            self.post_message(RunProgress(fraction))
-
-        try:
-            outcome = run_request(session, self.book, request, self._stop, progress)
-        except Exception as error:  # a bug here must still reach the operator
-            outcome = TestOutcome("failed", request.kind, f"unexpected error: {error!r}")
-        self.post_message(RunDone(outcome))
-
-    def on_run_started(self, message: RunStarted) -> None:
-        self.view.show_started(message.request)
-
-    def on_run_progress(self, message: RunProgress) -> None:
-        self.view.form.set_progress(message.fraction)
-
-    def on_run_done(self, message: RunDone) -> None:
-        self.running = None
-        self.view.show_outcome(message.outcome)
-        self.refresh_bindings()
 
     # ------------------------------------------------------------------ stop, e-stop, quit
 
@@ -309,7 +430,9 @@ class BenchApp(App[int]):
         self._stop.set()
         link = self.link
         if link is None:
+            self.estop_pending = False
             self.view.log_event("E-STOP: no link to the OBC", "bold red")
+            self.notify("E-STOP: no link to the OBC", severity="error")
             return
         try:
             call = link.estop(operator="E-STOP pressed")
@@ -319,6 +442,8 @@ class BenchApp(App[int]):
             return
         self.view.log_event("E-STOP sent", "bold red")
         self.view.say("E-STOP sent; the fin is held where it stands. F9 resets (DISARM)")
+        if self.screen is not self.view:
+            self.notify("E-STOP sent; F9 resets (DISARM)", severity="error")
         self.refresh_bindings()
         self._await_estop(call)
 
@@ -400,4 +525,7 @@ class BenchApp(App[int]):
         self._shutting_down = True
         self._stop.set()
         self.view.say("closing the session: the fin returns to rest and is disarmed…")
+        if self.session is None and self._opened.is_set():
+            self.exit(0, 0)
+            return
         self._close_worker()

@@ -1,8 +1,8 @@
-"""What the operator's buttons do, without any widget: the test form checked, and one test
-run on the session (configure, arm, stream, return to rest, disarm in the link engine; analyse
-here) with results.json rewritten after it.
+"""What the operator's forms do, without any widget: each form's text checked (as typed, and
+whole before anything is sent), and the work run on the session (a test, a sweep, a campaign,
+a configuration) with results.json rewritten after each test.
 
-Imports no textual: the app calls these from its workers.
+Imports no textual: the app calls these from its thread workers.
 """
 
 from __future__ import annotations
@@ -16,165 +16,408 @@ from typing import Any
 
 import protocol as p
 from bench.campaign import (
+    PROFILES,
     Campaign,
     CampaignAborted,
     TestSpec,
+    apply_gains,
+    campaign_duration_s,
     parse_test,
     results_document,
     run_campaign,
+    validate_gains,
 )
-from bench.errors import BenchError, FormError, TestStopped
+from bench.errors import BenchError, CommandRefusedError, FormError, InvalidSetting, TestStopped
+from bench.experiments import parse_freqs
 from bench.results import ResultsDocument, TestResult
 from bench.runner import BenchSession
 from bench.setpoints import MAX_DURATION_S
 
-WAVEFORMS = ("square", "sine", "step")
+WAVEFORMS = ("square", "sine", "step", "chirp", "csv")
 CONTROLLERS = ("pid", "mpid")
+SWEEP_CONTROLLERS = ("pid", "mpid", "both")
+PROFILE_NAMES = tuple(PROFILES)  # standard (500 Hz), full-rate (2 kHz)
+FEEDBACKS = ("encoder", "pot")
 STEP_DELAY_S = 0.2  # as `bench step`: hold the initial level this long before the step
 STOPPED = "stopped by the operator"
-_FORM_FIELDS = {
+
+#: the text fields of each waveform, in form order
+WAVEFORM_FIELDS: dict[str, tuple[str, ...]] = {
+    "square": ("amplitude", "freq", "cycles"),
+    "sine": ("amplitude", "freq", "cycles"),
+    "step": ("amplitude", "hold"),
+    "chirp": ("amplitude", "f0", "f1", "duration"),
+    "csv": ("path",),
+}
+#: field -> (label, unit) as the messages name them
+FIELD_LABELS: dict[str, tuple[str, str]] = {
+    "amplitude": ("amplitude", "deg"),
+    "freq": ("frequency", "Hz"),
+    "cycles": ("cycles", ""),
+    "hold": ("hold", "s"),
+    "f0": ("start frequency", "Hz"),
+    "f1": ("end frequency", "Hz"),
+    "duration": ("duration", "s"),
+    "path": ("CSV file", ""),
+    "sweep-freqs": ("frequencies", "Hz"),
+    "sweep-amplitude": ("amplitude", "deg"),
+    "sweep-cycles": ("cycles", ""),
+    "sweep-settle": ("settle cycles", ""),
+    "kp": ("Kp", "V/deg"),
+    "ki": ("Ki", "V/(deg s)"),
+    "kd": ("Kd", "V s/deg"),
+    "output-limit": ("output limit", "V"),
+}
+POSITIVE_FIELDS = {"freq", "hold", "f0", "f1", "duration"}
+WHOLE_FIELDS = {"cycles": 1, "sweep-cycles": 1, "sweep-settle": 0}
+GAIN_FIELDS = {"kp": "kp", "ki": "ki", "kd": "kd", "output-limit": "output_limit_v"}
+# the campaign key (parse_test's message) -> the form field it comes from
+_FORM_KEYS = {
     "amplitude_deg": "amplitude",
     "freq_hz": "freq",
     "cycles": "cycles",
     "hold_s": "hold",
+    "f0_hz": "f0",
+    "f1_hz": "f1",
+    "duration_s": "duration",
+    "path": "path",
 }
+_SWEEP_KEYS = {
+    "freqs": "sweep-freqs",
+    "amplitude_deg": "sweep-amplitude",
+    "cycles": "sweep-cycles",
+    "settle_cycles": "sweep-settle",
+}
+# CONFIG's fields (a NAK BAD_CONFIG's detail is the index) -> the controller form's field
+_CONFIG_FIELDS = {
+    "kp_v_per_deg": "kp",
+    "ki_v_per_deg_s": "ki",
+    "kd_v_s_per_deg": "kd",
+    "output_limit_v": "output-limit",
+    "controller": "ctrl-kind",
+    "feedback": "feedback",
+}
+
+
+# ---------------------------------------------------------------------------- field checks
+
+
+def _number(values: Mapping[str, str], name: str) -> float:
+    label, unit = FIELD_LABELS[name]
+    text = values.get(name, "").strip()
+    units = f" ({unit})" if unit else ""
+    if not text:
+        raise FormError(name, f"{label}: enter a number{units}")
+    try:
+        value = float(text)
+    except ValueError:
+        raise FormError(name, f"{label}: {text!r} is not a number{units}") from None
+    if not math.isfinite(value):
+        raise FormError(name, f"{label}: must be finite, got {text!r}")
+    if name in POSITIVE_FIELDS and not value > 0:
+        raise FormError(name, f"{label}: must be > 0 {unit}, got {value:g}")
+    return value
+
+
+def _whole(values: Mapping[str, str], name: str) -> int:
+    label, _unit = FIELD_LABELS[name]
+    text = values.get(name, "").strip()
+    try:
+        number = int(text)
+    except ValueError:
+        raise FormError(name, f"{label}: {text!r} is not a whole number") from None
+    minimum = WHOLE_FIELDS[name]
+    if number < minimum:
+        raise FormError(name, f"{label}: must be >= {minimum}, got {number}")
+    return number
+
+
+def field_problem(name: str, text: str) -> str | None:
+    """What is wrong with one field's text as typed (None: it is what the field takes); the
+    limits that depend on the other fields are checked when the whole form is."""
+    try:
+        if name in WHOLE_FIELDS:
+            _whole({name: text}, name)
+        elif name == "path":
+            if not text.strip():
+                raise FormError(name, "CSV file: give the path of a file with t_s and ref_deg")
+        elif name == "sweep-freqs":
+            try:
+                parse_freqs(text.strip())
+            except ValueError as error:
+                raise FormError(name, f"frequencies: {error}") from None
+        elif name in FIELD_LABELS:
+            value = _number({name: text}, name)
+            if name in GAIN_FIELDS:
+                _gains_check({GAIN_FIELDS[name]: value}, name)
+    except FormError as error:
+        return str(error)
+    return None
+
+
+def _choice(values: Mapping[str, str], name: str, choices: tuple[str, ...]) -> str:
+    value = values.get(name, "")
+    if value not in choices:
+        raise FormError(name, f"{name}: pick one of {', '.join(choices)}")
+    return value
+
+
+# ---------------------------------------------------------------------------- tests
 
 
 @dataclass(frozen=True)
 class TestRequest:
     """One test as the operator entered it (validated)."""
 
-    kind: str
+    __test__ = False  # not a pytest test class
+
+    kind: str  # one of WAVEFORMS
     controller: str
-    amplitude_deg: float
+    amplitude_deg: float = 0.0
     freq_hz: float | None = None  # square, sine
     cycles: int | None = None  # square, sine
     hold_s: float | None = None  # step
+    f0_hz: float | None = None  # chirp
+    f1_hz: float | None = None
+    chirp_s: float | None = None
+    path: str = ""  # csv
+    profile: str = "standard"
 
     @property
     def duration_s(self) -> float:
         if self.kind == "step":
             assert self.hold_s is not None
             return STEP_DELAY_S + self.hold_s
+        if self.kind == "chirp":
+            assert self.chirp_s is not None
+            return self.chirp_s
+        if self.kind == "csv":
+            return parse_test(self.raw_test("csv")).waveform().duration_s
         assert self.freq_hz is not None and self.cycles is not None
         return self.cycles / self.freq_hz
 
     def describe(self) -> str:
+        rate = "" if self.profile == "standard" else f", {self.profile}"
         if self.kind == "step":
-            return f"step {self.amplitude_deg:+g} deg, hold {self.hold_s:g} s, {self.controller}"
-        return (
-            f"{self.kind} {self.amplitude_deg:g} deg, {self.freq_hz:g} Hz x {self.cycles}, "
-            f"{self.controller}"
-        )
+            text = f"step {self.amplitude_deg:+g} deg, hold {self.hold_s:g} s"
+        elif self.kind == "chirp":
+            text = (
+                f"chirp {self.amplitude_deg:g} deg, {self.f0_hz:g} to {self.f1_hz:g} Hz in "
+                f"{self.chirp_s:g} s"
+            )
+        elif self.kind == "csv":
+            text = f"csv {Path(self.path).name}"
+        else:
+            text = f"{self.kind} {self.amplitude_deg:g} deg, {self.freq_hz:g} Hz x {self.cycles}"
+        return f"{text}, {self.controller}{rate}"
 
     def raw_test(self, name: str) -> dict[str, Any]:
         """The test as ``bench.campaign.parse_test`` takes it (as `bench square|sine|step`)."""
         raw: dict[str, Any] = {
             "name": name,
-            "kind": self.kind,
+            "kind": "custom" if self.kind == "csv" else self.kind,
             "controller": self.controller,
-            "amplitude_deg": self.amplitude_deg,
-            "offset_deg": 0.0,
+            "profile": self.profile,
         }
+        if self.kind == "csv":
+            raw["path"] = self.path
+            return raw
+        raw.update(amplitude_deg=self.amplitude_deg, offset_deg=0.0)
         if self.kind == "step":
             raw.update(hold_s=self.hold_s, delay_s=STEP_DELAY_S)
+        elif self.kind == "chirp":
+            raw.update(f0_hz=self.f0_hz, f1_hz=self.f1_hz, duration_s=self.chirp_s)
         else:
             raw.update(freq_hz=self.freq_hz, cycles=self.cycles)
         return raw
 
 
-def _number(values: Mapping[str, str], name: str, label: str, unit: str) -> float:
-    text = values.get(name, "").strip()
-    if not text:
-        raise FormError(name, f"{label}: enter a number ({unit})")
-    try:
-        value = float(text)
-    except ValueError:
-        raise FormError(name, f"{label}: {text!r} is not a number ({unit})") from None
-    if not math.isfinite(value):
-        raise FormError(name, f"{label}: must be finite, got {text!r}")
-    return value
-
-
-def field_problem(name: str, text: str) -> str | None:
-    """What is wrong with one field's text as typed (None: it is what the field takes); the
-    limits that depend on the other fields are checked by :func:`parse_request`."""
-    label, unit = {
-        "amplitude": ("amplitude", "deg"),
-        "freq": ("frequency", "Hz"),
-        "cycles": ("cycles", ""),
-        "hold": ("hold", "s"),
-    }[name]
-    try:
-        if name == "cycles":
-            text = text.strip()
-            try:
-                cycles = int(text)
-            except ValueError:
-                raise FormError(name, f"cycles: {text!r} is not a whole number") from None
-            if cycles < 1:
-                raise FormError(name, f"cycles: must be >= 1, got {cycles}")
-            return None
-        value = _number({name: text}, name, label, unit)
-        if name in ("freq", "hold") and not value > 0:
-            raise FormError(name, f"{label}: must be > 0 {unit}, got {value:g}")
-    except FormError as error:
-        return str(error)
-    return None
-
-
 def parse_request(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_DEG) -> TestRequest:
-    """Check the form's text fields; FormError names the first bad field and why."""
-    kind = values.get("waveform", "")
-    if kind not in WAVEFORMS:
-        raise FormError("waveform", f"waveform: pick one of {', '.join(WAVEFORMS)}")
-    controller = values.get("controller", "")
-    if controller not in CONTROLLERS:
-        raise FormError("controller", f"controller: pick one of {', '.join(CONTROLLERS)}")
-    amplitude = _number(values, "amplitude", "amplitude", "deg")
-    if abs(amplitude) > fin_limit_deg + 1e-9:
-        raise FormError(
-            "amplitude",
-            f"amplitude {amplitude:g} deg is beyond the fin limit +-{fin_limit_deg:g} deg",
-        )
-    if kind == "step":
-        hold = _number(values, "hold", "hold", "s")
-        if not hold > 0:
-            raise FormError("hold", f"hold: must be > 0 s, got {hold:g}")
-        request = TestRequest(kind, controller, amplitude, hold_s=hold)
-    else:
-        if amplitude < 0:
+    """Check the test form's text fields; FormError names the first bad field and why."""
+    kind = _choice(values, "waveform", WAVEFORMS)
+    controller = _choice(values, "controller", CONTROLLERS)
+    profile = values.get("profile", "standard") or "standard"
+    if profile not in PROFILE_NAMES:
+        raise FormError("profile", f"profile: pick one of {', '.join(PROFILE_NAMES)}")
+    amplitude = 0.0
+    if kind != "csv":
+        amplitude = _number(values, "amplitude")
+        if abs(amplitude) > fin_limit_deg + 1e-9:
+            raise FormError(
+                "amplitude",
+                f"amplitude {amplitude:g} deg is beyond the fin limit +-{fin_limit_deg:g} deg",
+            )
+        if amplitude < 0 and kind != "step":
             raise FormError(
                 "amplitude", f"amplitude: the {kind} swings +-amplitude, give it >= 0 deg"
             )
-        freq = _number(values, "freq", "frequency", "Hz")
-        if not freq > 0:
-            raise FormError("freq", f"frequency: must be > 0 Hz, got {freq:g}")
-        cycles_text = values.get("cycles", "").strip()
-        try:
-            cycles = int(cycles_text)
-        except ValueError:
-            raise FormError("cycles", f"cycles: {cycles_text!r} is not a whole number") from None
-        if cycles < 1:
-            raise FormError("cycles", f"cycles: must be >= 1, got {cycles}")
-        request = TestRequest(kind, controller, amplitude, freq_hz=freq, cycles=cycles)
-    if request.duration_s > MAX_DURATION_S:
+    base = TestRequest(kind, controller, amplitude, profile=profile)
+    if kind == "step":
+        request = replace(base, hold_s=_number(values, "hold"))
+    elif kind == "chirp":
+        f0, f1 = _number(values, "f0"), _number(values, "f1")
+        request = replace(base, f0_hz=f0, f1_hz=f1, chirp_s=_number(values, "duration"))
+    elif kind == "csv":
+        path = values.get("path", "").strip()
+        if not path:
+            raise FormError("path", "CSV file: give the path of a file with t_s and ref_deg")
+        request = replace(base, path=path)
+    else:
+        freq = _number(values, "freq")
+        request = replace(base, freq_hz=freq, cycles=_whole(values, "cycles"))
+    if kind != "csv" and request.duration_s > MAX_DURATION_S:
         raise FormError(
-            "cycles" if kind != "step" else "hold",
+            {"step": "hold", "chirp": "duration"}.get(kind, "cycles"),
             f"the test would last {request.duration_s:.0f} s (more than {MAX_DURATION_S:.0f} s)",
         )
     try:
-        parse_test(request.raw_test(kind))  # the core's own checks (sample rate, ...)
+        spec = parse_test(request.raw_test(kind))  # the core's own checks (limits, rates, ...)
+        if kind == "csv":
+            wave = spec.waveform()
+            if wave.peak_abs_deg() > fin_limit_deg + 1e-9:
+                raise FormError(
+                    "path",
+                    f"the profile reaches {wave.peak_abs_deg():g} deg, beyond the fin limit "
+                    f"+-{fin_limit_deg:g} deg",
+                )
     except ValueError as error:  # "KEY: message"; KEY is "kind" for a stream-rate problem
+        if isinstance(error, FormError):
+            raise
         key, _, message = str(error).partition(": ")
-        default = "hold" if kind == "step" else "freq"
-        raise FormError(_FORM_FIELDS.get(key, default), message or str(error)) from None
+        default = WAVEFORM_FIELDS[kind][-1]
+        raise FormError(_FORM_KEYS.get(key, default), message or str(error)) from None
     return request
+
+
+# ---------------------------------------------------------------------------- sweeps
+
+
+@dataclass(frozen=True)
+class SweepRequest:
+    """A frequency sweep as the operator entered it (validated: ``spec`` is the test)."""
+
+    freqs_text: str
+    freqs_hz: tuple[float, ...]
+    amplitude_deg: float
+    cycles: int
+    settle_cycles: int
+    controllers: tuple[str, ...]
+    profile: str
+    spec: TestSpec
+
+    @property
+    def kind(self) -> str:
+        return "sweep"
+
+    @property
+    def duration_s(self) -> float:
+        campaign = Campaign("sweep", "", Path("<terminal UI>"), (self.spec,))
+        return campaign_duration_s(campaign)
+
+    def describe(self) -> str:
+        rate = "" if self.profile == "standard" else f", {self.profile}"
+        return (
+            f"sweep {self.freqs_text} Hz ({len(self.freqs_hz)} points), {self.amplitude_deg:g} "
+            f"deg, {self.cycles}+{self.settle_cycles} cycles, {'+'.join(self.controllers)}{rate}"
+        )
+
+    def named(self, name: str) -> TestSpec:
+        return replace(self.spec, name=name)
+
+
+def parse_sweep(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_DEG) -> SweepRequest:
+    """Check the sweep form; FormError names the first bad field."""
+    freqs_text = values.get("sweep-freqs", "").strip()
+    problem = field_problem("sweep-freqs", freqs_text)
+    if problem:
+        raise FormError("sweep-freqs", problem)
+    amplitude = _number(values, "sweep-amplitude")
+    if not 0 < amplitude <= fin_limit_deg + 1e-9:
+        raise FormError(
+            "sweep-amplitude",
+            f"amplitude: must be within (0, {fin_limit_deg:g}] deg (the fin limit), "
+            f"got {amplitude:g}",
+        )
+    cycles = _whole(values, "sweep-cycles")
+    settle = _whole(values, "sweep-settle")
+    which = _choice(values, "sweep-controllers", SWEEP_CONTROLLERS)
+    controllers = CONTROLLERS if which == "both" else (which,)
+    profile = values.get("sweep-profile", "standard") or "standard"
+    if profile not in PROFILE_NAMES:
+        raise FormError("sweep-profile", f"profile: pick one of {', '.join(PROFILE_NAMES)}")
+    raw = {
+        "name": "sweep",
+        "kind": "sweep",
+        "freqs": freqs_text,
+        "amplitude_deg": amplitude,
+        "cycles": cycles,
+        "settle_cycles": settle,
+        "controllers": list(controllers),
+        "profile": profile,
+    }
+    try:
+        spec = parse_test(raw)
+    except ValueError as error:
+        key, _, message = str(error).partition(": ")
+        raise FormError(_SWEEP_KEYS.get(key, "sweep-freqs"), message or str(error)) from None
+    return SweepRequest(
+        freqs_text,
+        tuple(spec.sweep["freqs_hz"]),
+        amplitude,
+        cycles,
+        settle,
+        controllers,
+        profile,
+        spec,
+    )
+
+
+# ---------------------------------------------------------------------------- controller
+
+
+def _gains_check(raw: Mapping[str, Any], form_field: str) -> dict[str, Any]:
+    try:
+        return validate_gains(raw)
+    except InvalidSetting as error:
+        label, _unit = FIELD_LABELS.get(form_field, (error.key, ""))
+        raise FormError(form_field, f"{label}: {error.problem}") from None
+
+
+def parse_controller(values: Mapping[str, str], base: p.Config) -> p.Config:
+    """The controller form as a CONFIG (``base`` with the form's controller, gains, feedback
+    and output limit), checked as ``bench config`` checks it; FormError names the field."""
+    kind = _choice(values, "ctrl-kind", CONTROLLERS)
+    feedback = _choice(values, "feedback", FEEDBACKS)
+    gains: dict[str, Any] = {"feedback": feedback}
+    for form_field, key in GAIN_FIELDS.items():
+        value = _number(values, form_field)
+        gains.update(_gains_check({key: value}, form_field))
+    return apply_gains(base, gains, kind)
+
+
+def nak_field(error: CommandRefusedError) -> str:
+    """The controller form's field a NAK of CONFIG is about ("" if none)."""
+    if error.code == p.NakCode.BAD_CONFIG and 0 <= error.detail < len(p.Config._fields):
+        return _CONFIG_FIELDS.get(p.Config._fields[error.detail], "")
+    return ""
+
+
+def nak_text(error: CommandRefusedError) -> str:
+    """The NAK in words, with the CONFIG field at fault when the OBC named one."""
+    code = p.enum_name(p.NakCode, error.code).lower()
+    if error.code == p.NakCode.BAD_CONFIG and 0 <= error.detail < len(p.Config._fields):
+        return f"NAK {code}: the OBC refused {p.Config._fields[error.detail]}"
+    return f"NAK {code} (detail {error.detail})"
+
+
+# ---------------------------------------------------------------------------- running
 
 
 @dataclass
 class TestOutcome:
-    """How a test ended: ``status`` is finished, stopped or failed."""
+    """How a test (or a sweep) ended: ``status`` is finished, stopped or failed."""
+
+    __test__ = False  # not a pytest test class
 
     status: str
     name: str
@@ -187,6 +430,8 @@ class TestOutcome:
 class TestBook:
     """The tests of one UI session and their results.json (rewritten after each test)."""
 
+    __test__ = False  # not a pytest test class
+
     out_dir: Path
     specs: list[TestSpec] = field(default_factory=list)
     entries: list[TestResult] = field(default_factory=list)
@@ -196,9 +441,9 @@ class TestBook:
     def results_path(self) -> Path:
         return self.out_dir / "results.json"
 
-    def next_name(self, request: TestRequest) -> str:
+    def next_name(self, kind: str) -> str:
         self.counter += 1
-        return f"{request.kind}-{self.counter}"
+        return f"{kind}-{self.counter}"
 
     def campaign(self) -> Campaign:
         return Campaign(
@@ -215,57 +460,88 @@ class TestBook:
         return document
 
 
-def run_request(
-    session: BenchSession,
-    book: TestBook,
-    request: TestRequest,
-    stop: threading.Event,
-    progress: Callable[[float], None] | None = None,
-) -> TestOutcome:
-    """Run one test (blocking: call it from a worker thread) and rewrite results.json.
+Progress = Callable[[str, float, str], None]  # (label, fraction, detail)
+OnPoint = Callable[[str, float, dict[str, Any]], None]  # (controller, freq_hz, responses)
 
-    ``stop`` set (by Stop, E-STOP or quit) makes the progress callback stop the test (the fin
-    returns to rest in the engine). A test that faulted, was refused or stopped is recorded as
-    failed with its error, as ``bench run`` records it.
-    """
-    name = book.next_name(request)
-    spec = parse_test(request.raw_test(name))
-    campaign = Campaign(name, "terminal UI test", Path("<terminal UI>"), (spec,))
 
-    def on_progress(_label: str, fraction: float, _detail: str) -> None:
+def _stopper(stop: threading.Event, progress: Progress | None) -> Progress:
+    def on_progress(label: str, fraction: float, detail: str) -> None:
         if stop.is_set():
             raise TestStopped(STOPPED)
         if progress is not None:
-            progress(fraction)
+            progress(label, fraction, detail)
+
+    return on_progress
+
+
+def _stopped_entries(entries: list[TestResult]) -> list[TestResult]:
+    """The operator's Stop or E-STOP: whichever error reached the runner first, say so."""
+    return [
+        entry
+        if entry.error is None or entry.error.startswith(STOPPED)
+        else replace(entry, error=f"{STOPPED} ({entry.error})")
+        for entry in entries
+    ]
+
+
+def _run_specs(
+    session: BenchSession,
+    campaign: Campaign,
+    stop: threading.Event,
+    progress: Progress | None,
+    on_point: OnPoint | None,
+    on_entry: Callable[[list[TestResult]], None] | None = None,
+) -> tuple[str, list[TestResult]]:
+    """Run ``campaign``; (status, entries). A stop, fault or refusal ends the current test with
+    its error recorded, as ``bench run`` records it."""
+    done: list[TestResult] = []
+
+    def entry_done(entries: list[TestResult]) -> None:
+        done[:] = entries
+        if on_entry is not None:
+            on_entry(list(entries))
 
     status = "finished"
     try:
-        entries = run_campaign(session, campaign, progress=on_progress)
+        entries = run_campaign(
+            session,
+            campaign,
+            progress=_stopper(stop, progress),
+            on_point=on_point,
+            on_entry=entry_done,
+        )
     except CampaignAborted as error:  # the link failed
         entries, status = error.entries, "failed"
     except (BenchError, ValueError, OSError) as error:  # TestStopped, or stopped mid-command
         status = "stopped" if stop.is_set() else "failed"
-        entries = [
-            TestResult(
-                name=name,
-                kind=spec.kind,
-                repetition=1,
-                settings=spec.settings,
-                passed=False,
-                controller=request.controller,
-                error=str(error) or STOPPED,
-            )
-        ]
+        entries = list(done)
+        started = {(e.name, e.controller) for e in entries}
+        for spec in campaign.tests:  # the test that was cut short, as failed with the error
+            pending = [c for c in spec.controllers if (spec.name, c) not in started]
+            if spec.kind == "sweep" and (spec.name, None) not in started:
+                pending = [""]
+            if pending:
+                entries.append(
+                    TestResult(
+                        name=spec.name,
+                        kind=spec.kind,
+                        repetition=1,
+                        settings=spec.settings,
+                        passed=False,
+                        controller=pending[0] or None,
+                        error=str(error) or STOPPED,
+                    )
+                )
+                break
     if stop.is_set() and any(entry.error is not None for entry in entries):
-        # the operator's Stop or E-STOP: whichever error reached the runner first, say so
         status = "stopped"
-        entries = [
-            entry
-            if entry.error is None or entry.error.startswith(STOPPED)
-            else replace(entry, error=f"{STOPPED} ({entry.error})")
-            for entry in entries
-        ]
-    book.specs.append(spec)
+        entries = _stopped_entries(entries)
+    return status, entries
+
+
+def _outcome(
+    session: BenchSession, book: TestBook, name: str, status: str, entries: list[TestResult]
+) -> TestOutcome:
     book.entries.extend(entries)
     try:
         document = book.write(session)
@@ -282,3 +558,94 @@ def run_request(
         )
     verdict = "pass" if entry.passed else "FAIL"
     return TestOutcome(status, name, verdict, entry, book.results_path)
+
+
+def run_request(
+    session: BenchSession,
+    book: TestBook,
+    request: TestRequest,
+    stop: threading.Event,
+    progress: Callable[[float], None] | None = None,
+) -> TestOutcome:
+    """Run one test (blocking: call it from a worker thread) and rewrite results.json.
+
+    ``stop`` set (by Stop, E-STOP or quit) makes the progress callback stop the test (the fin
+    returns to rest in the engine). A test that faulted, was refused or stopped is recorded as
+    failed with its error, as ``bench run`` records it.
+    """
+    name = book.next_name(request.kind)
+    spec = parse_test(request.raw_test(name))
+    campaign = Campaign(name, "terminal UI test", Path("<terminal UI>"), (spec,))
+    relay = None if progress is None else (lambda _label, f, _detail: progress(f))
+    status, entries = _run_specs(session, campaign, stop, relay, None)
+    book.specs.append(spec)
+    return _outcome(session, book, name, status, entries)
+
+
+def run_sweep_request(
+    session: BenchSession,
+    book: TestBook,
+    request: SweepRequest,
+    stop: threading.Event,
+    progress: Progress | None = None,
+    on_point: OnPoint | None = None,
+) -> TestOutcome:
+    """Run a sweep (every controller it names), its points reported as they are analysed."""
+    name = book.next_name("sweep")
+    spec = request.named(name)
+    campaign = Campaign(name, "terminal UI sweep", Path("<terminal UI>"), (spec,))
+    status, entries = _run_specs(session, campaign, stop, progress, on_point)
+    book.specs.append(spec)
+    return _outcome(session, book, name, status, entries)
+
+
+@dataclass
+class CampaignOutcome:
+    """How a campaign run from the UI ended, with every entry it made."""
+
+    status: str  # finished, stopped or failed
+    entries: list[TestResult]
+    results_path: Path | None
+    text: str = ""
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "finished" and all(entry.passed for entry in self.entries)
+
+
+def run_campaign_file(
+    session: BenchSession,
+    book: TestBook,
+    campaign: Campaign,
+    stop: threading.Event,
+    progress: Progress | None = None,
+    on_entry: Callable[[list[TestResult]], None] | None = None,
+    on_point: OnPoint | None = None,
+) -> CampaignOutcome:
+    """Run a campaign file's tests in this session; their entries join results.json (written
+    after each test, so that a campaign stopped or cut short keeps what it measured)."""
+    session.record_event("campaign", f"campaign {campaign.name} started", path=str(campaign.path))
+    kept = len(book.entries)
+
+    def each(entries: list[TestResult]) -> None:
+        del book.entries[kept:]
+        book.entries.extend(entries)
+        try:
+            book.write(session)
+        except OSError:
+            pass  # written again at the end, where a failure is reported
+        if on_entry is not None:
+            on_entry(entries)
+
+    book.specs.extend(campaign.tests)
+    status, entries = _run_specs(session, campaign, stop, progress, on_point, each)
+    del book.entries[kept:]
+    book.entries.extend(entries)
+    text = ""
+    try:
+        book.write(session)
+    except OSError as error:
+        status, text = "failed", f"results.json was not written: {error}"
+    verdict = "pass" if all(e.passed for e in entries) and status == "finished" else "FAIL"
+    session.record_event("campaign", f"campaign {campaign.name} {status}: {verdict}", status=status)
+    return CampaignOutcome(status, entries, book.results_path, text or verdict)

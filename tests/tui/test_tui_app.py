@@ -95,7 +95,7 @@ def test_shows_identity_state_and_live_telemetry(tmp_path):
     async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
         ident = text_of(app, "#ident")
         assert "SIM-OBC" in ident and "emulated" in ident and "lockstep" in ident
-        logged = "".join(line.text.strip() for line in app.view.log_view.lines)
+        logged = "".join(app.view.events)  # the event log (a tab at this size)
         assert str(tmp_path / "session.mcap") in logged  # the top bar may cut the path
         await wait_until(pilot, lambda: "DISARMED" in text_of(app, "#state"), "the state")
         assert app.query_one("#state").has_class("state-disarmed")
@@ -245,7 +245,7 @@ def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path)
 
 
 def logged(app: BenchApp) -> str:
-    return "\n".join(line.text for line in app.view.log_view.lines)
+    return "\n".join(app.view.events)
 
 
 FOCUS_TARGETS = ("#amplitude", "#freq", "#cycles", "#waveform", "#controller", "#start", "#stop")

@@ -107,7 +107,7 @@ def test_a_smaller_obc_fin_limit_is_honoured():
 
 
 def test_trace_buffer_keeps_the_window_and_the_latest_sample():
-    trace = TraceBuffer(SCALING, window_s=1.0)
+    trace = TraceBuffer(SCALING, window_s=1.0, history_s=1.0)
     trace.add(frames(0, 1000))  # 2 s of 500 Hz telemetry
     assert trace.samples == 1000
     assert trace.t_s[-1] == pytest.approx(3996 / 2000)

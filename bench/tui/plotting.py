@@ -1,0 +1,147 @@
+"""The numerics of the terminal plots, without any widget: braille traces with min/max
+decimation, axis limits, and the character grid of the Bode view.
+
+Imports no textual (numpy only), so that it is tested on its own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+# braille dot bits by (row in the cell 0..3, column in the cell 0..1)
+BRAILLE_BITS = np.array([[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]])
+_NICE_LIMITS = (1.0, 2.0, 5.0, 10.0, 12.0, 15.0, 20.0, 30.0, 45.0, 90.0)
+
+
+def nice_limit(peak: float) -> float:
+    """The symmetric y-axis half-range shown for a trace whose largest |value| is ``peak``."""
+    if not math.isfinite(peak):
+        return _NICE_LIMITS[0]
+    for limit in _NICE_LIMITS:
+        if peak <= limit * 0.98:
+            return limit
+    return float(np.ceil(peak / 10.0) * 10.0)
+
+
+def braille_cells(
+    t: np.ndarray,
+    y: np.ndarray,
+    t_end: float,
+    window_s: float,
+    ylim: float | tuple[float, float],
+    rows: int,
+    cols: int,
+) -> np.ndarray:
+    """Braille dot codes (rows x cols cells) of the line through (t, y) for
+    ``t_end - window_s <= t <= t_end`` (``t`` sorted), ``ylim`` a half-range or (low, high).
+
+    Min/max decimation: each dot column spans every sample that falls in it, joined to the
+    sample before, so that a one-sample excursion and a square edge are always drawn, however
+    many samples share a column.
+    """
+    low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
+    dot_rows, dot_cols = rows * 4, cols * 2
+    t0 = t_end - window_s
+    first = max(int(np.searchsorted(t, t0, side="left")) - 1, 0)  # joins the left edge
+    last = int(np.searchsorted(t, t_end, side="right"))
+    if last - first < 1 or (last - first == 1 and t[first] < t0):
+        return np.zeros((rows, cols), dtype=np.int64)
+    t, y = t[first:last], y[first:last]
+    col = np.clip(((t - t0) / window_s * dot_cols).astype(np.int64), 0, dot_cols - 1)
+    span = (high_y - low_y) or 1.0
+    scaled = np.nan_to_num((high_y - y) / span * (dot_rows - 1), nan=-1.0)
+    row = np.clip(np.rint(scaled).astype(np.int64), 0, dot_rows - 1)
+    prev = np.concatenate((row[:1], row[:-1]))
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(col)) + 1))
+    low = np.full(dot_cols, dot_rows, dtype=np.int64)
+    high = np.full(dot_cols, -1, dtype=np.int64)
+    present = col[starts]
+    low[present] = np.minimum.reduceat(np.minimum(row, prev), starts)
+    high[present] = np.maximum.reduceat(np.maximum(row, prev), starts)
+    index = np.arange(dot_rows)[:, None]
+    dots = (index >= low[None, :]) & (index <= high[None, :])
+    cells = dots.reshape(rows, 4, cols, 2).astype(np.int64)
+    return np.einsum("rasb,ab->rs", cells, BRAILLE_BITS)
+
+
+def braille_text(codes: np.ndarray) -> list[str]:
+    """One string per row of braille codes (0 is a space)."""
+    chars = np.where(codes != 0, codes + 0x2800, 0x20).astype("<u4")
+    text = chars.tobytes().decode("utf-32-le")
+    width = codes.shape[1]
+    return [text[r * width : (r + 1) * width] for r in range(codes.shape[0])]
+
+
+def zero_line(rows: int, cols: int, ylim: float | tuple[float, float]) -> np.ndarray:
+    """A dotted line at y = 0 (braille codes), if 0 is in view."""
+    low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
+    out = np.zeros((rows, cols), dtype=np.int64)
+    if not low_y <= 0.0 <= high_y or high_y == low_y:
+        return out
+    dot = round(high_y / (high_y - low_y) * (rows * 4 - 1))
+    out[dot // 4, ::2] = BRAILLE_BITS[dot % 4, 0]
+    return out
+
+
+def time_ticks(t_end: float, window_s: float) -> tuple[str, str]:
+    """The time axis' left and right labels."""
+    return f"{t_end - window_s:.1f} s", f"{t_end:.1f} s"
+
+
+# ---------------------------------------------------------------------------- Bode
+
+
+@dataclass(frozen=True)
+class BodePoint:
+    """One analysed frequency of a sweep (the fin's response)."""
+
+    controller: str
+    freq_hz: float
+    mag_db: float
+    phase_deg: float
+    rate_limited: bool
+
+
+#: per controller: (glyph, glyph when rate-limited), so that neither needs colour to be told
+BODE_GLYPHS = {"pid": ("●", "○"), "mpid": ("◆", "◇")}
+_OTHER_GLYPHS = ("■", "□")
+
+
+def bode_glyph(controller: str, rate_limited: bool) -> str:
+    pair = BODE_GLYPHS.get(controller, _OTHER_GLYPHS)
+    return pair[1] if rate_limited else pair[0]
+
+
+def log_column(freq_hz: float, f_min: float, f_max: float, cols: int) -> int:
+    """The column of ``freq_hz`` on a log axis from ``f_min`` to ``f_max``."""
+    if f_max <= f_min:
+        return cols // 2
+    fraction = (math.log10(freq_hz) - math.log10(f_min)) / (math.log10(f_max) - math.log10(f_min))
+    return min(max(round(fraction * (cols - 1)), 0), cols - 1)
+
+
+def value_row(value: float, low: float, high: float, rows: int) -> int | None:
+    """The row (0 at the top) of ``value`` on a linear axis, None if it is not a number."""
+    if not math.isfinite(value):
+        return None
+    fraction = (high - value) / ((high - low) or 1.0)
+    return min(max(round(fraction * (rows - 1)), 0), rows - 1)
+
+
+def bode_limits(points: Sequence[BodePoint]) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(magnitude dB low, high) and (phase deg low, high): the -3 dB and -90 deg lines always in
+    view, rounded out to 3 dB and 45 deg."""
+    mags = [pt.mag_db for pt in points if math.isfinite(pt.mag_db)]
+    phases = [pt.phase_deg for pt in points if math.isfinite(pt.phase_deg)]
+    mag_low = min([-6.0, *mags])
+    mag_high = max([3.0, *mags])
+    phase_low = min([-135.0, *phases])
+    phase_high = max([0.0, *phases])
+    return (
+        (math.floor(mag_low / 3.0) * 3.0, math.ceil(mag_high / 3.0) * 3.0),
+        (math.floor(phase_low / 45.0) * 45.0, math.ceil(phase_high / 45.0) * 45.0),
+    )

@@ -1,0 +1,129 @@
+"""Replay of a recorded session, without any widget: the telemetry in engineering units, the
+tests it recorded (from their test_start / test_end events), and the campaign's analysis run
+on a span the operator chooses.
+
+Imports no textual. ``load_replay`` reads the whole file: call it from a worker thread.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, cast
+
+from bench.analysis import AnalysisSettings
+from bench.experiments import analyse_sine, analyse_square, analyse_step
+from bench.results import TestResult
+from bench.runner import WaveformRun
+from bench.session import read_session
+from bench.telemetry import TelemetryArrays
+
+ANALYSES = ("square", "step", "sine")
+DEFAULT_MAX_CURRENT_A = 6.0
+
+
+@dataclass(frozen=True)
+class RecordedRun:
+    """A test the session recorded: its name, waveform and span on the OBC clock."""
+
+    name: str
+    kind: str
+    params: dict[str, Any]
+    t_start_s: float
+    t_end_s: float
+
+    @property
+    def analysis(self) -> str:
+        """The analysis that fits its waveform (sine for a sine, else step metrics)."""
+        return self.kind if self.kind in ANALYSES else "square"
+
+
+@dataclass
+class ReplayData:
+    path: Path
+    telemetry: TelemetryArrays
+    runs: list[RecordedRun] = field(default_factory=list)
+    truncated: bool = False
+    message_count: int = 0
+    max_current_a: float = DEFAULT_MAX_CURRENT_A
+
+    @property
+    def t_first_s(self) -> float:
+        return float(self.telemetry.t_s[0]) if len(self.telemetry) else 0.0
+
+    @property
+    def t_last_s(self) -> float:
+        return float(self.telemetry.t_s[-1]) if len(self.telemetry) else 0.0
+
+    def describe(self) -> str:
+        state = "cut short (read up to the damage)" if self.truncated else "complete"
+        return (
+            f"{self.path}: {self.t_last_s - self.t_first_s:.1f} s of OBC time, "
+            f"{len(self.telemetry):,} samples, {self.message_count:,} messages, "
+            f"{len(self.runs)} test(s), {state}"
+        )
+
+
+def load_replay(path: str | Path) -> ReplayData:
+    """Read a session file (complete, in progress or cut short); SessionFileError if it is
+    not one."""
+    session = read_session(path)
+    tel = session.telemetry()
+    runs: list[RecordedRun] = []
+    open_runs: dict[str, tuple[float, dict[str, Any]]] = {}
+    for event in session.events():
+        t_s = event.log_time_ns / 1e9
+        if event.kind == "test_start":
+            waveform = event.fields.get("waveform", {})
+            open_runs[event.text] = (t_s, waveform if isinstance(waveform, dict) else {})
+        elif event.kind == "test_end" and event.text in open_runs:
+            start, waveform = open_runs.pop(event.text)
+            kind = str(waveform.get("kind", ""))
+            params = {k: v for k, v in waveform.items() if k != "kind"}
+            runs.append(RecordedRun(event.text, kind, params, start, t_s))
+    max_current = session.scaling.max_current_a if session.scaling else DEFAULT_MAX_CURRENT_A
+    return ReplayData(Path(path), tel, runs, session.truncated, session.message_count, max_current)
+
+
+@dataclass(frozen=True)
+class _Span:
+    """What the analysis functions read of a run: its telemetry."""
+
+    telemetry: TelemetryArrays
+
+
+def analyse_span(
+    data: ReplayData,
+    t_start_s: float,
+    t_end_s: float,
+    analysis: str,
+    freq_hz: float | None = None,
+    settings: AnalysisSettings | None = None,
+) -> TestResult:
+    """The campaign's analysis (``analyse_square`` / ``analyse_step`` / ``analyse_sine``) on
+    ``t_start_s <= t < t_end_s``; ValueError names what is wrong with the span."""
+    if analysis not in ANALYSES:
+        raise ValueError(f"analysis: pick one of {', '.join(ANALYSES)}")
+    if not (math.isfinite(t_start_s) and math.isfinite(t_end_s)) or t_end_s <= t_start_s:
+        raise ValueError(f"span: 'to' must be after 'from' (got {t_start_s:g} to {t_end_s:g} s)")
+    tel = data.telemetry
+    span = tel.select((tel.t_s >= t_start_s) & (tel.t_s < t_end_s))
+    if len(span) < 10:
+        raise ValueError(
+            f"span: {len(span)} samples between {t_start_s:g} and {t_end_s:g} s (the recording "
+            f"covers {data.t_first_s:.1f} to {data.t_last_s:.1f} s)"
+        )
+    settings = settings or AnalysisSettings()
+    run = cast(WaveformRun, _Span(span))  # the analysis reads run.telemetry only
+    signals: dict[str, Any]
+    if analysis == "square":
+        signals = dict(analyse_square(run, settings))
+    elif analysis == "step":
+        signals = dict(analyse_step(run, settings))
+    else:
+        if freq_hz is None or not freq_hz > 0:
+            raise ValueError("frequency: give the sine's frequency (> 0 Hz)")
+        signals = dict(analyse_sine(run, freq_hz, settings, data.max_current_a))
+    name = f"replay {t_start_s:.2f}-{t_end_s:.2f} s"
+    return TestResult(name, analysis, 1, settings, True, **signals)

@@ -1,0 +1,235 @@
+"""The plots: a braille trace of several channels against OBC time, and the Bode view of a
+sweep (magnitude and phase against a log frequency axis, controllers overlaid).
+
+Both are line-API widgets: the rows are built once per data update (only when the widget is on
+screen), as a few segments per row, and served from that cache until the next update.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from rich.segment import Segment
+from rich.style import Style
+from textual.strip import Strip
+from textual.widget import Widget
+
+from bench.tui.plotting import (
+    BodePoint,
+    bode_glyph,
+    bode_limits,
+    braille_cells,
+    braille_text,
+    log_column,
+    nice_limit,
+    time_ticks,
+    value_row,
+    zero_line,
+)
+
+AXIS_STYLE = "grey50"
+AXIS_WIDTH = 7
+
+
+class TracePlot(Widget):
+    """Channels against OBC time in braille dots, min/max decimated; ``set_data`` redraws."""
+
+    can_focus = False
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._t = np.empty(0)
+        self._series: list[tuple[np.ndarray, Style]] = []
+        self._t_end = 0.0
+        self._window_s = 10.0
+        self._ylim: float | tuple[float, float] | None = None
+        self._note = "waiting for telemetry…"
+        self._lines: list[Strip] = []
+        self._built_for: tuple[int, int] | None = None
+        self._axis = Style.parse(AXIS_STYLE)
+        self._styles: dict[str, Style] = {}
+        self.builds = 0  # how many times the rows were rebuilt (the benchmark reads it)
+
+    def set_data(
+        self,
+        t: np.ndarray,
+        series: Sequence[tuple[np.ndarray, str]],
+        *,
+        t_end: float | None = None,
+        window_s: float = 10.0,
+        ylim: float | tuple[float, float] | None = None,
+        note: str = "",
+    ) -> None:
+        """``series``: (values, style) drawn in order (the last on top); ``ylim`` None: a
+        symmetric range that fits the window's values."""
+        self._t = t
+        self._series = [(values, self._style(style)) for values, style in series]
+        self._t_end = float(t[-1]) if t_end is None and len(t) else (t_end or 0.0)
+        self._window_s = window_s
+        self._ylim = ylim
+        self._note = note
+        self._built_for = None
+        self.refresh()
+
+    def _style(self, name: str) -> Style:
+        style = self._styles.get(name)
+        if style is None:
+            style = self._styles[name] = Style.parse(name)
+        return style
+
+    def render_line(self, y: int) -> Strip:
+        width, height = self.content_size
+        if self._built_for != (width, height):
+            self._lines = self._build(width, height)
+            self._built_for = (width, height)
+            self.builds += 1
+        return self._lines[y] if y < len(self._lines) else Strip.blank(width)
+
+    def _limits(self) -> float | tuple[float, float]:
+        if self._ylim is not None:
+            return self._ylim
+        t0 = self._t_end - self._window_s
+        lo = int(np.searchsorted(self._t, t0, side="left"))
+        hi = int(np.searchsorted(self._t, self._t_end, side="right"))
+        peak = 0.0
+        for values, _style in self._series:
+            if hi > lo:
+                peak = max(peak, float(np.nanmax(np.abs(values[lo:hi]), initial=0.0)))
+        return nice_limit(peak)
+
+    def _build(self, width: int, height: int) -> list[Strip]:
+        cols, rows = width - AXIS_WIDTH, height - 1
+        if cols < 4 or rows < 1 or len(self._t) == 0 or not self._series:
+            note = "waiting for telemetry…" if len(self._t) == 0 else "(no channel chosen)"
+            if cols < 4 or rows < 1:
+                note = "(too small)"
+            return [Strip([Segment(note[:width], self._axis)])]
+        ylim = self._limits()
+        codes = np.zeros((rows, cols), dtype=np.int64)
+        owner = np.zeros((rows, cols), dtype=np.int64)
+        for number, (values, _style) in enumerate(self._series, start=1):
+            cells = braille_cells(self._t, values, self._t_end, self._window_s, ylim, rows, cols)
+            codes |= cells
+            owner[cells != 0] = number
+        codes = np.where(codes != 0, codes, zero_line(rows, cols, ylim))
+        styles = [self._axis, *(style for _values, style in self._series)]
+        low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
+        labels = {0: f"{high_y:+.3g}", rows - 1: f"{low_y:+.3g}"}
+        if rows >= 5 and low_y < 0 < high_y:
+            labels[round(high_y / (high_y - low_y) * (rows - 1))] = "0"
+        lines = []
+        texts = braille_text(codes)
+        for r in range(rows):
+            chars = texts[r]
+            segments = [Segment(f"{labels.get(r, ''):>{AXIS_WIDTH - 1}}┤", self._axis)]
+            row_owner = owner[r]
+            breaks = np.flatnonzero(np.diff(row_owner)) + 1
+            start = 0
+            for stop in [*breaks.tolist(), cols]:
+                segments.append(Segment(chars[start:stop], styles[row_owner[start]]))
+                start = stop
+            lines.append(Strip(segments, width))
+        left, right = time_ticks(self._t_end, self._window_s)
+        middle = self._note
+        gap = max(cols - len(left) - len(right) - len(middle), 2)
+        footer = " " * AXIS_WIDTH + left + " " * (gap // 2) + middle
+        footer += " " * (gap - gap // 2) + right
+        lines.append(Strip([Segment(footer[:width], self._axis)]))
+        return lines
+
+
+class BodePlot(Widget):
+    """Magnitude (dB) over phase (deg) against a log frequency axis, one glyph per controller,
+    hollow where the motor was rate-limited; -3 dB and -90 deg marked. Fills in point by point
+    (``add_point``)."""
+
+    can_focus = False
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.points: list[BodePoint] = []
+        self.f_min, self.f_max = 0.1, 3.0
+        self._styles: dict[str, Style] = {}
+        self._axis = Style.parse(AXIS_STYLE)
+        self._lines: list[Strip] = []
+        self._built_for: tuple[int, int] | None = None
+
+    def reset(self, freqs_hz: Sequence[float], styles: dict[str, str]) -> None:
+        """A new sweep over ``freqs_hz``; ``styles`` per controller."""
+        self.points = []
+        if freqs_hz:
+            self.f_min, self.f_max = min(freqs_hz), max(freqs_hz)
+        self._styles = {name: Style.parse(style) for name, style in styles.items()}
+        self._built_for = None
+        self.refresh()
+
+    def add_point(self, point: BodePoint) -> None:
+        self.points.append(point)
+        self._built_for = None
+        self.refresh()
+
+    def render_line(self, y: int) -> Strip:
+        width, height = self.content_size
+        if self._built_for != (width, height):
+            self._lines = self._build(width, height)
+            self._built_for = (width, height)
+        return self._lines[y] if y < len(self._lines) else Strip.blank(width)
+
+    def _build(self, width: int, height: int) -> list[Strip]:
+        cols = width - AXIS_WIDTH
+        if cols < 8 or height < 5:
+            return [Strip([Segment("(too small for the Bode view)"[:width], self._axis)])]
+        if not self.points:
+            note = "no sweep point yet: the Bode view fills in as each frequency is analysed"
+            return [Strip([Segment(note[:width], self._axis)])]
+        mag_rows = (height - 2) // 2
+        phase_rows = height - 2 - mag_rows
+        (mag_low, mag_high), (phase_low, phase_high) = bode_limits(self.points)
+        lines: list[Strip] = []
+        lines += self._pane(cols, mag_rows, mag_low, mag_high, -3.0, "dB", "mag_db")
+        lines += self._pane(cols, phase_rows, phase_low, phase_high, -90.0, "°", "phase_deg")
+        left, right = f"{self.f_min:g} Hz", f"{self.f_max:g} Hz (log)"
+        axis = " " * AXIS_WIDTH + left + " " * max(cols - len(left) - len(right), 1) + right
+        lines.append(Strip([Segment(axis[:width], self._axis)]))
+        legend = " " * AXIS_WIDTH
+        segments = [Segment(legend, self._axis)]
+        for controller in dict.fromkeys(pt.controller for pt in self.points):
+            style = self._styles.get(controller, Style())
+            segments.append(Segment(f"{bode_glyph(controller, False)} {controller}  ", style))
+        segments.append(Segment("hollow: rate-limited", self._axis))
+        lines.append(Strip(segments, width).crop(0, width))
+        return lines[:height]
+
+    def _pane(
+        self, cols: int, rows: int, low: float, high: float, mark: float, unit: str, field: str
+    ) -> list[Strip]:
+        grid = [[" "] * cols for _ in range(rows)]
+        owner: list[list[str]] = [[""] * cols for _ in range(rows)]
+        mark_row = value_row(mark, low, high, rows)
+        if mark_row is not None:
+            grid[mark_row] = ["·"] * cols
+        for point in self.points:
+            row = value_row(getattr(point, field), low, high, rows)
+            if row is None:
+                continue
+            col = log_column(point.freq_hz, self.f_min, self.f_max, cols)
+            grid[row][col] = bode_glyph(point.controller, point.rate_limited)
+            owner[row][col] = point.controller
+        labels = {0: f"{high:+g}", rows - 1: f"{low:+g}"}
+        if mark_row is not None:
+            labels.setdefault(mark_row, f"{mark:+g}")
+        out = []
+        for r in range(rows):
+            label = labels.get(r, unit if r == rows // 2 else "")
+            segments = [Segment(f"{label:>{AXIS_WIDTH - 1}}┤", self._axis)]
+            run, run_owner = "", owner[r][0]
+            for c in range(cols):
+                if owner[r][c] != run_owner:
+                    segments.append(Segment(run, self._styles.get(run_owner, self._axis)))
+                    run, run_owner = "", owner[r][c]
+                run += grid[r][c]
+            segments.append(Segment(run, self._styles.get(run_owner, self._axis)))
+            out.append(Strip(segments, AXIS_WIDTH + cols))
+        return out
