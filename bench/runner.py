@@ -203,7 +203,9 @@ class WaveformRun:
             samples=len(tel),
             telemetry_frames_expected=int(expected),
             telemetry_frames_missing=int(max(missing, 0)),
-            reference_echo_mismatches=echo_mismatches(self.streamed, tel),
+            reference_echo_mismatches=echo_mismatches(
+                self.streamed, tel, self.config.reference_mode
+            ),
             late_setpoints=self.streamed.late_setpoints,
             faults=tuple(
                 FaultRecord(f.tick, p.enum_name(p.FaultCode, f.code).lower(), f.detail)
@@ -228,13 +230,35 @@ def gains_of(config: p.Config | p.ConfigReport) -> Gains:
     return Gains(config.kp_v_per_deg, config.ki_v_per_deg_s, config.kd_v_s_per_deg)
 
 
-def echo_mismatches(streamed: StreamedWaveform, tel: TelemetryArrays) -> int:
-    """Samples whose echoed reference differs from the setpoint in force at that tick."""
+def echo_mismatches(
+    streamed: StreamedWaveform, tel: TelemetryArrays, reference_mode: int = p.ReferenceMode.HOLD
+) -> int:
+    """Samples whose echoed reference differs from the reference the OBC should apply at that
+    tick: the setpoint in force, or in reference mode LINEAR the value interpolated towards
+    the next setpoint as SPEC section 6 defines it (integers, rounded half away from zero).
+    The difference shows in full-rate telemetry, whose 2 kHz samples fall between setpoints."""
     if len(tel) == 0:
         return len(streamed.apply_ticks)
-    index = np.searchsorted(streamed.apply_ticks, tel.tick, side="right") - 1
+    apply_ticks = np.asarray(streamed.apply_ticks, dtype=np.int64)
+    refs = np.asarray(streamed.ref_mdeg, dtype=np.int64)
+    index = np.searchsorted(apply_ticks, tel.tick, side="right") - 1
     valid = index >= 0
-    expected = streamed.ref_mdeg[index[valid]]
+    index, ticks = index[valid], tel.tick[valid]
+    expected = refs[index]
+    if reference_mode == p.ReferenceMode.LINEAR and len(apply_ticks) > 1:
+        has_next = index + 1 < len(apply_ticks)
+        following = np.minimum(index + 1, len(apply_ticks) - 1)
+        span = apply_ticks[following] - apply_ticks[index]
+        delta = refs[following] - expected
+        ramp = (
+            has_next
+            & (span > 0)
+            & (span <= p.INTERPOLATE_MAX_TICKS)
+            & (np.abs(delta) <= p.INTERPOLATE_MAX_STEP_MDEG)
+        )
+        safe_span = np.where(span > 0, span, 1)
+        step = (2 * np.abs(delta) * (ticks - apply_ticks[index]) + safe_span) // (2 * safe_span)
+        expected = np.where(ramp, expected + np.sign(delta) * step, expected)
     echoed = np.rint(tel.ref_deg[valid] * MDEG_PER_DEG).astype(np.int64)
     return int(np.count_nonzero(expected != echoed))
 
