@@ -113,8 +113,8 @@ class BenchApp(RunsMixin, App[int]):
         Binding("ctrl+r", "tab('results')", "Results", show=False, priority=True),
         Binding("ctrl+l", "tab('log')", "Log", show=False, priority=True),
         Binding("f7", "pause", "Pause", key_display="F7", priority=True),
-        Binding("f8", "window", "Window", key_display="F8", priority=True),
-        Binding("f10", "zoom", "Zoom", key_display="F10", priority=True),
+        Binding("f8", "window", "Window", key_display="F8", show=False, priority=True),
+        Binding("f10", "zoom", "Zoom", key_display="F10", show=False, priority=True),
         Binding("ctrl+n", "note", "Note", key_display="^n", priority=True),
         Binding("ctrl+o", "replay", "Replay", key_display="^o", priority=True),
         Binding("question_mark", "help", "Help", show=False),  # a field takes "?" first
@@ -216,10 +216,14 @@ class BenchApp(RunsMixin, App[int]):
     def _post_link_event(self, kind: str, text: str) -> None:
         self.post_message(LinkEvent(kind, text))
 
-    def on_session_opened(self, message: SessionOpened) -> None:
+    async def on_session_opened(self, message: SessionOpened) -> None:
         if self.connect_screen is not None:
             self.connect_screen.show_identity(describe_session(message.session))
-            self.push_screen(self.view)
+            self.view = ConsoleScreen()  # composed afresh on the running app
+            await self.push_screen(self.view)
+            # shown once the console's widgets are composed
+            self.call_after_refresh(self._attach_session, message.session)
+            return
         self._attach_session(message.session)
 
     def on_session_failed(self, message: SessionFailed) -> None:
@@ -287,7 +291,7 @@ class BenchApp(RunsMixin, App[int]):
         """20 Hz: the telemetry since the last poll from the engine's ring, then redraw the
         console if it is on screen (the buffer fills whatever is shown)."""
         link, trace = self.link, self.trace
-        if link is None or trace is None:
+        if link is None or trace is None or not self.screen_stack:  # not yet, or exiting
             return
         self._cursor, rows = link.telemetry_since(self._cursor)
         trace.add(rows)
@@ -309,6 +313,8 @@ class BenchApp(RunsMixin, App[int]):
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
         link = self.link
+        if not self.screen_stack:
+            return action in SAFETY_ACTIONS
         on_console = self.screen is self.view
         if action == "reset":
             return self.estop_latched or (link is not None and link.state == p.ObcState.FAULT)

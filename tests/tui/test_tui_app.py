@@ -43,7 +43,7 @@ def text_of(app: BenchApp, selector: str) -> str:
     the keys it shows)."""
     if selector == "Footer":
         return "  ".join(text_of_widget(key) for key in app.screen.query("FooterKey"))
-    return text_of_widget(app.query_one(selector))
+    return text_of_widget(app.screen.query_one(selector))
 
 
 def text_of_widget(widget: Any) -> str:

@@ -170,7 +170,7 @@ class ConsoleScreen(Screen[None]):
                         with TabPane("Log", id="tab-log"):
                             yield self.log_tab
                     yield self.log_view
-        yield Footer()
+        yield Footer(compact=True)
 
     def on_mount(self) -> None:
         titles = {
@@ -278,7 +278,7 @@ class ConsoleScreen(Screen[None]):
             back = f", {view.offset_s:.1f} s back (←/→)" if view.offset_s else " (←/→ pan)"
             text = Text(f"❚❚ PAUSED{back} F7 resumes", "bold reverse")
         else:
-            text = Text("▶ live  F7 pause  F8 window", "grey50")
+            text = Text("▶ live  F7 pause  F8 window  F10 zoom", "grey50")
         self.view_state.update(text, layout=False)
 
     def toggle_pause(self, trace: TraceBuffer | None) -> bool:

@@ -83,7 +83,7 @@ class FieldCheck(Widget):
 
     def show_message(self, text: str | Text, *, error: bool = False, field: str = "") -> None:
         message = self.query_one(f"#{self.message_id}", Static)
-        message.update(text, layout=False)  # one line, always
+        message.update(text)  # up to two lines (a re-layout: messages are rare)
         message.set_class(error, "error")
         self._message_field = field
         if field:
@@ -218,9 +218,9 @@ class ControllerForm(FieldCheck):
                     yield Label(label, classes="form-label wide-label")
                     yield Input("", id=name, compact=True)
                     yield Label(unit, classes="form-unit")
-            with Horizontal(classes="form-row"):
-                yield Button("Apply", id="apply", variant="primary", compact=True)
-                yield Button("From OBC", id="ctrl-reload", compact=True)
+                    if name == "output-limit":
+                        yield Button("Apply ⏎", id="apply", variant="primary", compact=True)
+                        yield Button("From OBC", id="ctrl-reload", compact=True)
             yield Static("", id="ctrl-message", classes="message")
 
     def values(self) -> dict[str, str]:

@@ -87,13 +87,15 @@ class LivePanel(Static):
         flags = ", ".join(sample.flag_names) or NO_VALUE
         if compact:
             text = Text(no_wrap=True, overflow="ellipsis")
-            text.append(f"ref {sample.ref_deg:+7.2f}", REF_STYLE)
-            text.append("  ")
-            text.append(f"fin (pot) {sample.pot_deg:+7.2f}", FIN_STYLE)
-            text.append(f"  enc {sample.encoder_fin_deg:+7.2f} deg\n")
+            text.append(f"ref {sample.ref_deg:+.2f}", REF_STYLE)
+            text.append(" ")
+            text.append(f"pot {sample.pot_deg:+.2f}", FIN_STYLE)
+            text.append(" ")
+            text.append(f"enc {sample.encoder_fin_deg:+.2f}", ENC_STYLE)
+            text.append(f" deg  t {sample.t_s:.1f} s\n")
             text.append(
-                f"load {sample.load_nm:+6.2f} N m  u {sample.u_v:+5.2f} V  "
-                f"I {sample.current_a:+5.2f} A  t {sample.t_s:8.2f} s  {flags}"
+                f"u {sample.u_v:+5.2f} V  I {sample.current_a:+5.2f} A  "
+                f"load {sample.load_nm:+5.2f} N m  {flags}"
             )
             self.update(text, layout=False)
             return
@@ -129,8 +131,12 @@ class HealthPanel(Static):
         lead = fmt(health.get("setpoint_lead_ms"), ".0f", " ms")
         if compact:
             self.update(
-                f"rx {rx} frames/s  CRC {crc}  lost {lost}\n"
-                f"late {late}  disc {disconnects}  stall {stall}  lead {lead}",
+                Text(
+                    f"rx {rx}/s CRC {crc} lost {lost}\n"
+                    f"late {late} disc {disconnects} stall {stall}",
+                    no_wrap=True,
+                    overflow="ellipsis",
+                ),
                 layout=False,
             )
             return
@@ -182,6 +188,11 @@ def size_text(size: int) -> str:
     return f"{size} B"
 
 
+def fit_path(path: str, width: int) -> str:
+    """``path`` in ``width`` characters: its start elided, so the file and its folder show."""
+    return path if len(path) <= width else "…" + path[len(path) - width + 1 :]
+
+
 class RecordingBadge(Static):
     """Always on: ``● REC`` with the file, the time recorded, its size and message count; what
     stopped it when it stopped."""
@@ -208,10 +219,9 @@ class RecordingBadge(Static):
                 size = size_text(self.path.stat().st_size)
             except OSError:
                 size = "?"
-            name = self.path.name if compact else str(self.path)
-            text = f"● REC {clock} {size} {messages:,} msg  {name}"
-            if compact:
-                text = f"● REC {clock} {size} {messages:,} msg"
+            head = f"● REC {clock} {size} {messages:,} msg  "
+            room = max(self.size.width - 2 - len(head), 12)
+            text = head + fit_path(str(self.path), room)
             css = "rec-on"
         if text != self._shown:
             self._shown = text
