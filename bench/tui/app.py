@@ -53,6 +53,7 @@ from bench.tui.screens.note import NoteScreen
 from bench.tui.screens.replay import ReplayScreen
 from bench.tui.summary import describe_session
 
+HERE = Path(__file__).resolve().parent
 POLL_PERIOD_S = 0.05
 ESTOP_ACK_WAIT_S = 2.0
 SAFETY_ACTIONS = ("estop", "stop", "reset", "start", "quit")
@@ -87,12 +88,13 @@ class BenchApp(RunsMixin, App[int]):
     options preselected (``bench`` without ``--port``); ``connect_error`` shows there.
     """
 
-    # every screen's styles (a default screen's own CSS_PATH would not be loaded)
+    # every screen's styles (a default screen's own CSS_PATH would not be loaded), found
+    # beside this module whatever subclass runs it
     CSS_PATH: ClassVar = [
-        "app.tcss",
-        "screens/console.tcss",
-        "screens/connect.tcss",
-        "screens/replay.tcss",
+        HERE / "app.tcss",
+        HERE / "screens" / "console.tcss",
+        HERE / "screens" / "connect.tcss",
+        HERE / "screens" / "replay.tcss",
     ]
     TITLE = "afc-bench"
     ENABLE_COMMAND_PALETTE = True
@@ -159,6 +161,7 @@ class BenchApp(RunsMixin, App[int]):
         self._cursor = 0
         self._bindings_for: tuple[Any, ...] = ()
         self.polls = 0  # polls that found the console on screen (the benchmark reads it)
+        self.rows_lost = 0  # telemetry rows the ring overwrote before the UI read them
         self.view = ConsoleScreen()
         self.connect_screen: ConnectScreen | None = None
 
@@ -171,7 +174,7 @@ class BenchApp(RunsMixin, App[int]):
     def on_mount(self) -> None:
         self.set_interval(POLL_PERIOD_S, self._poll)
         if self.session is not None:
-            self._attach_session(self.session)
+            self.call_after_refresh(self._attach_session, self.session)  # once composed
         elif not self.start_on_connect:
             self._open(self.options)
 
@@ -248,6 +251,7 @@ class BenchApp(RunsMixin, App[int]):
 
             session.on_event = chained
         self.open_error = ""
+        self._cursor = 0  # this session's ring, from its start
         self.trace = TraceBuffer(session.scaling)
         self.view.show_session(session)
         self._command("free-run", lambda: link.set_free_run("paced"))  # lockstep: OBC time runs
@@ -293,7 +297,10 @@ class BenchApp(RunsMixin, App[int]):
         link, trace = self.link, self.trace
         if link is None or trace is None or not self.screen_stack:  # not yet, or exiting
             return
-        self._cursor, rows = link.telemetry_since(self._cursor)
+        cursor, rows = link.telemetry_since(self._cursor)
+        if self._cursor:  # rows the ring overwrote before this reader saw them
+            self.rows_lost += max(cursor - self._cursor - len(rows), 0)
+        self._cursor = cursor
         trace.add(rows)
         if self.estop_pending and link.estop_latched:
             self.estop_pending = False  # the engine holds the latch now

@@ -21,16 +21,17 @@ TRACE_WINDOW_S = 10.0  # the default one
 HISTORY_S = 130.0  # kept behind the newest sample: a paused 60 s view survives a minute more
 MAX_SAMPLES = 270_000  # HISTORY_S of full-rate (2 kHz) telemetry
 
-#: name -> (label, unit, TelemetryArrays column); the first three share the angle plot
+#: name -> (label, unit, TelemetryArrays column); the first three share the angle plot, drawn
+#: in this order (the fin's potentiometer on top)
 CHANNELS: dict[str, tuple[str, str, str]] = {
     "ref": ("reference", "deg", "ref_deg"),
-    "pot": ("fin (pot)", "deg", "pot_deg"),
     "enc": ("motor side (enc)", "deg", "encoder_fin_deg"),
+    "pot": ("fin (pot)", "deg", "pot_deg"),
     "u": ("output", "V", "u_v"),
     "i": ("current", "A", "current_a"),
     "load": ("load", "N m", "load_nm"),
 }
-ANGLE_CHANNELS = ("ref", "pot", "enc")
+ANGLE_CHANNELS = ("ref", "enc", "pot")
 DRIVE_CHANNELS = ("u", "i", "load")
 
 

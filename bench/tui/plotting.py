@@ -111,6 +111,9 @@ BODE_GLYPHS = {"pid": ("●", "○"), "mpid": ("◆", "◇")}
 _OTHER_GLYPHS = ("■", "□")
 
 
+BOTH_GLYPH = "◈"  # two controllers' points in one cell
+
+
 def bode_glyph(controller: str, rate_limited: bool) -> str:
     pair = BODE_GLYPHS.get(controller, _OTHER_GLYPHS)
     return pair[1] if rate_limited else pair[0]

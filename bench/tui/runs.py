@@ -52,6 +52,7 @@ from bench.tui.operations import (
 )
 from bench.tui.summary import results_tables
 from bench.tui.widgets.plot import BodePlot
+from bench.tui.widgets.progress import ProgressLine
 
 if TYPE_CHECKING:
     from bench.engine.client import RemoteLink
@@ -233,7 +234,7 @@ class RunsMixin:
     def on_run_progress(self, message: RunProgress) -> None:
         if isinstance(self.running, CampaignRequest):
             panel = self.view.campaign_panel
-            panel.query_one("#campaign-progress").update(progress=message.fraction)  # type: ignore[attr-defined]
+            panel.query_one("#campaign-progress", ProgressLine).set(message.fraction)
             panel.query_one("#campaign-now").update(  # type: ignore[attr-defined]
                 f"{message.label} {message.detail}".strip(), layout=False
             )

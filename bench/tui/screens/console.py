@@ -42,7 +42,8 @@ from bench.tui.widgets.panels import (
 from bench.tui.widgets.plot import BodePlot, TracePlot
 from bench.tui.widgets.results import MetricsPanel, ResultsView
 
-LIVE_NUMBERS_EVERY = 2  # refreshes: the numbers at 10 Hz are readable, and cheaper
+LIVE_NUMBERS_EVERY = 4  # polls: the numbers at 5 Hz are readable, and cheaper
+RECORDING_EVERY = 10  # polls: the recording badge at 2 Hz (its clock shows seconds)
 WIDE_MIN_COLUMNS, TALL_MIN_ROWS = 110, 30  # below: the compact (80x24) layout
 XWIDE_MIN_COLUMNS = 150  # from here the event log stands beside the tabs
 CHANNEL_STYLES = {
@@ -214,8 +215,9 @@ class ConsoleScreen(Screen[None]):
         self._refreshes += 1
         if new_frames or self._drawn[:1] != (trace.version,):
             self.draw_trace(trace)
-        if self._refreshes % LIVE_NUMBERS_EVERY == 0:
+        if self._refreshes % LIVE_NUMBERS_EVERY == 1:
             self.live_panel.show(trace.latest, compact=compact)
+        if self._refreshes % RECORDING_EVERY == 1:
             self.rec_badge.show(
                 messages=link.recording_messages, error=link.recording_error, compact=compact
             )

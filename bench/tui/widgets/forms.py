@@ -13,7 +13,7 @@ from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widget import Widget
-from textual.widgets import Button, DataTable, Input, Label, ProgressBar, RadioSet, Static
+from textual.widgets import Button, DataTable, Input, Label, RadioSet, Static
 
 import protocol as p
 from bench.tui.messages import ApplyRequested, LoadCampaignRequested, StartRequested
@@ -28,6 +28,7 @@ from bench.tui.operations import (
 )
 from bench.tui.widgets.choice import Choice
 from bench.tui.widgets.plot import BodePlot
+from bench.tui.widgets.progress import ProgressLine
 
 PROFILE_LABELS = {"standard": "standard 500 Hz", "full-rate": "full-rate 2 kHz"}
 CONTROLLER_LABELS = {"pid": "PID", "mpid": "modified PID", "both": "both"}
@@ -115,7 +116,7 @@ class TestForm(FieldCheck):
             yield Button("Start F5", id="start", variant="success", compact=True)
             yield Button("Stop Esc", id="stop", variant="warning", compact=True)
             yield Button("E-STOP F12", id="estop", variant="error", compact=True)
-            yield ProgressBar(total=1.0, show_eta=False, id="progress")
+            yield ProgressLine(id="progress", classes="progress")
         yield Static("", id="form-message", classes="message")
 
     def on_mount(self) -> None:
@@ -145,8 +146,7 @@ class TestForm(FieldCheck):
 
     def set_progress(self, fraction: float | None) -> None:
         """Show the fraction of the waveform streamed (None: no test)."""
-        fraction = 0.0 if fraction is None else min(max(fraction, 0.0), 1.0)
-        self.query_one("#progress", ProgressBar).update(progress=fraction)
+        self.query_one("#progress", ProgressLine).set(fraction)
 
 
 class SweepForm(FieldCheck):
@@ -172,7 +172,7 @@ class SweepForm(FieldCheck):
             yield radio_set("sweep-profile", PROFILE_NAMES, PROFILE_LABELS)
         with Horizontal(classes="form-row"):
             yield Button("Start F5", id="sweep-start", variant="success", compact=True)
-            yield ProgressBar(total=1.0, show_eta=False, id="sweep-progress")
+            yield ProgressLine(id="sweep-progress", classes="progress")
             yield Static("", id="sweep-point")
         yield Static("", id="sweep-message", classes="message")
         yield BodePlot(id="bode")
@@ -189,8 +189,7 @@ class SweepForm(FieldCheck):
         self.post_message(StartRequested("sweep", self.values()))
 
     def set_progress(self, fraction: float | None, text: str = "") -> None:
-        fraction = 0.0 if fraction is None else min(max(fraction, 0.0), 1.0)
-        self.query_one("#sweep-progress", ProgressBar).update(progress=fraction)
+        self.query_one("#sweep-progress", ProgressLine).set(fraction)
         self.query_one("#sweep-point", Static).update(text, layout=False)
 
 
@@ -232,8 +231,18 @@ class ControllerForm(FieldCheck):
         out["feedback"] = pressed(self, "feedback", FEEDBACKS)
         return out
 
+    _pending: p.ConfigReport | None = None
+
+    def on_mount(self) -> None:
+        if self._pending is not None:
+            self.call_after_refresh(self.load, self._pending)
+
     def load(self, report: p.ConfigReport) -> None:
-        """Fill the form from the OBC's configuration."""
+        """Fill the form from the OBC's configuration (once composed)."""
+        if not self.query("#kp"):
+            self._pending = report
+            return
+        self._pending = None
         for name, value in (
             ("kp", report.kp_v_per_deg),
             ("ki", report.ki_v_per_deg_s),
@@ -273,7 +282,7 @@ class CampaignPanel(FieldCheck):
             yield Button("Load", id="campaign-load", compact=True)
             yield Button("Run F5", id="campaign-start", variant="success", compact=True)
         with Horizontal(classes="form-row"):
-            yield ProgressBar(total=1.0, show_eta=False, id="campaign-progress")
+            yield ProgressLine(id="campaign-progress", classes="progress")
             yield Static("", id="campaign-now")
         yield Static("", id="campaign-message", classes="message")
         with Horizontal(id="campaign-tables"):

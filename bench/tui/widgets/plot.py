@@ -17,6 +17,7 @@ from textual.strip import Strip
 from textual.widget import Widget
 
 from bench.tui.plotting import (
+    BOTH_GLYPH,
     BodePoint,
     bode_glyph,
     bode_limits,
@@ -198,7 +199,7 @@ class BodePlot(Widget):
         for controller in dict.fromkeys(pt.controller for pt in self.points):
             style = self._styles.get(controller, Style())
             segments.append(Segment(f"{bode_glyph(controller, False)} {controller}  ", style))
-        segments.append(Segment("hollow: rate-limited", self._axis))
+        segments.append(Segment(f"{BOTH_GLYPH} both  hollow: rate-limited", self._axis))
         lines.append(Strip(segments, width).crop(0, width))
         return lines[:height]
 
@@ -215,6 +216,9 @@ class BodePlot(Widget):
             if row is None:
                 continue
             col = log_column(point.freq_hz, self.f_min, self.f_max, cols)
+            if owner[row][col] not in ("", point.controller):
+                grid[row][col], owner[row][col] = BOTH_GLYPH, ""  # both controllers here
+                continue
             grid[row][col] = bode_glyph(point.controller, point.rate_limited)
             owner[row][col] = point.controller
         labels = {0: f"{high:+g}", rows - 1: f"{low:+g}"}
