@@ -96,6 +96,7 @@ class LinkHealth:
                 obc_frames_lost=obc.frames_lost,
                 obc_late_setpoints=obc.late_setpoints,
                 obc_overruns=obc.overruns,
+                obc_frame_timeouts=obc.frame_timeouts,
             )
         self._prev_rx = counters.frames_accepted
         self._prev_tx = tx_frames

@@ -103,7 +103,7 @@ class ReadSplit:
     frames: list[tuple[int, int, Any, int | None]]
 
 
-def split_read(decoder: p.StreamDecoder, data: bytes) -> ReadSplit:
+def split_read(decoder: p.StreamDecoder, data: bytes, now_s: float | None = None) -> ReadSplit:
     """Feed one read to ``decoder`` and split it for the recorder: the frames that end in it,
     and the residue, i.e. the read without the bytes of every TELEMETRY/TELEMETRY_FULL frame of
     the layout's exact size that ends in it (also the part of such a frame that is in this read
@@ -114,7 +114,7 @@ def split_read(decoder: p.StreamDecoder, data: bytes) -> ReadSplit:
     pieces: list[bytes] = []
     pos = start  # stream offset up to which ``data`` has been split
     sizes = _REBUILT_PAYLOAD_SIZES
-    for seq, msg_type, msg, offset, length in decoder.feed_frames_at(data):
+    for seq, msg_type, msg, offset, length in decoder.feed_frames_at(data, now_s):
         if msg is not None and sizes.get(msg_type) == length:
             cut = offset if offset > start else start
             if cut > pos:
@@ -503,8 +503,26 @@ class Link:
         self.profile = p.TelemetryProfile(config.telemetry_profile)
         return report
 
+    def expect(self, matches: Callable[[Any, int], bool]) -> PendingReply:
+        """Wait for a message that no request of ours answers directly (``wait``, then
+        ``forget`` it if it did not come)."""
+        pending = PendingReply(matches)
+        with self._state_lock:
+            self._waiters.append(pending)
+        return pending
+
     def arm(self) -> None:
-        self.command(p.Arm())
+        """ARM, and wait for its STATUS too (SPEC 8: "ACK, STATUS"): the tick it carries is
+        where the OBC armed, which a stream's first setpoint is stamped from; in lockstep
+        that makes the stream's start the same whatever the host's timing."""
+        status = self.expect(
+            lambda m, _seq: isinstance(m, p.Status) and m.state == p.ObcState.ARMED
+        )
+        try:
+            self.command(p.Arm())
+            status.wait()
+        finally:
+            self.forget(status)
 
     def disarm(self) -> None:
         self.command(p.Disarm())
@@ -714,9 +732,10 @@ class Link:
                 self._on_disconnect(str(error))
                 continue
             host_ns = time.time_ns()
+            now = time.monotonic()
             if data:
                 log_ns = self.obc_time_ns()
-                split = split_read(self.decoder, data)
+                split = split_read(self.decoder, data, now)
                 self._record(
                     "write_raw",
                     "rx",
@@ -729,7 +748,11 @@ class Link:
                 for seq, _msg_type, msg, offset in split.frames:
                     if msg is not None:  # malformed frames are counted by the decoder
                         self._dispatch(msg, host_ns, seq, offset)
-            now = time.monotonic()
+            # a false header that passed its check holds no frame up for long (SPEC 3): the
+            # frames behind it are in reads recorded whole already (no stream offset)
+            for seq, _msg_type, msg, _offset, _length in self.decoder.expire(now, 2):
+                if msg is not None:
+                    self._dispatch(msg, host_ns, seq, None)
             if now >= next_health:
                 next_health = now + HEALTH_PERIOD_S
                 self.publish_health(host_ns)

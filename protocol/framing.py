@@ -16,7 +16,10 @@ reflected, no final XOR; check value 0x29B1 for b"123456789". ``binascii.crc_hqx
 
 The header check lets the decoder reject a false sync (0xA5 0x5A inside a payload or in line
 noise) before waiting for the length it claims, so a false sync cannot swallow real frames.
-On any failure the decoder moves one byte past the sync it tried and searches again.
+On any failure the decoder moves one byte past the sync it tried and searches again. The 1/256
+false headers that pass the check are dropped when their frame is still incomplete
+FRAME_TIMEOUT_S after its header arrived (``expire``), so that one cannot hold up reception
+until as many bytes as it claims have trickled in (SPEC 1.1, section 3).
 """
 
 from __future__ import annotations
@@ -36,6 +39,9 @@ FRAME_OVERHEAD = HEADER_SIZE + CRC_SIZE
 MAX_PAYLOAD = 200
 CRC_INIT = 0xFFFF
 CRC_CHECK_VALUE = 0x29B1
+#: A frame still incomplete this long after its header arrived is dropped (SPEC 3, rule 4):
+#: a whole frame of MAX_PAYLOAD bytes takes 9 ms at 230400 baud.
+FRAME_TIMEOUT_S = 0.05
 
 _HEADER = struct.Struct("<2sBBH")  # sync, length, type, seq (header check appended separately)
 _HEAD_UNPACK = struct.Struct("<BBHB").unpack_from  # length, type, seq, header_check at offset 2
@@ -90,6 +96,8 @@ class DecoderCounters:
     frames_lost: the number of frames those gaps skipped ((seq - expected) mod 65536).
     unknown_types: accepted frames of a type this decoder does not know (skipped).
     malformed: accepted frames of a known type whose payload was too short for its layout.
+    frame_timeouts: valid headers whose frame was still incomplete FRAME_TIMEOUT_S after the
+        header arrived (one byte discarded each, like any failed sync).
     """
 
     frames_accepted: int = 0
@@ -101,6 +109,7 @@ class DecoderCounters:
     frames_lost: int = 0
     unknown_types: int = 0
     malformed: int = 0
+    frame_timeouts: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -120,6 +129,9 @@ class StreamDecoder:
         self._max_payload = max_payload
         self._expected_seq: int | None = None
         self._base = 0  # stream offset of self._buf[0]: bytes fed before it
+        # (stream offset, time) of a valid header whose frame is incomplete, when the feeder
+        # gives times: the frame timeout runs from there
+        self._partial: tuple[int, float] | None = None
         self.counters = DecoderCounters()
         self.last_seq: int | None = None
 
@@ -136,29 +148,55 @@ class StreamDecoder:
         """Bytes fed so far: the stream offset of the next byte fed."""
         return self._base + len(self._buf)
 
-    def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
-        """Append ``data`` and return every message now complete."""
-        return self._feed(data, 0)
+    def feed(self, data: bytes | bytearray | memoryview, now_s: float | None = None) -> list[Any]:
+        """Append ``data`` and return every message now complete. ``now_s``: the time the
+        data arrived (any monotonic clock, s), for the frame timeout (``expire``)."""
+        return self._feed(data, 0, now_s)
 
-    def feed_frames(self, data: bytes | bytearray | memoryview) -> list[tuple[int, int, Any]]:
+    def feed_frames(
+        self, data: bytes | bytearray | memoryview, now_s: float | None = None
+    ) -> list[tuple[int, int, Any]]:
         """Like ``feed``, as ``(seq, msg_type, message)`` per accepted frame of a known type;
         ``message`` is None for a malformed one (so that the receiver can NAK it)."""
-        return self._feed(data, 1)
+        return self._feed(data, 1, now_s)
 
     def feed_frames_at(
-        self, data: bytes | bytearray | memoryview
+        self, data: bytes | bytearray | memoryview, now_s: float | None = None
     ) -> list[tuple[int, int, Any, int, int]]:
         """Like ``feed_frames``, as ``(seq, msg_type, message, stream_offset, length)``:
         ``stream_offset`` is the offset of the frame's first (sync) byte in the stream, counted
         from the first byte ever fed; ``length`` is its payload length (a newer minor version
         may send a longer payload than this decoder's layout)."""
-        return self._feed(data, 2)
+        return self._feed(data, 2, now_s)
 
-    def _feed(self, data: bytes | bytearray | memoryview, detailed: int = 0) -> list[Any]:
+    def expire(self, now_s: float, detailed: int = 1) -> list[Any]:
+        """Drop an incomplete frame whose header arrived more than FRAME_TIMEOUT_S before
+        ``now_s`` (counted in ``frame_timeouts``; its first byte discarded) and decode what
+        the buffer holds after it: the messages found, as ``feed`` (``detailed`` 0),
+        ``feed_frames`` (1) or ``feed_frames_at`` (2) give them. Call it while waiting for
+        data; it does nothing unless the feeder gave times."""
+        out: list[Any] = []
+        while self._partial is not None and now_s - self._partial[1] > FRAME_TIMEOUT_S:
+            offset, since = self._partial
+            self._partial = None
+            start = offset - self._base
+            if not 0 <= start < len(self._buf):  # completed or dropped meanwhile
+                break
+            self.counters.frame_timeouts += 1
+            self.counters.bytes_discarded += start + 1
+            del self._buf[: start + 1]
+            self._base += start + 1
+            out.extend(self._feed(b"", detailed, since))
+        return out
+
+    def _feed(
+        self, data: bytes | bytearray | memoryview, detailed: int = 0, now_s: float | None = None
+    ) -> list[Any]:
         buf = self._buf
         buf += data
         n = len(buf)
         if n < HEADER_SIZE:
+            self._partial = None
             return []
         view = bytes(buf)  # one copy per call: cheap indexing and slicing below
         out: list[Any] = []
@@ -197,7 +235,12 @@ class StreamDecoder:
                 pos = i + 1
                 continue
             end = i + HEADER_SIZE + length + CRC_SIZE
-            if end > n:
+            if end > n:  # a valid header, its frame incomplete: the timeout runs from now
+                offset = self._base + i
+                if now_s is not None and (self._partial is None or self._partial[0] != offset):
+                    self._partial = (offset, now_s)
+                elif now_s is None:
+                    self._partial = None
                 break
             if crc_hqx(view[i + 2 : end - 2], 0xFFFF) != view[end - 2] | (view[end - 1] << 8):
                 c.crc_failures += 1
@@ -227,6 +270,8 @@ class StreamDecoder:
                 else:
                     append((seq, msg_type, msg, self._base + i, length))
             pos = end
+        if self._partial is not None and self._partial[0] < self._base + pos:
+            self._partial = None  # that frame was completed or dropped
         if pos:
             del buf[:pos]
             self._base += pos

@@ -21,5 +21,7 @@ SETPOINT_QUEUE_DEPTH = 64
 INTERPOLATE_MAX_TICKS = 8
 #: ... and at most this far apart in value are interpolated; a larger jump is a step.
 INTERPOLATE_MAX_STEP_MDEG = 1000
-#: CONFIG watchdog_ms default (SPEC 5): the OBC disarms after this long without a frame.
+#: CONFIG watchdog_ms default (SPEC 5): the OBC disarms after this long without a frame ...
 DEFAULT_WATCHDOG_MS = 100
+#: ... and at most this (SPEC 1.1, 8); 0 disables the watchdog (bench tests only).
+MAX_WATCHDOG_MS = 5000

@@ -19,7 +19,7 @@ from enum import IntEnum, IntFlag
 from typing import Any, ClassVar, NamedTuple
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1
 
 MDEG_PER_DEG = 1000  # the wire's units: angles in mdeg, voltages in mV, currents in mA
 MV_PER_V = 1000
@@ -160,11 +160,20 @@ def _fixed_decoder(cls: type, layout: struct.Struct) -> Callable[[Any, int, int]
     size = layout.size
     unpack_from = layout.unpack_from
     new = tuple.__new__
+    # a message that grew in a minor version (fields appended) also decodes from the shorter
+    # payload of the first version that had it, the newer fields at their defaults (SPEC 4)
+    first: struct.Struct | None = getattr(cls, "FIRST_LAYOUT", None)
+    defaults: tuple[Any, ...] = ()
+    if first is not None:
+        names = cls._fields[len(first.unpack(bytes(first.size))) :]  # type: ignore[attr-defined]
+        defaults = tuple(cls._field_defaults[name] for name in names)  # type: ignore[attr-defined]
 
     def decode(buf: Any, offset: int, length: int) -> Any:
-        if length < size:
-            return None
-        return new(cls, unpack_from(buf, offset))
+        if length >= size:
+            return new(cls, unpack_from(buf, offset))
+        if first is not None and length >= first.size:
+            return new(cls, first.unpack_from(buf, offset) + defaults)
+        return None
 
     return decode
 
@@ -641,6 +650,7 @@ class _LinkCountersFields(NamedTuple):
     late_setpoints: int
     frames_tx: int
     overruns: int
+    frame_timeouts: int = 0  # protocol 1.1
 
 
 class LinkCounters(_LinkCountersFields):
@@ -649,7 +659,8 @@ class LinkCounters(_LinkCountersFields):
     __slots__ = ()
 
     TYPE: ClassVar[MsgType] = MsgType.LINK_COUNTERS
-    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<12I")
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct("<13I")
+    FIRST_LAYOUT: ClassVar[struct.Struct] = struct.Struct("<12I")  # protocol 1.0
     payload = _fixed_payload
 
 

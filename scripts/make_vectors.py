@@ -80,7 +80,13 @@ SAMPLES = [
     ),
     (p.Status(40, p.ObcState.ARMED, p.ObcState.DISARMED, 0), 7),
     (p.Fault(200, p.FaultCode.WATCHDOG, p.ObcState.DISARMED, 0, 105), 8),
-    (p.LinkCounters(2000, 1000, 1, 2, 30, 1, 3, 0, 0, 4, 1500, 0), 9),
+    (p.LinkCounters(2000, 1000, 1, 2, 30, 1, 3, 0, 0, 4, 1500, 0, 2), 9),
+]
+
+# payloads of the first protocol version that had the message, shorter than today's layout:
+# a receiver decodes them with the appended fields at their defaults (SPEC section 4)
+FIRST_VERSION_SAMPLES = [
+    (p.LinkCounters(2000, 1000, 1, 2, 30, 1, 3, 0, 0, 4, 1500, 0), "1.0", 9),
 ]
 
 
@@ -191,6 +197,179 @@ def corrupted_streams() -> list[dict]:
     ]
 
 
+def timed_streams() -> list[dict]:
+    """Streams fed in chunks at given times, then expired at a time (SPEC 3, rule 4: a frame
+    still incomplete FRAME_TIMEOUT_S after its header arrived is dropped)."""
+    from binascii import crc_hqx
+
+    t0 = encode_frame(p.MsgType.TELEMETRY, 0, p.Telemetry(4, 1, 2, 3, 4, 5, 6, 1, 0).payload())
+    t1 = encode_frame(p.MsgType.TELEMETRY, 1, p.Telemetry(8, 1, 2, 3, 4, 5, 6, 1, 0).payload())
+    head = bytearray(b"\xa5\x5a\xc8\x85\x00\x00\x00")  # claims 200 bytes ...
+    head[6] = crc_hqx(bytes(head[2:6]), 0xFFFF) & 0xFF  # ... and its check byte passes
+    zero = {k: 0 for k in p.DecoderCounters().as_dict()}
+    tel = int(p.MsgType.TELEMETRY)
+    return [
+        {
+            "name": "false_header_dropped_after_the_timeout",
+            "chunks": [
+                {"hex": (t0 + bytes(head)).hex(), "at_s": 0.0},
+                {"hex": t1.hex(), "at_s": 0.01},
+            ],
+            "expire_at_s": 0.051 + p.FRAME_TIMEOUT_S,
+            "message_types": [tel, tel],
+            "counters": {**zero, "frames_accepted": 2, "frame_timeouts": 1, "bytes_discarded": 7},
+        },
+        {
+            "name": "slow_frame_within_the_timeout_kept",
+            "chunks": [
+                {"hex": t0[:10].hex(), "at_s": 0.0},
+                {"hex": t0[10:].hex(), "at_s": p.FRAME_TIMEOUT_S * 0.9},
+            ],
+            "expire_at_s": p.FRAME_TIMEOUT_S * 2,
+            "message_types": [tel],
+            "counters": {**zero, "frames_accepted": 1},
+        },
+    ]
+
+
+def _frame(msg: object, seq: int) -> str:
+    return encode_frame(msg.TYPE, seq, msg.payload()).hex()  # type: ignore[attr-defined]
+
+
+def behaviour() -> list[dict]:
+    """The OBC's answers to commands in a given state (SPEC 1.1, section 8), written from the
+    SPEC (not produced by the emulator, which a test checks against them). ``given`` is the
+    state reached first (with HELLO, then ARM / ESTOP as needed); each answer lists the
+    message and the fields it must have (``tick`` fields are left out)."""
+    S, N, M = p.ObcState, p.NakCode, p.MsgType
+
+    def nak(cmd: int, code: int, detail: int) -> dict:
+        return {"message": "Nak", "fields": {"cmd_type": cmd, "code": code, "detail": detail}}
+
+    def status(state: int, prev: int, reason: int = 0) -> dict:
+        return {
+            "message": "Status",
+            "fields": {"state": state, "prev_state": prev, "reason": reason},
+        }
+
+    def ack(cmd: int) -> dict:
+        return {"message": "Ack", "fields": {"cmd_type": cmd}}
+
+    cases = [
+        ("boot_status", "boot", None, [status(S.DISARMED, S.DISARMED, p.StatusReason.BOOT)]),
+        (
+            "setpoint_in_estop_is_latched",
+            "estop",
+            p.Setpoint(100, 500),
+            [nak(M.SETPOINT, N.LATCHED, 0)],
+        ),
+        (
+            "setpoint_disarmed",
+            "disarmed",
+            p.Setpoint(100, 500),
+            [nak(M.SETPOINT, N.NOT_ARMED, S.DISARMED)],
+        ),
+        (
+            "setpoint_out_of_range_armed",
+            "armed",
+            p.Setpoint(100, 12000),
+            [nak(M.SETPOINT, N.OUT_OF_RANGE, 12000)],
+        ),
+        (
+            "setpoint_out_of_range_disarmed_is_not_armed_first",
+            "disarmed",
+            p.Setpoint(100, 12000),
+            [nak(M.SETPOINT, N.NOT_ARMED, S.DISARMED)],
+        ),
+        ("arm_while_armed", "armed", p.Arm(), [ack(M.ARM), status(S.ARMED, S.ARMED)]),
+        ("arm_in_estop", "estop", p.Arm(), [nak(M.ARM, N.LATCHED, 0)]),
+        (
+            "disarm_while_disarmed",
+            "disarmed",
+            p.Disarm(),
+            [ack(M.DISARM), status(S.DISARMED, S.DISARMED)],
+        ),
+        (
+            "disarm_releases_the_latch",
+            "estop",
+            p.Disarm(),
+            [ack(M.DISARM), status(S.DISARMED, S.ESTOP)],
+        ),
+        (
+            "estop_from_armed",
+            "armed",
+            p.EStop(),
+            [
+                ack(M.ESTOP),
+                {
+                    "message": "Fault",
+                    "fields": {"code": p.FaultCode.ESTOP, "state": S.ESTOP, "detail": S.ARMED},
+                },
+                status(S.ESTOP, S.ARMED),
+            ],
+        ),
+        (
+            "estop_again",
+            "estop",
+            p.EStop(),
+            [
+                ack(M.ESTOP),
+                {
+                    "message": "Fault",
+                    "fields": {"code": p.FaultCode.ESTOP, "state": S.ESTOP, "detail": S.ESTOP},
+                },
+                status(S.ESTOP, S.ESTOP),
+            ],
+        ),
+        ("config_while_armed", "armed", p.Config(), [nak(M.CONFIG, N.BUSY, 3)]),
+        (
+            "config_reserved2_not_zero",
+            "disarmed",
+            p.Config(reserved2=1),
+            [nak(M.CONFIG, N.BAD_CONFIG, 11)],
+        ),
+        (
+            "config_watchdog_too_long",
+            "disarmed",
+            p.Config(watchdog_ms=6000),
+            [nak(M.CONFIG, N.BAD_CONFIG, 9)],
+        ),
+        (
+            "config_unknown_controller",
+            "disarmed",
+            p.Config(controller=7),
+            [nak(M.CONFIG, N.BAD_CONFIG, 0)],
+        ),
+        (
+            "waveform_unknown_kind",
+            "armed",
+            p.Waveform(7, 0, 1000, 0, 1, 1000, 0),
+            [nak(M.WAVEFORM, N.UNSUPPORTED, 7)],
+        ),
+        (
+            "waveform_disarmed",
+            "disarmed",
+            p.Waveform(p.WaveformKind.SINE, 0, 1000, 0, 1, 1000, 0),
+            [nak(M.WAVEFORM, N.NOT_ARMED, S.DISARMED)],
+        ),
+        (
+            "waveform_in_estop",
+            "estop",
+            p.Waveform(p.WaveformKind.SINE, 0, 1000, 0, 1, 1000, 0),
+            [nak(M.WAVEFORM, N.LATCHED, 0)],
+        ),
+    ]
+    return [
+        {
+            "name": name,
+            "given": given,
+            "send_hex": None if msg is None else _frame(msg, 50),
+            "answers": answers,
+        }
+        for name, given, msg, answers in cases
+    ]
+
+
 def main() -> None:
     vectors = []
     for msg, seq in SAMPLES:
@@ -217,7 +396,26 @@ def main() -> None:
             "check_ascii_123456789": f"0x{p.CRC_CHECK_VALUE:04X}",
         },
         "frames": vectors,
+        "first_version_payloads": [
+            {
+                "message": type(msg).__name__,
+                "type": int(msg.TYPE),
+                "version": version,
+                "seq": seq,
+                "fields": fields_of(msg),
+                "frame_hex": encode_frame(
+                    msg.TYPE,
+                    seq,
+                    msg.FIRST_LAYOUT.pack(
+                        *msg[: len(msg.FIRST_LAYOUT.unpack(bytes(msg.FIRST_LAYOUT.size)))]
+                    ),
+                ).hex(),
+            }
+            for msg, version, seq in FIRST_VERSION_SAMPLES
+        ],
         "corrupted_streams": corrupted_streams(),
+        "timed_streams": timed_streams(),
+        "behaviour": behaviour(),
     }
     OUT.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {OUT} ({len(vectors)} frames, {len(doc['corrupted_streams'])} streams)")

@@ -27,6 +27,8 @@ LOCKSTEP_MAX_AHEAD_TICKS = 4000
 LINK_COUNTERS_PERIOD_S = 1.0
 
 _CONFIG_FIELD_INDEX = {name: i for i, name in enumerate(p.Config._fields)}
+# NAK BUSY details (SPEC 1.1, 5)
+BUSY_WAVEFORM, BUSY_QUEUE_FULL, BUSY_ARMED = 1, 2, 3
 _CONTROLLER_NAMES = {p.ControllerKind.PID: "pid", p.ControllerKind.MPID: "mpid"}
 _FEEDBACK_NAMES = {p.FeedbackSource.ENCODER: "encoder", p.FeedbackSource.POT: "pot"}
 
@@ -92,6 +94,8 @@ class Firmware:
             p.Waveform: self._on_waveform,
             p.GetCounters: self._on_get_counters,
         }
+        # at boot (SPEC 1.1, 8): the state, once, before any telemetry
+        self.send(p.Status(0, p.ObcState.DISARMED, p.ObcState.DISARMED, p.StatusReason.BOOT))
 
     # ---------------------------------------------------------------- I/O
 
@@ -103,13 +107,19 @@ class Firmware:
         out, self._out = self._out, []
         return out
 
-    def receive(self, data: bytes) -> None:
-        """Handle the bytes received from the PC. In lockstep, a command other than SETPOINT and
-        HEARTBEAT first lets the loop run up to what the frames before it allowed, so that it
-        takes effect at a tick fixed by the command stream alone."""
-        before = self.decoder.counters.frames_accepted
-        frames = self.decoder.feed_frames(data)
-        if self.decoder.counters.frames_accepted != before:
+    def receive(self, data: bytes, now_s: float | None = None) -> None:
+        """Handle the bytes received from the PC (``now_s``: when, for the frame timeout).
+        In lockstep, a command other than SETPOINT and HEARTBEAT first lets the loop run up to
+        what the frames before it allowed, so that it takes effect at a tick fixed by the
+        command stream alone (SPEC 6)."""
+        self._handle_frames(self.decoder.feed_frames(data, now_s))
+
+    def expire(self, now_s: float) -> None:
+        """A frame still incomplete FRAME_TIMEOUT_S after its header is dropped (SPEC 3)."""
+        self._handle_frames(self.decoder.expire(now_s))
+
+    def _handle_frames(self, frames: list[tuple[int, int, Any]]) -> None:
+        if frames:
             self.last_rx_tick = self.tick
         for seq, msg_type, msg in frames:
             if msg is None:
@@ -169,14 +179,18 @@ class Firmware:
         self.send(self.ident())
 
     def _on_setpoint(self, msg: p.Setpoint, seq: int) -> None:
+        # the order of the checks is SPEC 8's: latched, not armed, out of range, busy
+        if self.state == p.ObcState.ESTOP:
+            self._nak(msg, seq, p.NakCode.LATCHED)
+            return
+        if self.state != p.ObcState.ARMED:
+            self._nak(msg, seq, p.NakCode.NOT_ARMED, int(self.state))
+            return
         if abs(msg.ref_mdeg) > self.config.fin_limit_mdeg:
             self._nak(msg, seq, p.NakCode.OUT_OF_RANGE, msg.ref_mdeg)
             return
-        if self.state != p.ObcState.ARMED:
-            self._nak(msg, seq, p.NakCode.NOT_ARMED, msg.ref_mdeg)
-            return
         if self._waveform is not None:
-            self._nak(msg, seq, p.NakCode.BUSY, msg.ref_mdeg)
+            self._nak(msg, seq, p.NakCode.BUSY, BUSY_WAVEFORM)
             return
         if msg.apply_tick <= self.tick:
             # stamped in the past (or now): apply at once, and say so
@@ -185,7 +199,7 @@ class Firmware:
             self._apply_setpoint(self.tick, msg.ref_mdeg)
         else:
             if len(self._queue_ticks) >= p.SETPOINT_QUEUE_DEPTH:
-                self._nak(msg, seq, p.NakCode.BUSY, msg.ref_mdeg)
+                self._nak(msg, seq, p.NakCode.BUSY, BUSY_QUEUE_FULL)
                 return
             at = bisect.bisect_right(self._queue_ticks, msg.apply_tick)
             self._queue_ticks.insert(at, msg.apply_tick)
@@ -238,10 +252,12 @@ class Firmware:
                 "fin_limit_mdeg",
                 0 < config.fin_limit_mdeg <= round(self.k.fin_limit_deg * MDEG_PER_DEG),
             ),
+            ("watchdog_ms", config.watchdog_ms <= p.MAX_WATCHDOG_MS),
             (
                 "disagreement_limit_mdeg",
                 config.disagreement_limit_mdeg >= p.MIN_DISAGREEMENT_LIMIT_MDEG,
             ),
+            ("reserved2", config.reserved2 == 0),
         )
         for name, ok in checks:
             if not ok:
@@ -263,7 +279,7 @@ class Firmware:
 
     def _on_config(self, msg: p.Config, seq: int) -> None:
         if self.state == p.ObcState.ARMED:
-            self._nak(msg, seq, p.NakCode.BUSY)
+            self._nak(msg, seq, p.NakCode.BUSY, BUSY_ARMED)
             return
         bad = self.validate_config(msg)
         if bad is not None:
@@ -277,7 +293,9 @@ class Firmware:
         self.send(p.ConfigReport.of(self.config))
 
     def _set_state(self, state: p.ObcState, reason: int) -> None:
-        if state != self.state:
+        """Change state and say so; a command (ARM, DISARM, ESTOP) is answered with a STATUS
+        even when the state stays the same (SPEC 1.1, 8), a fault only on a change."""
+        if state != self.state or reason == p.StatusReason.COMMAND:
             self.send(p.Status(self.tick, state, self.state, reason))
             self.state = state
 
@@ -290,10 +308,10 @@ class Firmware:
         if self.state == p.ObcState.ESTOP:
             self._nak(msg, seq, p.NakCode.LATCHED)
             return
-        if self.state != p.ObcState.ARMED:
+        if self.state != p.ObcState.ARMED:  # ARM while armed changes nothing (SPEC 1.1, 8)
             self.loop.reset()
             self._clear_reference_queue()
-            # bumpless: hold the fin where the feedback sensor sees it
+            # bumpless: hold the fin where the feedback sensor (CONFIG feedback) sees it
             last = self._last_sample
             self._apply_setpoint(
                 self.tick, round(last.feedback_deg * MDEG_PER_DEG) if last is not None else 0
@@ -309,13 +327,21 @@ class Firmware:
     def _on_estop(self, msg: p.EStop, seq: int) -> None:
         self._clear_reference_queue()
         self._ack(msg, seq)
-        self.send(p.Fault(self.tick, p.FaultCode.ESTOP, p.ObcState.ESTOP, 0, 0))
+        # detail: the state the e-stop came in (SPEC 1.1, 5)
+        self.send(p.Fault(self.tick, p.FaultCode.ESTOP, p.ObcState.ESTOP, 0, int(self.state)))
         self._set_state(p.ObcState.ESTOP, p.StatusReason.COMMAND)
 
     def _on_waveform(self, msg: p.Waveform, seq: int) -> None:
         if msg.kind == p.WaveformKind.STOP:
             self._waveform = None
             self._ack(msg, seq)
+            return
+        # SPEC 8's order: latched, not armed, unsupported, out of range
+        if self.state == p.ObcState.ESTOP:
+            self._nak(msg, seq, p.NakCode.LATCHED)
+            return
+        if self.state != p.ObcState.ARMED:
+            self._nak(msg, seq, p.NakCode.NOT_ARMED, int(self.state))
             return
         if msg.kind not in (p.WaveformKind.SQUARE, p.WaveformKind.SINE):
             self._nak(msg, seq, p.NakCode.UNSUPPORTED, msg.kind)
@@ -326,9 +352,6 @@ class Firmware:
             return
         if msg.freq_mhz == 0:
             self._nak(msg, seq, p.NakCode.OUT_OF_RANGE, 0)
-            return
-        if self.state != p.ObcState.ARMED:
-            self._nak(msg, seq, p.NakCode.NOT_ARMED)
             return
         self._clear_reference_queue()
         self._waveform = msg
@@ -352,6 +375,7 @@ class Firmware:
             self.late_setpoints,
             self.encoder.frames_encoded,
             self.overruns,
+            c.frame_timeouts,
         )
 
     # ---------------------------------------------------------------- the control loop
@@ -362,18 +386,26 @@ class Firmware:
         self._set_state(p.ObcState.FAULT, p.StatusReason.FAULT)
 
     def _waveform_ref_mdeg(self, wave: p.Waveform, tick: int) -> int | None:
-        elapsed_s = (tick - wave.start_tick) / self.k.tick_rate_hz
-        if elapsed_s < 0:
+        """The generator's reference at ``tick`` (SPEC 1.1, 8, in exact arithmetic): with
+        ``n = tick - start_tick`` and ``q = n * freq_mhz`` (mHz ticks), it ends once
+        ``q >= cycles * 1000 * tick_rate_hz``; the phase is ``(q mod (1000 tick_rate)) /
+        (1000 tick_rate)``; a square wave is +amplitude for a phase below one half; a sine is
+        ``amplitude sin(2 pi phase)`` rounded half away from zero."""
+        n = tick - wave.start_tick
+        if n < 0:
             return None
-        freq_hz = wave.freq_mhz / 1000.0
-        if wave.cycles and elapsed_s >= wave.cycles / freq_hz:
+        per_cycle = 1000 * self.k.tick_rate_hz  # mHz x ticks in one period
+        q = n * wave.freq_mhz
+        if wave.cycles and q >= wave.cycles * per_cycle:
             self._waveform = None
             return None
-        phase = (elapsed_s * freq_hz) % 1.0
+        phase_q = q % per_cycle
         if wave.kind == p.WaveformKind.SQUARE:
-            value = wave.amplitude_mdeg if phase < 0.5 else -wave.amplitude_mdeg
+            value = wave.amplitude_mdeg if 2 * phase_q < per_cycle else -wave.amplitude_mdeg
         else:
-            value = round(wave.amplitude_mdeg * math.sin(2.0 * math.pi * phase))
+            value = p.messages.deg_to_mdeg(
+                wave.amplitude_mdeg * math.sin(2.0 * math.pi * phase_q / per_cycle) / 1000.0
+            )
         return wave.offset_mdeg + value
 
     def run_to(self, end_tick: int) -> None:

@@ -212,11 +212,13 @@ def serve(
                     break  # the parent is gone
                 readable = [r for r in readable if r != lifeline_fd]
             received = False
+            obc_s = firmware.tick / rate_hz  # the frame timeout runs on the OBC's own clock
             if readable:
                 data = transport.read()
                 if data:
-                    firmware.receive(data)
+                    firmware.receive(data, obc_s)
                     received = True
+            firmware.expire(obc_s)
             if lockstep:
                 firmware.run_to(
                     min(firmware.lockstep_allowed_tick, firmware.tick + LOCKSTEP_CHUNK_TICKS)
@@ -231,7 +233,7 @@ def serve(
                     if not received:
                         data = transport.read()
                         if data:
-                            firmware.receive(data)
+                            firmware.receive(data, obc_s)
                             received = True
                     if received:  # the host was on time: its frames feed the watchdog to now
                         firmware.last_rx_tick = target

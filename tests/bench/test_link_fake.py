@@ -111,7 +111,9 @@ def test_the_handshake_reads_the_ident_and_the_configuration_then_heartbeats_flo
 
 def test_an_obc_of_another_major_version_is_refused_and_the_port_released(connect):
     obc = FakeObc(proto_major=2)  # answers HELLO 1.0 with NAK VERSION, detail 2
-    with pytest.raises(ProtocolVersionError, match=r"speaks protocol 2\.x, this bench 1\.0"):
+    with pytest.raises(
+        ProtocolVersionError, match=rf"speaks protocol 2\.x, this bench 1\.{p.PROTOCOL_MINOR}"
+    ):
         connect(obc)
     assert len(obc.received_of(p.Hello)) == 1  # a refusal is not retried
     assert obc.ports[0].closed
@@ -120,7 +122,7 @@ def test_an_obc_of_another_major_version_is_refused_and_the_port_released(connec
 def test_an_ident_of_another_major_version_is_refused(connect):
     obc = FakeObc()
     obc.script(p.MsgType.HELLO, lambda _m, _seq: [obc.ident._replace(proto_major=3)])
-    with pytest.raises(ProtocolVersionError, match=r"speaks protocol 3\.0"):
+    with pytest.raises(ProtocolVersionError, match=r"speaks protocol 3\."):
         connect(obc)
     assert obc.ports[0].closed
 

@@ -93,3 +93,37 @@ def test_longer_payload_from_newer_minor_is_accepted():
     payload = p.Telemetry(8, 500, 1, 2, 3, 4, 5, 1, 0).payload() + b"\x01\x02\x03\x04"
     (msg,) = p.StreamDecoder().feed(encode_frame(p.MsgType.TELEMETRY, 0, payload))
     assert msg == p.Telemetry(8, 500, 1, 2, 3, 4, 5, 1, 0)
+
+
+@pytest.mark.parametrize("vector", VECTORS["first_version_payloads"], ids=lambda v: v["message"])
+def test_a_payload_of_the_first_version_decodes_with_the_newer_fields_at_their_defaults(vector):
+    """SPEC 4: a message that grew in a minor version still decodes from an older OBC's
+    shorter payload (a 1.1 bench talks to a 1.0 OBC)."""
+    decoder = p.StreamDecoder()
+    (msg,) = decoder.feed(bytes.fromhex(vector["frame_hex"]))
+    assert msg == build(type(msg), vector["fields"])
+    assert decoder.counters.malformed == 0
+
+
+@pytest.mark.parametrize("case", VECTORS["timed_streams"], ids=lambda c: c["name"])
+@pytest.mark.parametrize("byte_by_byte", [False, True])
+def test_a_frame_incomplete_after_the_timeout_is_dropped(case, byte_by_byte):
+    decoder = p.StreamDecoder()
+    messages = []
+    for chunk in case["chunks"]:
+        data = bytes.fromhex(chunk["hex"])
+        pieces = [bytes((b,)) for b in data] if byte_by_byte else [data]
+        for piece in pieces:
+            messages += decoder.feed(piece, chunk["at_s"])
+    messages += decoder.expire(case["expire_at_s"], detailed=0)
+    assert [int(m.TYPE) for m in messages] == case["message_types"]
+    assert decoder.counters.as_dict() == case["counters"]
+
+
+def test_the_frame_timeout_needs_times_from_the_feeder():
+    """Without arrival times (a file replayed, say) nothing is ever dropped for slowness."""
+    case = VECTORS["timed_streams"][0]
+    decoder = p.StreamDecoder()
+    for chunk in case["chunks"]:
+        decoder.feed(bytes.fromhex(chunk["hex"]))
+    assert decoder.expire(1e9) == [] and decoder.counters.frame_timeouts == 0
