@@ -69,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sim-obc",
         description="Emulated aerofin-actuator OBC: the paper's nonlinear plant, constant-current "
-        "driver, sensors and PID/modified PID at 2 kHz, speaking protocol 1.0.",
+        f"driver, sensors and PID/modified PID at 2 kHz, speaking protocol "
+        f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}.",
     )
     serve_opts = parser.add_argument_group("serving")
     serve_opts.add_argument(
