@@ -186,11 +186,21 @@ class Capture:
 
 
 def open_port(port: str, baud: int) -> Transport:
-    """Open a device path or pyserial URL exclusively, with clear errors."""
+    """Open a device path or pyserial URL exclusively, with clear errors. ``socket://HOST:PORT``
+    opens a raw TCP connection (``bench.transport.TcpPort``: pyserial's own handler cannot
+    say how many bytes wait); ``rfc2217://`` and the rest go to pyserial."""
+    handle: Any
     try:
-        handle = serial.serial_for_url(
-            port, baudrate=baud, timeout=0.02, write_timeout=1.0, exclusive=True
-        )
+        if port.startswith("socket://"):
+            from bench.transport import TcpPort
+
+            handle = TcpPort(port)
+        elif port.startswith("rfc2217://"):  # its client has no write timeout, no lock
+            handle = serial.serial_for_url(port, baudrate=baud, timeout=0.02)
+        else:
+            handle = serial.serial_for_url(
+                port, baudrate=baud, timeout=0.02, write_timeout=1.0, exclusive=True
+            )
     except serial.SerialException as error:
         text = str(error)
         if "lock" in text.lower() or "busy" in text.lower():
@@ -198,7 +208,7 @@ def open_port(port: str, baud: int) -> Transport:
                 f"port {port} is in use by another program (another bench?): {text}"
             ) from error
         raise LinkError(f"cannot open port {port}: {text}") from error
-    except ValueError as error:
+    except (ValueError, NotImplementedError) as error:
         raise LinkError(f"bad port or baud rate {port!r} @ {baud}: {error}") from error
     try:
         handle.reset_input_buffer()

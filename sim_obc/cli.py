@@ -16,7 +16,7 @@ import protocol as p
 from sim_obc.firmware import Firmware, ObcConstants
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params, ParamsError, load_params
-from sim_obc.serve import FaultInjection, PtyTransport, announce_stdout, serve
+from sim_obc.serve import FaultInjection, PtyTransport, TcpTransport, announce_stdout, serve
 from sim_obc.simulate import add_simulate_parser, run_simulate
 
 EXIT_USAGE = 2
@@ -73,8 +73,20 @@ def build_parser() -> argparse.ArgumentParser:
         f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}.",
     )
     serve_opts = parser.add_argument_group("serving")
-    serve_opts.add_argument(
+    where = serve_opts.add_mutually_exclusive_group()
+    where.add_argument(
         "--pty", action="store_true", help="serve on a new pseudo-terminal (path on stdout)"
+    )
+    where.add_argument(
+        "--tcp",
+        metavar="HOST:PORT",
+        help="serve on a TCP port (raw: bench --port socket://HOST:PORT); port 0 picks a free "
+        "one; the URL goes to stdout",
+    )
+    serve_opts.add_argument(
+        "--rfc2217",
+        action="store_true",
+        help="with --tcp: speak RFC 2217 (bench --port rfc2217://HOST:PORT)",
     )
     serve_opts.add_argument("--link", type=Path, help="also make a symlink PATH to the pty")
     clock = serve_opts.add_mutually_exclusive_group()
@@ -141,8 +153,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "simulate":
         return run_simulate(args)
-    if not args.pty:
-        parser.error("nothing to do: give --pty to serve, or a COMMAND (simulate)")
+    if not (args.pty or args.tcp):
+        parser.error("nothing to do: give --pty or --tcp to serve, or a COMMAND (simulate)")
+    if args.rfc2217 and not args.tcp:
+        parser.error("--rfc2217 goes with --tcp HOST:PORT")
+    if args.tcp and args.link:
+        parser.error("--link goes with --pty (a TCP port has a URL, not a device path)")
     overrides: dict[str, object] = {}
     if args.seed is not None:
         overrides["seed"] = args.seed
@@ -165,10 +181,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim-obc: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     firmware = build_firmware(params, lockstep=args.lockstep, watchdog_ms=args.watchdog_ms)
+    transport: PtyTransport | TcpTransport
     try:
-        transport = PtyTransport(args.link)
+        if args.tcp:
+            host, _, port = args.tcp.rpartition(":")
+            transport = TcpTransport(host or "127.0.0.1", int(port), rfc2217=args.rfc2217)
+        else:
+            transport = PtyTransport(args.link)
+    except ValueError:
+        print(f"sim-obc: error: --tcp {args.tcp!r}: expected HOST:PORT", file=sys.stderr)
+        return EXIT_USAGE
     except OSError as error:
-        print(f"sim-obc: error: cannot create the pty or link: {error}", file=sys.stderr)
+        where = f"TCP port {args.tcp}" if args.tcp else "the pty or link"
+        print(f"sim-obc: error: cannot serve on {where}: {error}", file=sys.stderr)
         return EXIT_USAGE
     announce_stdout(transport.path)
     return serve(

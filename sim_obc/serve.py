@@ -13,12 +13,14 @@ import errno
 import os
 import select
 import signal
+import socket
 import sys
 import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -134,6 +136,143 @@ class PtyTransport:
         self._open()
 
 
+class _TcpClient:
+    """What pyserial's RFC 2217 PortManager writes its negotiation to: the client socket."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.sock.sendall(data)
+        except OSError:
+            pass  # the client is gone: the next read says so
+
+
+class _VirtualSerialPort:
+    """The serial port an RFC 2217 client believes it configures: the OBC has none, so its
+    settings are kept (and reported back) and the modem lines are those of a port that is
+    up; nothing changes the emulator's timing."""
+
+    def __init__(self) -> None:
+        self.baudrate, self.bytesize, self.parity, self.stopbits = 921_600, 8, "N", 1
+        self.xonxoff = self.rtscts = self.break_condition = False
+        self.dtr = self.rts = True
+        self.cts = self.dsr = self.cd = True
+        self.ri = False
+
+    def reset_input_buffer(self) -> None:
+        pass
+
+    def reset_output_buffer(self) -> None:
+        pass
+
+
+class TcpTransport:
+    """The OBC on a TCP port: one client at a time (a second is refused while one is
+    connected); when the client goes, the next one is served. With ``rfc2217`` the bytes go
+    through pyserial's RFC 2217 server side (``serial.rfc2217.PortManager``), so that
+    ``rfc2217://HOST:PORT`` clients connect as to a networked serial port."""
+
+    def __init__(self, host: str, port: int, *, rfc2217: bool = False) -> None:
+        self.rfc2217 = rfc2217
+        self.bytes_dropped = 0
+        self._listener = socket.create_server((host, port))
+        self._listener.setblocking(False)
+        bound_host, bound_port = self._listener.getsockname()[:2]
+        scheme = "rfc2217" if rfc2217 else "socket"
+        self.path = f"{scheme}://{bound_host}:{bound_port}"
+        self._client: socket.socket | None = None
+        self._manager: Any = None
+        self._pending = bytearray()
+
+    def fileno(self) -> int:
+        return self._client.fileno() if self._client is not None else self._listener.fileno()
+
+    def _accept(self) -> None:
+        try:
+            client, _address = self._listener.accept()
+        except BlockingIOError:
+            return
+        if self._client is not None:  # one client at a time, as one serial port
+            client.close()
+            return
+        client.setblocking(False)
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._client = client
+        self._pending.clear()
+        if self.rfc2217:
+            from serial.rfc2217 import PortManager
+
+            self._manager = PortManager(_VirtualSerialPort(), _TcpClient(client))
+
+    def read(self) -> bytes:
+        if self._client is None:
+            self._accept()
+            return b""
+        self._accept()  # refuse a second client early
+        try:
+            data = self._client.recv(65536)
+        except BlockingIOError:
+            return b""
+        except OSError:
+            data = b""
+        if not data:  # the client went: serve the next one
+            self._drop_client()
+            return b""
+        if self._manager is not None:
+            data = b"".join(self._manager.filter(data))
+        return data
+
+    def write(self, frames: list[bytes]) -> None:
+        if self._client is None:
+            self.bytes_dropped += sum(len(f) for f in frames)
+            return
+        if frames:
+            data = b"".join(frames)
+            if self._manager is not None:
+                data = b"".join(self._manager.escape(data))
+            self._pending += data
+        if len(self._pending) > MAX_PENDING_OUTPUT_BYTES:
+            self.bytes_dropped += len(self._pending)
+            self._pending.clear()
+        while self._pending:
+            try:
+                sent = self._client.send(self._pending)
+            except BlockingIOError:
+                return
+            except OSError:
+                self._drop_client()
+                return
+            del self._pending[:sent]
+
+    @property
+    def has_pending(self) -> bool:
+        return bool(self._pending) and self._client is not None
+
+    def _drop_client(self) -> None:
+        if self._client is not None:
+            try:
+                self._client.close()
+            except OSError:
+                pass
+        self._client = None
+        self._manager = None
+        self._pending.clear()
+
+    def close(self) -> None:
+        self._drop_client()
+        try:
+            self._listener.close()
+        except OSError:
+            pass
+
+    def reopen(self) -> None:
+        """A cable pull: the client's connection is closed; the next one is served."""
+        self._drop_client()
+        time.sleep(RECONNECT_PAUSE_S)
+
+
 class _FaultyOutput:
     def __init__(self, faults: FaultInjection, tick_rate_hz: int) -> None:
         self.faults = faults
@@ -162,7 +301,7 @@ class _FaultyOutput:
 
 def serve(
     firmware: Firmware,
-    transport: PtyTransport,
+    transport: PtyTransport | TcpTransport,
     *,
     speed: float = 1.0,
     lockstep: bool = False,

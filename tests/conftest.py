@@ -25,14 +25,15 @@ class SimObc:
     """A running ``sim-obc --pty`` process."""
 
     def __init__(self, args: list[str], link: Path | None = None) -> None:
-        cmd = [sys.executable, "-m", "sim_obc.cli", "--pty", *args]
+        serving = [] if "--tcp" in args else ["--pty"]
+        cmd = [sys.executable, "-m", "sim_obc.cli", *serving, *args]
         if link is not None:
             cmd += ["--link", str(link)]
         self.process = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
         )
         line = self.process.stdout.readline().strip()  # type: ignore[union-attr]
-        if not line.startswith("/dev/"):
+        if not (line.startswith("/dev/") or "://" in line):
             self.process.kill()
             raise RuntimeError(f"sim-obc did not start: {line!r} {self.process.stderr.read()}")
         self.device = line
