@@ -71,7 +71,12 @@ class FrameEncoder:
 
     def encode(self, msg: Any) -> bytes:
         """Frame ``msg`` (any registered message) with the next sequence number."""
-        frame = encode_frame(msg.TYPE, self.next_seq, msg.payload())
+        return self.encode_payload(msg.TYPE, msg.payload())
+
+    def encode_payload(self, msg_type: int, payload: bytes) -> bytes:
+        """Frame a payload of any type (one of a later minor version too) with the next
+        sequence number."""
+        frame = encode_frame(msg_type, self.next_seq, payload)
         self.next_seq = (self.next_seq + 1) & 0xFFFF
         self.frames_encoded += 1
         return frame

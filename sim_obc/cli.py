@@ -16,7 +16,14 @@ import protocol as p
 from sim_obc.firmware import Firmware, ObcConstants
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params, ParamsError, load_params
-from sim_obc.serve import FaultInjection, PtyTransport, TcpTransport, announce_stdout, serve
+from sim_obc.serve import (
+    FaultInjection,
+    LineFaults,
+    PtyTransport,
+    TcpTransport,
+    announce_stdout,
+    serve,
+)
 from sim_obc.simulate import add_simulate_parser, run_simulate
 
 EXIT_USAGE = 2
@@ -52,9 +59,17 @@ def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcCon
     )
 
 
-def build_firmware(params: Params, *, lockstep: bool = False, watchdog_ms: int = 100) -> Firmware:
+def build_firmware(
+    params: Params,
+    *,
+    lockstep: bool = False,
+    watchdog_ms: int = 100,
+    protocol_minor: int | None = None,
+) -> Firmware:
     return Firmware(
-        obc_constants(params, lockstep=lockstep, watchdog_ms=watchdog_ms), ActuatorLoop(params)
+        obc_constants(params, lockstep=lockstep, watchdog_ms=watchdog_ms),
+        ActuatorLoop(params),
+        protocol_minor=protocol_minor,
     )
 
 
@@ -107,12 +122,40 @@ def build_parser() -> argparse.ArgumentParser:
         "--watchdog-ms", type=int, default=100, help="heartbeat watchdog, ms (0 disables)"
     )
     serve_opts.add_argument(
+        "--protocol-minor",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"speak protocol {p.PROTOCOL_MAJOR}.N (default {p.PROTOCOL_MINOR}): 0 as a 1.0 OBC; "
+        f"above {p.PROTOCOL_MINOR} as a newer OBC, with payload fields, a message type, a "
+        "telemetry flag and a STATUS reason this protocol does not define",
+    )
+    serve_opts.add_argument(
         "--stdin-lifeline",
         action="store_true",
         help="exit when stdin reaches end of file (a parent that dies closes it)",
     )
     faults = parser.add_argument_group("fault injection")
-    faults.add_argument("--bit-error-rate", type=float, default=0.0, metavar="P")
+    faults.add_argument(
+        "--bit-error-rate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="flip each bit the OBC sends with probability P",
+    )
+    faults.add_argument(
+        "--rx-bit-error-rate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="flip each bit the OBC receives with probability P",
+    )
+    faults.add_argument(
+        "--fault-log",
+        type=Path,
+        metavar="FILE",
+        help="at exit, write the sequence numbers of every frame corrupted or dropped (JSON)",
+    )
     faults.add_argument(
         "--drop-rate",
         type=float,
@@ -171,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         fault_injection = FaultInjection(
             bit_error_rate=args.bit_error_rate,
             drop_rate=args.drop_rate,
+            rx_bit_error_rate=args.rx_bit_error_rate,
             stall_ms=args.stall_ms,
             stall_at_s=args.stall_at_s,
             disconnect_after_s=args.disconnect_after,
@@ -180,7 +224,18 @@ def main(argv: list[str] | None = None) -> int:
     except (ParamsError, ValueError) as error:
         print(f"sim-obc: error: {error}", file=sys.stderr)
         return EXIT_USAGE
-    firmware = build_firmware(params, lockstep=args.lockstep, watchdog_ms=args.watchdog_ms)
+    if args.protocol_minor is not None and not 0 <= args.protocol_minor <= 255:
+        parser.error(f"--protocol-minor must be within 0..255, got {args.protocol_minor}")
+
+    def boot() -> Firmware:
+        return build_firmware(
+            params,
+            lockstep=args.lockstep,
+            watchdog_ms=args.watchdog_ms,
+            protocol_minor=args.protocol_minor,
+        )
+
+    firmware = boot()
     transport: PtyTransport | TcpTransport
     try:
         if args.tcp:
@@ -196,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim-obc: error: cannot serve on {where}: {error}", file=sys.stderr)
         return EXIT_USAGE
     announce_stdout(transport.path)
-    return serve(
+    line_faults = LineFaults()
+    code = serve(
         firmware,
         transport,
         speed=args.speed,
@@ -204,10 +260,18 @@ def main(argv: list[str] | None = None) -> int:
         faults=fault_injection,
         announce=announce_stdout,
         lifeline_fd=sys.stdin.fileno() if args.stdin_lifeline else None,
-        rebuild=lambda: build_firmware(
-            params, lockstep=args.lockstep, watchdog_ms=args.watchdog_ms
-        ),
+        rebuild=boot,
+        fault_log=line_faults,
     )
+    if fault_injection.bit_error_rate or fault_injection.rx_bit_error_rate or args.drop_rate:
+        print(f"sim-obc: {line_faults.summary()}", file=sys.stderr)
+    if args.fault_log is not None:
+        try:
+            line_faults.write(args.fault_log)
+        except OSError as error:
+            print(f"sim-obc: error: cannot write the fault log: {error}", file=sys.stderr)
+            return code or 1
+    return code
 
 
 if __name__ == "__main__":

@@ -25,6 +25,14 @@ FIRMWARE_VERSION = (0, 1, 0)
 # stray far-future stamp cannot freeze the emulator in a long run without I/O
 LOCKSTEP_MAX_AHEAD_TICKS = 4000
 LINK_COUNTERS_PERIOD_S = 1.0
+# What an emulated OBC of a later minor version sends that this protocol does not define, so
+# that the bench's tolerance of it (SPEC 4) is tried end to end: fields appended to every
+# payload, a frame of a type it does not know (with each LINK_COUNTERS), a telemetry flag bit
+# and a STATUS reason it does not know
+NEWER_PAYLOAD_TAIL = b"\x5a\xa5\x00\xff"
+NEWER_MSG_TYPE = 0xC7
+NEWER_TELEMETRY_FLAG = 0x80
+NEWER_STATUS_REASON = 9
 
 _CONFIG_FIELD_INDEX = {name: i for i, name in enumerate(p.Config._fields)}
 # NAK BUSY details (SPEC 1.1, 5)
@@ -54,9 +62,19 @@ class ObcConstants:
 class Firmware:
     """One emulated OBC. Not thread-safe: one owner drives it."""
 
-    def __init__(self, constants: ObcConstants, loop: ActuatorLoop) -> None:
+    def __init__(
+        self, constants: ObcConstants, loop: ActuatorLoop, *, protocol_minor: int | None = None
+    ) -> None:
+        """``protocol_minor``: the version 1.N this OBC speaks (default this package's). 0 is
+        1.0 on the wire: 48-byte LINK_COUNTERS, STATUS only on a change of state, none at
+        boot. Above this package's minor, a newer OBC: see NEWER_PAYLOAD_TAIL."""
         if constants.tick_rate_hz % constants.telemetry_rate_hz:
             raise ValueError("tick rate must be a multiple of the telemetry rate")
+        minor = p.PROTOCOL_MINOR if protocol_minor is None else protocol_minor
+        if not 0 <= minor <= 255:
+            raise ValueError(f"protocol minor version must be within 0..255, got {minor}")
+        self.protocol_minor = minor
+        self.newer = minor > p.PROTOCOL_MINOR
         self.k = constants
         self.loop = loop
         self.decimation = constants.tick_rate_hz // constants.telemetry_rate_hz
@@ -77,6 +95,7 @@ class Firmware:
         self.last_rx_tick = 0
         self.late_setpoints = 0
         self.overruns = 0
+        self.faults: list[p.Fault] = []  # every fault raised (sent, or lost on the line)
         self._late_since_frame = False
         self._waveform: p.Waveform | None = None
         self._out: list[bytes] = []
@@ -94,13 +113,24 @@ class Firmware:
             p.Waveform: self._on_waveform,
             p.GetCounters: self._on_get_counters,
         }
-        # at boot (SPEC 1.1, 8): the state, once, before any telemetry
-        self.send(p.Status(0, p.ObcState.DISARMED, p.ObcState.DISARMED, p.StatusReason.BOOT))
+        if minor >= 1:  # at boot (SPEC 1.1, 8): the state, once, before any telemetry
+            reason = NEWER_STATUS_REASON if self.newer else p.StatusReason.BOOT
+            self.send(p.Status(0, p.ObcState.DISARMED, p.ObcState.DISARMED, reason))
 
     # ---------------------------------------------------------------- I/O
 
-    def send(self, msg: object) -> None:
-        self._out.append(self.encoder.encode(msg))
+    def send(self, msg: Any) -> None:
+        if self.protocol_minor == 0 and isinstance(msg, p.LinkCounters):
+            payload = p.LinkCounters.FIRST_LAYOUT.pack(*msg[:12])
+        elif self.newer:
+            if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
+                msg = msg._replace(flags=msg.flags | NEWER_TELEMETRY_FLAG)
+            payload = msg.payload() + NEWER_PAYLOAD_TAIL
+        else:
+            payload = msg.payload()
+        self._out.append(self.encoder.encode_payload(msg.TYPE, payload))
+        if self.newer and isinstance(msg, p.LinkCounters):
+            self._out.append(self.encoder.encode_payload(NEWER_MSG_TYPE, b"from a later minor"))
 
     def take_output(self) -> list[bytes]:
         """The frames produced since the last call, one bytes object per frame."""
@@ -153,7 +183,7 @@ class Firmware:
             caps |= p.Capability.LOCKSTEP
         return p.Ident(
             p.PROTOCOL_MAJOR,
-            p.PROTOCOL_MINOR,
+            self.protocol_minor,
             int(k.emulated),
             int(k.gear_model),
             FIRMWARE_ID,
@@ -294,8 +324,9 @@ class Firmware:
 
     def _set_state(self, state: p.ObcState, reason: int) -> None:
         """Change state and say so; a command (ARM, DISARM, ESTOP) is answered with a STATUS
-        even when the state stays the same (SPEC 1.1, 8), a fault only on a change."""
-        if state != self.state or reason == p.StatusReason.COMMAND:
+        even when the state stays the same (SPEC 1.1, 8; 1.0 only on a change), a fault only
+        on a change."""
+        if state != self.state or (reason == p.StatusReason.COMMAND and self.protocol_minor >= 1):
             self.send(p.Status(self.tick, state, self.state, reason))
             self.state = state
 
@@ -382,7 +413,8 @@ class Firmware:
 
     def _fault(self, code: p.FaultCode, detail: int) -> None:
         self._clear_reference_queue()
-        self.send(p.Fault(self.tick, code, p.ObcState.FAULT, 0, detail))
+        self.faults.append(p.Fault(self.tick, code, p.ObcState.FAULT, 0, detail))
+        self.send(self.faults[-1])
         self._set_state(p.ObcState.FAULT, p.StatusReason.FAULT)
 
     def _waveform_ref_mdeg(self, wave: p.Waveform, tick: int) -> int | None:

@@ -10,6 +10,7 @@ once the pty's buffer is full; a client should flush its input when it opens the
 from __future__ import annotations
 
 import errno
+import json
 import os
 import select
 import signal
@@ -18,12 +19,13 @@ import sys
 import time
 import tty
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from protocol.framing import FRAME_OVERHEAD, SYNC
 from sim_obc.firmware import Firmware
 
 MAX_PENDING_OUTPUT_BYTES = 64 * 1024
@@ -35,10 +37,12 @@ RECONNECT_PAUSE_S = 0.5
 
 @dataclass(frozen=True, slots=True)
 class FaultInjection:
-    """Faults applied to the OBC's output (all off by default)."""
+    """Faults on the line (all off by default). Bit errors are drawn per frame, so the
+    emulator knows which frames it corrupted (``LineFaults``, the ``--fault-log``)."""
 
-    bit_error_rate: float = 0.0  # probability that any one transmitted bit is flipped
-    drop_rate: float = 0.0  # probability that a whole outgoing frame is dropped
+    bit_error_rate: float = 0.0  # OBC -> PC: probability that any one bit is flipped
+    drop_rate: float = 0.0  # OBC -> PC: probability that a whole frame is dropped
+    rx_bit_error_rate: float = 0.0  # PC -> OBC: the same, on what the OBC receives
     stall_ms: int = 0  # the OBC goes silent once for this long (frames discarded) ...
     stall_at_s: float = 1.0  # ... starting at this OBC time
     disconnect_after_s: float | None = None  # close the pty at this OBC time, then reopen it
@@ -46,7 +50,7 @@ class FaultInjection:
     seed: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("bit_error_rate", "drop_rate"):
+        for name in ("bit_error_rate", "drop_rate", "rx_bit_error_rate"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"--{name.replace('_', '-')} must be within [0, 1], got {value}")
@@ -273,30 +277,110 @@ class TcpTransport:
         time.sleep(RECONNECT_PAUSE_S)
 
 
+@dataclass
+class LineFaults:
+    """What the injection did, for the ``--fault-log`` and the fault-matrix tests: the ``seq``
+    of every frame corrupted or dropped, each way (a frame's seq as it was sent)."""
+
+    tx_corrupted: list[int] = field(default_factory=list)  # OBC -> PC
+    tx_dropped: list[int] = field(default_factory=list)
+    tx_frames: int = 0
+    rx_corrupted: list[int] = field(default_factory=list)  # PC -> OBC
+    rx_frames: int = 0
+    # what the OBC did about it: every fault it raised, [tick, code, detail]
+    obc_faults: list[list[int]] = field(default_factory=list)
+
+    def summary(self) -> str:
+        return (
+            f"injected faults: OBC->PC {len(self.tx_corrupted)} of {self.tx_frames} frames "
+            f"corrupted, {len(self.tx_dropped)} dropped; PC->OBC {len(self.rx_corrupted)} of "
+            f"{self.rx_frames} frames corrupted"
+        )
+
+    def write(self, path: Path) -> None:
+        path.write_text(json.dumps(asdict(self)) + "\n")
+
+
+def _frame_seq(frame: bytes | bytearray) -> int:
+    return int.from_bytes(frame[4:6], "little")
+
+
+def _flip_bits(rng: np.random.Generator, frame: bytes, flips: int) -> bytes:
+    data = bytearray(frame)
+    for bit in rng.choice(len(data) * 8, size=flips, replace=False):
+        data[bit >> 3] ^= 1 << (bit & 7)
+    return bytes(data)
+
+
 class _FaultyOutput:
-    def __init__(self, faults: FaultInjection, tick_rate_hz: int) -> None:
+    def __init__(self, faults: FaultInjection, tick_rate_hz: int, log: LineFaults) -> None:
         self.faults = faults
         self.rng = np.random.default_rng(faults.seed)
         self.stall_start_tick = round(faults.stall_at_s * tick_rate_hz)
         self.stall_end_tick = self.stall_start_tick + faults.stall_ms * tick_rate_hz // 1000
-        self.frames_dropped = 0
+        self.log = log
+
+    @property
+    def frames_dropped(self) -> int:
+        return len(self.log.tx_dropped)
 
     def apply(self, frames: list[bytes], tick: int) -> list[bytes]:
-        f = self.faults
+        f, log = self.faults, self.log
+        log.tx_frames += len(frames)
         if f.stall_ms and self.stall_start_tick <= tick < self.stall_end_tick:
-            self.frames_dropped += len(frames)
+            log.tx_dropped += [_frame_seq(frame) for frame in frames]
             return []
-        if f.drop_rate:
+        if f.drop_rate and frames:
             keep = self.rng.random(len(frames)) >= f.drop_rate
-            self.frames_dropped += int(len(frames) - keep.sum())
+            log.tx_dropped += [_frame_seq(fr) for fr, k in zip(frames, keep, strict=True) if not k]
             frames = [frame for frame, k in zip(frames, keep, strict=True) if k]
         if f.bit_error_rate and frames:
-            data = bytearray(b"".join(frames))
-            flips = self.rng.binomial(len(data) * 8, f.bit_error_rate)
-            for bit in self.rng.integers(0, len(data) * 8, flips):
-                data[bit >> 3] ^= 1 << (bit & 7)
-            frames = [bytes(data)]
+            bits = np.array([len(frame) * 8 for frame in frames])
+            flips = self.rng.binomial(bits, f.bit_error_rate)
+            for i in np.flatnonzero(flips):
+                log.tx_corrupted.append(_frame_seq(frames[i]))
+                frames[i] = _flip_bits(self.rng, frames[i], int(flips[i]))
         return frames
+
+
+class _FaultyInput:
+    """Bit errors on what the OBC receives, drawn per frame of the (well-formed) stream the PC
+    sends: bytes are passed on as complete frames, a frame's tail waiting for its next read."""
+
+    def __init__(self, faults: FaultInjection, log: LineFaults) -> None:
+        self.rate = faults.rx_bit_error_rate
+        self.rng = np.random.default_rng(faults.seed + 1)
+        self.log = log
+        self._pending = bytearray()
+
+    def apply(self, data: bytes) -> bytes:
+        if not self.rate:
+            return data
+        self._pending += data
+        out = bytearray()
+        while True:
+            start = self._pending.find(SYNC)
+            if start < 0:  # not a frame: passed on as it is (the PC only sends frames)
+                keep = 1 if self._pending.endswith(SYNC[:1]) else 0
+                out += self._pending[: len(self._pending) - keep]
+                del self._pending[: len(self._pending) - keep]
+                break
+            out += self._pending[:start]
+            del self._pending[:start]
+            if len(self._pending) < 3:
+                break
+            size = self._pending[2] + FRAME_OVERHEAD
+            if len(self._pending) < size:
+                break
+            frame = bytes(self._pending[:size])
+            del self._pending[:size]
+            self.log.rx_frames += 1
+            flips = int(self.rng.binomial(size * 8, self.rate))
+            if flips:
+                self.log.rx_corrupted.append(_frame_seq(frame))
+                frame = _flip_bits(self.rng, frame, flips)
+            out += frame
+        return bytes(out)
 
 
 def serve(
@@ -309,10 +393,12 @@ def serve(
     announce=print,
     lifeline_fd: int | None = None,
     rebuild: Callable[[], Firmware] | None = None,
+    fault_log: LineFaults | None = None,
 ) -> int:
     """Run the OBC until SIGINT/SIGTERM (or, with ``lifeline_fd``, until that descriptor
     reaches end of file). Returns the exit code (0). ``rebuild`` makes the fresh firmware of
-    an OBC reset (``faults.reset_after_s``: a brown-out behind a USB adapter that stays)."""
+    an OBC reset (``faults.reset_after_s``: a brown-out behind a USB adapter that stays).
+    ``fault_log`` collects what the fault injection did."""
     stopping = False
 
     def stop(_signum: int, _frame: object) -> None:
@@ -322,7 +408,9 @@ def serve(
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     rate_hz = firmware.k.tick_rate_hz
     decimation = firmware.decimation
-    output = _FaultyOutput(faults or FaultInjection(), rate_hz)
+    log = fault_log if fault_log is not None else LineFaults()
+    output = _FaultyOutput(faults or FaultInjection(), rate_hz, log)
+    line_in = _FaultyInput(faults or FaultInjection(), log)
     disconnect_tick = (
         round(faults.disconnect_after_s * rate_hz)
         if faults is not None and faults.disconnect_after_s is not None
@@ -353,7 +441,7 @@ def serve(
             received = False
             obc_s = firmware.tick / rate_hz  # the frame timeout runs on the OBC's own clock
             if readable:
-                data = transport.read()
+                data = line_in.apply(transport.read())
                 if data:
                     firmware.receive(data, obc_s)
                     received = True
@@ -370,7 +458,7 @@ def serve(
                     # only a silent host trips the watchdog, never the emulator's own stall
                     firmware.overruns += 1
                     if not received:
-                        data = transport.read()
+                        data = line_in.apply(transport.read())
                         if data:
                             firmware.receive(data, obc_s)
                             received = True
@@ -380,20 +468,24 @@ def serve(
             transport.write(output.apply(firmware.take_output(), firmware.tick))
             if reset_tick is not None and firmware.tick >= reset_tick and rebuild is not None:
                 reset_tick = None
+                log.obc_faults += [[f.tick, f.code, f.detail] for f in firmware.faults]
                 firmware = rebuild()  # tick 0, disarmed, the default configuration
                 announce("reset")
                 t0, tick0 = time.monotonic(), firmware.tick
             if disconnect_tick is not None and firmware.tick >= disconnect_tick:
                 disconnect_tick = None
                 transport.reopen()
+                if not lockstep:
+                    # the OBC's clock ran on while the port was gone (its watchdog fires), and
+                    # what it sent meanwhile went nowhere
+                    firmware.run_to(tick0 + int((time.monotonic() - t0) * rate_hz * speed))
+                    log.tx_dropped += [_frame_seq(frame) for frame in firmware.take_output()]
                 announce(f"reconnected {transport.path}")
-                if not lockstep:  # the pause is not OBC time
-                    t0 = time.monotonic()
-                    tick0 = firmware.tick
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         transport.close()
+        log.obc_faults += [[f.tick, f.code, f.detail] for f in firmware.faults]
     return 0
 
 
