@@ -64,6 +64,7 @@ from bench.experiments import (
     parse_freqs,
     run_sweep,
     sweep_results,
+    sweep_waveforms,
 )
 from bench.results import (
     CampaignInfo,
@@ -338,6 +339,15 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
                 f"the {slowest:g} Hz point lasts {cycles_per_point / slowest:.6g} s, more than "
                 f"the {MAX_DURATION_S:g} s a test may stream",
             )
+        try:
+            sweep_waveforms(
+                sweep["freqs_hz"],
+                amplitude_deg=sweep["amplitude_deg"],
+                offset_deg=sweep["offset_deg"],
+                cycles=cycles_per_point,
+            )
+        except SetpointLimitError as error:
+            raise _KeyProblem("freqs", str(error)) from None
         waveform_params = {}
     spec = TestSpec(
         name=name,

@@ -21,10 +21,11 @@ import numpy as np
 import protocol as p
 from bench import analysis
 from bench.analysis import SIGNALS, AnalysisSettings
-from bench.errors import UsageError
+from bench.errors import SetpointLimitError, UsageError
 from bench.results import SquareResult, SweepComparisonResult, SweepResult
 from bench.runner import BenchSession, WaveformRun, gains_of, run_waveform
-from bench.setpoints import Sine, Waveform
+from bench.setpoints import Sine, Waveform, check_limits
+from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 MAX_SWEEP_POINTS = 1000  # frequencies in one sweep (the paper's has 30)
 FREQUENCY_RESPONSE_COLUMNS = (
@@ -158,6 +159,33 @@ class SweepRun:
         return analysis.summarise_sweep([r[signal] for r in self.responses])
 
 
+def sweep_waveforms(
+    freqs_hz: Sequence[float], *, amplitude_deg: float, offset_deg: float, cycles: int
+) -> list[Waveform]:
+    """The sine of each point of a sweep, every one checked against the fin and setpoint-rate
+    limits before the first is streamed (SetpointLimitError naming the first beyond them): a
+    sweep never stops at its fastest point after measuring the others."""
+    waveforms: list[Waveform] = []
+    for freq_hz in freqs_hz:
+        sine = Sine(
+            amplitude_deg=amplitude_deg, freq_hz=freq_hz, offset_deg=offset_deg, cycles=cycles
+        )
+        try:
+            check_limits(
+                sine, fin_limit_deg=p.FIN_LIMIT_DEG, rate_limit_deg_s=MAX_SETPOINT_RATE_DEG_S
+            )
+        except SetpointLimitError as error:
+            raise SetpointLimitError(
+                f"the {freq_hz:g} Hz point of the sweep: {error}",
+                limit=error.limit,
+                value=error.value,
+                limit_value=error.limit_value,
+                excess=error.excess,
+            ) from None
+        waveforms.append(sine)
+    return waveforms
+
+
 def run_sweep(
     session: BenchSession,
     config: p.Config,
@@ -170,15 +198,12 @@ def run_sweep(
     progress: Callable[[float, str], None] | None = None,
 ) -> SweepRun:
     """One sine test per frequency (settle cycles + measured cycles), analysed as it goes."""
-    waveforms: list[Waveform] = [
-        Sine(
-            amplitude_deg=amplitude_deg,
-            freq_hz=f,
-            offset_deg=offset_deg,
-            cycles=math.ceil(settings.settle_cycles) + cycles,
-        )
-        for f in freqs_hz
-    ]
+    waveforms = sweep_waveforms(
+        freqs_hz,
+        amplitude_deg=amplitude_deg,
+        offset_deg=offset_deg,
+        cycles=math.ceil(settings.settle_cycles) + cycles,
+    )
     total_s = sum(w.duration_s for w in waveforms)
     done_s = 0.0
     runs, responses = [], []

@@ -29,11 +29,15 @@ from bench.errors import (
     UsageError,
 )
 from bench.health import ClockEstimator, LinkHealth
+from bench.telemetry import RawRows, frame_rows
 
 DEFAULT_BAUD = 921_600
 HANDSHAKE_TIMEOUT_S = 1.0
 HANDSHAKE_ATTEMPTS = 3
-COMMAND_TIMEOUT_S = 1.0
+COMMAND_TIMEOUT_S = 1.0  # the whole wait for a reply, its repeats included
+# A request whose frame or reply was lost on the line is sent again (a new seq) after each
+# 1/COMMAND_ATTEMPTS of the timeout, if repeating it changes nothing (SPEC 8, "PC")
+COMMAND_ATTEMPTS = 4
 HEARTBEAT_PERIOD_S = 0.05
 HEALTH_PERIOD_S = 1.0
 RECONNECT_PERIOD_S = 0.25
@@ -49,6 +53,9 @@ FREE_RUN_MODES = (None, "paced", "fast")  # off; about real time; as fast as the
 # A tick that goes back, or after a reconnect falls short of where the outage should have
 # brought a real-time OBC by more than this, means the OBC restarted
 RESTART_SLACK_S = 1.0
+# Lockstep: a wait for telemetry that has seen none for this long grants the ticks again (the
+# SETPOINT or HEARTBEAT that allowed them may have been lost on the line)
+LOCKSTEP_REGRANT_S = 0.1
 
 
 class Sink(Protocol):
@@ -137,17 +144,32 @@ class PendingReply:
 
     matches: Callable[[Any, int], bool]  # (received message, seq of the request frame)
     request: Any = None
-    seq: int = -1
+    seqs: list[int] = field(default_factory=list)  # every frame sent for it (repeats too)
     done: threading.Event = field(default_factory=threading.Event)
     reply: Any = None
     reply_monotonic_ns: int = 0  # when the reader thread matched the reply
+    description: str = ""  # what is awaited, for the timeout error (default: the request)
+
+    def answered_by(self, msg: Any) -> bool:
+        return any(self.matches(msg, seq) for seq in self.seqs) or (
+            not self.seqs and self.matches(msg, -1)
+        )
 
     def wait(self, timeout_s: float = COMMAND_TIMEOUT_S, *, check_nak: bool = True) -> Any:
         """The reply; LinkTimeoutError if none within ``timeout_s``, CommandRefusedError for a
         NAK (with ``check_nak``)."""
-        name = type(self.request).__name__
         if not self.done.wait(timeout_s):
-            raise LinkTimeoutError(f"no answer from the OBC to {name} within {timeout_s:.1f} s")
+            raise self.timeout_error(timeout_s)
+        return self.result(check_nak=check_nak)
+
+    def timeout_error(self, waited_s: float) -> LinkTimeoutError:
+        name = self.description or type(self.request).__name__
+        sent = f", sent {len(self.seqs)} times" if len(self.seqs) > 1 else ""
+        return LinkTimeoutError(f"no answer from the OBC to {name} within {waited_s:.1f} s{sent}")
+
+    def result(self, *, check_nak: bool = True) -> Any:
+        """The reply received (``done`` is set); CommandRefusedError for a NAK."""
+        name = type(self.request).__name__
         reply = self.reply
         if check_nak and isinstance(reply, p.Nak):
             raise CommandRefusedError(
@@ -178,11 +200,11 @@ PortOpener = Callable[[str, int], Transport]
 
 
 class Capture:
-    """Telemetry collected by the reader thread between ``start`` and ``stop``."""
+    """Telemetry collected by the reader thread between ``start`` and ``stop``: its samples
+    as compact rows (``rows.columns()``, ``rows.table(start)`` while it runs)."""
 
     def __init__(self) -> None:
-        self.messages: list[Any] = []
-        self.host_time_ns: list[int] = []
+        self.rows = RawRows()
 
 
 def open_port(port: str, baud: int) -> Transport:
@@ -279,6 +301,8 @@ class Link:
         self.disconnects = 0
         self._outage: tuple[int, float] | None = None  # (tick, monotonic s) when the link went
         self.tx_commands = 0  # frames sent other than HEARTBEAT and SETPOINT
+        self.command_repeats = 0  # requests sent again for want of an answer (lossy line)
+        self.lockstep_regrants = 0  # lockstep grants sent again for want of telemetry
         self._serial: Transport | None = None
         self._write_lock = threading.Lock()
         self._health_lock = threading.Lock()
@@ -434,9 +458,10 @@ class Link:
             if _waiter is not None:
                 # registered before the frame leaves, with the frame's own seq: no other
                 # thread's frame can take that number, and no reply can arrive first
-                _waiter.seq = seq
                 with self._state_lock:
-                    self._waiters.append(_waiter)
+                    _waiter.seqs.append(seq)
+                    if len(_waiter.seqs) == 1:
+                        self._waiters.append(_waiter)
             host_ns = time.time_ns()
             try:
                 handle.write(frame)
@@ -486,12 +511,61 @@ class Link:
         check_nak: bool = True,
     ) -> Any:
         """Send ``msg`` and wait for the first received message that ``matches(message,
-        seq_of_msg)``."""
+        seq_of_msg)``, sending it again meanwhile where that is safe (:meth:`repeatable`)."""
         pending = self.send_request(msg, matches)
         try:
-            return pending.wait(timeout_s, check_nak=check_nak)
+            return self.await_reply(pending, timeout_s=timeout_s, check_nak=check_nak)
         finally:
             self.forget(pending)
+
+    def repeatable(self, msg: Any) -> bool:
+        """Whether sending ``msg`` twice has the effect of sending it once (SPEC 8): CONFIG
+        (the same configuration), DISARM, ESTOP and the queries; ARM only to an OBC of 1.1 or
+        later (a 1.0 OBC may re-arm: a new reference). Never a SETPOINT or WAVEFORM (a repeat
+        restarts the generator)."""
+        if isinstance(msg, (p.Config, p.GetConfig, p.GetCounters, p.Disarm, p.EStop)):
+            return True
+        return isinstance(msg, p.Arm) and self.ident is not None and self.ident.proto_minor >= 1
+
+    def await_reply(
+        self,
+        pending: PendingReply,
+        *,
+        timeout_s: float = COMMAND_TIMEOUT_S,
+        check_nak: bool = True,
+        attempts: int = COMMAND_ATTEMPTS,
+        resend: Callable[[], bool] | None = None,
+    ) -> Any:
+        """Wait for ``pending``'s reply for ``timeout_s`` in all. A repeatable request goes out
+        again after each 1/``attempts`` of it, through ``resend`` if given (it sends the
+        frame with ``send(msg, _waiter=pending)``, or returns False to stop the repeats); a
+        reply to any of its frames answers it."""
+        repeat = resend is not None or self.repeatable(pending.request)
+        attempts = attempts if repeat else 1
+        deadline = time.monotonic() + timeout_s
+        for attempt in range(attempts):
+            if attempt and repeat:
+                try:
+                    if resend is None:
+                        self.resend(pending)
+                    else:
+                        repeat = resend()
+                except LinkError:
+                    pass  # the link is down: it may be back before the deadline
+                if repeat:
+                    self.command_repeats += 1
+                    self._notify(
+                        "repeat", f"{type(pending.request).__name__} sent again: no answer yet"
+                    )
+            share_s = (deadline - time.monotonic()) / (attempts - attempt)
+            if pending.done.wait(max(share_s, 0.0)):
+                return pending.result(check_nak=check_nak)
+        raise pending.timeout_error(timeout_s)
+
+    def resend(self, pending: PendingReply) -> bool:
+        """Send ``pending``'s request again, a reply to either frame answering it."""
+        self.send(pending.request, _waiter=pending)
+        return True
 
     def command(self, msg: Any, *, timeout_s: float = COMMAND_TIMEOUT_S) -> p.Ack:
         """Send a command and wait for its ACK; NAK raises CommandRefusedError."""
@@ -528,9 +602,20 @@ class Link:
         status = self.expect(
             lambda m, _seq: isinstance(m, p.Status) and m.state == p.ObcState.ARMED
         )
+        status.description = "ARM (its STATUS)"
+        repeats = COMMAND_ATTEMPTS - 1 if self.repeatable(p.Arm()) else 0
+        share_s = COMMAND_TIMEOUT_S / (repeats + 1)
         try:
             self.command(p.Arm())
-            status.wait()
+            for _repeat in range(repeats):
+                if status.done.is_set() or status.done.wait(share_s):
+                    break
+                # the STATUS was lost on the line: a 1.1 OBC answers a repeat ARM with ACK and
+                # STATUS and changes nothing else
+                self.command_repeats += 1
+                self.command(p.Arm())
+            if not status.done.wait(share_s):
+                raise status.timeout_error(COMMAND_TIMEOUT_S)
         finally:
             self.forget(status)
 
@@ -552,31 +637,63 @@ class Link:
 
     # ------------------------------------------------------------------ receiving
 
-    def wait_for_tick(self, tick: int, timeout_s: float, *, epoch: int | None = None) -> int:
+    def wait_for_tick(
+        self,
+        tick: int,
+        timeout_s: float,
+        *,
+        epoch: int | None = None,
+        grant_tick: int | None = None,
+    ) -> int:
         """Block until telemetry reaches ``tick``; returns the latest tick. ``epoch``: the
         OBC epoch ``tick`` belongs to (default: the current one); if the OBC restarts
-        meanwhile, ObcRestartedError."""
+        meanwhile, ObcRestartedError. ``grant_tick``: what the frames sent let a lockstep OBC
+        run to (ticks below it); the frame that allowed it may be lost on the line, so while
+        the wait lasts it is granted again (a HEARTBEAT) every LOCKSTEP_REGRANT_S."""
         epoch = self.epoch if epoch is None else epoch
         deadline = time.monotonic() + timeout_s
-        with self._telemetry_cond:
-            while self.last_tick < tick or self.epoch != epoch:
+        regrant_at = time.monotonic() + LOCKSTEP_REGRANT_S
+        while True:
+            with self._telemetry_cond:
                 if self.epoch != epoch:
                     raise ObcRestartedError(
                         f"the OBC restarted (its clock began again at tick {self.last_tick}) "
                         f"while the bench waited for tick {tick}"
                     )
+                if self.last_tick >= tick:
+                    return self.last_tick
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise LinkTimeoutError(
                         f"telemetry stopped at tick {self.last_tick} (waiting for {tick})"
                     )
                 self._telemetry_cond.wait(min(remaining, 0.1))
-        return self.last_tick
+            if grant_tick is not None and self.lockstep and time.monotonic() >= regrant_at:
+                regrant_at = time.monotonic() + LOCKSTEP_REGRANT_S
+                try:
+                    self.send(p.Heartbeat(0, grant_tick))
+                    self.lockstep_regrants += 1
+                except LinkError:
+                    pass  # the link is down: the wait runs on to its deadline
+
+    def wait_connected(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a lost link to come back (True if it is up)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.connected and self.reconnect_enabled and not self._stop.is_set():
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.02)
+        return self.connected
 
     def wait_for_telemetry(
-        self, after_tick: int, timeout_s: float, *, epoch: int | None = None
+        self,
+        after_tick: int,
+        timeout_s: float,
+        *,
+        epoch: int | None = None,
+        grant_tick: int | None = None,
     ) -> int:
-        return self.wait_for_tick(after_tick + 1, timeout_s, epoch=epoch)
+        return self.wait_for_tick(after_tick + 1, timeout_s, epoch=epoch, grant_tick=grant_tick)
 
     def start_capture(self) -> Capture:
         capture = Capture()
@@ -609,9 +726,10 @@ class Link:
                 self.state = state
                 self._notify("state", p.enum_name(p.ObcState, state))
             with self._state_lock:
-                for capture in self._captures:
-                    capture.messages.append(msg)
-                    capture.host_time_ns.append(host_ns)
+                if self._captures:
+                    rows = frame_rows(msg, host_ns)
+                    for capture in self._captures:
+                        capture.rows.add(rows)
             with self._telemetry_cond:
                 if restarted:
                     self.obc_ticks_elapsed += max(tick, 0)
@@ -670,7 +788,7 @@ class Link:
             self._record("write_reply", msg, log_ns, host_ns)
         with self._state_lock:
             for waiter in self._waiters:
-                if not waiter.done.is_set() and waiter.matches(msg, waiter.seq):
+                if not waiter.done.is_set() and waiter.answered_by(msg):
                     waiter.reply = msg
                     waiter.reply_monotonic_ns = time.monotonic_ns()
                     waiter.done.set()
@@ -799,6 +917,8 @@ class Link:
         stats["connected"] = self.connected
         stats["disconnects"] = self.disconnects
         stats["obc_restarts"] = self.epoch
+        stats["command_repeats"] = self.command_repeats
+        stats["lockstep_regrants"] = self.lockstep_regrants
         for source in self.health_sources:
             try:
                 stats.update(source())

@@ -34,6 +34,7 @@ from bench.errors import (
 from bench.health import HostStallMonitor
 from bench.link import Capture, Link
 from bench.setpoints import Ramp, Waveform, check_limits
+from bench.telemetry import RAW_COLUMNS
 
 # 100 ms (50 setpoints queued at the OBC): the least lead in real time; more when the host is
 # seen to stall (LeadPolicy). The stamped setpoints make the lead invisible in the waveform.
@@ -233,7 +234,12 @@ class SetpointStream:
                 progress(sent / total)
             if sent < total:
                 try:
-                    link.wait_for_telemetry(seen_tick, TELEMETRY_TIMEOUT_S, epoch=self.epoch)
+                    link.wait_for_telemetry(
+                        seen_tick,
+                        TELEMETRY_TIMEOUT_S,
+                        epoch=self.epoch,
+                        grant_tick=ticks[sent - 1] + 1,  # what the setpoints sent allow
+                    )
                 except LinkTimeoutError as error:
                     raise LinkTimeoutError(
                         f"{error} after {sent} of {total} setpoints: the OBC stopped streaming"
@@ -246,7 +252,9 @@ class SetpointStream:
             link.send(p.Heartbeat(0, end_tick + 1))
         while link.last_tick < end_tick:
             self._check_stop(stoppable)
-            link.wait_for_telemetry(link.last_tick, TELEMETRY_TIMEOUT_S, epoch=self.epoch)
+            link.wait_for_telemetry(
+                link.last_tick, TELEMETRY_TIMEOUT_S, epoch=self.epoch, grant_tick=end_tick + 1
+            )
             self.check_run()
 
     def stream_waveform(
@@ -347,7 +355,7 @@ class SetpointStream:
             if nak.cmd_type == p.MsgType.SETPOINT:
                 raise CommandRefusedError(
                     f"the OBC refused a setpoint: {p.enum_name(p.NakCode, nak.code).lower()} "
-                    f"(ref {p.messages.mdeg_to_deg(nak.detail):.3f} deg)",
+                    f"({_setpoint_nak_detail(nak)})",
                     nak.code,
                     nak.detail,
                 )
@@ -355,6 +363,20 @@ class SetpointStream:
             raise ObcFaultError(
                 f"the OBC left the armed state ({p.enum_name(p.ObcState, int(link.state))})"
             )
+
+
+def _setpoint_nak_detail(nak: p.Nak) -> str:
+    """What a SETPOINT NAK's detail means (SPEC 1.1, 8)."""
+    if nak.code == p.NakCode.OUT_OF_RANGE:
+        return f"ref {p.messages.mdeg_to_deg(nak.detail):.3f} deg"
+    if nak.code == p.NakCode.NOT_ARMED:
+        return f"it is {p.enum_name(p.ObcState, nak.detail)}"
+    if nak.code == p.NakCode.BUSY and nak.detail in _BUSY_DETAILS:
+        return _BUSY_DETAILS[nak.detail]
+    return f"detail {nak.detail}"
+
+
+_BUSY_DETAILS = {1: "its waveform generator runs", 2: "its setpoint queue is full"}
 
 
 class _SettleWatch:
@@ -373,23 +395,19 @@ class _SettleWatch:
         self._in_band_since: int | None = None
 
     def settled(self) -> bool:
-        messages = self.capture.messages
-        count = len(messages)  # appended by the reader thread meanwhile: read up to here
-        for msg in messages[self._seen : count]:
-            samples = msg.samples if isinstance(msg, p.TelemetryFull) else (msg,)
-            self.fin_deg = samples[-1].pot_raw * self.pot_deg_per_lsb
-            if msg.tick < self.from_tick:
+        table = self.capture.rows.table(self._seen)  # the rows the reader added since
+        self._seen += len(table)
+        tick_col, pot_col = RAW_COLUMNS.index("tick"), RAW_COLUMNS.index("pot_raw")
+        for tick, pot_raw in table[:, (tick_col, pot_col)].tolist():
+            self.fin_deg = pot_raw * self.pot_deg_per_lsb
+            if tick < self.from_tick:
                 continue
             if abs(self.fin_deg - self.rest_deg) > REST_BAND_DEG:
                 self._in_band_since = None
             elif self._in_band_since is None:
-                self._in_band_since = msg.tick
-            if (
-                self._in_band_since is not None
-                and msg.tick - self._in_band_since >= self.hold_ticks
-            ):
+                self._in_band_since = tick
+            if self._in_band_since is not None and tick - self._in_band_since >= self.hold_ticks:
                 self.is_settled = True
-        self._seen = count
         return self.is_settled
 
 

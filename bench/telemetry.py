@@ -6,6 +6,7 @@ on the OBC clock: ``t_s = tick / tick_rate_hz``.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -138,26 +139,78 @@ class TelemetryArrays:
         return cls.from_raw(raw, scaling, hosts)
 
 
+def frame_rows(msg: p.Telemetry | p.TelemetryFull, host_ns: int = 0) -> list[tuple[int, ...]]:
+    """The samples of one frame as rows of RAW_COLUMNS plus its host receive time (a full-rate
+    frame gives its four, the last at the frame's tick)."""
+    if isinstance(msg, p.TelemetryFull):
+        n = len(msg.samples)
+        return [
+            (msg.tick - (n - 1 - k), *s[:6], msg.state, s.flags, host_ns)
+            for k, s in enumerate(msg.samples)
+        ]
+    return [(*msg, host_ns)]
+
+
+ROW_BLOCK = 4096  # rows gathered before they are packed into an array
+
+
+class RawRows:
+    """Telemetry rows (RAW_COLUMNS and the host receive time), appended frame by frame by one
+    thread and read by others, kept compact: 80 bytes a sample in int64 blocks, where decoded
+    frames kept in a list take about a kilobyte (an hour-long test at 500 Hz: 144 MB, not
+    2 GB)."""
+
+    COLUMNS = (*RAW_COLUMNS, "host_time_ns")
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._blocks: list[np.ndarray] = []
+        self._pending: list[tuple[int, ...]] = []
+        self.count = 0  # rows so far
+
+    def add(self, rows: list[tuple[int, ...]]) -> None:
+        with self._lock:
+            self._pending.extend(rows)
+            self.count += len(rows)
+            if len(self._pending) >= ROW_BLOCK:
+                self._blocks.append(np.array(self._pending, dtype=np.int64))
+                self._pending = []
+
+    def table(self, start: int = 0) -> np.ndarray:
+        """Rows ``start`` onwards as one int64 array, a column per name in COLUMNS."""
+        with self._lock:
+            blocks, pending = list(self._blocks), list(self._pending)
+        parts, offset = [], 0
+        for block in blocks:
+            if offset + len(block) > start:
+                parts.append(block[max(start - offset, 0) :])
+            offset += len(block)
+        if pending:
+            tail = np.array(pending, dtype=np.int64)
+            parts.append(tail[max(start - offset, 0) :])
+        if not parts:
+            return np.empty((0, len(self.COLUMNS)), dtype=np.int64)
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def columns(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Raw columns (``TelemetryArrays.from_raw``) and the host receive times."""
+        table = self.table()
+        raw = {name: table[:, i] for i, name in enumerate(RAW_COLUMNS)}
+        return raw, table[:, len(RAW_COLUMNS)]
+
+
 def raw_rows(
     messages: Iterable[p.Telemetry | p.TelemetryFull], host_time_ns: Iterable[int] | None = None
 ) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
     """Raw columns from frames, expanding full-rate frames to their four samples."""
-    rows: list[tuple[int, ...]] = []
-    hosts: list[int] = []
-    host_iter = iter(host_time_ns) if host_time_ns is not None else None
-    for msg in messages:
-        host = next(host_iter) if host_iter is not None else 0
-        if isinstance(msg, p.TelemetryFull):
-            n = len(msg.samples)
-            for k, s in enumerate(msg.samples):
-                rows.append((msg.tick - (n - 1 - k), *s[:6], msg.state, s.flags))
-                hosts.append(host)
-        else:
-            rows.append(tuple(msg))
-            hosts.append(host)
-    table = np.array(rows, dtype=np.int64).reshape(-1, len(RAW_COLUMNS))
-    raw = {name: table[:, i] for i, name in enumerate(RAW_COLUMNS)}
-    return raw, (np.array(hosts, dtype=np.int64) if host_iter is not None else None)
+    rows = RawRows()
+    if host_time_ns is None:
+        for msg in messages:
+            rows.add(frame_rows(msg))
+        return rows.columns()[0], None
+    for msg, host in zip(messages, host_time_ns, strict=True):
+        rows.add(frame_rows(msg, host))
+    return rows.columns()
 
 
 def unwrap_ticks(tick: np.ndarray) -> np.ndarray:

@@ -56,11 +56,12 @@ from bench.streaming import (
     StreamedWaveform,
     late_setpoints,
 )
-from bench.telemetry import raw_rows
 
 STATUS_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.05
 ESTOP_ACK_TIMEOUT_S = 1.0
+LINK_RETURN_WAIT_S = 3.0  # after a test, how long a lost link is waited for, to DISARM
+ESTOP_ATTEMPTS = 20  # an ESTOP lost on the line goes out again every 50 ms until acknowledged
 CLOSE_TEST_TIMEOUT_S = 30.0
 FINAL_STATE_FRAMES = 5  # telemetry frames recorded after the last command, before closing
 FINAL_STATE_WAIT_S = 1.0
@@ -306,7 +307,7 @@ class Engine:
         try:
             if link.lockstep:
                 link.send(p.Heartbeat(0, target + 1))
-            link.wait_for_tick(target, FINAL_STATE_WAIT_S)
+            link.wait_for_tick(target, FINAL_STATE_WAIT_S, grant_tick=target + 1)
         except BenchError:  # the link went meanwhile: nothing more to record
             pass
 
@@ -343,7 +344,7 @@ class Engine:
 
         def await_ack() -> None:
             try:
-                pending.wait(ESTOP_ACK_TIMEOUT_S)
+                link.await_reply(pending, timeout_s=ESTOP_ACK_TIMEOUT_S, attempts=ESTOP_ATTEMPTS)
                 self._post(
                     Reply(request.id, EStopAck(requested_ns, sent_ns, pending.reply_monotonic_ns))
                 )
@@ -503,7 +504,12 @@ class Engine:
             raise
         finally:
             link.stop_capture(capture)
-            if link.connected and link.state in (p.ObcState.ARMED, p.ObcState.FAULT):
+            # a link lost mid-run: the OBC's watchdog has disarmed the fin; wait a little for
+            # the port to return, so that the DISARM leaves the OBC in a known state
+            if link.wait_connected(LINK_RETURN_WAIT_S) and link.state in (
+                p.ObcState.ARMED,
+                p.ObcState.FAULT,
+            ):
                 self._guarded_disarm()
             fields: dict[str, Any] = {"status": status}
             if reason:
@@ -511,8 +517,7 @@ class Engine:
             if rest is not None:
                 fields["rest"] = {"settled": rest.settled, "fin_deg": _finite(rest.fin_deg)}
             self.record_event("test_end", order.name, **fields)
-        raw, hosts = raw_rows(capture.messages, capture.host_time_ns)
-        assert hosts is not None
+        raw, hosts = capture.rows.columns()
         return RunResult(report, streamed, raw, hosts, tuple(link.faults[faults_before:]), rest)
 
     def _guarded_disarm(self) -> bool:
@@ -521,17 +526,30 @@ class Engine:
         can never follow an ESTOP."""
         link = self.link
         assert link is not None
+
+        def resend_unless_latched() -> bool:
+            with self._disarm_lock:
+                if self.estop_latched:
+                    return False
+                return link.resend(pending)
+
         for _attempt in range(3):
             try:
                 with self._disarm_lock:
                     if self.estop_latched:
                         return False
                     pending = link.send_request(p.Disarm(), _answers)
-                pending.wait()
+            except BenchError:  # the link is down at the moment
+                time.sleep(0.05)
+                continue
+            try:
+                link.await_reply(pending, resend=resend_unless_latched)
                 self.disarm_acknowledged = True
                 return True
             except BenchError:
                 time.sleep(0.05)
+            finally:
+                link.forget(pending)
         self.disarm_acknowledged = False
         return False
 

@@ -156,6 +156,8 @@ def test_campaign_limit_expression_errors(tmp_path):
         (("sweep", "--freqs", "1e-9"), "the 1e-09 Hz point lasts"),
         (("sweep", "--freqs", "1:3:1e-9"), "gives 2e+09 frequencies, more than the 1000"),
         (("sweep", "--freqs", "1:inf:1"), "expected START:STOP:STEP"),
+        # before: the sweep measured its slower points, then stopped at the 10 Hz one
+        (("sweep", "--freqs", "0.5,10"), "the 10 Hz point of the sweep: sine peak rate 628.319"),
     ],
 )
 def test_a_run_too_large_to_measure_is_refused_naming_the_limit(args, message, tmp_path):

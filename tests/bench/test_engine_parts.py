@@ -187,23 +187,38 @@ def test_realtime_policy_freezes_and_restores():
 class _Pending:
     reply_monotonic_ns = 0
 
-    def wait(self, timeout_s: float = 1.0) -> None:
-        return None
+    def __init__(self, name: str) -> None:
+        self.name = name
 
 
 class _WireLog:
     """A link that logs the frames it is asked to write, slowly and in a random order of
-    threads, so that a missing lock would show."""
+    threads, so that a missing lock would show; every request goes out twice more (its
+    replies lost on the line), so that a repeated DISARM is checked against the latch too."""
 
     def __init__(self) -> None:
         self.frames: list[str] = []
         self.lock = threading.Lock()
 
-    def send_request(self, msg: object, _matches: object) -> _Pending:
+    def _write(self, name: str) -> None:
         time.sleep(random.uniform(0, 0.0005))
         with self.lock:
-            self.frames.append(type(msg).__name__)
-        return _Pending()
+            self.frames.append(name)
+
+    def send_request(self, msg: object, _matches: object) -> _Pending:
+        self._write(type(msg).__name__)
+        return _Pending(type(msg).__name__)
+
+    def await_reply(self, pending: _Pending, *, resend=None, **_options: object) -> None:
+        for _repeat in range(2):
+            if resend is None:
+                self.resend(pending)
+            elif not resend():
+                break
+
+    def resend(self, pending: _Pending) -> bool:
+        self._write(pending.name)
+        return True
 
     def forget(self, _pending: object) -> None:
         pass

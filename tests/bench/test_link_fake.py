@@ -182,14 +182,86 @@ def test_an_unanswered_command_times_out_and_its_late_ack_answers_no_other(conne
     obc = FakeObc()
     link = connect(obc)
     obc.hold_replies()  # a slow OBC
-    with pytest.raises(LinkTimeoutError, match=r"no answer from the OBC to Arm within 0\.1 s"):
-        link.command(p.Arm(), timeout_s=0.1)
+    wave = p.Waveform(p.WaveformKind.SINE, 0, 1000, 1000, 1)  # not repeatable: sent once
+    unanswered = r"no answer from the OBC to Waveform within 0\.1 s$"
+    with pytest.raises(LinkTimeoutError, match=unanswered):
+        link.command(wave, timeout_s=0.1)
+    assert len(obc.received_of(p.Waveform)) == 1
     disarm = pool.submit(link.command, p.Disarm(), timeout_s=WAIT_S)
     obc.wait_for(p.Disarm)
-    assert obc.release_replies() == 2  # the late ACK of ARM arrives first, then DISARM's
+    assert obc.release_replies() == 2  # the late ACK of WAVEFORM arrives first, then DISARM's
     ack = disarm.result(WAIT_S)
     assert ack.cmd_type == p.MsgType.DISARM
     assert ack.cmd_seq == obc.received_of(p.Disarm)[0].seq
+
+
+def test_a_command_whose_reply_was_lost_is_sent_again_and_answered(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    obc.drop_replies(2)  # the ACKs of the first two DISARM frames are lost on the line
+    ack = link.command(p.Disarm(), timeout_s=1.0)
+    sent = obc.received_of(p.Disarm)
+    assert len(sent) == 3 and ack.cmd_seq == sent[2].seq
+    assert link.command_repeats == 2
+    assert events(link).of("repeat") == ["Disarm sent again: no answer yet"] * 2
+    assert link.publish_health()["command_repeats"] == 2
+
+
+def test_a_late_reply_to_the_first_frame_answers_the_repeated_command(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    obc.hold_replies(release_at=2)  # both frames' ACKs come together, the first one's first
+    ack = link.command(p.Config(), timeout_s=1.0)
+    first, second = obc.received_of(p.Config)
+    assert ack.cmd_seq == first.seq != second.seq
+
+
+def test_a_command_unanswered_after_every_repeat_times_out_saying_how_often_it_went(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    obc.hold_replies()
+    with pytest.raises(
+        LinkTimeoutError, match=r"no answer from the OBC to GetCounters within 0\.4 s, sent 4 "
+    ):
+        link.request(p.GetCounters(), lambda m, _seq: isinstance(m, p.LinkCounters), timeout_s=0.4)
+    assert len(obc.received_of(p.GetCounters)) == link_module.COMMAND_ATTEMPTS
+
+
+@pytest.mark.parametrize(("minor", "sent"), [(1, 2), (0, 1)])
+def test_arm_is_repeated_for_a_lost_status_only_to_an_obc_that_allows_it(connect, minor, sent):
+    """SPEC 1.1: ARM while armed changes nothing and answers ACK and STATUS, so a PC whose
+    STATUS was lost may ARM again; a 1.0 OBC may re-arm (a new reference), so it is not."""
+    obc = FakeObc(proto_minor=minor)
+    link = connect(obc)
+    statuses = {"dropped": 0}
+
+    def lose_the_first_status(_msg: Any, seq: int) -> list[Any]:
+        if statuses["dropped"]:
+            return [p.Ack(p.MsgType.ARM, 0, seq), p.Status(0, 1, 1, 0)]
+        statuses["dropped"] = 1
+        obc.state = p.ObcState.ARMED
+        return [p.Ack(p.MsgType.ARM, 0, seq)]  # its STATUS lost on the line
+
+    obc.script(p.MsgType.ARM, lose_the_first_status)
+    if sent == 2:
+        link.arm()
+        assert link.command_repeats == 1
+    else:
+        with pytest.raises(LinkTimeoutError, match=r"ARM \(its STATUS\) within 1\.0 s"):
+            link.arm()
+    assert len(obc.received_of(p.Arm)) == sent
+
+
+def test_a_repeat_that_its_caller_stops_ends_the_repeats(connect):
+    obc = FakeObc()
+    link = connect(obc)
+    obc.hold_replies()
+    pending = link.send_request(p.Disarm(), lambda m, seq: False)
+    calls = []
+    with pytest.raises(LinkTimeoutError, match=r"Disarm within 0\.2 s$"):
+        link.await_reply(pending, timeout_s=0.2, resend=lambda: calls.append(1) and False)
+    assert calls == [1] and len(obc.received_of(p.Disarm)) == 1
+    link.forget(pending)
 
 
 def test_replies_are_matched_by_sequence_number_under_concurrent_requests(connect, pool):
@@ -246,7 +318,8 @@ def test_reads_split_into_tiny_pieces_lose_nothing(connect, max_read):
     capture = link.start_capture()
     last = obc.emit_telemetry(40)
     link.wait_for_tick(last, WAIT_S)
-    assert [m.tick for m in link.stop_capture(capture).messages] == list(range(0, last + 1, 4))
+    raw, _hosts = link.stop_capture(capture).rows.columns()
+    assert raw["tick"].tolist() == list(range(0, last + 1, 4))
     assert link.command(p.Arm()).cmd_type == p.MsgType.ARM
     counters = link.decoder.counters
     assert (counters.crc_failures, counters.header_failures, counters.bytes_discarded) == (0, 0, 0)

@@ -143,6 +143,7 @@ class FakeObc:
         lockstep: bool = False,
         auto_run: bool | None = None,
         proto_major: int = p.PROTOCOL_MAJOR,
+        proto_minor: int = p.PROTOCOL_MINOR,
         config: p.Config | None = None,
         tick_rate_hz: int = 2000,
         telemetry_rate_hz: int = 500,
@@ -157,7 +158,7 @@ class FakeObc:
         if lockstep:
             caps |= p.Capability.LOCKSTEP
         ident = p.Ident(
-            proto_major, p.PROTOCOL_MINOR, 1, int(p.GearModel.CONSTANT), b"FAKE-OBC",
+            proto_major, proto_minor, 1, int(p.GearModel.CONSTANT), b"FAKE-OBC",
             0, 1, 0, 0, tick_rate_hz, telemetry_rate_hz, 1024, 3000, 100.0,
             0.01, 0.001, 10_000, 2500, int(caps),
         )  # fmt: skip
@@ -445,7 +446,8 @@ class FakeObc:
         return handler(msg, seq)
 
     def _set_state(self, state: p.ObcState, answer: Answer) -> None:
-        if state != self.state:
+        # 1.1: a STATUS after every ARM, DISARM and ESTOP; 1.0 only on a change
+        if state != self.state or self.ident.proto_minor >= 1:
             answer.append(p.Status(self.tick, state, self.state, p.StatusReason.COMMAND))
             self.state = state
 
