@@ -340,7 +340,7 @@ def cmd_ports(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from bench.session import session_info
+    from bench.sessionfile.reader import session_info
 
     info = session_info(args.session)
     if args.json:
@@ -351,7 +351,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    from bench.session import recover_session
+    from bench.sessionfile.recover import recover_session
 
     report = recover_session(args.session, args.output)
     out.print(report)

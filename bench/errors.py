@@ -3,6 +3,9 @@ may catch either (as python-can's ``CanTimeoutError(CanError, TimeoutError)``)."
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 
 class BenchError(Exception):
     """Base of every error the bench raises on purpose."""
@@ -56,3 +59,25 @@ class ObcRestartedError(ObcFaultError):
 class TestStopped(BenchError):
     """The operator stopped the test (Stop, quit, or the client went away); the fin was
     brought back to rest before DISARM."""
+
+
+class RecordingError(BenchError, OSError):
+    """A session file cannot be written (disk full, permission, I/O error, writer stalled). A
+    BenchError and an OSError (``errno`` set when the cause had one)."""
+
+    @classmethod
+    def wrap(cls, message: str, cause: BaseException | None = None) -> RecordingError:
+        """A RecordingError carrying the errno of ``cause`` when it has one."""
+        errno = getattr(cause, "errno", None)
+        return cls(errno, message) if errno is not None else cls(message)
+
+
+class SessionFileError(UsageError):
+    """A file that is not a readable session: not MCAP, empty, unreadable, cut inside the header,
+    or lacking what was asked for (no telemetry, no scaling). ``path`` and ``problem`` say which
+    file and what is wrong. A UsageError (so a ValueError): the CLI exits with code 2."""
+
+    def __init__(self, path: str | os.PathLike[str], problem: str) -> None:
+        super().__init__(f"{os.fspath(path)}: {problem}")
+        self.path = Path(path)
+        self.problem = problem

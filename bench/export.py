@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from bench.errors import UsageError
-from bench.recorder import TOPICS
-from bench.session import Session, read_session
+from bench.sessionfile.format import TOPICS
+from bench.sessionfile.reader import Session, read_session
 
 __all__ = ["TELEMETRY_COLUMNS", "ExportError", "export_session", "session_tables", "unit_of"]
 

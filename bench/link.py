@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ParamSpec, Protocol
 
 import serial
 
@@ -29,6 +29,8 @@ from bench.errors import (
 )
 from bench.health import ClockEstimator, LinkHealth
 from bench.setpoints import SetpointLimitError
+
+_P = ParamSpec("_P")
 
 DEFAULT_BAUD = 921_600
 HANDSHAKE_TIMEOUT_S = 1.0
@@ -52,22 +54,31 @@ FREE_RUN_MODES = (None, "paced", "fast")  # off; about real time; as fast as the
 RESTART_SLACK_S = 1.0
 
 
-class Sink(Protocol):
-    """What the reader thread feeds (the recorder implements it). Must not block."""
+# one frame decoded from a read, as protocol.StreamDecoder.feed_frames_at gives it: (seq,
+# msg_type, message or None if malformed, stream offset of its first byte, payload length)
+DecodedFrame = tuple[int, int, Any, int, int]
 
-    def write_telemetry(
-        self, msg: Any, host_time_ns: int, *, seq: int = 0, stream_offset: int | None = None
-    ) -> None: ...
-    def write_raw(
+
+class Sink(Protocol):
+    """What the link feeds (the recorder, ``bench.sessionfile.writer.Recorder``, implements it).
+    Called from the reader thread and the sending threads; must not block. A call that raises
+    stops the recording (``Link.sink_error``), never the link."""
+
+    def write_rx(
         self,
-        direction: str,
         data: bytes,
         log_time_ns: int,
         host_time_ns: int,
         *,
-        stream_offset: int | None = None,
-        length: int | None = None,
-    ) -> None: ...
+        stream_offset: int,
+        frames: Sequence[DecodedFrame],
+    ) -> None:
+        """One read of the port: its bytes, where they start in the received stream, and the
+        frames decoded from it (telemetry included: the link records it no other way)."""
+
+    def write_raw(self, direction: str, data: bytes, log_time_ns: int, host_time_ns: int) -> None:
+        """Bytes written to the port (``"tx"``), one call per write but SETPOINT frames."""
+
     def write_reply(self, msg: Any, log_time_ns: int, host_time_ns: int) -> None: ...  # ACK..
     def write_status(self, msg: Any, host_time_ns: int) -> None: ...
     def write_health(self, stats: dict[str, Any], log_time_ns: int, host_time_ns: int) -> None: ...
@@ -81,55 +92,6 @@ class Sink(Protocol):
         self, kind: str, text: str, log_time_ns: int, host_time_ns: int, **fields: Any
     ) -> None: ...
     def mark_gap(self, start_log_time_ns: int, end_log_time_ns: int, reason: str) -> None: ...
-
-
-# telemetry frames that a session file re-creates exactly from their telemetry record: their
-# bytes are left out of the recorded reads (SPEC section 5 layouts; a longer payload, from a
-# newer minor version, is kept raw)
-_REBUILT_PAYLOAD_SIZES: dict[int, int] = {
-    int(p.MsgType.TELEMETRY): p.Telemetry.LAYOUT.size,
-    int(p.MsgType.TELEMETRY_FULL): p.TelemetryFull.LAYOUT.size,
-}
-
-
-@dataclass(slots=True)
-class ReadSplit:
-    """One read, fed to the decoder and split for the recorder (:func:`split_read`)."""
-
-    stream_offset: int  # offset of the read's first byte in the received stream
-    length: int  # bytes read
-    residue: bytes  # the read's bytes minus those of the frames in ``frames`` with an offset
-    # (seq, msg_type, message or None if malformed, stream offset if re-created from the
-    # telemetry record, else None), for every accepted frame that ended in this read
-    frames: list[tuple[int, int, Any, int | None]]
-
-
-def split_read(decoder: p.StreamDecoder, data: bytes) -> ReadSplit:
-    """Feed one read to ``decoder`` and split it for the recorder: the frames that end in it,
-    and the residue, i.e. the read without the bytes of every TELEMETRY/TELEMETRY_FULL frame of
-    the layout's exact size that ends in it (also the part of such a frame that is in this read
-    when it began in an earlier one; the earlier read keeps its part). The session file
-    rebuilds the read from the residue and those frames (``Session.raw("rx")``)."""
-    start = decoder.bytes_fed
-    frames: list[tuple[int, int, Any, int | None]] = []
-    pieces: list[bytes] = []
-    pos = start  # stream offset up to which ``data`` has been split
-    sizes = _REBUILT_PAYLOAD_SIZES
-    for seq, msg_type, msg, offset, length in decoder.feed_frames_at(data):
-        if msg is not None and sizes.get(msg_type) == length:
-            cut = offset if offset > start else start
-            if cut > pos:
-                pieces.append(data[pos - start : cut - start])
-            pos = offset + length + p.FRAME_OVERHEAD
-            frames.append((seq, msg_type, msg, offset))
-        else:
-            frames.append((seq, msg_type, msg, None))
-    if pos == start:
-        residue = bytes(data)
-    else:
-        pieces.append(data[pos - start :])
-        residue = b"".join(pieces)
-    return ReadSplit(start, len(data), residue, frames)
 
 
 @dataclass(eq=False)
@@ -405,18 +367,16 @@ class Link:
             if not isinstance(msg, (p.Heartbeat, p.Setpoint)):
                 self.tx_commands += 1
         sink = self.sink
-        if sink is not None:
+        if sink is not None:  # sent, but not recorded: the test stops at the next send
             log_ns = self.obc_time_ns()
-            try:
-                if isinstance(msg, p.Setpoint):
-                    # the frame's bytes are re-created from the setpoint record (format 3)
-                    sink.write_setpoint(msg, seq, log_ns, host_ns)
-                else:
-                    sink.write_raw("tx", frame, log_ns, host_ns)
-                    if not isinstance(msg, p.Heartbeat):
-                        sink.write_command(type(msg).__name__, _fields(msg), seq, log_ns, host_ns)
-            except Exception as error:  # sent, but not recorded: stop the test at the next send
-                self._sink_failed(error)
+            if isinstance(msg, p.Setpoint):
+                # the frame's bytes are re-created from the setpoint record
+                self._record(sink.write_setpoint, msg, seq, log_ns, host_ns)
+            elif self._record(sink.write_raw, "tx", frame, log_ns, host_ns) and not isinstance(
+                msg, p.Heartbeat
+            ):
+                name = type(msg).__name__
+                self._record(sink.write_command, name, _fields(msg), seq, log_ns, host_ns)
         return seq
 
     def send_request(self, msg: Any, matches: Callable[[Any, int], bool]) -> PendingReply:
@@ -531,9 +491,7 @@ class Link:
                 self._captures.remove(capture)
         return capture
 
-    def _dispatch(
-        self, msg: Any, host_ns: int, seq: int = 0, stream_offset: int | None = None
-    ) -> None:
+    def _dispatch(self, msg: Any, host_ns: int) -> None:
         if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
             tick = msg.tick
             previous = self.last_tick
@@ -562,7 +520,6 @@ class Link:
                 if tick > self.latest_obc_tick:
                     self.latest_obc_tick = tick
                 self._telemetry_cond.notify_all()
-            self._record("write_telemetry", msg, host_ns, seq=seq, stream_offset=stream_offset)
             for listener in self.telemetry_listeners:
                 try:
                     listener(msg, host_ns)
@@ -590,10 +547,12 @@ class Link:
             else:
                 self.state = _enum_or_int(p.ObcState, msg.state)
                 self._notify("state", _name(p.ObcState, msg.state))
-            self._record("write_status", msg, host_ns)
+            if (sink := self.sink) is not None:
+                self._record(sink.write_status, msg, host_ns)
         elif isinstance(msg, p.LinkCounters):
             self.obc_counters = msg
-            self._record("write_status", msg, host_ns)
+            if (sink := self.sink) is not None:
+                self._record(sink.write_status, msg, host_ns)
         else:
             if isinstance(msg, p.Nak):
                 self.nak_log.append(msg)
@@ -608,7 +567,8 @@ class Link:
             elif isinstance(msg, p.ConfigReport):
                 self.config_report = msg
                 self._notify("config", f"configuration {msg.config_hash:08x}")
-            self._record("write_reply", msg, log_ns, host_ns)
+            if (sink := self.sink) is not None:
+                self._record(sink.write_reply, msg, log_ns, host_ns)
         with self._state_lock:
             for waiter in self._waiters:
                 if not waiter.done.is_set() and waiter.matches(msg, waiter.seq):
@@ -638,8 +598,10 @@ class Link:
         text = f"the OBC restarted: its clock went from tick {previous} back to {tick}"
         self._notify("restart", text)
         at_ns = max(previous, 0) * self.tick_ns
-        self._record("write_event", "obc_restart", text, at_ns, host_ns, from_tick=previous)
-        self._record("mark_gap", at_ns, at_ns, text)
+        if (sink := self.sink) is not None:
+            self._record(sink.write_event, "obc_restart", text, at_ns, host_ns, from_tick=previous)
+        if (sink := self.sink) is not None:
+            self._record(sink.mark_gap, at_ns, at_ns, text)
 
         def reread() -> None:
             try:
@@ -683,19 +645,15 @@ class Link:
             host_ns = time.time_ns()
             if data:
                 log_ns = self.obc_time_ns()
-                split = split_read(self.decoder, data)
-                self._record(
-                    "write_raw",
-                    "rx",
-                    split.residue,
-                    log_ns,
-                    host_ns,
-                    stream_offset=split.stream_offset,
-                    length=split.length,
-                )
-                for seq, _msg_type, msg, offset in split.frames:
+                offset = self.decoder.bytes_fed
+                frames = self.decoder.feed_frames_at(data)
+                if (sink := self.sink) is not None:
+                    self._record(
+                        sink.write_rx, data, log_ns, host_ns, stream_offset=offset, frames=frames
+                    )
+                for _seq, _msg_type, msg, _offset, _length in frames:
                     if msg is not None:  # malformed frames are counted by the decoder
-                        self._dispatch(msg, host_ns, seq, offset)
+                        self._dispatch(msg, host_ns)
             now = time.monotonic()
             if now >= next_health:
                 next_health = now + HEALTH_PERIOD_S
@@ -709,15 +667,16 @@ class Link:
             self._notify("recording", f"recording failed: {error}")
         self.sink = None
 
-    def _record(self, method: str, *args: Any, **kwargs: Any) -> None:
-        """Call a sink method from the reader thread; a failing sink never stops the reader."""
-        sink = self.sink  # one read: the session may detach it meanwhile
-        if sink is None:
-            return
+    def _record(self, write: Callable[_P, None], /, *args: _P.args, **kwargs: _P.kwargs) -> bool:
+        """``write(*args, **kwargs)``, a method of the sink the caller read (once: the session
+        may detach it meanwhile); a failing sink stops the recording, never the caller (the
+        reader thread, a sending thread). True if it was written."""
         try:
-            getattr(sink, method)(*args, **kwargs)
+            write(*args, **kwargs)
         except Exception as error:
             self._sink_failed(error)
+            return False
+        return True
 
     def _publish_health(self, host_ns: int) -> None:
         stats = self.health.update(
@@ -732,7 +691,9 @@ class Link:
             except Exception as error:  # a health source must never stop the reader
                 self._notify("reader", f"health source failed: {error!r}")
         self.health.last = stats
-        self._record("write_health", stats, self.obc_time_ns(), host_ns)
+        log_ns = self.obc_time_ns()
+        if (sink := self.sink) is not None:
+            self._record(sink.write_health, stats, log_ns, host_ns)
 
     def _on_disconnect(self, reason: str) -> None:
         """The port vanished: report, retry until it is back, re-handshake, mark the gap."""
@@ -742,8 +703,11 @@ class Link:
         gap_start_ns = self.obc_time_ns()
         gap_host_start_ns = time.time_ns()
         self._notify("disconnected", f"link to {self.port} lost: {reason}")
-        if self.sink is not None:
-            self.sink.write_event("link_lost", reason, gap_start_ns, time.time_ns(), port=self.port)
+        lost_ns = time.time_ns()
+        if (sink := self.sink) is not None:
+            self._record(
+                sink.write_event, "link_lost", reason, gap_start_ns, lost_ns, port=self.port
+            )
         try:
             if self._serial is not None:
                 self._serial.close()
@@ -772,17 +736,15 @@ class Link:
             # the OBC clock of the new connection is not known yet (a restarted OBC starts
             # again from tick 0): the gap is marked at its start, with its host-time length
             lost_s = (time.time_ns() - gap_host_start_ns) / 1e9
-            self._record(
-                "write_event",
-                "link_back",
-                f"reconnected after {lost_s:.2f} s",
-                gap_start_ns,
-                time.time_ns(),
-                outage_s=lost_s,
-            )
-            self._record(
-                "mark_gap", gap_start_ns, gap_start_ns, f"link lost for {lost_s:.2f} s: {reason}"
-            )
+            back_ns = time.time_ns()
+            text = f"reconnected after {lost_s:.2f} s"
+            if (sink := self.sink) is not None:
+                self._record(
+                    sink.write_event, "link_back", text, gap_start_ns, back_ns, outage_s=lost_s
+                )
+            gap = f"link lost for {lost_s:.2f} s: {reason}"
+            if (sink := self.sink) is not None:
+                self._record(sink.mark_gap, gap_start_ns, gap_start_ns, gap)
             return
 
     def _heartbeat(self) -> None:

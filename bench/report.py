@@ -194,7 +194,7 @@ def load_session(path: Path) -> SessionData:
     and a session without usable telemetry keeps its metadata; both are noted. Raises
     ``bench.session.SessionFileError`` (a ValueError) for a file that is no session at all.
     """
-    from bench.session import read_session
+    from bench.sessionfile.reader import read_session
 
     session = read_session(path)
     notes: list[str] = []

@@ -11,13 +11,14 @@ Last lines: ``latency_p50_ms=<x>``, ``latency_p99_ms=<x>``, ``beyond_lead_p99_ms
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 import protocol as p
 from bench.emulator import EmbeddedEmulator
-from bench.link import Link
+from bench.link import DecodedFrame, Link
 from bench.setpoints import parse_waveform
 from bench.streaming import REALTIME_LEAD_TICKS, stream_waveform
 
@@ -32,10 +33,18 @@ class TimingSink:
     def write_setpoint(self, setpoint: p.Setpoint, seq: int, log_ns: int, host_ns: int) -> None:
         self.sent[setpoint.apply_tick] = host_ns
 
-    def write_telemetry(
-        self, msg: Any, host_ns: int, *, seq: int = 0, stream_offset: int | None = None
+    def write_rx(
+        self,
+        data: bytes,
+        log_ns: int,
+        host_ns: int,
+        *,
+        stream_offset: int,
+        frames: Sequence[DecodedFrame],
     ) -> None:
-        self.echo[msg.tick] = (msg.ref_mdeg, host_ns)
+        for _seq, _msg_type, msg, _offset, _length in frames:
+            if isinstance(msg, p.Telemetry):
+                self.echo[msg.tick] = (msg.ref_mdeg, host_ns)
 
     def __getattr__(self, name: str) -> Any:  # every other Sink method: ignore
         return lambda *args, **kwargs: None

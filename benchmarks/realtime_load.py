@@ -49,7 +49,7 @@ def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: P
     import protocol as p
     from bench.errors import EStopError, ObcFaultError
     from bench.runner import BenchSession, SessionOptions, run_waveform
-    from bench.session import read_session
+    from bench.sessionfile.reader import read_session
     from bench.setpoints import Sine
 
     results: dict = {"condition": condition, "late_setpoints": 0, "watchdog_faults": 0}

@@ -36,8 +36,8 @@ sys.path.insert(0, str(ROOT / "tests" / "recording"))
 
 from synthetic_bench import SyntheticSession, drive  # noqa: E402
 
-from bench.recorder import CHUNK_INTERVAL_S, Recorder  # noqa: E402
-from bench.session import read_session  # noqa: E402
+from bench.sessionfile.reader import read_session  # noqa: E402
+from bench.sessionfile.writer import CHUNK_INTERVAL_S, Recorder  # noqa: E402
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_OPCODE = 0x05

@@ -49,3 +49,21 @@ def test_headless_bench_never_imports_textual_or_sim_obc(module):
 def test_sim_obc_never_imports_bench(module):
     loaded = loaded_after_import(module)
     assert not {m for m in loaded if m.split(".")[0] == "bench"}
+
+
+@pytest.mark.parametrize(
+    "module", ["bench.sessionfile.reader", "bench.sessionfile.recover", "bench.export"]
+)
+def test_session_readers_never_import_the_writer(module):
+    loaded = loaded_after_import(module)
+    writing = {
+        "bench.sessionfile.writer",
+        "bench.sessionfile.encode",
+        "bench.sessionfile.mcapwriter",
+    }
+    assert not writing & loaded
+
+
+def test_the_link_knows_nothing_of_the_session_file():
+    loaded = loaded_after_import("bench.link")
+    assert not {m for m in loaded if m.startswith("bench.sessionfile")}

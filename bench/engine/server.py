@@ -248,7 +248,7 @@ class Engine:
         self.link = link
         assert link.ident is not None
         if o.record:
-            from bench.recorder import Recorder
+            from bench.sessionfile.writer import Recorder
 
             o.out_dir.mkdir(parents=True, exist_ok=True)
             self.session_path = o.out_dir / "session.mcap"

@@ -17,7 +17,7 @@ import pytest
 import scipy.io
 
 import protocol as p
-from bench.session import read_session
+from bench.sessionfile.reader import read_session
 
 pytestmark = pytest.mark.e2e
 

@@ -15,7 +15,8 @@ if str(HERE) not in sys.path:
 from synthetic_bench import NS_PER_TICK, Frame, SyntheticSession, drive  # noqa: E402
 
 import protocol as p  # noqa: E402
-from bench.recorder import Recorder, config_metadata  # noqa: E402
+from bench.sessionfile.metadata import config_metadata  # noqa: E402
+from bench.sessionfile.writer import Recorder  # noqa: E402
 
 CONFIG = p.ConfigReport.of(p.Config(controller=p.ControllerKind.MPID, kp_v_per_deg=1.25))
 

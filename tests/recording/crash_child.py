@@ -21,7 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from synthetic_bench import SyntheticSession, drive
 
-from bench.recorder import Recorder, RecordingError
+from bench.errors import RecordingError
+from bench.sessionfile.writer import Recorder
 
 
 def record(path: str, seconds: float) -> None:

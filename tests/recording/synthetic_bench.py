@@ -195,16 +195,14 @@ def drive(
     on_frame: Callable[[Frame], None] | None = None,
 ) -> int:
     """Feed ``session`` (or its pre-built ``frames``) into ``recorder`` the way the link would;
-    returns the number of ``write_*`` calls. With ``raw``, each read goes through the link's
-    ``split_read`` (its residue to ``write_raw``, the telemetry frames that ended in it with
-    their stream offsets), and SETPOINT frames are left to ``write_setpoint``, as
-    ``bench.link.Link`` does.
+    returns the number of ``write_*`` calls. With ``raw``, each read goes to ``write_rx`` with
+    the frames the decoder finds in it (the telemetry among them is recorded from there), and
+    SETPOINT frames are left to ``write_setpoint``, as ``bench.link.Link`` does; without, the
+    telemetry goes to ``write_telemetry``.
 
     ``realtime`` paces the frames at 500 Hz with ``time.sleep`` (for crash tests); otherwise as
     fast as possible. ``on_frame`` is called after each frame has been handed to the recorder.
     """
-    from bench.link import split_read
-
     start = time.monotonic()
     count = 0
     decoder = p.StreamDecoder()
@@ -213,26 +211,22 @@ def drive(
             delay = start + fr.index * 0.002 - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-        offset = None
         if raw:
             last = len(fr.rx_reads) - 1
             for j, chunk in enumerate(fr.rx_reads):
                 host_ns = fr.host_rx_ns - (last - j) * 40_000  # an earlier read: the frame's start
-                split = split_read(decoder, chunk)
-                recorder.write_raw(
-                    "rx",
-                    split.residue,
+                offset = decoder.bytes_fed
+                recorder.write_rx(
+                    chunk,
                     fr.rx_log_ns,
                     host_ns,
-                    stream_offset=split.stream_offset,
-                    length=split.length,
+                    stream_offset=offset,
+                    frames=decoder.feed_frames_at(chunk),
                 )
                 count += 1
-                for _seq, msg_type, _msg, frame_offset in split.frames:
-                    if msg_type == fr.telemetry.TYPE:
-                        offset = frame_offset
-        recorder.write_telemetry(fr.telemetry, fr.host_rx_ns, seq=fr.rx_seq, stream_offset=offset)
-        count += 1
+        else:
+            recorder.write_telemetry(fr.telemetry, fr.host_rx_ns, seq=fr.rx_seq)
+            count += 1
         if fr.link_counters is not None:
             recorder.write_status(fr.link_counters, fr.host_rx_ns)
             recorder.write_health(

@@ -11,11 +11,11 @@ import pytest
 from conftest import Written
 from mcap.reader import make_reader
 
-import bench.session
-from bench.errors import BenchError, UsageError
+import bench.sessionfile.scan
+from bench.errors import BenchError, RecordingError, SessionFileError, UsageError
 from bench.export import ExportError
-from bench.recorder import RecordingError
-from bench.session import SessionFileError, read_session, recover_session, session_info
+from bench.sessionfile.reader import read_session, session_info
+from bench.sessionfile.recover import recover_session
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -95,7 +95,7 @@ def test_unreadable_file_is_a_session_file_error(
     tmp_path: Path, standard_session: Written, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A file the OS refuses to open (EACCES) is a SessionFileError. ``chmod 0`` does not stop
-    root, so the refusal is made by the ``open`` that bench.session calls: the same for any
+    root, so the refusal is made by the ``open`` that bench.sessionfile.scan calls: the same for any
     user."""
     path = tmp_path / "locked.mcap"
     path.write_bytes(standard_session.path.read_bytes())
@@ -106,7 +106,7 @@ def test_unreadable_file_is_a_session_file_error(
             raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(file))
         return real_open(file, *args, **kwargs)
 
-    monkeypatch.setattr(bench.session, "open", refusing_open, raising=False)
+    monkeypatch.setattr(bench.sessionfile.scan, "open", refusing_open, raising=False)
     for action in (read_session, session_info, recover_session):
         with pytest.raises(
             SessionFileError, match="cannot read the file: Permission denied"

@@ -15,7 +15,9 @@ from conftest import Written
 from mcap.reader import make_reader
 
 import protocol as p
-from bench.session import SessionFileError, read_session, recover_session
+from bench.errors import SessionFileError
+from bench.sessionfile.reader import read_session
+from bench.sessionfile.recover import recover_session
 
 CHILD = Path(__file__).resolve().parent / "crash_child.py"
 ROOT = Path(__file__).resolve().parents[2]

@@ -1,6 +1,7 @@
 """Format 3 keeps the raw link bytes of both directions byte-exactly without storing twice what
 the telemetry and setpoint records re-create: property-style checks on random streams split into
-random reads, through the link's own splitting code (``bench.link.split_read``)."""
+random reads, split by the recorder's own code (``bench.sessionfile.encode.split_read``) as the
+link hands them over (``Recorder.write_rx``: each read with the frames decoded from it)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
 from synthetic_bench import emulator_ident
 
 import protocol as p
-from bench.link import split_read
-from bench.recorder import Recorder
-from bench.session import read_session
+from bench.sessionfile.encode import ReadSplit, split_read
+from bench.sessionfile.reader import read_session
+from bench.sessionfile.writer import Recorder
 
 IDENT = emulator_ident()
 HOST0 = 1_760_000_000_000_000_123
@@ -110,6 +113,11 @@ def _reads(data: bytes, rng: random.Random) -> list[bytes]:
     return out
 
 
+def _split(decoder: p.StreamDecoder, data: bytes) -> ReadSplit:
+    offset = decoder.bytes_fed
+    return split_read(data, offset, decoder.feed_frames_at(data))
+
+
 def _record(path: Path, reads: list[bytes], *, chunk_interval_s: float = 0.75) -> list[int]:
     """Record ``reads`` as ``Link._read_loop`` does; returns each read's host time."""
     decoder = p.StreamDecoder()
@@ -118,14 +126,9 @@ def _record(path: Path, reads: list[bytes], *, chunk_interval_s: float = 0.75) -
         for k, data in enumerate(reads):
             host = HOST0 + 137_777 * k + (k * 7919) % 1000  # not on a whole us
             log = 20_000_000 + 1_000_000 * k
-            split = split_read(decoder, data)
-            rec.write_raw(
-                "rx", split.residue, log, host, stream_offset=split.stream_offset,
-                length=split.length,
-            )  # fmt: skip
-            for seq, _msg_type, msg, offset in split.frames:
-                if isinstance(msg, p.Telemetry | p.TelemetryFull):
-                    rec.write_telemetry(msg, host, seq=seq, stream_offset=offset)
+            offset = decoder.bytes_fed
+            frames = decoder.feed_frames_at(data)
+            rec.write_rx(data, log, host, stream_offset=offset, frames=frames)
             hosts.append(host)
     return hosts
 
@@ -151,7 +154,7 @@ def test_random_rx_stream_comes_back_byte_exactly(tmp_path: Path, seed: int) -> 
     assert stored == len(data)
     # the telemetry frames that ended in a read give its host time exactly
     decoder = p.StreamDecoder()
-    exact = [any(f[3] is not None for f in split_read(decoder, r).frames) for r in reads]
+    exact = [bool(_split(decoder, r).rebuilt) for r in reads]
     assert any(exact)
     assert all(g == h for g, h, e in zip(got.tolist(), hosts, exact, strict=True) if e)
 
@@ -199,10 +202,28 @@ def test_a_read_whose_telemetry_is_lost_is_left_out(tmp_path: Path) -> None:
     msg = stream.telemetry()
     frame = stream._frame(msg.TYPE, msg.payload())
     decoder = p.StreamDecoder()
-    with Recorder(tmp_path / "lost.mcap", {}, ident=IDENT) as rec:
-        split = split_read(decoder, b"xy" + frame)
-        rec.write_raw("rx", split.residue, 0, HOST0, stream_offset=0, length=split.length)
+    with Recorder(tmp_path / "whole.mcap", {}, ident=IDENT) as rec:
+        data = b"xy" + frame
+        rec.write_rx(data, 0, HOST0, stream_offset=0, frames=decoder.feed_frames_at(data))
         rec.write_raw("rx", b"tail", 0, HOST0 + 1000)  # a whole read, after the first
+    # the same file without its telemetry message (as if its chunk had been lost)
+    with open(tmp_path / "whole.mcap", "rb") as source, open(tmp_path / "lost.mcap", "wb") as out:
+        writer = Writer(out)
+        writer.start()
+        channels: dict[int, int] = {}
+        for schema, channel, message in make_reader(source).iter_messages():
+            if channel.topic == "/obc/telemetry":
+                continue
+            if channel.id not in channels:
+                schema_id = writer.register_schema(schema.name, schema.encoding, schema.data)
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schema_id, channel.metadata
+                )
+            writer.add_message(
+                channels[channel.id], message.log_time, message.data, message.publish_time
+            )
+        writer.finish()
+    assert [s.data for s in read_session(tmp_path / "whole.mcap").raw("rx")] == [data, b"tail"]
     session = read_session(tmp_path / "lost.mcap")
     assert [s.data for s in session.raw("rx")] == [b"tail"]
     assert session.raw_incomplete == 1

@@ -12,9 +12,10 @@ import scipy.io
 from conftest import Written
 from synthetic_bench import SyntheticSession, drive
 
+from bench.errors import SessionFileError
 from bench.export import TELEMETRY_COLUMNS, ExportError, export_session, unit_of
-from bench.recorder import Recorder
-from bench.session import SessionFileError, read_session
+from bench.sessionfile.reader import read_session
+from bench.sessionfile.writer import Recorder
 
 SIZE_BUDGET_BYTES_PER_HOUR = 100e6
 

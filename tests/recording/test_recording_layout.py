@@ -6,19 +6,25 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import mcap.writer
 import numpy as np
 import pytest
+import zstandard
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from synthetic_bench import NS_PER_TICK, SyntheticSession, emulator_ident
 
 import protocol as p
-from bench.recorder import (
+from bench.sessionfile.format import (
     TELEMETRY_DTYPE,
-    Recorder,
     check_scaling,
     decode_raw_batch,
+    encode_sequences,
     telemetry_raw_fields,
 )
-from bench.session import read_session
+from bench.sessionfile.mcapwriter import ZSTD_LEVEL
+from bench.sessionfile.reader import read_session
+from bench.sessionfile.writer import Recorder
 from bench.telemetry import RAW_COLUMNS, Scaling, TelemetryArrays
 
 I16 = np.arange(-(1 << 15), 1 << 15, dtype=np.int64)
@@ -100,19 +106,17 @@ def test_a_read_longer_than_uint16_is_split_into_items(tmp_path: Path) -> None:
 
 
 def test_a_malformed_raw_batch_is_refused() -> None:
-    from bench.recorder import _encode_sequences
-
     good = [
         np.array([2, 1], dtype="<u2"),
         np.zeros(2, dtype="<i4"),
         np.zeros(2, dtype="<i4"),
         np.frombuffer(b"abc", dtype="u1"),
     ]
-    assert decode_raw_batch(_encode_sequences(good))["data"] == b"abc"
+    assert decode_raw_batch(encode_sequences(good))["data"] == b"abc"
     with pytest.raises(ValueError, match="add up to 4 bytes"):
-        decode_raw_batch(_encode_sequences([np.array([2, 2], "<u2"), *good[1:]]))
+        decode_raw_batch(encode_sequences([np.array([2, 2], "<u2"), *good[1:]]))
     with pytest.raises(ValueError, match="different lengths"):
-        decode_raw_batch(_encode_sequences([good[0], np.zeros(1, "<i4"), *good[2:]]))
+        decode_raw_batch(encode_sequences([good[0], np.zeros(1, "<i4"), *good[2:]]))
 
 
 def test_full_rate_frame_at_boot_keeps_its_early_samples(tmp_path: Path) -> None:
@@ -129,3 +133,32 @@ def test_full_rate_frame_at_boot_keeps_its_early_samples(tmp_path: Path) -> None
     assert [m.log_time_ns for m in session.messages("telemetry")][:5] == [0, 0, 0, 0, NS_PER_TICK]
     assert session.telemetry_frames() == [(f.telemetry, f.host_rx_ns, f.rx_seq) for f in frames]
     assert session.gaps() == []
+
+
+def _chunks(path: Path) -> list[Chunk]:
+    with open(path, "rb") as stream:
+        return [r for r in StreamReader(stream, emit_chunks=True).records if isinstance(r, Chunk)]
+
+
+def test_only_the_recorders_chunks_are_compressed_at_level_19(
+    tmp_path: Path, standard_session
+) -> None:
+    """The recorder's Writer compresses at ZSTD_LEVEL; mcap.writer's module and every other
+    Writer in the process (here, after the recorder has run) keep mcap's own level."""
+    assert mcap.writer.zstandard is zstandard  # left as it is
+    chunk = _chunks(standard_session.path)[1]
+    content = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    leveled = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(content)
+    assert chunk.data == leveled
+    with open(tmp_path / "plain.mcap", "wb") as stream:
+        writer = mcap.writer.Writer(stream)
+        writer.start()
+        writer.add_message(writer.register_channel("/x", "", 0), 1, content, 1)
+        writer.finish()
+    (plain,) = _chunks(tmp_path / "plain.mcap")
+    inner = zstandard.decompress(plain.data, max_output_size=plain.uncompressed_size)
+    assert (
+        plain.data
+        == zstandard.compress(inner)
+        != zstandard.ZstdCompressor(level=19).compress(inner)
+    )

@@ -19,16 +19,15 @@ from mcap_ros2.decoder import DecoderFactory
 from synthetic_bench import NS_PER_TICK, SyntheticSession
 
 import protocol as p
-from bench.recorder import (
+from bench.errors import RecordingError
+from bench.sessionfile.format import (
     TELEMETRY_DTYPE,
     TOPICS,
-    Recorder,
-    RecordingError,
-    close_chunk,
     decode_raw_batch,
     decode_setpoint_batch,
 )
-from bench.session import read_session
+from bench.sessionfile.reader import read_session
+from bench.sessionfile.writer import Recorder, close_chunk
 from bench.telemetry import Scaling, TelemetryArrays
 
 
@@ -267,7 +266,7 @@ def test_an_unclosed_recorder_is_finished_at_exit(tmp_path) -> None:
     code = (
         "import sys; sys.path.insert(0, sys.argv[2])\n"
         "from synthetic_bench import SyntheticSession\n"
-        "from bench.recorder import Recorder\n"
+        "from bench.sessionfile.writer import Recorder\n"
         "s = SyntheticSession(0.5)\n"
         "rec = Recorder(sys.argv[1], {}, ident=s.ident)\n"
         "for f in s.frames(): rec.write_telemetry(f.telemetry, f.host_rx_ns)\n"

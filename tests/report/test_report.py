@@ -29,7 +29,6 @@ from bench import analysis
 from bench.campaign import Limit, evaluate_limits
 from bench.errors import UsageError
 from bench.experiments import AnalysisSettings, analyse_square
-from bench.recorder import Recorder
 from bench.report import SessionData, build_report, compare_with_paper, format_value
 from bench.results import (
     RESULTS_VERSION,
@@ -42,6 +41,7 @@ from bench.results import (
     to_json,
 )
 from bench.runner import WaveformRun
+from bench.sessionfile.writer import Recorder
 from bench.telemetry import TelemetryArrays
 from protocol.scaling import fin_deg_to_encoder_count
 

@@ -20,7 +20,7 @@ from textual.widgets import Input
 
 import protocol as p
 from bench.runner import SessionOptions
-from bench.session import read_session
+from bench.sessionfile.reader import read_session
 from bench.tui.app import BenchApp
 
 pytestmark = pytest.mark.e2e
