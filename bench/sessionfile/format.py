@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -40,6 +41,7 @@ __all__ = [
     "TOPICS",
     "Topic",
     "check_scaling",
+    "decode_batches",
     "decode_raw_batch",
     "decode_raw_rx_batch",
     "decode_setpoint_batch",
@@ -345,25 +347,104 @@ def encode_sequences(arrays: list[np.ndarray]) -> bytes:
     return bytes(out)
 
 
-def _decode_sequences(data: bytes, fields: tuple[tuple[str, np.dtype], ...]) -> dict[str, Any]:
-    """Inverse of :func:`encode_sequences`; raises ValueError on a malformed body."""
+def _sequence_layout(
+    data: bytes, fields: tuple[tuple[str, np.dtype], ...]
+) -> list[tuple[int, int]]:
+    """``(offset, count)`` of each sequence of a message body made by :func:`encode_sequences`;
+    raises ValueError on a malformed body."""
     if data[:4] != CDR_HEADER:
         raise ValueError(f"not a little-endian CDR message (header {data[:4].hex()})")
-    out: dict[str, Any] = {}
+    out = []
     pos = 4
+    unpack = _U32.unpack_from
     for name, dtype in fields:
         pos += -(pos - 4) % 4
         if pos + 4 > len(data):
             raise ValueError(f"CDR message ends before the length of {name!r}")
-        (count,) = struct.unpack_from("<I", data, pos)
+        (count,) = unpack(data, pos)
         pos += 4
         if count:
             pos += -(pos - 4) % dtype.itemsize
         end = pos + count * dtype.itemsize
         if end > len(data):
             raise ValueError(f"CDR message ends inside {name!r} ({count} elements)")
-        out[name] = np.frombuffer(data, dtype=dtype, count=count, offset=pos)
+        out.append((pos, count))
         pos = end
+    return out
+
+
+_U32: Final = struct.Struct("<I")
+# the fields of the batch topics, and what names their items (the data is bytes)
+BATCH_FIELDS: Final[dict[str, tuple[tuple[str, np.dtype], ...]]] = {
+    "setpoints": _SETPOINT_FIELDS,
+    "raw_rx": _RAW_RX_FIELDS,
+    "raw_tx": _RAW_FIELDS,
+}
+_BATCH_NAMES: Final = {
+    "setpoints": "setpoint batch",
+    "raw_rx": "raw rx batch",
+    "raw_tx": "raw batch",
+}
+
+
+def decode_batches(
+    key: str, payloads: Sequence[bytes]
+) -> tuple[dict[str, Any], np.ndarray, dict[int, str]]:
+    """The batch messages of one topic (``key``: ``setpoints``, ``raw_rx`` or ``raw_tx``) at
+    once: the items of all of them one after the other (each array field, and ``data`` as
+    bytes for the raw topics), the number of items of each message, and why each message that
+    is malformed was left out (by index; it has no items)."""
+    fields = BATCH_FIELDS[key]
+    names = [name for name, _ in fields]
+    parts: list[list[np.ndarray]] = [[] for _ in fields]
+    refused: dict[int, str] = {}
+    counts = np.zeros((len(payloads), len(fields)), dtype=np.int64)
+    for i, payload in enumerate(payloads):
+        try:
+            layout = _sequence_layout(payload, fields)
+        except ValueError as error:
+            refused[i] = str(error)
+            continue
+        for k, ((offset, count), (_, dtype)) in enumerate(zip(layout, fields, strict=True)):
+            counts[i, k] = count
+            parts[k].append(np.frombuffer(payload, dtype=dtype, count=count, offset=offset))
+    items = [k for k, name in enumerate(names) if name != "data"]
+    unequal = (counts[:, items] != counts[:, items[:1]]).any(axis=1)
+    for i in np.flatnonzero(unequal).tolist():
+        lengths = {names[k]: int(counts[i, k]) for k in items}
+        refused[i] = f"{_BATCH_NAMES[key]} message with arrays of different lengths: {lengths}"
+    out = {
+        name: np.concatenate(part) if part else np.zeros(0, dtype)
+        for part, (name, dtype) in zip(parts, fields, strict=True)
+    }
+    if "data" in names and not unequal.any():
+        batch = np.repeat(np.arange(len(payloads)), counts[:, items[0]])
+        stored = out["stored" if key == "raw_rx" else "length"]
+        total = np.bincount(batch, weights=stored, minlength=len(payloads)).astype(np.int64)
+        if key == "raw_rx":
+            over = np.bincount(batch, weights=stored > out["length"], minlength=len(payloads))
+            for i in np.flatnonzero(over).tolist():
+                refused[i] = "raw rx batch stores more bytes of a read than it has"
+        data_count = counts[:, names.index("data")]
+        for i in np.flatnonzero(total != data_count).tolist():
+            message = f"raw batch lengths add up to {total[i]} bytes, data has {data_count[i]}"
+            refused.setdefault(i, message)
+    if any(counts[i].any() for i in refused):  # it gave items: read the others again
+        keep = [i for i in range(len(payloads)) if i not in refused]
+        out, kept_counts, _ = decode_batches(key, [payloads[i] for i in keep])
+        per_message = np.zeros(len(payloads), dtype=np.int64)
+        per_message[keep] = kept_counts
+        return out, per_message, refused
+    if "data" in out:
+        out["data"] = out["data"].tobytes()
+    return out, counts[:, items[0]], refused
+
+
+def _decode_batch(key: str, data: bytes) -> dict[str, Any]:
+    """One batch message (``decode_batches``); raises ValueError on a malformed one."""
+    out, _, refused = decode_batches(key, [data])
+    if refused:
+        raise ValueError(refused[0])
     return out
 
 
@@ -372,20 +453,13 @@ def _item_times(deltas_us: np.ndarray, first_ns: int) -> np.ndarray:
     return first_ns + np.cumsum(deltas_us, dtype=np.int64) * 1000
 
 
-def _check_lengths(out: dict[str, Any], names: tuple[str, ...], what: str) -> None:
-    lengths = {name: len(out[name]) for name in names}
-    if len(set(lengths.values())) > 1:
-        raise ValueError(f"{what} message with arrays of different lengths: {lengths}")
-
-
 def decode_setpoint_batch(
     data: bytes, log_time_ns: int | None = None, host_time_ns: int | None = None
 ) -> dict[str, np.ndarray]:
     """Arrays of a ``/bench/setpoints`` message (``SETPOINT_BATCH_SCHEMA``). Given the message's
     log and publish times, adds the absolute ``log_time_ns`` and ``host_time_ns`` of each
     setpoint (int64 ns). Raises ValueError on a malformed message."""
-    out = _decode_sequences(data, _SETPOINT_FIELDS)
-    _check_lengths(out, tuple(name for name, _ in _SETPOINT_FIELDS), "setpoint batch")
+    out = _decode_batch("setpoints", data)
     if log_time_ns is not None:
         out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
     if host_time_ns is not None:
@@ -399,12 +473,7 @@ def decode_raw_batch(
     """Arrays of a ``/link/raw_*`` message (``RAW_BATCH_SCHEMA``), ``data`` as ``bytes``; with
     the message's log and publish times, also the absolute ``log_time_ns`` and ``host_time_ns``
     of each read/write. Raises ValueError on a malformed message."""
-    out = _decode_sequences(data, _RAW_FIELDS)
-    _check_lengths(out, ("length", "log_time_delta_us", "host_time_delta_us"), "raw batch")
-    total = int(out["length"].sum(dtype=np.int64))
-    if total != len(out["data"]):
-        raise ValueError(f"raw batch lengths add up to {total} bytes, data has {len(out['data'])}")
-    out["data"] = out["data"].tobytes()
+    out = _decode_batch("raw_tx", data)
     if log_time_ns is not None:
         out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
     if host_time_ns is not None:
@@ -419,15 +488,7 @@ def decode_raw_rx_batch(
     as ``bytes``, plus ``stream_offset`` (int64, of each read); with the message's log and
     publish times, also the absolute ``log_time_ns`` and ``host_time_ns`` of each read. Raises
     ValueError on a malformed message."""
-    out = _decode_sequences(data, _RAW_RX_FIELDS)
-    names = ("offset_skip", "length", "stored", "log_time_delta_us", "host_time_delta_us")
-    _check_lengths(out, names, "raw rx batch")
-    if (out["stored"] > out["length"]).any():
-        raise ValueError("raw rx batch stores more bytes of a read than it has")
-    total = int(out["stored"].sum(dtype=np.int64))
-    if total != len(out["data"]):
-        raise ValueError(f"raw batch lengths add up to {total} bytes, data has {len(out['data'])}")
-    out["data"] = out["data"].tobytes()
+    out = _decode_batch("raw_rx", data)
     length = out["length"].astype(np.int64)
     ends = np.cumsum(out["offset_skip"].astype(np.int64) + length)
     out["stream_offset"] = ends - length
@@ -470,10 +531,11 @@ def check_scaling(scaling: Scaling) -> None:
             )
 
 
-def telemetry_raw_fields(rows: np.ndarray, scaling: Scaling) -> dict[str, np.ndarray]:
+def telemetry_raw_fields(rows: Any, scaling: Scaling) -> dict[str, np.ndarray]:
     """The raw protocol fields (int64 arrays ``ref_mdeg``, ``pot_raw``, ``load_raw``, ``u_mv``,
     ``current_ma``) of telemetry message bodies (``rows`` with the fields of
-    ``TELEMETRY_DTYPE``), exactly as the OBC sent them, given the session's scaling."""
+    ``TELEMETRY_DTYPE``, or a mapping of them), exactly as the OBC sent them, given the
+    session's scaling."""
     with np.errstate(invalid="ignore"):  # a NaN (never written by the recorder) gives garbage
         return {
             "ref_mdeg": _scaled_back(rows["ref_deg"], 1e-3),

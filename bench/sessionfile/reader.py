@@ -35,6 +35,7 @@ from mcap.records import Channel, Metadata, Schema
 import protocol as p
 from bench.errors import SessionFileError
 from bench.sessionfile.format import (
+    BATCH_FIELDS,
     FORMAT_NAME,
     FORMAT_VERSION,
     NO_STREAM_OFFSET,
@@ -42,6 +43,7 @@ from bench.sessionfile.format import (
     TELEMETRY_MESSAGE_DTYPE,
     TELEMETRY_MESSAGE_SIZE,
     TOPICS,
+    decode_batches,
     decode_raw_batch,
     decode_raw_rx_batch,
     decode_setpoint_batch,
@@ -49,7 +51,7 @@ from bench.sessionfile.format import (
 )
 from bench.sessionfile.metadata import scaling_from_metadata
 from bench.sessionfile.rawstream import RawStream, encode_frames, merge_tx, rebuild_rx
-from bench.sessionfile.scan import MessageBlock, Scanner
+from bench.sessionfile.scan import MessageRun, Scanner, run_dtype
 from bench.telemetry import RAW_COLUMNS, Scaling, TelemetryArrays, unwrap_ticks
 from protocol.messages import SAMPLES_PER_FULL_FRAME
 
@@ -70,6 +72,17 @@ __all__ = [
 ]
 
 _TOPIC_KEYS: Final = {t.topic: key for key, t in TOPICS.items()}
+# the recorded fields the raw telemetry columns (RAW_COLUMNS) come from
+_RECORDED_RAW: Final = (
+    "ref_deg",
+    "pot_deg",
+    "load_nm",
+    "u_mv",
+    "current_ma",
+    "encoder_count",
+    "state",
+    "flags",
+)
 
 # Session.telemetry_table(): the recorded fields, the raw protocol fields they give back, and
 # what the MCAP record carries (tick from the log time, seq, host receive time)
@@ -203,62 +216,84 @@ class RawSegment:
 # Session
 
 
+_TELEMETRY_RECORD: Final = run_dtype(TELEMETRY_MESSAGE_SIZE, TELEMETRY_MESSAGE_DTYPE)
+
+
 @dataclass
 class _ChannelData:
     """What a channel holds: the MCAP columns of its messages and their payloads (telemetry as
-    one array of rows, other topics as bytes)."""
+    arrays of rows over the chunks, other topics as bytes)."""
 
     channel: Channel
     schema_name: str
     key: str | None  # TOPICS key, when it is one of ours
-    _parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
-    _rows: list[np.ndarray] = field(default_factory=list)  # telemetry
-    payloads: list[bytes] = field(default_factory=list)  # other topics
+    _parts: list[np.ndarray] = field(default_factory=list)  # the records, by run
+    payloads: list[bytes] = field(default_factory=list)  # other topics than telemetry
     malformed: int = 0
     log_times: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     publish_times: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     sequences: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    rows: np.ndarray | None = None  # telemetry: TELEMETRY_MESSAGE_DTYPE
-    batches: list[dict[str, Any]] | None = None  # raw topics: decoded, malformed left out
+    # batch topics: the items of all the batches that decode (``decode_batches``), with their
+    # times, and which messages they are in, how many in each
+    items: dict[str, Any] | None = None
+    batch_messages: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    batch_counts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
-    def add(self, block: MessageBlock, index: np.ndarray) -> None:
+    def add(self, records: np.ndarray) -> None:
         if self.key == "telemetry":
-            fits = block.length[index] == TELEMETRY_MESSAGE_SIZE
-            if not fits.all():
-                self.malformed += int(len(index) - fits.sum())
-                index = index[fits]
-            self._rows.append(block.payloads(index, TELEMETRY_MESSAGE_DTYPE))
+            if records.dtype.itemsize != _TELEMETRY_RECORD.itemsize:
+                self.malformed += len(records)
+                return
+            records = records.view(_TELEMETRY_RECORD)
         else:
-            self.payloads.extend(block.payload(i) for i in index.tolist())
-        self._parts.append(
-            (block.log_time[index], block.publish_time[index], block.sequence[index])
-        )
+            payloads = records["payload"]
+            self.payloads.extend(payloads[i].tobytes() for i in range(len(records)))
+        self._parts.append(records)
+
+    def field(self, name: str, inner: str | None = None) -> np.ndarray:
+        """A column of the records (``inner``: of the payload rows), over all the runs."""
+        if inner is None:
+            return _concat([part[name] for part in self._parts])
+        return _concat([part[name][inner] for part in self._parts])
+
+    @cached_property
+    def rows(self) -> np.ndarray | None:
+        """Telemetry: the payloads, one TELEMETRY_MESSAGE_DTYPE row per message."""
+        if self.key != "telemetry":
+            return None
+        if not self._parts:
+            return np.zeros(0, TELEMETRY_MESSAGE_DTYPE)
+        return np.concatenate([part["payload"] for part in self._parts])
 
     def finish(self) -> None:
-        if self._parts:
-            columns = (np.concatenate(c).astype(np.int64) for c in zip(*self._parts, strict=True))
-            self.log_times, self.publish_times, self.sequences = columns
-        self._parts = []
-        if self.key == "telemetry":
-            self.rows = (
-                np.concatenate(self._rows) if self._rows else np.zeros(0, TELEMETRY_MESSAGE_DTYPE)
-            )
-            self._rows = []
-        elif self.key in ("raw_rx", "raw_tx"):  # a malformed batch is not counted
-            decode = decode_raw_rx_batch if self.key == "raw_rx" else decode_raw_batch
-            keep, self.batches = [], []
-            for i, payload in enumerate(self.payloads):
-                with contextlib.suppress(ValueError):
-                    self.batches.append(
-                        decode(payload, int(self.log_times[i]), int(self.publish_times[i]))
-                    )
-                    keep.append(i)
-            self.malformed += len(self.payloads) - len(keep)
-            if len(keep) < len(self.payloads):
-                self.payloads = [self.payloads[i] for i in keep]
-                self.log_times = self.log_times[keep]
-                self.publish_times = self.publish_times[keep]
-                self.sequences = self.sequences[keep]
+        self.log_times = self.field("log_time").astype(np.int64)
+        self.publish_times = self.field("publish_time").astype(np.int64)
+        self.sequences = self.field("sequence").astype(np.int64)
+        if self.key != "telemetry":
+            self._parts = []
+        if self.key not in BATCH_FIELDS:
+            return
+        self.items, counts, refused = decode_batches(self.key, self.payloads)
+        keep = np.array([i for i in range(len(self.payloads)) if i not in refused], np.int64)
+        self.batch_counts = counts[keep]
+        self.batch_messages = keep
+        if self.key != "setpoints" and refused:
+            # a malformed raw batch is not counted (a setpoint batch is, but has no items)
+            self.malformed += len(refused)
+            self.payloads = [self.payloads[i] for i in keep.tolist()]
+            self.log_times = self.log_times[keep]
+            self.publish_times = self.publish_times[keep]
+            self.sequences = self.sequences[keep]
+            self.batch_messages = np.arange(len(keep), dtype=np.int64)
+        which, counts = self.batch_messages, self.batch_counts
+        for name, first in (("log", self.log_times), ("host", self.publish_times)):
+            deltas = self.items[f"{name}_time_delta_us"]
+            times = np.repeat(first[which], counts) + 1000 * _sums_by_batch(deltas, counts)
+            self.items[f"{name}_time_ns"] = times
+        if self.key == "raw_rx":  # as decode_raw_rx_batch gives it
+            length = self.items["length"].astype(np.int64)
+            steps = self.items["offset_skip"].astype(np.int64) + length
+            self.items["stream_offset"] = _sums_by_batch(steps, counts) - length
 
     @property
     def count(self) -> int:
@@ -277,15 +312,20 @@ class Session:
         orphans = 0
         channels = self._channels
         for record in scanner:
-            if type(record) is MessageBlock:
-                ids = record.channel
-                for channel_id in np.unique(ids).tolist():
-                    index = np.flatnonzero(ids == channel_id) if len(ids) > 1 else np.zeros(1, int)
+            if type(record) is MessageRun:
+                records = record.records
+                ids = records["channel"]
+                first = int(ids[0])
+                if len(ids) == 1 or bool((ids == first).all()):
+                    groups = [(first, records)]
+                else:
+                    groups = [(c, records[ids == c]) for c in np.unique(ids).tolist()]
+                for channel_id, part in groups:
                     target = channels.get(channel_id)
                     if target is None:
-                        orphans += len(index)
+                        orphans += len(part)
                     else:
-                        target.add(record, index)
+                        target.add(part)
             elif isinstance(record, Schema):
                 schemas.setdefault(record.id, record)
             elif isinstance(record, Channel):
@@ -339,19 +379,14 @@ class Session:
         out: dict[str, TopicInfo] = {}
         for data in self._channels.values():
             items, byte_count, item_times = data.count, 0, np.zeros(0, np.int64)
-            if data.key == "setpoints":
-                batches = self._setpoint_list
-                items = sum(len(b["apply_tick"]) for b in batches)
-                item_times = _concat([b["log_time_ns"] for b in batches])
-            elif data.batches is not None:
-                batches = data.batches
-                items = sum(len(b["length"]) for b in batches)
-                sizes = (b["length"] if data.key == "raw_rx" else b["data"] for b in batches)
-                byte_count = sum(
-                    int(np.sum(s, dtype=np.int64)) if data.key == "raw_rx" else len(s)
-                    for s in sizes
-                )
-                item_times = _concat([b["log_time_ns"] for b in batches])
+            if data.items is not None:
+                batch_items = data.items
+                items = len(batch_items["log_time_ns"])
+                if data.key == "raw_rx":
+                    byte_count = int(batch_items.get("length", np.zeros(0)).sum(dtype=np.int64))
+                elif data.key == "raw_tx":
+                    byte_count = len(batch_items.get("data", b""))
+                item_times = batch_items["log_time_ns"]
             spans = len(item_times) > 0
             out[data.channel.topic] = TopicInfo(
                 topic=data.channel.topic,
@@ -412,26 +447,43 @@ class Session:
         received (log-time order unless the OBC restarted and its tick went back)."""
         return self._telemetry_table
 
-    @cached_property
-    def _telemetry_table(self) -> np.ndarray:
+    def _telemetry_data(self) -> tuple[_ChannelData, Scaling]:
         data = self._by_key("telemetry")
-        if data is None or data.rows is None:
+        if data is None:
             raise SessionFileError(self.path, "no /obc/telemetry topic in this session")
         if self.scaling is None:
             raise SessionFileError(
                 self.path, "no 'scaling' or 'obc_ident' metadata: cannot convert telemetry"
             )
+        return data, self.scaling
+
+    @cached_property
+    def _telemetry_table(self) -> np.ndarray:
+        data, scaling = self._telemetry_data()
         rows = data.rows
+        assert rows is not None
         table = np.empty(len(rows), dtype=TELEMETRY_TABLE_DTYPE)
         for name in TELEMETRY_DTYPE.names or ():
             table[name] = rows[name]
-        for name, values in telemetry_raw_fields(rows, self.scaling).items():
+        for name, values in telemetry_raw_fields(rows, scaling).items():
             table[name] = values
         table["log_time_ns"] = data.log_times
         table["host_time_ns"] = data.publish_times
         table["seq"] = data.sequences & 0xFFFF
-        table["tick"] = _ticks(data.log_times, table, self.scaling.tick_rate_hz)
+        table["tick"] = self._ticks_and_profile[0]
         return table
+
+    @cached_property
+    def _ticks_and_profile(self) -> tuple[np.ndarray, np.ndarray]:
+        """The tick and the profile of each telemetry row (what ``bench info`` needs of the
+        telemetry, without the rest of the table)."""
+        data, scaling = self._telemetry_data()
+        profile = data.field("payload", "profile")
+        index = data.field("payload", "sample_index")
+        ticks = _ticks(
+            data.log_times, profile, index, data.sequences & 0xFFFF, scaling.tick_rate_hz
+        )
+        return ticks, profile
 
     def telemetry(self) -> TelemetryArrays:
         """Telemetry in engineering units, one row per control-loop sample (full-rate frames
@@ -440,10 +492,17 @@ class Session:
 
     @cached_property
     def _telemetry_arrays(self) -> TelemetryArrays:
-        table = self.telemetry_table()
-        assert self.scaling is not None  # telemetry_table() checked it
-        raw = {name: table[name].astype(np.int64) for name in RAW_COLUMNS}
-        return TelemetryArrays.from_raw(raw, self.scaling, table["host_time_ns"])
+        # the raw columns of telemetry_table(), without the rest of the table
+        data, scaling = self._telemetry_data()
+        recorded = {name: data.field("payload", name) for name in _RECORDED_RAW}
+        raw = {
+            name: values.astype(TELEMETRY_TABLE_DTYPE[name]).astype(np.int64)
+            for name, values in telemetry_raw_fields(recorded, scaling).items()
+        }
+        for name in ("encoder_count", "state", "flags"):
+            raw[name] = recorded[name].astype(np.int64)
+        raw["tick"] = self._ticks_and_profile[0]
+        return TelemetryArrays.from_raw(raw, scaling, data.publish_times)
 
     def telemetry_frames(self) -> list[tuple[p.Telemetry | p.TelemetryFull, int, int]]:
         """The telemetry frames as received: ``(message, host_time_ns, seq)``; the four rows of
@@ -471,27 +530,13 @@ class Session:
     # ----------------------------------------------------------------------------------------
     # other topics
 
-    @cached_property
-    def _setpoint_list(self) -> list[dict[str, np.ndarray]]:
-        data = self._by_key("setpoints")
-        if data is None:
-            return []
-        batches = []
-        for i, payload in enumerate(data.payloads):
-            with contextlib.suppress(ValueError):
-                batches.append(
-                    decode_setpoint_batch(
-                        payload, int(data.log_times[i]), int(data.publish_times[i])
-                    )
-                )
-        return batches
-
     def setpoints(self) -> SetpointArrays:
         """The setpoints the bench sent (empty arrays if none)."""
-        batches = self._setpoint_list
+        data = self._by_key("setpoints")
+        items = data.items if data is not None and data.items is not None else {}
 
         def cat(name: str) -> np.ndarray:
-            return _concat([b[name] for b in batches]).astype(np.int64)
+            return items.get(name, np.zeros(0, np.int64)).astype(np.int64)
 
         ref_mdeg = cat("ref_mdeg")
         return SetpointArrays(
@@ -525,11 +570,7 @@ class Session:
         decode = _decoder_for(data)
         for i, payload in enumerate(data.payloads):
             log_time, publish_time = log_times[i], publish_times[i]
-            decoded = (
-                data.batches[i]
-                if data.batches is not None
-                else decode(payload, log_time, publish_time)
-            )
+            decoded = decode(payload, log_time, publish_time)
             yield RecordedMessage(topic, log_time, publish_time, sequences[i], decoded)
 
     def _json(self, key: str) -> list[RecordedMessage]:
@@ -601,11 +642,11 @@ class Session:
         """(start, end, reason) of every jump of the telemetry tick other than one sample."""
         if self._by_key("telemetry") is None or self.scaling is None:
             return []
-        table = self.telemetry_table()
-        if len(table) < 2:
+        tick, profile = self._ticks_and_profile
+        if len(tick) < 2:
             return []
-        ticks = unwrap_ticks(table["tick"].astype(np.int64))
-        step = np.where(table["profile"][1:] == 1, 1, 4)
+        ticks = unwrap_ticks(tick.astype(np.int64))
+        step = np.where(profile[1:] == 1, 1, 4)
         diff = np.diff(ticks)
         ns_per_tick = 1_000_000_000 // self.scaling.tick_rate_hz
         holes = []
@@ -655,21 +696,17 @@ class Session:
         """The stored items of a raw topic, with each one's stream offset and stored bytes (rx;
         for tx, -1 and its length)."""
         data = self._by_key(key)
-        batches = data.batches if data is not None and data.batches is not None else []
-        if not batches:
+        if data is None or data.items is None or not len(data.batch_messages):
             empty = np.zeros(0, dtype=np.int64)
             return RawStream.empty(), empty, empty
+        items = data.items
         rx = key == "raw_rx"
-        length = _concat([b["length"] for b in batches]).astype(np.int64)
-        stored = _concat([b["stored"] for b in batches]).astype(np.int64) if rx else length
-        offset = _concat([b["stream_offset"] for b in batches]) if rx else np.full_like(length, -1)
+        length = items["length"].astype(np.int64)
+        stored = items["stored"].astype(np.int64) if rx else length
+        offset = items["stream_offset"] if rx else np.full_like(length, -1)
         start = np.concatenate(([0], np.cumsum(stored)[:-1])).astype(np.int64)
         stream = RawStream(
-            _concat([b["log_time_ns"] for b in batches]),
-            _concat([b["host_time_ns"] for b in batches]),
-            start,
-            length,
-            b"".join(b["data"] for b in batches),
+            items["log_time_ns"], items["host_time_ns"], start, length, items["data"]
         )
         return stream, offset, stored
 
@@ -792,6 +829,16 @@ def _rebuilt_frames(table: np.ndarray | None) -> tuple[np.ndarray, list[np.ndarr
     return offsets_out, rows, hosts
 
 
+def _sums_by_batch(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The running sums (int64) of ``values`` within each of the consecutive batches of
+    ``counts`` items."""
+    sums = np.cumsum(values, dtype=np.int64)
+    ends = np.cumsum(counts)
+    before = np.zeros(len(counts), dtype=np.int64)
+    before[1:] = sums[ends[:-1] - 1] if len(sums) else 0
+    return sums - np.repeat(before, counts)
+
+
 def _concat(arrays: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(arrays) if arrays else np.zeros(0, dtype=np.int64)
 
@@ -820,15 +867,20 @@ def _stream_offsets(table: np.ndarray) -> np.ndarray:
     return out
 
 
-def _ticks(log_times: np.ndarray, table: np.ndarray, tick_rate_hz: int) -> np.ndarray:
+def _ticks(
+    log_times: np.ndarray,
+    profile: np.ndarray,
+    sample_index: np.ndarray,
+    seq: np.ndarray,
+    tick_rate_hz: int,
+) -> np.ndarray:
     """The tick of each telemetry row: its log time in ticks, except for the samples of a
     full-rate frame at boot that came before tick 0 (their log time is clamped to 0), which are
     counted back from the frame's last sample."""
     ticks = log_times // (1_000_000_000 // tick_rate_hz)
     last = SAMPLES_PER_FULL_FRAME - 1
-    index = table["sample_index"].astype(np.int64)
-    seq = table["seq"]
-    early = (table["profile"] == 1) & (log_times == 0) & (index < last)
+    index = sample_index.astype(np.int64)
+    early = (profile == 1) & (log_times == 0) & (index < last)
     for i in np.flatnonzero(early).tolist():
         j = i + last - int(index[i])
         if j < len(ticks) and index[j] == last and seq[j] == seq[i]:
@@ -891,15 +943,15 @@ def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         topics[name] = entry
     telemetry: dict[str, Any] | None = None
     if session._by_key("telemetry") is not None:
-        table = session.telemetry_table()
-        profiles = sorted({int(x) for x in np.unique(table["profile"])})
+        ticks, profile = session._ticks_and_profile  # not the whole table: no conversion
+        profiles = sorted({int(x) for x in np.unique(profile)})
         telemetry = {
-            "samples": len(table),
+            "samples": len(ticks),
             "profile": {(0,): "standard", (1,): "full-rate"}.get(tuple(profiles), "mixed"),
         }
-        if len(table):
-            telemetry["first_tick"] = int(table["tick"][0])
-            telemetry["last_tick"] = int(table["tick"][-1])
+        if len(ticks):
+            telemetry["first_tick"] = int(ticks[0])
+            telemetry["last_tick"] = int(ticks[-1])
     return {
         "path": str(session.path),
         "size_bytes": session.file_size,

@@ -12,7 +12,7 @@ from mcap.records import Channel, Header, Metadata, Schema
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from bench.sessionfile.metadata import metadata_strings
-from bench.sessionfile.scan import MessageBlock, Scanner
+from bench.sessionfile.scan import MessageRun, Scanner
 
 __all__ = ["RecoverReport", "recover_session"]
 
@@ -79,12 +79,13 @@ def recover_session(
                 if not started:
                     _start_like(writer, scanner.header)
                     started = True
-                if type(record) is MessageBlock:
+                if type(record) is MessageRun:
+                    records = record.records
                     columns = (
-                        record.channel.tolist(),
-                        record.log_time.tolist(),
-                        record.publish_time.tolist(),
-                        record.sequence.tolist(),
+                        records["channel"].tolist(),
+                        records["log_time"].tolist(),
+                        records["publish_time"].tolist(),
+                        records["sequence"].tolist(),
                     )
                     for i, (channel_id, log_time, publish_time, sequence) in enumerate(
                         zip(*columns, strict=True)

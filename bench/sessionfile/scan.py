@@ -5,13 +5,15 @@ anywhere (``kill -9`` while recording, a full disk) is read up to the cut. A chu
 whole and with a matching CRC, so no half-written data is ever returned. Files that are not MCAP
 at all, empty, or cut inside the header raise :class:`bench.errors.SessionFileError`.
 
-The messages of a chunk come as one :class:`MessageBlock`: columns (numpy arrays) over the
-decompressed chunk, found by runs of records of one size, so that the fixed-size telemetry
-records are read in bulk rather than one object per message.
+The messages of a chunk come as :class:`MessageRun`\\ s: runs of records of one size, each a
+structured array over the decompressed chunk, so that the fixed-size telemetry records are read
+in bulk rather than one object per message.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import io
 import os
 import struct
@@ -29,7 +31,7 @@ from mcap.records import Channel, Header, Metadata, Schema
 
 from bench.errors import SessionFileError
 
-__all__ = ["MCAP_MAGIC", "MessageBlock", "Scanner"]
+__all__ = ["MCAP_MAGIC", "MessageRun", "Scanner", "run_dtype"]
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 _RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
@@ -53,49 +55,61 @@ class _Damage(Exception):
     pass
 
 
-@dataclass(frozen=True)
-class MessageBlock:
-    """Consecutive messages of one chunk (or a message outside any chunk), in file order, as
-    columns over ``data``: message ``i`` has its payload at ``data[offset[i]:offset[i] +
-    length[i]]``."""
+# what a damaged file raises while it is read (a cut record, a bad chunk, a bad string)
+_DAMAGE: Final = (_Damage, McapError, struct.error, ValueError, UnicodeDecodeError, EOFError)
 
-    data: bytes
-    channel: np.ndarray  # uint16
-    sequence: np.ndarray  # uint32
-    log_time: np.ndarray  # uint64
-    publish_time: np.ndarray  # uint64
-    offset: np.ndarray  # int64
-    length: np.ndarray  # int64
+
+@functools.cache
+def run_dtype(payload_size: int, payload: Any = None) -> np.dtype:
+    """The dtype of a message record (header included) whose payload is ``payload_size`` bytes:
+    its fields ``channel``, ``sequence``, ``log_time``, ``publish_time`` and ``payload`` (raw
+    bytes, or of the dtype ``payload``)."""
+    fields = _MESSAGE_RECORD.fields or {}
+    names = [*fields, "payload"]
+    formats = [fields[name][0] for name in fields]
+    offsets = [fields[name][1] for name in fields]
+    return np.dtype(
+        {
+            "names": names,
+            "formats": [
+                *formats,
+                np.dtype((np.void, payload_size)) if payload is None else payload,
+            ],
+            "offsets": [*offsets, _MESSAGE_RECORD.itemsize],
+            "itemsize": _MESSAGE_RECORD.itemsize + payload_size,
+        }
+    )
+
+
+@dataclass(frozen=True)
+class MessageRun:
+    """Consecutive message records of one size, in file order: ``records`` is a structured
+    array over the decompressed chunk (no copy), of :func:`run_dtype`."""
+
+    records: np.ndarray
+
+    @property
+    def payload_size(self) -> int:
+        return self.records.dtype.itemsize - _MESSAGE_RECORD.itemsize
 
     def __len__(self) -> int:
-        return len(self.channel)
+        return len(self.records)
 
     def payload(self, i: int) -> bytes:
-        start = int(self.offset[i])
-        return self.data[start : start + int(self.length[i])]
-
-    def payloads(self, rows: np.ndarray, dtype: np.dtype) -> np.ndarray:
-        """The payloads of ``rows`` (all ``dtype.itemsize`` long) as one array of ``dtype``."""
-        return _gather(self.data, self.offset[rows], dtype)
+        return self.records["payload"][i].tobytes()
 
 
-def _gather(data: bytes, starts: np.ndarray, dtype: np.dtype) -> np.ndarray:
-    """``dtype`` records at byte offsets ``starts`` of ``data``: one strided copy when they are
-    evenly spaced (a run of equal records), else a gather."""
-    width = dtype.itemsize
-    n = len(starts)
-    if n == 0:
-        return np.zeros(0, dtype=dtype)
-    buf = np.frombuffer(data, dtype=np.uint8)
-    first = int(starts[0])
-    stride = int(starts[1] - starts[0]) if n > 1 else width
-    if stride > 0 and (n < 3 or bool((np.diff(starts) == stride).all())):
-        rows = np.lib.stride_tricks.as_strided(
-            buf[first:], shape=(n, width), strides=(stride, 1), writeable=False
-        )
-    else:
-        rows = buf[starts[:, None] + np.arange(width)]
-    return np.ascontiguousarray(rows).view(dtype).reshape(n)
+@functools.cache
+def _heads(size: int) -> np.dtype:
+    """The opcode and length of records ``size`` bytes apart."""
+    return np.dtype(
+        {
+            "names": ["opcode", "length"],
+            "formats": ["u1", "<u8"],
+            "offsets": [0, 1],
+            "itemsize": size,
+        }
+    )
 
 
 def _run_length(data: bytes, pos: int, size: int, end: int) -> int:
@@ -109,46 +123,20 @@ def _run_length(data: bytes, pos: int, size: int, end: int) -> int:
     ):
         return 1
     limit = (end - pos) // size
-    kind = np.dtype(
-        {
-            "names": ["opcode", "length"],
-            "formats": ["u1", "<u8"],
-            "offsets": [0, 1],
-            "itemsize": size,
-        }
-    )
-    records = np.ndarray(shape=(limit,), dtype=kind, buffer=data, offset=pos)
-    length = size - 9
-    count, window = 1, 64
-    while count < limit:
-        part = records[count : count + window]
-        same = (part["opcode"] == Opcode.MESSAGE) & (part["length"] == length)
-        if not same.all():
-            return count + int(np.argmin(same))
-        count += len(part)
-        window *= 2
-    return count
+    records = np.ndarray(shape=(limit,), dtype=_heads(size), buffer=data, offset=pos)
+    same = (records["opcode"] == Opcode.MESSAGE) & (records["length"] == size - 9)
+    return limit if bool(same.all()) else int(np.argmin(same))
 
 
-def _block(data: bytes, starts: list[np.ndarray]) -> MessageBlock:
-    positions = np.concatenate(starts) if len(starts) > 1 else starts[0]
-    head = _gather(data, positions, _MESSAGE_RECORD)
-    return MessageBlock(
-        data=data,
-        channel=head["channel"],
-        sequence=head["sequence"],
-        log_time=head["log_time"],
-        publish_time=head["publish_time"],
-        offset=positions + (9 + _MESSAGE_HEAD),
-        length=head["length"].astype(np.int64) - _MESSAGE_HEAD,
-    )
+def _run(data: bytes, pos: int, payload_size: int, count: int) -> MessageRun:
+    records = np.ndarray(shape=(count,), dtype=run_dtype(payload_size), buffer=data, offset=pos)
+    return MessageRun(records)
 
 
 def _chunk_records(data: bytes, where: int) -> list[Any]:
-    """The records of a decompressed chunk: Schema and Channel records, and the messages
-    between them as MessageBlocks. Raises _Damage if the chunk is not a sequence of records."""
+    """The records of a decompressed chunk: Schema and Channel records, and the messages as
+    MessageRuns. Raises _Damage if the chunk is not a sequence of records."""
     out: list[Any] = []
-    starts: list[np.ndarray] = []
     pos, end = 0, len(data)
     head = _RECORD_HEAD.unpack_from
     while pos < end:
@@ -162,24 +150,19 @@ def _chunk_records(data: bytes, where: int) -> list[Any]:
             if length < _MESSAGE_HEAD:
                 raise _Damage(f"chunk at byte {where}: message record of {length} bytes")
             count = _run_length(data, pos, 9 + length, end)
-            starts.append(pos + (9 + length) * np.arange(count, dtype=np.int64))
+            out.append(_run(data, pos, length - _MESSAGE_HEAD, count))
             pos += (9 + length) * count
             continue
         kind = _PARSED.get(opcode)
         if kind is not None:
-            if starts:
-                out.append(_block(data, starts))
-                starts = []
             out.append(kind.read(ReadDataStream(io.BytesIO(data[pos + 9 : stop]))))
         pos = stop
-    if starts:
-        out.append(_block(data, starts))
     return out
 
 
 class Scanner:
     """Iterates the records of an MCAP file in file order: ``Schema``, ``Channel`` and
-    ``Metadata`` records, and the messages as :class:`MessageBlock`\\ s. Stops quietly at the
+    ``Metadata`` records, and the messages as :class:`MessageRun`\\ s. Stops quietly at the
     first damage; afterwards ``complete``, ``damage`` and ``damage_offset`` say how the file
     ended."""
 
@@ -204,24 +187,32 @@ class Scanner:
         self.size = len(data)
         good = len(MCAP_MAGIC)
         try:
-            for record, end in self._records(data, good):
-                if record is not None:
-                    if isinstance(record, list):
-                        yield from record
-                    else:
-                        yield record
+            items: list[tuple[Any, int]] = []  # the records up to the first damage, unparsed
+            failure: BaseException | None = None
+            try:
+                items.extend(self._records(data, good))
+            except SessionFileError:
+                raise
+            except _DAMAGE as error:  # after what came before it
+                failure = error
+            contents = _contents([item for item, _ in items if isinstance(item, _ChunkRecord)])
+            for item, end in items:
+                if isinstance(item, _ChunkRecord):
+                    content = next(contents)
+                    if isinstance(content, _Damage):
+                        raise content
+                    yield from _chunk_records(content, item.offset)
+                elif isinstance(item, list):
+                    yield from item
+                elif item is not None:
+                    yield item
                 good = end
+            if failure is not None:
+                raise failure
             self.complete = True
         except SessionFileError:
             raise
-        except (
-            _Damage,
-            McapError,
-            struct.error,
-            ValueError,
-            UnicodeDecodeError,
-            EOFError,
-        ) as error:
+        except _DAMAGE as error:
             if self.header is None:
                 raise SessionFileError(
                     self.path,
@@ -259,11 +250,11 @@ class Scanner:
                 self.header = Header.read(_stream(data, body, stop))
                 yield None, stop
             elif opcode == Opcode.CHUNK:
-                yield _chunk(data, body, stop, pos), stop
+                yield _ChunkRecord.at(data, body, stop, pos), stop
             elif opcode == Opcode.MESSAGE:
                 if length < _MESSAGE_HEAD:
                     raise _Damage(f"message record of {length} bytes")
-                yield _block(data, [np.array([pos], dtype=np.int64)]), stop
+                yield _run(data, pos, length - _MESSAGE_HEAD, 1), stop
             elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
                 kind = Metadata if opcode == Opcode.METADATA else _PARSED[opcode]
                 yield kind.read(_stream(data, body, stop)), stop
@@ -295,41 +286,86 @@ def _stream(data: bytes, start: int, stop: int) -> ReadDataStream:
     return ReadDataStream(io.BytesIO(data[start:stop]))
 
 
-def _chunk(data: bytes, body: int, stop: int, offset: int) -> list[Any]:
-    """The records of the chunk record at ``offset``, all or none (the CRC must match)."""
-    _start, _end, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(data, body)
-    pos = body + _CHUNK_HEAD.size
-    compression = data[pos : pos + name_length].decode()
-    pos += name_length
-    (compressed_size,) = struct.unpack_from("<Q", data, pos)
-    pos += 8
-    if pos + compressed_size > stop:
-        raise _Damage(f"chunk at byte {offset}: its data overruns the record")
-    compressed = data[pos : pos + compressed_size]
-    try:
-        if compression == "zstd":
-            import zstandard
+@dataclass(frozen=True)
+class _ChunkRecord:
+    """A chunk record: its header fields and its (compressed) data."""
 
-            content = zstandard.ZstdDecompressor().decompress(
-                compressed, max_output_size=uncompressed_size
+    offset: int  # of the record in the file
+    uncompressed_size: int
+    crc: int
+    compression: str
+    data: memoryview
+
+    @classmethod
+    def at(cls, data: bytes, body: int, stop: int, offset: int) -> _ChunkRecord:
+        _start, _end, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(data, body)
+        pos = body + _CHUNK_HEAD.size
+        compression = data[pos : pos + name_length].decode()
+        pos += name_length
+        (compressed_size,) = struct.unpack_from("<Q", data, pos)
+        pos += 8
+        if pos + compressed_size > stop:
+            raise _Damage(f"chunk at byte {offset}: its data overruns the record")
+        view = memoryview(data)[pos : pos + compressed_size]
+        return cls(offset, uncompressed_size, crc, compression, view)
+
+    def decompress(self) -> Any:
+        """The content (a bytes-like object); _Damage if it does not decompress."""
+        try:
+            if self.compression == "zstd":
+                import zstandard
+
+                return zstandard.ZstdDecompressor().decompress(
+                    self.data, max_output_size=self.uncompressed_size
+                )
+            if self.compression == "lz4":
+                import lz4.frame
+
+                return lz4.frame.decompress(self.data)
+            if self.compression == "":
+                return self.data
+        except Exception as error:  # zstd/lz4 errors have no common base
+            raise _Damage(f"chunk at byte {self.offset} does not decompress: {error}") from error
+        raise _Damage(f"chunk at byte {self.offset}: unknown compression {self.compression!r}")
+
+    def check(self, content: Any) -> memoryview:
+        """``content`` if it is whole and its CRC matches, else _Damage."""
+        if len(content) != self.uncompressed_size:
+            raise _Damage(
+                f"chunk at byte {self.offset}: {len(content)} bytes, expected "
+                f"{self.uncompressed_size}"
             )
-        elif compression == "lz4":
-            import lz4.frame
+        if self.crc and zlib.crc32(content) != self.crc:
+            raise _Damage(f"chunk at byte {self.offset}: CRC mismatch")
+        return memoryview(content)
 
-            content = lz4.frame.decompress(compressed)
-        elif compression == "":
-            content = compressed
-        else:
-            raise _Damage(f"chunk at byte {offset}: unknown compression {compression!r}")
-    except _Damage:
-        raise
-    except Exception as error:  # zstd/lz4 errors have no common base
-        raise _Damage(f"chunk at byte {offset} does not decompress: {error}") from error
-    if len(content) != uncompressed_size:
-        raise _Damage(f"chunk at byte {offset}: {len(content)} bytes, expected {uncompressed_size}")
-    if crc and zlib.crc32(content) != crc:
-        raise _Damage(f"chunk at byte {offset}: CRC mismatch")
-    return _chunk_records(content, offset)
+
+def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:
+    """The content of each chunk in order, or the damage that ends the reading. The zstd chunks
+    are decompressed all at once, on every core (zstandard's multi_decompress_to_buffer); if
+    one of them does not decompress, one at a time up to it."""
+    zstd = [chunk for chunk in chunks if chunk.compression == "zstd"]
+    together: Any = None
+    if len(zstd) > 1:
+        import zstandard
+
+        sizes = np.array([chunk.uncompressed_size for chunk in zstd], dtype="<u8")
+        with contextlib.suppress(zstandard.ZstdError):
+            together = zstandard.ZstdDecompressor().multi_decompress_to_buffer(
+                [chunk.data for chunk in zstd], decompressed_sizes=sizes.tobytes(), threads=-1
+            )
+    k = 0
+    for chunk in chunks:
+        try:
+            if together is not None and chunk.compression == "zstd":
+                content = together[k]
+                k += 1
+            else:
+                content = chunk.decompress()
+            yield chunk.check(content)
+        except _Damage as damage:
+            yield damage
+            return
 
 
 def _record_name(opcode: int) -> str:
