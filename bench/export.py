@@ -18,6 +18,7 @@ fields are column arrays (text columns are cell arrays), a ``units`` struct of s
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import re
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.csvtext import HexColumn, write_csv
 from bench.errors import UsageError
 from bench.sessionfile.format import TOPICS
 from bench.sessionfile.reader import Session, read_session
@@ -167,13 +169,13 @@ def _setpoint_table(session: Session) -> dict[str, np.ndarray]:
     }
 
 
-def _raw_table(session: Session, direction: str) -> dict[str, np.ndarray]:
-    segments = session.raw(direction)
+def _raw_table(session: Session, direction: str) -> dict[str, Any]:
+    stream = session.raw_stream(direction)
     return {
-        "t_s": np.array([s.log_time_ns for s in segments], dtype=np.int64) / 1e9,
-        "host_time_s": np.array([s.host_time_ns for s in segments], dtype=np.int64) / 1e9,
-        "length": np.array([len(s.data) for s in segments], dtype=np.int64),
-        "data_hex": np.array([s.data.hex() for s in segments], dtype=object),
+        "t_s": stream.log_time_ns / 1e9,
+        "host_time_s": stream.host_time_ns / 1e9,
+        "length": stream.length.astype(np.int64),
+        "data_hex": HexColumn(stream.data, stream.start, stream.length),
     }
 
 
@@ -292,9 +294,17 @@ def _write_csv(session: Session, tables: dict[str, dict[str, np.ndarray]], out: 
     return written
 
 
-def _write_csv_table(target: Path, table: dict[str, np.ndarray]) -> None:
+def _write_csv_table(target: Path, table: dict[str, Any]) -> None:
     names = list(table)
-    columns: list[Iterable[Any]] = [_csv_values(table[name]) for name in names]
+    values = list(table.values())
+    numeric = all(isinstance(v, np.ndarray) and v.dtype.kind in "iuf" for v in values[:-1])
+    if numeric and (isinstance(values[-1], HexColumn) or values[-1].dtype.kind in "iuf"):
+        header = io.StringIO()
+        csv.writer(header).writerow(names)
+        with open(target, "wb") as stream:  # the same bytes as csv.writer, in bulk
+            write_csv(stream, header.getvalue().encode(), values)
+        return
+    columns: list[Iterable[Any]] = [_csv_values(np.asarray(v)) for v in values]
     with open(target, "w", newline="") as stream:
         writer = csv.writer(stream)
         writer.writerow(names)
@@ -309,7 +319,7 @@ def _csv_values(column: np.ndarray) -> list[Any]:
 
 
 def _write_mat(session: Session, tables: dict[str, dict[str, np.ndarray]], out: Path) -> Path:
-    import scipy.io
+    from bench.matfile import write_mat
 
     if not out.parent.is_dir():
         raise ExportError(f"cannot write {out}: directory {out.parent} does not exist", out)
@@ -325,7 +335,8 @@ def _write_mat(session: Session, tables: dict[str, dict[str, np.ndarray]], out: 
         "damage": session.damage or "",
     }
     content = {_mat_name(k): _mat_struct(v) for k, v in content.items()}
-    scipy.io.savemat(out, content, do_compression=True, long_field_names=True, oned_as="column")
+    with open(out, "wb") as stream:  # what scipy.io.savemat writes, the big tables in bulk
+        write_mat(stream, content)
     return out
 
 

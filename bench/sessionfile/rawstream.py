@@ -17,6 +17,7 @@ from typing import Final
 
 import numpy as np
 
+from bench.bulk import ranges_mask
 from protocol.framing import CRC_INIT, FRAME_OVERHEAD, HEADER_SIZE, SYNC
 
 __all__ = ["RawStream", "encode_frames", "frame_seqs", "merge_tx", "rebuild_rx"]
@@ -83,31 +84,24 @@ def encode_frames(msg_type: int, seq: np.ndarray, payloads: np.ndarray) -> np.nd
     return frames
 
 
-def _ranges_mask(total: int, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
-    """A bool array of ``total`` that is True inside the ranges ``[starts[i], stops[i])``
-    (which do not overlap)."""
-    edges = np.bincount(starts, minlength=total + 1)[: total + 1].astype(np.int64)
-    edges -= np.bincount(stops, minlength=total + 1)[: total + 1]
-    return np.cumsum(edges[:total]) > 0
-
-
 def _flat(rows: list[np.ndarray], order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of several byte matrices, taken in ``order`` (indices into their concatenation),
-    as one flat byte array, and the start of each in it."""
-    sizes = np.concatenate(
-        [np.zeros(0, np.int64)] + [np.full(len(r), r.shape[1], dtype=np.int64) for r in rows]
-    )[order]
+    """The rows of several byte matrices, taken in ``order`` (indices into their
+    concatenation), as one flat byte array, and the start of each row in it."""
+    widths = [np.full(len(r), r.shape[1], dtype=np.int64) for r in rows]
+    sizes = np.concatenate([np.zeros(0, np.int64), *widths])[order]
     starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
-    flat = np.empty(int(sizes.sum()), dtype=np.uint8)
-    position = np.empty(len(order), dtype=np.int64)
-    position[order] = starts
+    total = int(sizes.sum())
+    flat = np.empty(total, dtype=np.uint8)
+    # each matrix's rows go where its own rows are, in order
+    source = np.repeat(np.arange(len(rows)), [len(r) for r in rows])[order]
     first = 0
-    for matrix in rows:
-        n, width = matrix.shape
-        if n:
-            where = position[first : first + n, None] + np.arange(width)
-            flat[where] = matrix
-        first += n
+    for k, matrix in enumerate(rows):
+        mine = source == k
+        if mine.any():
+            ranks = order[mine] - first  # its rows, in the order they are taken
+            where = ranges_mask(total, starts[mine], starts[mine] + matrix.shape[1])
+            flat[where] = matrix[ranks].ravel()
+        first += len(matrix)
     return flat, starts
 
 
@@ -168,12 +162,12 @@ def rebuild_rx(
     read, cut, f_end, f_start = read[use], cut[use], f_end[use], f_start[use]
     f_flat, f_size = f_flat[use], f_size[use]
     at = position[read] + (cut - r_start[read])
-    from_frames = _ranges_mask(total, at, at + (f_end - cut))
-    pieces = flat[_ranges_mask(len(flat), f_flat + (cut - f_start), f_flat + f_size)]
+    from_frames = ranges_mask(total, at, at + (f_end - cut))
+    pieces = flat[ranges_mask(len(flat), f_flat + (cut - f_start), f_flat + f_size)]
     residue = np.frombuffer(reads.data, dtype=np.uint8)
     if not keep.all():
         r_first = np.concatenate(([0], np.cumsum(stored)[:-1])).astype(np.int64)
-        residue = residue[_ranges_mask(len(residue), r_first[keep], r_first[keep] + stored[keep])]
+        residue = residue[ranges_mask(len(residue), r_first[keep], r_first[keep] + stored[keep])]
     out = np.empty(total, dtype=np.uint8)
     out[from_frames] = pieces
     out[~from_frames] = residue
@@ -247,47 +241,72 @@ def frame_seqs(stream: RawStream) -> np.ndarray:
     return np.where(whole, seq, -1)
 
 
+def _goes_first(
+    a_us: np.ndarray, a_seq: np.ndarray, b_us: np.ndarray, b_seq: np.ndarray
+) -> np.ndarray:
+    """Whether a stored write goes before a setpoint (``merge_tx``), element by element."""
+    later = ((b_seq - a_seq) & 0xFFFF) < 0x8000
+    return (a_us < b_us) | ((a_us == b_us) & ((a_seq < 0) | later))
+
+
+def _merged(a_us: np.ndarray, a_seq: np.ndarray, b_us: np.ndarray, b_seq: np.ndarray) -> np.ndarray:
+    """Where each stored write goes in the merge: how many setpoints come before it. Found in
+    bulk, and checked against the one-at-a-time merge's every choice; one at a time if that
+    fails (times that go back)."""
+    na, nb = len(a_us), len(b_us)
+    before = np.searchsorted(b_us, a_us, side="left")
+    tie = (before < nb) & (b_us[np.minimum(before, nb - 1)] == a_us)
+    if tie.any():  # a setpoint of the same microsecond before the write (a single one)
+        at = np.minimum(before, nb - 1)
+        before += tie & ~_goes_first(a_us, a_seq, b_us[at], b_seq[at])
+    ok = bool((np.diff(before) >= 0).all())
+    if ok:
+        # each stored write taken while the setpoint ``before`` is the other head ...
+        head = before < nb
+        at = np.minimum(before, nb - 1)
+        ok = bool(_goes_first(a_us, a_seq, b_us[at], b_seq[at])[head].all())
+        # ... and each setpoint while the first write after it is
+        after = np.searchsorted(before, np.arange(nb), side="right")
+        head = after < na
+        at = np.minimum(after, na - 1)
+        ok = ok and not bool(_goes_first(a_us[at], a_seq[at], b_us, b_seq)[head].any())
+    if ok:
+        return before
+    return _merged_one_by_one(a_us.tolist(), a_seq.tolist(), b_us.tolist(), b_seq.tolist())
+
+
+def _merged_one_by_one(
+    a_us: list[int], a_seq: list[int], b_us: list[int], b_seq: list[int]
+) -> np.ndarray:
+    before = []
+    j = 0
+    for a, sa in zip(a_us, a_seq, strict=True):
+        while j < len(b_us) and not (
+            a < b_us[j] or (a == b_us[j] and (sa < 0 or (b_seq[j] - sa) & 0xFFFF < 0x8000))
+        ):
+            j += 1
+        before.append(j)
+    return np.array(before, dtype=np.int64)
+
+
 def merge_tx(stored: RawStream, setpoints: RawStream, setpoint_seq: np.ndarray) -> RawStream:
     """The writes: ``stored`` and the SETPOINT frames (``setpoints``, with their sequence
     numbers) merged by host time to 1 us; at the same microsecond a stored frame goes first if
     the setpoint's sequence number comes after its own (mod 2**16), or if it is no whole frame.
-    (A merge of the two lists, each kept in its order.)"""
+    (A merge of the two lists, each kept in its order: at each step the head that goes first.)"""
     if not len(setpoints):
         return stored
     if not len(stored):
         return setpoints
-    a_us = (stored.host_time_ns // 1000).tolist()
-    b_us = (setpoints.host_time_ns // 1000).tolist()
-    a_seq = frame_seqs(stored).tolist()
-    b_seq = setpoint_seq.tolist()
-    # runs may be taken whole only where the times never go back
-    a_runs = bool((np.diff(stored.host_time_ns // 1000) >= 0).all())
-    b_runs = bool((np.diff(setpoints.host_time_ns // 1000) >= 0).all())
-    na, nb = len(a_us), len(b_us)
-    take_a: list[int] = []  # alternating run lengths, stored first
-    i = j = 0
-    run_a = 0
-    while i < na and j < nb:
-        a, b = a_us[i], b_us[j]
-        if a == b:
-            first = a_seq[i] < 0 or (b_seq[j] - a_seq[i]) & 0xFFFF < 0x8000
-            step = 1
-        else:
-            first = a < b
-            if first:
-                step = bisect.bisect_left(a_us, b, i) - i if a_runs else 1
-            else:
-                step = bisect.bisect_left(b_us, a, j) - j if b_runs else 1
-        if first:
-            run_a += step
-            i += step
-        else:
-            take_a.extend((run_a, step))
-            run_a = 0
-            j += step
-    take_a.extend((run_a + na - i, nb - j))
-    counts = np.array(take_a, dtype=np.int64)
-    is_stored = np.repeat(np.resize([True, False], len(counts)), counts)
+    before = _merged(
+        stored.host_time_ns // 1000,
+        frame_seqs(stored),
+        setpoints.host_time_ns // 1000,
+        setpoint_seq.astype(np.int64),
+    )
+    na, nb = len(stored), len(setpoints)
+    is_stored = np.zeros(na + nb, dtype=bool)
+    is_stored[np.arange(na) + before] = True
     n = na + nb
     length = np.empty(n, dtype=np.int64)
     log_ns = np.empty(n, dtype=np.int64)
@@ -299,7 +318,7 @@ def merge_tx(stored: RawStream, setpoints: RawStream, setpoint_seq: np.ndarray) 
         host_ns[where] = source.host_time_ns
     start = np.concatenate(([0], np.cumsum(length)[:-1])).astype(np.int64)
     total = int(length.sum())
-    mask = _ranges_mask(total, start[is_stored], start[is_stored] + stored.length)
+    mask = ranges_mask(total, start[is_stored], start[is_stored] + stored.length)
     out = np.empty(total, dtype=np.uint8)
     out[mask] = np.frombuffer(stored.data, dtype=np.uint8)[: int(stored.length.sum())]
     out[~mask] = np.frombuffer(setpoints.data, dtype=np.uint8)

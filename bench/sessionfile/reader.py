@@ -72,17 +72,8 @@ __all__ = [
 ]
 
 _TOPIC_KEYS: Final = {t.topic: key for key, t in TOPICS.items()}
-# the recorded fields the raw telemetry columns (RAW_COLUMNS) come from
-_RECORDED_RAW: Final = (
-    "ref_deg",
-    "pot_deg",
-    "load_nm",
-    "u_mv",
-    "current_ma",
-    "encoder_count",
-    "state",
-    "flags",
-)
+# the recorded fields that telemetry_raw_fields() scales back
+_RAW_FROM: Final = ("ref_deg", "pot_deg", "load_nm", "u_mv", "current_ma")
 
 # Session.telemetry_table(): the recorded fields, the raw protocol fields they give back, and
 # what the MCAP record carries (tick from the log time, seq, host receive time)
@@ -458,32 +449,24 @@ class Session:
         return data, self.scaling
 
     @cached_property
-    def _telemetry_table(self) -> np.ndarray:
+    def _telemetry_columns(self) -> _TelemetryColumns:
         data, scaling = self._telemetry_data()
-        rows = data.rows
-        assert rows is not None
-        table = np.empty(len(rows), dtype=TELEMETRY_TABLE_DTYPE)
-        for name in TELEMETRY_DTYPE.names or ():
-            table[name] = rows[name]
-        for name, values in telemetry_raw_fields(rows, scaling).items():
-            table[name] = values
-        table["log_time_ns"] = data.log_times
-        table["host_time_ns"] = data.publish_times
-        table["seq"] = data.sequences & 0xFFFF
-        table["tick"] = self._ticks_and_profile[0]
-        return table
+        return _TelemetryColumns(data, scaling)
 
     @cached_property
+    def _telemetry_table(self) -> np.ndarray:
+        columns = self._telemetry_columns
+        table = np.empty(len(columns), dtype=TELEMETRY_TABLE_DTYPE)
+        for name in TELEMETRY_TABLE_DTYPE.names or ():
+            table[name] = columns[name]
+        return table
+
+    @property
     def _ticks_and_profile(self) -> tuple[np.ndarray, np.ndarray]:
         """The tick and the profile of each telemetry row (what ``bench info`` needs of the
-        telemetry, without the rest of the table)."""
-        data, scaling = self._telemetry_data()
-        profile = data.field("payload", "profile")
-        index = data.field("payload", "sample_index")
-        ticks = _ticks(
-            data.log_times, profile, index, data.sequences & 0xFFFF, scaling.tick_rate_hz
-        )
-        return ticks, profile
+        telemetry, without the rest of it)."""
+        columns = self._telemetry_columns
+        return columns["tick"], columns["profile"]
 
     def telemetry(self) -> TelemetryArrays:
         """Telemetry in engineering units, one row per control-loop sample (full-rate frames
@@ -492,17 +475,9 @@ class Session:
 
     @cached_property
     def _telemetry_arrays(self) -> TelemetryArrays:
-        # the raw columns of telemetry_table(), without the rest of the table
-        data, scaling = self._telemetry_data()
-        recorded = {name: data.field("payload", name) for name in _RECORDED_RAW}
-        raw = {
-            name: values.astype(TELEMETRY_TABLE_DTYPE[name]).astype(np.int64)
-            for name, values in telemetry_raw_fields(recorded, scaling).items()
-        }
-        for name in ("encoder_count", "state", "flags"):
-            raw[name] = recorded[name].astype(np.int64)
-        raw["tick"] = self._ticks_and_profile[0]
-        return TelemetryArrays.from_raw(raw, scaling, data.publish_times)
+        columns = self._telemetry_columns
+        raw = {name: columns[name].astype(np.int64) for name in RAW_COLUMNS}
+        return TelemetryArrays.from_raw(raw, columns.scaling, columns["host_time_ns"])
 
     def telemetry_frames(self) -> list[tuple[p.Telemetry | p.TelemetryFull, int, int]]:
         """The telemetry frames as received: ``(message, host_time_ns, seq)``; the four rows of
@@ -715,7 +690,7 @@ class Session:
         reads, offset, stored = self._raw_stored("raw_rx")
         if not (stored < reads.length).any():
             return reads
-        table = self.telemetry_table() if self._by_key("telemetry") is not None else None
+        table = self._telemetry_columns if self._by_key("telemetry") is not None else None
         offsets, rows, hosts = _rebuilt_frames(table)
         rebuilt, incomplete = rebuild_rx(reads, offset, stored, offsets, rows, hosts)
         self.raw_incomplete += incomplete
@@ -750,7 +725,53 @@ class Session:
 
 
 # --------------------------------------------------------------------------------------------
-# Telemetry frames (the rows of TELEMETRY_MESSAGE_DTYPE put back together)
+# Telemetry columns and frames (the rows of TELEMETRY_MESSAGE_DTYPE put back together)
+
+
+class _TelemetryColumns:
+    """The columns of ``telemetry_table()`` (each of its dtype there), each made from the
+    recorded rows when first asked for: what needs only a few of them (``bench info``, the
+    engineering units, the frames) never builds the whole table."""
+
+    def __init__(self, data: _ChannelData, scaling: Scaling) -> None:
+        self.data = data
+        self.scaling = scaling
+        self._made: dict[str, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return self.data.count
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        column = self._made.get(name)
+        if column is None:
+            column = self._make(name).astype(TELEMETRY_TABLE_DTYPE[name], copy=False)
+            self._made[name] = column
+        return column
+
+    def _make(self, name: str) -> np.ndarray:
+        data = self.data
+        if name in ("ref_mdeg", "pot_raw", "load_raw"):
+            recorded = {n: data.field("payload", n) for n in _RAW_FROM}
+            for raw, values in telemetry_raw_fields(recorded, self.scaling).items():
+                if raw in ("ref_mdeg", "pot_raw", "load_raw"):
+                    self._made[raw] = values.astype(TELEMETRY_TABLE_DTYPE[raw])
+            return self._made[name]
+        if name == "tick":
+            return _ticks(
+                data.log_times,
+                self["profile"],
+                self["sample_index"],
+                self["seq"],
+                self.scaling.tick_rate_hz,
+            )
+        if name == "seq":
+            return data.sequences & 0xFFFF
+        if name == "host_time_ns":
+            return data.publish_times
+        if name == "log_time_ns":
+            return data.log_times
+        return data.field("payload", name)
+
 
 _FRAME_SIZES: Final = (
     p.FRAME_OVERHEAD + p.Telemetry.LAYOUT.size,
@@ -785,7 +806,7 @@ def _byte_rows(records: np.ndarray) -> np.ndarray:
     return records.view(np.uint8).reshape(len(records), records.dtype.itemsize)
 
 
-def _frame_rows(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _frame_rows(table: Any) -> tuple[np.ndarray, np.ndarray]:
     """The rows that are a standard frame, and the last rows of the full-rate frames whose four
     rows are all there (sample indexes 0..3, one sequence number)."""
     profile = table["profile"]
@@ -801,7 +822,7 @@ def _frame_rows(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return standard, ends[whole]
 
 
-def _rebuilt_frames(table: np.ndarray | None) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+def _rebuilt_frames(table: Any) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
     """The telemetry frames left out of /link/raw_rx, re-encoded: their stream offsets, frame
     rows (a byte matrix per layout) and host receive times."""
     if table is None or not len(table):
@@ -843,12 +864,12 @@ def _concat(arrays: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(arrays) if arrays else np.zeros(0, dtype=np.int64)
 
 
-def _stream_offsets(table: np.ndarray) -> np.ndarray:
+def _stream_offsets(table: Any) -> np.ndarray:
     """The stream offset of each telemetry row's frame from the ``stream_skip`` chain
     (``TELEMETRY_SCHEMA``); ``NO_STREAM_OFFSET`` for a frame kept in /link/raw_rx. Rows of a
     full-rate frame all get the frame's offset."""
     skip = table["stream_skip"]
-    out = np.full(len(table), NO_STREAM_OFFSET, dtype=np.uint64)
+    out = np.full(len(skip), NO_STREAM_OFFSET, dtype=np.uint64)
     last = SAMPLES_PER_FULL_FRAME - 1
     profile = table["profile"]
     # a frame's last row carries it in the chain
