@@ -34,6 +34,7 @@ __all__ = ["ZLIB_LEVEL", "write_mat"]
 # takes 25 times as long for files about 10 % smaller (benchmarks/session_read.py)
 ZLIB_LEVEL: Final = 1
 _BLOCK: Final = 8 << 20  # bytes deflated as one independent block
+_CELL_ROWS: Final = 32_768  # cells laid out as one matrix
 
 # MAT 5 data types and array classes
 _MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_INT64 = 1, 5, 6, 9, 12
@@ -103,20 +104,20 @@ def _hex_cells(column: HexColumn) -> list[Any]:
     inline = _windows(text, starts, 4) * (np.arange(4) < chars[:, None])
     head_bytes[small, 52:] = inline[small]
     body = []
-    # rows of one matrix as wide as their longest cell (a long one makes a run of its own)
-    wide = data > 64
-    edges = np.flatnonzero(np.diff(wide.astype(np.int8))) + 1
-    for first, stop in itertools.pairwise([0, *edges.tolist(), n]):
-        rows = slice(first, stop)
-        width = int(data[rows].max(initial=0))
-        cells = np.zeros((stop - first, 56 + width), dtype=np.uint8)
-        cells[:, :56] = head_bytes[rows]
-        if width:
-            window = _windows(text, starts[rows], width)
-            cells[:, 56:] = window * (
-                np.arange(width) < np.where(small[rows], 0, chars[rows])[:, None]
-            )
-        body.append(cells[np.arange(56 + width) < (56 + data[rows])[:, None]].tobytes())
+    for first in range(0, n, _CELL_ROWS):
+        stop = min(first + _CELL_ROWS, n)
+        # a matrix as wide as its rows' longest cell; a long one gets a matrix of its own
+        long = data[first:stop] > 1024
+        edges = first + np.flatnonzero(np.diff(long.astype(np.int8))) + 1
+        for a, b in itertools.pairwise([first, *edges.tolist(), stop]):
+            rows = slice(a, b)
+            width = int(data[rows].max(initial=0))
+            cells = np.empty((b - a, 56 + width), dtype=np.uint8)
+            cells[:, :56] = head_bytes[rows]
+            if width:
+                shown = np.where(small[rows], 0, chars[rows])[:, None]
+                cells[:, 56:] = _windows(text, starts[rows], width) * (np.arange(width) < shown)
+            body.append(cells[np.arange(56 + width) < (56 + data[rows])[:, None]].tobytes())
     size = sum(len(part) for part in body)
     return [_header(_MX_CELL, (n, 1), b"", size), *body]
 

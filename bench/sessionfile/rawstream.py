@@ -87,6 +87,13 @@ def encode_frames(msg_type: int, seq: np.ndarray, payloads: np.ndarray) -> np.nd
 def _flat(rows: list[np.ndarray], order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rows of several byte matrices, taken in ``order`` (indices into their
     concatenation), as one flat byte array, and the start of each row in it."""
+    used = [r for r in rows if len(r)]
+    if len(used) == 1:  # one layout: its rows in order
+        matrix = used[0]
+        first = sum(len(r) for r in rows[: next(k for k, r in enumerate(rows) if len(r))])
+        width = matrix.shape[1]
+        flat = matrix[order - first].ravel()
+        return flat, np.arange(len(order), dtype=np.int64) * width
     widths = [np.full(len(r), r.shape[1], dtype=np.int64) for r in rows]
     sizes = np.concatenate([np.zeros(0, np.int64), *widths])[order]
     starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
@@ -170,7 +177,7 @@ def rebuild_rx(
         residue = residue[ranges_mask(len(residue), r_first[keep], r_first[keep] + stored[keep])]
     out = np.empty(total, dtype=np.uint8)
     out[from_frames] = pieces
-    out[~from_frames] = residue
+    out[np.flatnonzero(~from_frames)] = residue  # usually few bytes
     rebuilt = RawStream(reads.log_time_ns[keep], host[keep], out_start, kept_length, out.tobytes())
     return rebuilt, int(n - keep.sum())
 
@@ -254,11 +261,14 @@ def _merged(a_us: np.ndarray, a_seq: np.ndarray, b_us: np.ndarray, b_seq: np.nda
     bulk, and checked against the one-at-a-time merge's every choice; one at a time if that
     fails (times that go back)."""
     na, nb = len(a_us), len(b_us)
-    before = np.searchsorted(b_us, a_us, side="left")
-    tie = (before < nb) & (b_us[np.minimum(before, nb - 1)] == a_us)
-    if tie.any():  # a setpoint of the same microsecond before the write (a single one)
-        at = np.minimum(before, nb - 1)
-        before += tie & ~_goes_first(a_us, a_seq, b_us[at], b_seq[at])
+    # the first setpoint that is later than the write (host times may go back a little)
+    latest = np.maximum.accumulate(b_us)
+    before = np.searchsorted(latest, a_us, side="left")
+    at = np.minimum(before, nb - 1)
+    tie = (before < nb) & (b_us[at] == a_us)
+    if tie.any():  # a setpoint of the same microsecond: before the write, or after it
+        later = np.searchsorted(latest, a_us, side="right")
+        before = np.where(tie & ~_goes_first(a_us, a_seq, b_us[at], b_seq[at]), later, before)
     ok = bool((np.diff(before) >= 0).all())
     if ok:
         # each stored write taken while the setpoint ``before`` is the other head ...
