@@ -210,6 +210,39 @@ class RawSegment:
 _TELEMETRY_RECORD: Final = run_dtype(TELEMETRY_MESSAGE_SIZE, TELEMETRY_MESSAGE_DTYPE)
 
 
+class _Items(dict[str, Any]):
+    """The items of a topic's batches (``decode_batches``) and, made when first asked for, the
+    absolute ``log_time_ns`` and ``host_time_ns`` of each and (raw rx) its ``stream_offset``,
+    as the decode_*_batch functions give them."""
+
+    def __init__(
+        self,
+        items: dict[str, Any],
+        log_times: np.ndarray,
+        publish_times: np.ndarray,
+        batches: np.ndarray,
+        counts: np.ndarray,
+    ) -> None:
+        super().__init__(items)
+        self._times = {"log": log_times[batches], "host": publish_times[batches]}
+        self._counts = counts
+
+    def __missing__(self, name: str) -> np.ndarray:
+        counts = self._counts
+        if name in ("log_time_ns", "host_time_ns"):
+            kind = name.split("_")[0]
+            deltas = self[f"{kind}_time_delta_us"]
+            value = np.repeat(self._times[kind], counts) + 1000 * _sums_by_batch(deltas, counts)
+        elif name == "stream_offset" and "offset_skip" in self:
+            length = self["length"].astype(np.int64)
+            steps = self["offset_skip"].astype(np.int64) + length
+            value = _sums_by_batch(steps, counts) - length
+        else:
+            raise KeyError(name)
+        self[name] = value
+        return value
+
+
 @dataclass
 class _ChannelData:
     """What a channel holds: the MCAP columns of its messages and their payloads (telemetry as
@@ -219,33 +252,34 @@ class _ChannelData:
     schema_name: str
     key: str | None  # TOPICS key, when it is one of ours
     _parts: list[np.ndarray] = field(default_factory=list)  # the records, by run
-    payloads: list[bytes] = field(default_factory=list)  # other topics than telemetry
+    payloads: list[Any] = field(default_factory=list)  # other topics: bytes-like views
     malformed: int = 0
     log_times: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     publish_times: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     sequences: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     # batch topics: the items of all the batches that decode (``decode_batches``), with their
-    # times, and which messages they are in, how many in each
-    items: dict[str, Any] | None = None
+    # times, and which messages those batches are
+    items: _Items | None = None
     batch_messages: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    batch_counts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
-    def add(self, records: np.ndarray) -> None:
+    def add(self, run: MessageRun, index: np.ndarray | None = None) -> None:
+        """The messages ``index`` of ``run`` (all of them if None)."""
+        records = run.records if index is None else run.records[index]
         if self.key == "telemetry":
             if records.dtype.itemsize != _TELEMETRY_RECORD.itemsize:
                 self.malformed += len(records)
                 return
             records = records.view(_TELEMETRY_RECORD)
         else:
-            payloads = records["payload"]
-            self.payloads.extend(payloads[i].tobytes() for i in range(len(records)))
+            which = range(len(records)) if index is None else index.tolist()
+            self.payloads.extend(run.payload(i) for i in which)
         self._parts.append(records)
 
     def field(self, name: str, inner: str | None = None) -> np.ndarray:
-        """A column of the records (``inner``: of the payload rows), over all the runs."""
-        if inner is None:
-            return _concat([part[name] for part in self._parts])
-        return _concat([part[name][inner] for part in self._parts])
+        """A column of the records (``inner``: of the payload rows), over all the runs (a view
+        once ``finish`` has put the telemetry runs together)."""
+        columns = [part[name] if inner is None else part[name][inner] for part in self._parts]
+        return columns[0] if len(columns) == 1 else _concat(columns)
 
     @cached_property
     def rows(self) -> np.ndarray | None:
@@ -254,9 +288,12 @@ class _ChannelData:
             return None
         if not self._parts:
             return np.zeros(0, TELEMETRY_MESSAGE_DTYPE)
-        return np.concatenate([part["payload"] for part in self._parts])
+        return self.field("payload")
 
     def finish(self) -> None:
+        if self.key == "telemetry" and len(self._parts) > 1:  # one array: its fields are views
+            whole = np.concatenate([part.view(np.uint8) for part in self._parts])  # as bytes:
+            self._parts = [whole.view(_TELEMETRY_RECORD)]  # no dtype promotion per part
         self.log_times = self.field("log_time").astype(np.int64)
         self.publish_times = self.field("publish_time").astype(np.int64)
         self.sequences = self.field("sequence").astype(np.int64)
@@ -264,9 +301,8 @@ class _ChannelData:
             self._parts = []
         if self.key not in BATCH_FIELDS:
             return
-        self.items, counts, refused = decode_batches(self.key, self.payloads)
+        items, counts, refused = decode_batches(self.key, self.payloads)
         keep = np.array([i for i in range(len(self.payloads)) if i not in refused], np.int64)
-        self.batch_counts = counts[keep]
         self.batch_messages = keep
         if self.key != "setpoints" and refused:
             # a malformed raw batch is not counted (a setpoint batch is, but has no items)
@@ -276,15 +312,9 @@ class _ChannelData:
             self.publish_times = self.publish_times[keep]
             self.sequences = self.sequences[keep]
             self.batch_messages = np.arange(len(keep), dtype=np.int64)
-        which, counts = self.batch_messages, self.batch_counts
-        for name, first in (("log", self.log_times), ("host", self.publish_times)):
-            deltas = self.items[f"{name}_time_delta_us"]
-            times = np.repeat(first[which], counts) + 1000 * _sums_by_batch(deltas, counts)
-            self.items[f"{name}_time_ns"] = times
-        if self.key == "raw_rx":  # as decode_raw_rx_batch gives it
-            length = self.items["length"].astype(np.int64)
-            steps = self.items["offset_skip"].astype(np.int64) + length
-            self.items["stream_offset"] = _sums_by_batch(steps, counts) - length
+        self.items = _Items(
+            items, self.log_times, self.publish_times, self.batch_messages, counts[keep]
+        )
 
     @property
     def count(self) -> int:
@@ -304,19 +334,17 @@ class Session:
         channels = self._channels
         for record in scanner:
             if type(record) is MessageRun:
-                records = record.records
-                ids = records["channel"]
+                ids = record.records["channel"]
                 first = int(ids[0])
-                if len(ids) == 1 or bool((ids == first).all()):
-                    groups = [(first, records)]
-                else:
-                    groups = [(c, records[ids == c]) for c in np.unique(ids).tolist()]
-                for channel_id, part in groups:
+                groups: list[tuple[int, np.ndarray | None]] = [(first, None)]
+                if len(ids) > 1 and not bool((ids == first).all()):
+                    groups = [(c, np.flatnonzero(ids == c)) for c in np.unique(ids).tolist()]
+                for channel_id, index in groups:
                     target = channels.get(channel_id)
                     if target is None:
-                        orphans += len(part)
+                        orphans += len(ids) if index is None else len(index)
                     else:
-                        target.add(part)
+                        target.add(record, index)
             elif isinstance(record, Schema):
                 schemas.setdefault(record.id, record)
             elif isinstance(record, Channel):
@@ -511,7 +539,7 @@ class Session:
         items = data.items if data is not None and data.items is not None else {}
 
         def cat(name: str) -> np.ndarray:
-            return items.get(name, np.zeros(0, np.int64)).astype(np.int64)
+            return items[name].astype(np.int64) if items else np.zeros(0, np.int64)
 
         ref_mdeg = cat("ref_mdeg")
         return SetpointArrays(
@@ -921,16 +949,16 @@ def _decoder_for(data: _ChannelData) -> Callable[[bytes, int, int], Any]:
     if data.key == "raw_tx":
         return _tolerant(decode_raw_batch)
     if encoding == "json":
-        return _tolerant(lambda payload, _log, _publish: json.loads(payload))
-    return lambda payload, _log, _publish: payload
+        return _tolerant(lambda payload, _log, _publish: json.loads(bytes(payload)))
+    return lambda payload, _log, _publish: bytes(payload)
 
 
 def _tolerant(decode: Callable[[bytes, int, int], Any]) -> Callable[[bytes, int, int], Any]:
-    def run(payload: bytes, log_time: int, publish_time: int) -> Any:
+    def run(payload: Any, log_time: int, publish_time: int) -> Any:
         try:
             return decode(payload, log_time, publish_time)
         except ValueError:
-            return payload
+            return bytes(payload)
 
     return run
 

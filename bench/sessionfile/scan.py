@@ -87,6 +87,8 @@ class MessageRun:
     array over the decompressed chunk (no copy), of :func:`run_dtype`."""
 
     records: np.ndarray
+    data: memoryview  # the chunk (or file) the records are in
+    offset: int  # of the first record in ``data``
 
     @property
     def payload_size(self) -> int:
@@ -95,8 +97,10 @@ class MessageRun:
     def __len__(self) -> int:
         return len(self.records)
 
-    def payload(self, i: int) -> bytes:
-        return self.records["payload"][i].tobytes()
+    def payload(self, i: int) -> memoryview:
+        """The payload of message ``i`` (a view of the chunk, not a copy)."""
+        start = self.offset + i * self.records.dtype.itemsize + _MESSAGE_RECORD.itemsize
+        return self.data[start : start + self.payload_size]
 
 
 @functools.cache
@@ -128,9 +132,9 @@ def _run_length(data: bytes, pos: int, size: int, end: int) -> int:
     return limit if bool(same.all()) else int(np.argmin(same))
 
 
-def _run(data: bytes, pos: int, payload_size: int, count: int) -> MessageRun:
+def _run(data: Any, pos: int, payload_size: int, count: int) -> MessageRun:
     records = np.ndarray(shape=(count,), dtype=run_dtype(payload_size), buffer=data, offset=pos)
-    return MessageRun(records)
+    return MessageRun(records, memoryview(data), pos)
 
 
 def _chunk_records(data: bytes, where: int) -> list[Any]:
