@@ -9,7 +9,7 @@ import numpy as np
 
 import protocol as p
 from bench.sessionfile.format import NO_STREAM_OFFSET, telemetry_raw_fields
-from bench.sessionfile.model import TELEMETRY_TABLE_DTYPE
+from bench.sessionfile.model import SAMPLE_FIELDS, TELEMETRY_TABLE_DTYPE
 from bench.sessionfile.rawstream import RawStream, encode_frames
 from bench.telemetry import Scaling
 from protocol.messages import SAMPLES_PER_FULL_FRAME
@@ -69,23 +69,15 @@ _FRAME_SIZES: Final = (
     p.FRAME_OVERHEAD + p.Telemetry.LAYOUT.size,
     p.FRAME_OVERHEAD + p.TelemetryFull.LAYOUT.size,
 )
-_SAMPLE_FIELDS: Final = [
-    ("ref_mdeg", "<i2"),
-    ("encoder_count", "<i4"),
-    ("pot_raw", "<i2"),
-    ("load_raw", "<i2"),
-    ("u_mv", "<i2"),
-    ("current_ma", "<i2"),
-]
 # the payloads, as protocol.messages packs them (packed: no alignment)
 _TELEMETRY_PAYLOAD: Final = np.dtype(
-    [("tick", "<u4"), *_SAMPLE_FIELDS, ("state", "u1"), ("flags", "u1")]
+    [("tick", "<u4"), *SAMPLE_FIELDS, ("state", "u1"), ("flags", "u1")]
 )
 _FULL_PAYLOAD: Final = np.dtype(
     [
         ("tick", "<u4"),
         ("state", "u1"),
-        ("samples", [*_SAMPLE_FIELDS, ("flags", "u1")], (SAMPLES_PER_FULL_FRAME,)),
+        ("samples", [*SAMPLE_FIELDS, ("flags", "u1")], (SAMPLES_PER_FULL_FRAME,)),
     ]
 )
 _SETPOINT_PAYLOAD: Final = np.dtype([("apply_tick", "<u4"), ("ref_mdeg", "<i2")])
@@ -133,7 +125,7 @@ def rebuilt_frames(table: Any) -> tuple[np.ndarray, list[np.ndarray], np.ndarray
     payload["state"] = table["state"][full]
     for k in range(SAMPLES_PER_FULL_FRAME):
         row = full - (SAMPLES_PER_FULL_FRAME - 1 - k)
-        for name, _ in [*_SAMPLE_FIELDS, ("flags", "u1")]:
+        for name, _ in [*SAMPLE_FIELDS, ("flags", "u1")]:
             payload["samples"][name][:, k] = table[name][row]
     rows.append(encode_frames(p.MsgType.TELEMETRY_FULL, table["seq"][full], _byte_rows(payload)))
     first = full - (SAMPLES_PER_FULL_FRAME - 1)

@@ -10,6 +10,7 @@ import numpy as np
 from bench.sessionfile.format import TELEMETRY_DTYPE
 
 __all__ = [
+    "SAMPLE_FIELDS",
     "TELEMETRY_TABLE_DTYPE",
     "Event",
     "FaultEvent",
@@ -20,18 +21,23 @@ __all__ = [
     "TopicInfo",
 ]
 
+# the raw fields of a telemetry sample (protocol.TelemetrySample's but the flags), as the
+# protocol packs them
+SAMPLE_FIELDS: Final = [
+    ("ref_mdeg", "<i2"),
+    ("encoder_count", "<i4"),
+    ("pot_raw", "<i2"),
+    ("load_raw", "<i2"),
+    ("u_mv", "<i2"),
+    ("current_ma", "<i2"),
+]
 # Session.telemetry_table(): the recorded fields, the raw protocol fields they give back, and
 # what the MCAP record carries (tick from the log time, seq, host receive time)
 TELEMETRY_TABLE_DTYPE: Final = np.dtype(
     [
         ("tick", "<i8"),  # OBC tick, unwrapped past 2**32 (the wire carries it modulo 2**32)
         ("seq", "<u2"),
-        ("ref_mdeg", "<i2"),
-        ("encoder_count", "<i4"),
-        ("pot_raw", "<i2"),
-        ("load_raw", "<i2"),
-        ("u_mv", "<i2"),
-        ("current_ma", "<i2"),
+        *SAMPLE_FIELDS,
         *[
             (name, dtype)
             for name, dtype in TELEMETRY_DTYPE.descr

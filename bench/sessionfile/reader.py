@@ -32,6 +32,7 @@ from mcap.records import Channel, Metadata, Schema
 
 import protocol as p
 from bench.errors import SessionFileError
+from bench.sessionfile import model
 from bench.sessionfile.channels import ChannelData, decoder_for
 from bench.sessionfile.format import (
     FORMAT_NAME,
@@ -60,18 +61,11 @@ from bench.sessionfile.scan import MessageRun, Scanner
 from bench.telemetry import RAW_COLUMNS, Scaling, TelemetryArrays, unwrap_ticks
 from protocol.messages import SAMPLES_PER_FULL_FRAME
 
-__all__ = [
-    "TELEMETRY_TABLE_DTYPE",
-    "Event",
-    "FaultEvent",
-    "Gap",
-    "RawSegment",
+__all__ = [  # the result types too, where they were before
+    *model.__all__,
     "RawStream",
-    "RecordedMessage",
     "Session",
     "SessionFileError",
-    "SetpointArrays",
-    "TopicInfo",
     "read_session",
     "session_info",
 ]
