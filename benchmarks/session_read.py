@@ -9,9 +9,11 @@ existing file instead, ``--keep PATH`` keeps the one built.
 
 Figures, in wall seconds, each from a fresh start (nothing cached between them; the best of
 ``--repeat`` runs): ``info_s`` is :func:`session_info` (what ``bench info`` prints);
-``arrays_s`` is :func:`read_session` and every telemetry row into arrays (the engineering
-units and the table of recorded and raw fields); ``export_csv_s`` and ``export_mat_s`` are
-:func:`export_session` to a directory of CSV files and to a .mat file.
+``arrays_s`` is :func:`read_session` and all the telemetry into arrays
+(``Session.telemetry()``: every sample in engineering units); ``table_s`` (not on the last
+line) the same with ``Session.telemetry_table()`` (recorded and raw protocol fields) too;
+``export_csv_s`` and ``export_mat_s`` are :func:`export_session` to a directory of CSV files
+and to a .mat file.
 Last line: ``info_s=<x> arrays_s=<x> export_csv_s=<x> export_mat_s=<x>``.
 """
 
@@ -60,6 +62,10 @@ def best_of(repeat: int, action: Callable[[], object]) -> float:
 
 
 def arrays(path: Path) -> int:
+    return len(read_session(path).telemetry())
+
+
+def table(path: Path) -> int:
     session = read_session(path)
     return len(session.telemetry()) + len(session.telemetry_table())
 
@@ -90,6 +96,8 @@ def main() -> None:
         print(f"info: {info_s:.3f} s")
         arrays_s = best_of(args.repeat, lambda: arrays(path))
         print(f"telemetry into arrays: {arrays_s:.3f} s ({samples / arrays_s / 1e6:.2f} M/s)")
+        table_s = best_of(args.repeat, lambda: table(path))
+        print(f"telemetry into arrays and the table: {table_s:.3f} s")
         csv_s = best_of(args.repeat, lambda: export_session(path, "csv", tmp / "csv"))
         csv_mb = sum(f.stat().st_size for f in (tmp / "csv").iterdir()) / 1e6
         print(f"export to CSV: {csv_s:.3f} s ({csv_mb:.0f} MB)")

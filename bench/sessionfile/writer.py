@@ -49,6 +49,7 @@ import protocol as p
 from bench.errors import RecordingError
 from bench.sessionfile.encode import (
     DecodedFrame,
+    ReadSplit,
     json_bytes,
     raw_batches,
     reply_payload,
@@ -298,7 +299,11 @@ class Recorder:
                 f"read at stream offset {stream_offset} before the end of the previous one "
                 f"({self._rx_end})"
             )
-        split = split_read(bytes(data), stream_offset, frames)
+        data = bytes(data)
+        if len(data) > MAX_RAW_ITEM:  # stored as several items: whole, nothing re-created
+            split = ReadSplit(stream_offset, len(data), data, [])
+        else:
+            split = split_read(data, stream_offset, frames)
         telemetry = []
         tel_end = self._tel_end
         rebuilt = iter(split.rebuilt)

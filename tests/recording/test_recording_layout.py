@@ -162,3 +162,15 @@ def test_only_the_recorders_chunks_are_compressed_at_level_19(
         == zstandard.compress(inner)
         != zstandard.ZstdCompressor(level=19).compress(inner)
     )
+
+
+def test_a_read_longer_than_uint16_keeps_its_frames(tmp_path: Path) -> None:
+    """Its items are pieces of the read itself: its telemetry is recorded, not cut out."""
+    encoder = p.FrameEncoder()
+    data = b"".join(encoder.encode(p.Telemetry(4 * k, 1, 2, 3, 4, 5, 6, 1, 0)) for k in range(3000))
+    with Recorder(tmp_path / "big.mcap", {}, scaling=SCALING) as rec:
+        frames = p.StreamDecoder().feed_frames_at(data)
+        rec.write_rx(data, 0, 1_000_000, stream_offset=0, frames=frames)
+    session = read_session(tmp_path / "big.mcap")
+    assert session.raw_bytes("rx") == data and len(session.raw("rx")) == 2
+    assert [f for f, _host, _seq in session.telemetry_frames()] == [f[2] for f in frames]
