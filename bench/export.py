@@ -13,6 +13,10 @@ and ``metadata.json`` with the session metadata and the unit of every column.
 MAT (``out`` is a ``.mat`` file): one struct per topic (``telemetry``, ``obc_status``, ...) whose
 fields are column arrays (text columns are cell arrays), a ``units`` struct of structs
 (``units.telemetry.pot_deg = 'deg'``) and a ``metadata`` struct (``metadata.session.operator``).
+
+Both are written in bulk, from the arrays: the CSV files byte for byte as ``csv.writer`` writes
+them (:mod:`bench.csvtext`), the .mat file as ``scipy.io.savemat`` would (:mod:`bench.matfile`;
+the same variables, compressed faster).
 """
 
 from __future__ import annotations
@@ -113,7 +117,9 @@ def unit_of(name: str) -> str:
 def session_tables(session: Session) -> dict[str, dict[str, np.ndarray]]:
     """Every recorded topic as columns (name -> array), keyed by a file/variable-safe name:
     ``telemetry`` (the wide engineering table), ``obc_telemetry``, ``bench_setpoints``,
-    ``link_raw_rx``, ``obc_status``, ... Topics without messages are left out."""
+    ``link_raw_rx``, ``obc_status``, ... Topics without messages are left out. The ``data_hex``
+    column of the raw topics is a :class:`bench.csvtext.HexColumn` (``np.asarray`` of it is the
+    array of hex strings): the writers take the hex of the whole stream at once."""
     tables: dict[str, dict[str, np.ndarray]] = {}
     counts = session.message_counts
     telemetry_topic = TOPICS["telemetry"].topic

@@ -1,13 +1,13 @@
 """MATLAB 5 files of large tables, written in bulk.
 
-``scipy.io.savemat`` writes a cell array one element at a time (a few microseconds each, the
+``scipy.io.savemat`` writes a cell array one element at a time (a few microseconds each, and the
 hex of every raw link read of an hour is millions of them) and compresses each variable in one
-zlib call. :func:`write_mat` writes the same variables (``scipy.io.loadmat`` reads back the
-same content; the bytes before compression are scipy's, byte for byte, ``tests/recording``):
-a struct of column vectors (float64 or int64) and cell columns of ASCII strings (the hex of
-the raw bytes) is laid out with numpy, every other variable by scipy itself, and each variable
-compressed at ``ZLIB_LEVEL`` by several zlib streams at once (a deflate stream of independent
-blocks, as ``pigz`` makes, one per core).
+zlib call at level 6. :func:`write_mat` writes the same variables (``scipy.io.loadmat`` reads
+back the same content; before compression the bytes are scipy's, byte for byte,
+``tests/recording/test_export_bulk.py``): a struct of column vectors (float64 or int64) and cell
+columns of ASCII strings (the hex of the raw bytes) is laid out with numpy, any other variable
+by scipy itself. Each variable is deflated at ``ZLIB_LEVEL`` (ISA-L's deflate when installed)
+as a zlib stream of independent blocks compressed side by side, as ``pigz`` does.
 """
 
 from __future__ import annotations
