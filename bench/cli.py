@@ -345,7 +345,7 @@ def cmd_ports(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from bench.session import session_info
+    from bench.sessionfile.reader import session_info
 
     info = session_info(args.session)
     if args.json:
@@ -356,7 +356,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    from bench.session import recover_session
+    from bench.sessionfile.recover import recover_session
 
     report = recover_session(args.session, args.output)
     out.print(report, markup=False)
@@ -387,7 +387,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     """Free-running recording of ``--duration-s`` of OBC time (summed across OBC restarts); a
     lockstep emulator runs as fast as it can. Gives up when the OBC has been silent (link down
     or no telemetry) for RECORD_SILENCE_LIMIT_S."""
-    from bench.recorder import RecordingError
+    from bench.errors import RecordingError
 
     with open_session(args) as session:
         link = session.link

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 from fakes.fake_port import FakeObc
-from fakes.fake_sink import RecordingSink
+from fakes.fake_sink import RecordingSink, carries_telemetry
 
 import bench.link as link_module
 import protocol as p
@@ -565,7 +565,7 @@ def test_a_restart_after_the_recording_failed_is_reported_not_raised_in_a_thread
     unhandled: list[Any] = []
     monkeypatch.setattr(threading, "excepthook", unhandled.append)
     obc = FakeObc()
-    sink = RecordingSink(fail_on="write_telemetry")
+    sink = RecordingSink(fail_on="write_rx", fail_if=carries_telemetry)
     link = connect(obc, sink=sink)
     last = obc.emit_telemetry(5)
     link.wait_for_tick(last, WAIT_S)
@@ -584,7 +584,7 @@ def test_a_restart_after_the_recording_failed_is_reported_not_raised_in_a_thread
 
 def test_a_sink_that_raises_stops_the_recording_not_the_link(connect):
     obc = FakeObc()
-    sink = RecordingSink(fail_on="write_telemetry")
+    sink = RecordingSink(fail_on="write_rx", fail_if=carries_telemetry)
     link = connect(obc, sink=sink)
     assert link.command(p.Arm()).cmd_type == p.MsgType.ARM  # recorded fine so far
     obc.emit_telemetry(1)

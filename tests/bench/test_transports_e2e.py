@@ -15,7 +15,7 @@ import pytest
 import protocol as p
 from bench.errors import EStopError
 from bench.runner import BenchSession, SessionOptions, run_waveform
-from bench.session import read_session
+from bench.sessionfile.reader import read_session
 from bench.setpoints import Sine
 
 pytestmark = pytest.mark.e2e
