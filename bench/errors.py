@@ -5,7 +5,9 @@ CLI's exit code for it (``exit_code``) and the word the CLI puts before its mess
 
 from __future__ import annotations
 
+import os
 from enum import IntEnum
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -166,3 +168,25 @@ class CampaignAborted(LinkError):
     def __init__(self, message: str, entries: list[TestResult] | None = None) -> None:
         super().__init__(message)
         self.entries: list[Any] = list(entries or [])
+
+
+class RecordingError(BenchError, OSError):
+    """A session file cannot be written (disk full, permission, I/O error, writer stalled). A
+    BenchError and an OSError (``errno`` set when the cause had one)."""
+
+    @classmethod
+    def wrap(cls, message: str, cause: BaseException | None = None) -> RecordingError:
+        """A RecordingError carrying the errno of ``cause`` when it has one."""
+        errno = getattr(cause, "errno", None)
+        return cls(errno, message) if errno is not None else cls(message)
+
+
+class SessionFileError(UsageError):
+    """A file that is not a readable session: not MCAP, empty, unreadable, cut inside the header,
+    or lacking what was asked for (no telemetry, no scaling). ``path`` and ``problem`` say which
+    file and what is wrong. A UsageError (so a ValueError): the CLI exits with code 2."""
+
+    def __init__(self, path: str | os.PathLike[str], problem: str) -> None:
+        super().__init__(f"{os.fspath(path)}: {problem}")
+        self.path = Path(path)
+        self.problem = problem

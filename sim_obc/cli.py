@@ -16,7 +16,14 @@ import protocol as p
 from sim_obc.firmware import Firmware, ObcConstants
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params, ParamsError, load_params
-from sim_obc.serve import FaultInjection, PtyTransport, announce_stdout, serve
+from sim_obc.serve import (
+    FaultInjection,
+    LineFaults,
+    PtyTransport,
+    TcpTransport,
+    announce_stdout,
+    serve,
+)
 from sim_obc.simulate import add_simulate_parser, run_simulate
 
 EXIT_USAGE = 2
@@ -52,9 +59,17 @@ def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcCon
     )
 
 
-def build_firmware(params: Params, *, lockstep: bool = False, watchdog_ms: int = 100) -> Firmware:
+def build_firmware(
+    params: Params,
+    *,
+    lockstep: bool = False,
+    watchdog_ms: int = 100,
+    protocol_minor: int | None = None,
+) -> Firmware:
     return Firmware(
-        obc_constants(params, lockstep=lockstep, watchdog_ms=watchdog_ms), ActuatorLoop(params)
+        obc_constants(params, lockstep=lockstep, watchdog_ms=watchdog_ms),
+        ActuatorLoop(params),
+        protocol_minor=protocol_minor,
     )
 
 
@@ -69,11 +84,24 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sim-obc",
         description="Emulated aerofin-actuator OBC: the paper's nonlinear plant, constant-current "
-        "driver, sensors and PID/modified PID at 2 kHz, speaking protocol 1.0.",
+        f"driver, sensors and PID/modified PID at 2 kHz, speaking protocol "
+        f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}.",
     )
     serve_opts = parser.add_argument_group("serving")
-    serve_opts.add_argument(
+    where = serve_opts.add_mutually_exclusive_group()
+    where.add_argument(
         "--pty", action="store_true", help="serve on a new pseudo-terminal (path on stdout)"
+    )
+    where.add_argument(
+        "--tcp",
+        metavar="HOST:PORT",
+        help="serve on a TCP port (raw: bench --port socket://HOST:PORT); port 0 picks a free "
+        "one; the URL goes to stdout",
+    )
+    serve_opts.add_argument(
+        "--rfc2217",
+        action="store_true",
+        help="with --tcp: speak RFC 2217 (bench --port rfc2217://HOST:PORT)",
     )
     serve_opts.add_argument("--link", type=Path, help="also make a symlink PATH to the pty")
     clock = serve_opts.add_mutually_exclusive_group()
@@ -94,12 +122,40 @@ def build_parser() -> argparse.ArgumentParser:
         "--watchdog-ms", type=int, default=100, help="heartbeat watchdog, ms (0 disables)"
     )
     serve_opts.add_argument(
+        "--protocol-minor",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"speak protocol {p.PROTOCOL_MAJOR}.N (default {p.PROTOCOL_MINOR}): 0 as a 1.0 OBC; "
+        f"above {p.PROTOCOL_MINOR} as a newer OBC, with payload fields, a message type, a "
+        "telemetry flag and a STATUS reason this protocol does not define",
+    )
+    serve_opts.add_argument(
         "--stdin-lifeline",
         action="store_true",
         help="exit when stdin reaches end of file (a parent that dies closes it)",
     )
     faults = parser.add_argument_group("fault injection")
-    faults.add_argument("--bit-error-rate", type=float, default=0.0, metavar="P")
+    faults.add_argument(
+        "--bit-error-rate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="flip each bit the OBC sends with probability P",
+    )
+    faults.add_argument(
+        "--rx-bit-error-rate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="flip each bit the OBC receives with probability P",
+    )
+    faults.add_argument(
+        "--fault-log",
+        type=Path,
+        metavar="FILE",
+        help="at exit, write the sequence numbers of every frame corrupted or dropped (JSON)",
+    )
     faults.add_argument(
         "--drop-rate",
         type=float,
@@ -140,8 +196,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "simulate":
         return run_simulate(args)
-    if not args.pty:
-        parser.error("nothing to do: give --pty to serve, or a COMMAND (simulate)")
+    if not (args.pty or args.tcp):
+        parser.error("nothing to do: give --pty or --tcp to serve, or a COMMAND (simulate)")
+    if args.rfc2217 and not args.tcp:
+        parser.error("--rfc2217 goes with --tcp HOST:PORT")
+    if args.tcp and args.link:
+        parser.error("--link goes with --pty (a TCP port has a URL, not a device path)")
     overrides: dict[str, object] = {}
     if args.seed is not None:
         overrides["seed"] = args.seed
@@ -154,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         fault_injection = FaultInjection(
             bit_error_rate=args.bit_error_rate,
             drop_rate=args.drop_rate,
+            rx_bit_error_rate=args.rx_bit_error_rate,
             stall_ms=args.stall_ms,
             stall_at_s=args.stall_at_s,
             disconnect_after_s=args.disconnect_after,
@@ -163,14 +224,35 @@ def main(argv: list[str] | None = None) -> int:
     except (ParamsError, ValueError) as error:
         print(f"sim-obc: error: {error}", file=sys.stderr)
         return EXIT_USAGE
-    firmware = build_firmware(params, lockstep=args.lockstep, watchdog_ms=args.watchdog_ms)
+    if args.protocol_minor is not None and not 0 <= args.protocol_minor <= 255:
+        parser.error(f"--protocol-minor must be within 0..255, got {args.protocol_minor}")
+
+    def boot() -> Firmware:
+        return build_firmware(
+            params,
+            lockstep=args.lockstep,
+            watchdog_ms=args.watchdog_ms,
+            protocol_minor=args.protocol_minor,
+        )
+
+    firmware = boot()
+    transport: PtyTransport | TcpTransport
     try:
-        transport = PtyTransport(args.link)
+        if args.tcp:
+            host, _, port = args.tcp.rpartition(":")
+            transport = TcpTransport(host or "127.0.0.1", int(port), rfc2217=args.rfc2217)
+        else:
+            transport = PtyTransport(args.link)
+    except ValueError:
+        print(f"sim-obc: error: --tcp {args.tcp!r}: expected HOST:PORT", file=sys.stderr)
+        return EXIT_USAGE
     except OSError as error:
-        print(f"sim-obc: error: cannot create the pty or link: {error}", file=sys.stderr)
+        where = f"TCP port {args.tcp}" if args.tcp else "the pty or link"
+        print(f"sim-obc: error: cannot serve on {where}: {error}", file=sys.stderr)
         return EXIT_USAGE
     announce_stdout(transport.path)
-    return serve(
+    line_faults = LineFaults()
+    code = serve(
         firmware,
         transport,
         speed=args.speed,
@@ -178,10 +260,18 @@ def main(argv: list[str] | None = None) -> int:
         faults=fault_injection,
         announce=announce_stdout,
         lifeline_fd=sys.stdin.fileno() if args.stdin_lifeline else None,
-        rebuild=lambda: build_firmware(
-            params, lockstep=args.lockstep, watchdog_ms=args.watchdog_ms
-        ),
+        rebuild=boot,
+        fault_log=line_faults,
     )
+    if fault_injection.bit_error_rate or fault_injection.rx_bit_error_rate or args.drop_rate:
+        print(f"sim-obc: {line_faults.summary()}", file=sys.stderr)
+    if args.fault_log is not None:
+        try:
+            line_faults.write(args.fault_log)
+        except OSError as error:
+            print(f"sim-obc: error: cannot write the fault log: {error}", file=sys.stderr)
+            return code or 1
+    return code
 
 
 if __name__ == "__main__":

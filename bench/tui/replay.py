@@ -16,7 +16,7 @@ from bench.analysis import AnalysisSettings
 from bench.experiments import analyse_sine, analyse_square, analyse_step
 from bench.results import TestResult
 from bench.runner import WaveformRun
-from bench.session import read_session
+from bench.sessionfile.reader import read_session
 from bench.telemetry import TelemetryArrays
 
 ANALYSES = ("square", "step", "sine")

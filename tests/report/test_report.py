@@ -35,7 +35,6 @@ from bench import analysis
 from bench.campaign import Limit, evaluate_limits
 from bench.errors import UsageError
 from bench.experiments import AnalysisSettings, analyse_square
-from bench.recorder import Recorder
 from bench.report import SessionData, build_report, compare_with_paper, format_value
 from bench.report.contents import sweeps
 from bench.report.html import SECTIONS
@@ -52,6 +51,7 @@ from bench.results import (
     TestResult,
 )
 from bench.runner import WaveformRun
+from bench.sessionfile.writer import Recorder
 from bench.telemetry import TelemetryArrays
 from protocol.scaling import fin_deg_to_encoder_count
 
@@ -810,7 +810,8 @@ def record_session(path: Path, telemetry: TelemetryArrays) -> None:
 
 
 def test_report_from_a_recorded_session(tmp_path, faster_case):
-    """No fake: bench.recorder writes the session, bench.session reads it for the report."""
+    """No fake: bench.sessionfile.writer writes the session, bench.sessionfile.reader reads it
+    for the report."""
     results, telemetry = faster_case
     source = tmp_path / "run"
     source.mkdir()

@@ -19,7 +19,7 @@ from tui.test_tui_app import commands_sent, settled_status, text_of, wait_until
 
 import protocol as p
 from bench.runner import SessionOptions
-from bench.session import read_session
+from bench.sessionfile.reader import read_session
 from bench.tui.app import BenchApp
 from bench.tui.screens.connect import ConnectScreen
 from bench.tui.screens.help import HelpScreen
