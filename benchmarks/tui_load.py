@@ -72,6 +72,11 @@ def child(args: argparse.Namespace) -> None:
 
     out_dir = Path(args.out_dir)
     result: dict = {}
+    profiler = None
+    if args.profile:  # the measured windows only (idle and the run), not the start-up
+        from pyinstrument import Profiler  # pip install pyinstrument (not a project dependency)
+
+        profiler = Profiler(interval=0.005, async_mode="disabled")
 
     class LoadApp(BenchApp):
         def on_mount(self) -> None:  # Textual calls BenchApp.on_mount too (every class's)
@@ -101,9 +106,13 @@ def child(args: argparse.Namespace) -> None:
                     return
                 await asyncio.sleep(0.1)
             await asyncio.sleep(args.warmup_s)
+            if profiler is not None:
+                profiler.start()
             idle0 = self.sample()
             await asyncio.sleep(args.idle_s)
             idle1 = self.sample()
+            if profiler is not None:
+                profiler.stop()
             form = self.view.form
             self.view.query_one("#wave-sine").value = True  # type: ignore[attr-defined]
             for name, value in (("amplitude", "10"), ("freq", "1"), ("cycles", str(args.run_s))):
@@ -112,11 +121,15 @@ def child(args: argparse.Namespace) -> None:
             self.action_start()
             while self.link.state != p.ObcState.ARMED:
                 await asyncio.sleep(0.05)
+            if profiler is not None:
+                profiler.start()
             run0 = self.sample()
             # the sine's own 60 s (the return to rest and the analysis after it excluded)
             while self.running is not None and time.monotonic() - run0["wall"] < args.run_s:
                 await asyncio.sleep(0.05)
             run1 = self.sample()
+            if profiler is not None:
+                profiler.stop()
             while self.running is not None:
                 await asyncio.sleep(0.1)
             await asyncio.sleep(0.5)
@@ -137,18 +150,13 @@ def child(args: argparse.Namespace) -> None:
         stacks = open(os.environ["TUI_LOAD_STACKS"], "w")  # open until the process ends
         faulthandler.dump_traceback_later(args.idle_s + args.run_s + 40, file=stacks)
     app = LoadApp(SessionOptions(speed=1.0, out_dir=out_dir))
-    profiler = None
-    if args.profile:
-        from pyinstrument import Profiler  # pip install pyinstrument (not a project dependency)
-
-        profiler = Profiler(interval=0.002)
-        profiler.start()
     try:
         app.run()
     finally:
         app.close_session()
         if profiler is not None:
-            profiler.stop()
+            if profiler.is_running:
+                profiler.stop()
             Path(args.profile).write_text(profiler.output_text(unicode=True, show_all=True))
     Path(args.result).write_text(json.dumps(result))
 

@@ -15,6 +15,7 @@ footer, the help (F1) and the command palette (Ctrl+P).
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections.abc import Iterable
@@ -162,6 +163,7 @@ class BenchApp(RunsMixin, App[int]):
         self._bindings_for: tuple[Any, ...] = ()
         self.polls = 0  # polls that found the console on screen (the benchmark reads it)
         self.rows_lost = 0  # telemetry rows the ring overwrote before the UI read them
+        self._frozen = False  # the heap out of the collector's sight (_freeze_heap)
         self.view = ConsoleScreen()
         self.connect_screen: ConnectScreen | None = None
 
@@ -256,6 +258,21 @@ class BenchApp(RunsMixin, App[int]):
         self.view.show_session(session)
         self._command("free-run", lambda: link.set_free_run("paced"))  # lockstep: OBC time runs
         self.refresh_bindings()
+        self.call_after_refresh(self._freeze_heap)
+
+    def _freeze_heap(self) -> None:
+        """What start-up made (modules, the widget tree, styles: some 180 000 objects) out of
+        the garbage collector's sight: each redraw allocates thousands of short-lived objects, and
+        every collection they trigger would otherwise walk those too (a third of the UI's CPU
+        time at 20 redraws a second). Undone when the app ends (``on_unmount``)."""
+        gc.collect()
+        gc.freeze()
+        self._frozen = True
+
+    def on_unmount(self) -> None:
+        if self._frozen:  # the app's objects collectable again (a test runs many apps)
+            gc.unfreeze()
+            self._frozen = False
 
     def close_session(self) -> str:
         """Close an owned session (idempotent, any thread): a running test is stopped (the fin

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from textual.css.query import NoMatches
 from textual.geometry import Region
 from textual.pilot import Pilot
 from textual.widgets import Input
@@ -32,10 +33,17 @@ async def wait_until(
     pilot: Pilot[Any], condition: Callable[[], bool], what: str, timeout_s: float = 30.0
 ) -> None:
     deadline = time.monotonic() + timeout_s
-    while not condition():
+    while not _holds(condition):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
         await pilot.pause(0.05)
+
+
+def _holds(condition: Callable[[], bool]) -> bool:
+    try:
+        return condition()
+    except NoMatches:  # a screen shown before its widgets are mounted: not yet
+        return False
 
 
 def text_of(app: BenchApp, selector: str) -> str:

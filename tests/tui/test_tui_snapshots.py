@@ -254,6 +254,20 @@ def test_rows_the_ring_overwrote_before_the_ui_read_them_are_counted(frozen):
     asyncio.run(scenario())
 
 
+def test_the_start_up_heap_is_out_of_the_collectors_sight_while_the_console_runs(frozen):
+    import gc
+
+    async def scenario() -> None:
+        app = SnapshotApp()
+        async with app.run_test(size=(80, 24)) as pilot:
+            await pilot.pause(0.3)
+            assert gc.get_freeze_count() > 10_000  # the widget tree, styles, modules
+            await app.action_quit()
+        assert gc.get_freeze_count() == 0  # collectable again once the app has ended
+
+    asyncio.run(scenario())
+
+
 def p_columns() -> tuple[str, ...]:
     from bench.engine.ring import ROW_COLUMNS
 

@@ -59,7 +59,9 @@ class ConnectScreen(Screen[None]):
                 with Horizontal(classes="form-row"):
                     yield Label("speed x", classes="form-label wide-label")
                     yield Input(f"{d.speed:g}", id="speed", compact=True)
-                    yield Tick("lockstep (as fast as possible)", d.lockstep, id="lockstep")
+                    yield Tick(
+                        "lockstep (as fast as possible)", d.lockstep, id="lockstep", compact=True
+                    )
                 with Horizontal(classes="form-row"):
                     yield Label("parameter file", classes="form-label wide-label")
                     params = str(d.emulator_params) if d.emulator_params else ""

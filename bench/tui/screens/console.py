@@ -28,6 +28,7 @@ from bench.tui.plotting import BodePoint
 from bench.tui.summary import describe_session, summarise_entry
 from bench.tui.widgets.choice import Choice, Tick
 from bench.tui.widgets.forms import CampaignPanel, ControllerForm, SweepForm, TestForm
+from bench.tui.widgets.layout import Column, Row
 from bench.tui.widgets.panels import (
     ENC_STYLE,
     FIN_STYLE,
@@ -79,6 +80,8 @@ def legend(names: tuple[str, ...], unit: str) -> str:
 class ConsoleScreen(Screen[None]):
     """The whole test day on one live session; laid out for 160x48, complete at 80x24."""
 
+    BLANK = True  # no border or content of its own: see bench.tui.widgets.layout
+
     HORIZONTAL_BREAKPOINTS = [  # noqa: RUF012
         (0, "-narrow"),
         (WIDE_MIN_COLUMNS, "-wide"),
@@ -99,8 +102,11 @@ class ConsoleScreen(Screen[None]):
         self.live_panel = LivePanel("waiting for the OBC…", id="live")
         self.health_panel = HealthPanel("", id="health")
         self.config_panel = ConfigPanel("", id="config")
-        self.trace_plot = TracePlot(id="trace")
-        self.drive_plot = TracePlot(id="drive")
+        # each plot in a box that draws its border and legend (the plot redraws its rows only)
+        self.trace_plot = TracePlot(id="trace-plot")
+        self.drive_plot = TracePlot(id="drive-plot")
+        self.trace_box = Vertical(self.trace_plot, id="trace")
+        self.drive_box = Vertical(self.drive_plot, id="drive")
         self.view_state = Static("", id="view-state")
         self.form = TestForm(id="form")
         self.sweep_form = SweepForm(id="sweep")
@@ -122,21 +128,21 @@ class ConsoleScreen(Screen[None]):
         self._config: p.ConfigReport | None = None
 
     def compose(self) -> ComposeResult:
-        with Vertical(id="topbar"):
-            with Horizontal(id="topline"):
+        with Column(id="topbar"):
+            with Row(id="topline"):
                 yield self.ident_bar
                 yield self.state_badge
             yield self.rec_badge
-        with Horizontal(id="body"):
-            with Vertical(id="side"):
+        with Row(id="body"):
+            with Column(id="side"):
                 yield self.live_panel
                 yield self.health_panel
                 yield self.config_panel
-            with Vertical(id="center"):
-                with Vertical(id="plots"):
-                    yield self.trace_plot
-                    yield self.drive_plot
-                    with Horizontal(id="viewbar"):
+            with Column(id="center"):
+                with Column(id="plots"):
+                    yield self.trace_box
+                    yield self.drive_box
+                    with Row(id="viewbar"):
                         with RadioSet(id="window", compact=True):
                             for seconds in WINDOWS_S:
                                 yield Choice(
@@ -152,7 +158,7 @@ class ConsoleScreen(Screen[None]):
                                 compact=True,
                             )
                         yield self.view_state
-                with Horizontal(id="lower"):
+                with Row(id="lower"):
                     with TabbedContent(id="tabs", initial="tab-test"):
                         with TabPane("Test F2", id="tab-test"):
                             with Horizontal(id="test-pane"):
@@ -184,8 +190,8 @@ class ConsoleScreen(Screen[None]):
         }
         for widget, title in titles.items():
             widget.border_title = title
-        self.trace_plot.border_title = legend(ANGLE_CHANNELS, "deg")
-        self.drive_plot.border_title = legend(DRIVE_CHANNELS, "V, A, N m")
+        self.trace_box.border_title = legend(ANGLE_CHANNELS, "deg")
+        self.drive_box.border_title = legend(DRIVE_CHANNELS, "V, A, N m")
         self._show_view_state()
 
     # ------------------------------------------------------------------ session and live view
@@ -251,8 +257,11 @@ class ConsoleScreen(Screen[None]):
         self._drawn = key
         t = trace.t_s
         note = f"paused at {view.paused_at_s:.1f} s" if view.paused else ""
-        for plot, names in ((self.trace_plot, ANGLE_CHANNELS), (self.drive_plot, DRIVE_CHANNELS)):
-            if not plot.display or plot.size.height == 0:
+        for box, plot, names in (
+            (self.trace_box, self.trace_plot, ANGLE_CHANNELS),
+            (self.drive_box, self.drive_plot, DRIVE_CHANNELS),
+        ):
+            if not box.display or plot.size.height == 0:
                 continue
             series = [(trace.column(n), CHANNEL_STYLES[n]) for n in names if n in view.channels]
             plot.set_data(t, series, t_end=t_end, window_s=view.window_s, note=note)

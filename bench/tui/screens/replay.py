@@ -56,8 +56,9 @@ class ReplayScreen(Screen[None]):
             yield Button("Open", id="replay-open", compact=True)
             yield Button("Back ^o", id="replay-back", compact=True)
         yield Static("", id="replay-info", classes="message")
-        yield TracePlot(id="replay-trace")
-        yield TracePlot(id="replay-drive")
+        # each plot in a box that draws its border and legend (the plot draws only its rows)
+        yield Vertical(TracePlot(id="replay-trace-plot"), id="replay-trace")
+        yield Vertical(TracePlot(id="replay-drive-plot"), id="replay-drive")
         yield Static("", id="replay-scrub")
         with Horizontal(id="replay-lower"):
             yield DataTable(id="replay-runs", cursor_type="row", zebra_stripes=True)
@@ -131,8 +132,8 @@ class ReplayScreen(Screen[None]):
         tel = data.telemetry
         t_end = self.view.t_end(data.t_last_s)
         for plot_id, names in (
-            ("#replay-trace", ANGLE_CHANNELS),
-            ("#replay-drive", DRIVE_CHANNELS),
+            ("#replay-trace-plot", ANGLE_CHANNELS),
+            ("#replay-drive-plot", DRIVE_CHANNELS),
         ):
             plot = self.query_one(plot_id, TracePlot)
             series = [(getattr(tel, CHANNELS[n][2]), CHANNEL_STYLES[n]) for n in names]

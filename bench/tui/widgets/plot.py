@@ -2,17 +2,22 @@
 sweep (magnitude and phase against a log frequency axis, controllers overlaid).
 
 Both are line-API widgets: the rows are built once per data update (only when the widget is on
-screen), as a few segments per row, and served from that cache until the next update.
+screen), as a few segments per row, and served from that cache until the next update. The trace,
+redrawn at the poll rate, serves its rows itself (``render_lines``) rather than through Textual's
+per-line styling: it has no border, padding or tint of its own (a box around it draws them), so
+what that would add is its background, baked into the rows as they are built.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from rich.segment import Segment
 from rich.style import Style
+from textual.geometry import Region
 from textual.strip import Strip
 from textual.widget import Widget
 
@@ -37,10 +42,12 @@ AXIS_WIDTH = 7
 class TracePlot(Widget):
     """Channels against OBC time in braille dots, min/max decimated; ``set_data`` redraws."""
 
+    DEFAULT_CSS = "TracePlot { width: 1fr; height: 1fr; }"
     can_focus = False
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self._paint: tuple[tuple[Any, ...], Callable[[Style], Style], Style] | None = None
         self._t = np.empty(0)
         self._series: list[tuple[np.ndarray, Style]] = []
         self._t_end = 0.0
@@ -48,7 +55,7 @@ class TracePlot(Widget):
         self._ylim: float | tuple[float, float] | None = None
         self._note = "waiting for telemetry…"
         self._lines: list[Strip] = []
-        self._built_for: tuple[int, int] | None = None
+        self._built_for: tuple[Any, ...] | None = None
         self._axis = Style.parse(AXIS_STYLE)
         self._styles: dict[str, Style] = {}
         self.builds = 0  # how many times the rows were rebuilt (the benchmark reads it)
@@ -80,13 +87,59 @@ class TracePlot(Widget):
             style = self._styles[name] = Style.parse(name)
         return style
 
-    def render_line(self, y: int) -> Strip:
-        width, height = self.content_size
-        if self._built_for != (width, height):
-            self._lines = self._build(width, height)
-            self._built_for = (width, height)
+    def notify_style_update(self) -> None:
+        super().notify_style_update()
+        self._paint = None  # a new theme or class: the background is looked up again
+        self._built_for = None
+
+    def _painter(self) -> tuple[Callable[[Style], Style], Style]:
+        """The final style of a row's style (the background beneath it, then the app's line
+        filters, which map each segment's style on its own: ANSI colours to the theme's, no
+        colour, dimming) and the background's, looked up once per style, not per segment."""
+        filters = tuple(self.get_line_filters())
+        if self._paint is None or self._paint[0] != filters:
+            base, background = self.background_colors
+            color = base + background
+            fill = Style(bgcolor=color.rich_color)
+            cache: dict[Style, Style] = {}
+
+            def paint(style: Style) -> Style:
+                out = cache.get(style)
+                if out is None:
+                    segments = [Segment(" ", fill + style)]
+                    for line_filter in filters:
+                        segments = line_filter.apply(segments, color)
+                    out = cache[style] = segments[0].style or Style()
+                return out
+
+            self._paint = (filters, paint, paint(Style()))
+        return self._paint[1], self._paint[2]
+
+    def _rows(self, width: int, height: int, paint: Callable[[Style], Style]) -> list[Strip]:
+        key = (width, height, paint)
+        if self._built_for != key:
+            self._lines = self._build(width, height, paint)
+            self._built_for = key
             self.builds += 1
-        return self._lines[y] if y < len(self._lines) else Strip.blank(width)
+        return self._lines
+
+    def render_lines(self, crop: Region) -> list[Strip]:
+        styles = self.styles
+        if styles.gutter or styles.tint.a or self.opacity != 1.0:  # styled: Textual draws it
+            return super().render_lines(crop)
+        width, height = self.size
+        paint, fill = self._painter()
+        rows = self._rows(width, height, paint)
+        lines = [rows[y] if y < len(rows) else Strip.blank(width, fill) for y in crop.line_range]
+        if crop.column_span != (0, width):
+            x1, x2 = crop.column_span
+            lines = [line.crop(x1, x2) for line in lines]
+        return lines
+
+    def render_line(self, y: int) -> Strip:  # a styled plot's rows, through Textual
+        width, height = self.content_size
+        rows = self._rows(width, height, _as_is)
+        return rows[y] if y < len(rows) else Strip.blank(width)
 
     def _limits(self) -> float | tuple[float, float]:
         if self._ylim is not None:
@@ -100,13 +153,15 @@ class TracePlot(Widget):
                 peak = max(peak, float(np.nanmax(np.abs(values[lo:hi]), initial=0.0)))
         return nice_limit(peak)
 
-    def _build(self, width: int, height: int) -> list[Strip]:
+    def _build(self, width: int, height: int, paint: Callable[[Style], Style]) -> list[Strip]:
+        """The rows, each ``width`` cells, their styles through ``paint``."""
+        axis, fill = paint(self._axis), paint(Style())
         cols, rows = width - AXIS_WIDTH, height - 1
         if cols < 4 or rows < 1 or len(self._t) == 0 or not self._series:
             note = "waiting for telemetry…" if len(self._t) == 0 else "(no channel chosen)"
             if cols < 4 or rows < 1:
                 note = "(too small)"
-            return [Strip([Segment(note[:width], self._axis)])]
+            return [Strip([Segment(note[:width], axis)]).adjust_cell_length(width, fill)]
         ylim = self._limits()
         codes = np.zeros((rows, cols), dtype=np.int64)
         owner = np.zeros((rows, cols), dtype=np.int64)
@@ -115,30 +170,36 @@ class TracePlot(Widget):
             codes |= cells
             owner[cells != 0] = number
         codes = np.where(codes != 0, codes, zero_line(rows, cols, ylim))
-        styles = [self._axis, *(style for _values, style in self._series)]
+        styles = [axis, *(paint(style) for _values, style in self._series)]
         low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
         labels = {0: f"{high_y:+.3g}", rows - 1: f"{low_y:+.3g}"}
         if rows >= 5 and low_y < 0 < high_y:
             labels[round(high_y / (high_y - low_y) * (rows - 1))] = "0"
         lines = []
         texts = braille_text(codes)
+        # where each row changes owner (channel), all rows at once
+        changes = np.flatnonzero(np.diff(owner, axis=1, prepend=-1, append=-1))
+        per_row: list[list[int]] = [[] for _ in range(rows)]
+        for flat in changes.tolist():
+            per_row[flat // (cols + 1)].append(flat % (cols + 1))
+        owners = owner.tolist()
         for r in range(rows):
-            chars = texts[r]
-            segments = [Segment(f"{labels.get(r, ''):>{AXIS_WIDTH - 1}}┤", self._axis)]
-            row_owner = owner[r]
-            breaks = np.flatnonzero(np.diff(row_owner)) + 1
-            start = 0
-            for stop in [*breaks.tolist(), cols]:
+            chars, row_owner, cuts = texts[r], owners[r], per_row[r]
+            segments = [Segment(f"{labels.get(r, ''):>{AXIS_WIDTH - 1}}┤", axis)]
+            for start, stop in itertools.pairwise(cuts):
                 segments.append(Segment(chars[start:stop], styles[row_owner[start]]))
-                start = stop
             lines.append(Strip(segments, width))
         left, right = time_ticks(self._t_end, self._window_s)
         middle = self._note
         gap = max(cols - len(left) - len(right) - len(middle), 2)
         footer = " " * AXIS_WIDTH + left + " " * (gap // 2) + middle
         footer += " " * (gap - gap // 2) + right
-        lines.append(Strip([Segment(footer[:width], self._axis)]))
+        lines.append(Strip([Segment(footer[:width], axis)]).adjust_cell_length(width, fill))
         return lines
+
+
+def _as_is(style: Style) -> Style:
+    return style
 
 
 class BodePlot(Widget):
