@@ -9,7 +9,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from rich.segment import Segment
 from rich.text import Text
+from textual.strip import Strip
+from textual.widget import Widget
 from textual.widgets import RichLog, Static
 
 import protocol as p
@@ -71,7 +74,46 @@ class StateBadge(Static):
                 self.set_class(name == css, name)
 
 
-class LivePanel(Static):
+class TextPanel(Widget):
+    """A Static's job for text redrawn several times a second: the text's lines are turned into
+    segments once per update and width (Rich, no wrapping: a line longer than the panel is cut at
+    its edge, with an ellipsis if the text's overflow asks) and served through the line API,
+    where a Static would re-measure and re-wrap its content on every redraw; the border, padding
+    and title are Textual's as for any widget."""
+
+    def __init__(self, text: str | Text = "", **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._text = Text(text) if isinstance(text, str) else text
+        self._lines: list[Text] | None = None
+        self._strips: dict[tuple[int, int], Strip] = {}
+
+    def update(self, text: str | Text, *, layout: bool = False) -> None:
+        self._text = Text(text) if isinstance(text, str) else text
+        self._lines = None
+        self._strips.clear()
+        self.refresh(layout=layout)
+
+    def notify_style_update(self) -> None:
+        super().notify_style_update()
+        self._strips.clear()  # the base style (colour, background) may have changed
+
+    def render_line(self, y: int) -> Strip:
+        width = self.content_size.width
+        strip = self._strips.get((y, width))
+        if strip is None:
+            if self._lines is None:
+                self._lines = list(self._text.split("\n", allow_blank=True))
+            line = self._lines[y].copy() if y < len(self._lines) else Text()
+            if line.cell_len > width:  # cut at the edge, with an ellipsis if the text asks
+                line.truncate(width, overflow=self._text.overflow or "crop")
+            base = self.rich_style
+            segments = Segment.apply_style(line.render(self.app.console, end=""), base)
+            strip = Strip(list(segments)).adjust_cell_length(width, base)
+            self._strips[(y, width)] = strip
+        return strip
+
+
+class LivePanel(TextPanel):
     """The latest sample: reference, fin angle (pot and encoder side), load, output, current."""
 
     _shown: tuple[Any, ...] = ()
