@@ -8,8 +8,9 @@ window and over the run, and reads the link engine's (and the emulator's) from /
 
 * ``tui_cpu_pct``: the UI process, % of one core, while the sine runs;
 * ``idle_cpu_pct``: the same with no test (the OBC streaming, the trace moving);
-* ``refresh_hz``: redraws of the trace per second while the sine runs (the plot's rows rebuilt
-  because the terminal asked for them: a frame that reached the screen);
+* ``refresh_hz``: redraws of the trace per second while the sine runs: the plot's rows rebuilt
+  from new telemetry and found to differ from those on screen, so repainted in the next frame
+  (rows that did not change are not sent again; a rebuild that changed nothing is not counted);
 * ``frames_lost``: telemetry frames missing from the run (its own count) plus frames the link
   lost during the run plus rows the UI's ring reader missed.
 
@@ -93,6 +94,7 @@ def child(args: argparse.Namespace) -> None:
                 "engine": proc_cpu_s(engine) if engine else 0.0,
                 "emulator": sum(proc_cpu_s(pid) for pid in emulators),
                 "builds": self.view.trace_plot.builds,
+                "repaints": self.view.trace_plot.repaints,
                 "polls": self.polls,
                 "rx_lost": int(health.get("rx_frames_lost", 0) or 0),
                 "rows_lost": self.rows_lost,
@@ -227,7 +229,7 @@ def parent(args: argparse.Namespace) -> int:
 
     idle, run = result["idle"], result["run"]
     run_s = run[1]["wall"] - run[0]["wall"]
-    refresh_hz = (run[1]["builds"] - run[0]["builds"]) / run_s
+    refresh_hz = (run[1]["repaints"] - run[0]["repaints"]) / run_s
     frames_lost = (
         max(result["missing"], 0)
         + (run[1]["rx_lost"] - run[0]["rx_lost"])
@@ -235,12 +237,13 @@ def parent(args: argparse.Namespace) -> int:
     )
     print(f"terminal: {COLUMNS}x{ROWS} pty, {drawn / 1e6:.1f} MB drawn in all")
     idle_s = idle[1]["wall"] - idle[0]["wall"]
-    idle_redraws = (idle[1]["builds"] - idle[0]["builds"]) / idle_s
+    idle_redraws = (idle[1]["repaints"] - idle[0]["repaints"]) / idle_s
+    idle_builds = (idle[1]["builds"] - idle[0]["builds"]) / idle_s
     polls_hz = (run[1]["polls"] - run[0]["polls"]) / run_s
     print(
         f"idle {idle_s:.0f} s: UI {pct(idle, 'cpu'):.1f} %, "
         f"engine {pct(idle, 'engine'):.1f} %, emulator {pct(idle, 'emulator'):.1f} %, "
-        f"trace redraws {idle_redraws:.1f}/s"
+        f"trace rebuilt {idle_builds:.1f}/s, repainted {idle_redraws:.1f}/s"
     )
     print(
         f"1 Hz sine {run_s:.0f} s: UI {pct(run, 'cpu'):.1f} %, engine {pct(run, 'engine'):.1f} %, "

@@ -268,6 +268,33 @@ def test_the_start_up_heap_is_out_of_the_collectors_sight_while_the_console_runs
     asyncio.run(scenario())
 
 
+def test_the_trace_repaints_only_the_rows_new_data_changed(frozen):
+    async def scenario() -> None:
+        app = SnapshotApp()
+        async with app.run_test(size=(160, 48)) as pilot:
+            await pilot.pause(0.5)
+            plot = app.view.trace_plot
+            t, series = plot._t, [(values, "bold") for values, _style in plot._series]
+            t_end = plot._t_end
+            plot.set_data(t, series, t_end=t_end)
+            await pilot.pause(0.2)
+            builds, repaints = plot.builds, plot.repaints
+            plot.set_data(t, series, t_end=t_end)  # the same picture: built, nothing repainted
+            assert (plot.builds, plot.repaints) == (builds + 1, repaints)
+            before = list(plot._lines)
+            marked: list[Any] = []
+            real_refresh = plot.refresh
+            plot.refresh = lambda *regions, **kw: marked.append(regions) or real_refresh(*regions)
+            plot.set_data(t, series, t_end=t_end - 0.25)  # a little earlier: some rows move
+            assert plot.repaints == repaints + 1
+            changed = {y for y, row in enumerate(plot._lines) if row != before[y]}
+            assert 0 < len(changed) < len(before)
+            assert marked and {region.y for region in marked[-1]} == changed  # those rows only
+            await app.action_quit()
+
+    asyncio.run(scenario())
+
+
 def p_columns() -> tuple[str, ...]:
     from bench.engine.ring import ROW_COLUMNS
 

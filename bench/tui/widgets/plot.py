@@ -58,7 +58,8 @@ class TracePlot(Widget):
         self._built_for: tuple[Any, ...] | None = None
         self._axis = Style.parse(AXIS_STYLE)
         self._styles: dict[str, Style] = {}
-        self.builds = 0  # how many times the rows were rebuilt (the benchmark reads it)
+        self.builds = 0  # how many times the rows were rebuilt
+        self.repaints = 0  # how many times new data changed rows on screen (marked for repaint)
 
     def set_data(
         self,
@@ -78,8 +79,36 @@ class TracePlot(Widget):
         self._window_s = window_s
         self._ylim = ylim
         self._note = note
+        self._redraw()
+
+    def _plain(self) -> bool:
+        """No border, padding, tint or opacity of its own: the rows are served as built."""
+        styles = self.styles
+        return not (styles.gutter or styles.tint.a or self.opacity != 1.0)
+
+    def _redraw(self) -> None:
+        """On screen: the rows built now from the new data, and only those that changed
+        repainted (a flat trace changes its time labels only; the rest of the screen is not
+        redrawn beneath it). Otherwise: built when Textual next asks for them."""
+        width, height = self.size
+        if not (self.is_mounted and width and height and self._plain()):
+            self._built_for = None
+            self.repaints += 1
+            self.refresh()
+            return
+        paint, _fill = self._painter()
+        key = (width, height, paint)
+        previous = self._lines if self._built_for == key else None
         self._built_for = None
-        self.refresh()
+        rows = self._rows(width, height, paint)
+        if previous is None or len(previous) != len(rows):
+            self.repaints += 1
+            self.refresh()
+            return
+        changed = [Region(0, y, width, 1) for y, row in enumerate(rows) if row != previous[y]]
+        if changed:
+            self.repaints += 1
+            self.refresh(*changed)
 
     def _style(self, name: str) -> Style:
         style = self._styles.get(name)
@@ -124,8 +153,7 @@ class TracePlot(Widget):
         return self._lines
 
     def render_lines(self, crop: Region) -> list[Strip]:
-        styles = self.styles
-        if styles.gutter or styles.tint.a or self.opacity != 1.0:  # styled: Textual draws it
+        if not self._plain():  # styled: Textual draws it around the rows
             return super().render_lines(crop)
         width, height = self.size
         paint, fill = self._painter()
