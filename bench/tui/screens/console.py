@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal, Vertical
+from textual.containers import Horizontal
 from textual.screen import Screen
 from textual.widgets import Footer, RadioSet, Static, TabbedContent, TabPane
 
@@ -28,7 +28,7 @@ from bench.tui.plotting import BodePoint
 from bench.tui.summary import describe_session, summarise_entry
 from bench.tui.widgets.choice import Choice, Tick
 from bench.tui.widgets.forms import CampaignPanel, ControllerForm, SweepForm, TestForm
-from bench.tui.widgets.layout import Column, Row
+from bench.tui.widgets.layout import Box, Column, Row
 from bench.tui.widgets.panels import (
     ENC_STYLE,
     FIN_STYLE,
@@ -105,8 +105,8 @@ class ConsoleScreen(Screen[None]):
         # each plot in a box that draws its border and legend (the plot redraws its rows only)
         self.trace_plot = TracePlot(id="trace-plot")
         self.drive_plot = TracePlot(id="drive-plot")
-        self.trace_box = Vertical(self.trace_plot, id="trace")
-        self.drive_box = Vertical(self.drive_plot, id="drive")
+        self.trace_box = Box(self.trace_plot, id="trace")
+        self.drive_box = Box(self.drive_plot, id="drive")
         self.view_state = Static("", id="view-state")
         self.form = TestForm(id="form")
         self.sweep_form = SweepForm(id="sweep")

@@ -21,6 +21,7 @@ from bench.tui.messages import ReplayAnalysed, ReplayLoaded
 from bench.tui.replay import ANALYSES, ReplayData, analyse_span, load_replay
 from bench.tui.screens.console import CHANNEL_STYLES, legend
 from bench.tui.widgets.forms import radio_set
+from bench.tui.widgets.layout import Box
 from bench.tui.widgets.plot import TracePlot
 from bench.tui.widgets.results import MetricsPanel
 
@@ -57,8 +58,8 @@ class ReplayScreen(Screen[None]):
             yield Button("Back ^o", id="replay-back", compact=True)
         yield Static("", id="replay-info", classes="message")
         # each plot in a box that draws its border and legend (the plot draws only its rows)
-        yield Vertical(TracePlot(id="replay-trace-plot"), id="replay-trace")
-        yield Vertical(TracePlot(id="replay-drive-plot"), id="replay-drive")
+        yield Box(TracePlot(id="replay-trace-plot"), id="replay-trace")
+        yield Box(TracePlot(id="replay-drive-plot"), id="replay-drive")
         yield Static("", id="replay-scrub")
         with Horizontal(id="replay-lower"):
             yield DataTable(id="replay-runs", cursor_type="row", zebra_stripes=True)

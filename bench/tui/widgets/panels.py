@@ -17,6 +17,7 @@ from textual.widgets import RichLog, Static
 
 import protocol as p
 from bench.tui.live import LiveSample
+from bench.tui.widgets.layout import KeepsLines
 
 REF_STYLE = "bold yellow"
 FIN_STYLE = "bold cyan"
@@ -74,7 +75,7 @@ class StateBadge(Static):
                 self.set_class(name == css, name)
 
 
-class TextPanel(Widget):
+class TextPanel(KeepsLines, Widget):
     """A Static's job for text redrawn several times a second: the text's lines are turned into
     segments once per update and width (Rich, no wrapping: a line longer than the panel is cut at
     its edge, with an ellipsis if the text's overflow asks) and served through the line API,
@@ -155,7 +156,7 @@ class LivePanel(TextPanel):
         self.update(rows_text(rows, 13), layout=False)
 
 
-class HealthPanel(Static):
+class HealthPanel(KeepsLines, Static):
     """Link health from ``link.health.last`` (published once a second by the engine)."""
 
     def show(self, health: dict[str, Any], *, disconnects: int, compact: bool) -> None:
@@ -213,7 +214,7 @@ def config_rows(report: p.ConfigReport) -> list[tuple[str, str | Text]]:
     ]
 
 
-class ConfigPanel(Static):
+class ConfigPanel(KeepsLines, Static):
     """The OBC's configuration as it last reported it (CONFIG_REPORT)."""
 
     def show(self, report: p.ConfigReport | None) -> None:
