@@ -295,6 +295,29 @@ def test_the_trace_repaints_only_the_rows_new_data_changed(frozen):
     asyncio.run(scenario())
 
 
+def test_a_tab_key_switches_tabs_while_typing_in_a_field(frozen):
+    """Found in tmux: F6 with the cursor in the amplitude field left the Test tab on (the field
+    passed the focus to its neighbour, and the tabs followed the focus back)."""
+    from textual.widgets import Input
+
+    async def scenario() -> None:
+        app = SnapshotApp()
+        async with app.run_test(size=(80, 24)) as pilot:
+            await pilot.pause(0.3)
+            app.view.query_one("#amplitude", Input).focus()
+            await pilot.press("9", "7")
+            await pilot.press("f6")
+            await pilot.pause(0.2)
+            assert app.view.active_tab == "controller"
+            await pilot.press("f2")
+            await pilot.pause(0.2)
+            assert app.view.active_tab == "test"
+            assert app.view.query_one("#amplitude", Input).value == "97"  # nothing lost
+            await app.action_quit()
+
+    asyncio.run(scenario())
+
+
 def p_columns() -> tuple[str, ...]:
     from bench.engine.ring import ROW_COLUMNS
 

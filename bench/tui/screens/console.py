@@ -353,7 +353,13 @@ class ConsoleScreen(Screen[None]):
         ]
 
     def show_tab(self, name: str) -> None:
-        self.query_one("#tabs", TabbedContent).active = TABS[name]
+        tabs = self.query_one("#tabs", TabbedContent)
+        focused = self.focused
+        if focused is not None and tabs in focused.ancestors:
+            # the focus leaves the pane first: a field of the pane being hidden would pass it
+            # to its neighbour, and the tabs would follow the focus back to that pane
+            self.set_focus(None)
+        tabs.active = TABS[name]
 
     @property
     def active_tab(self) -> str:
