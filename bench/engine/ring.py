@@ -34,6 +34,7 @@ HEADER_FIELDS = (
     "reserved",
 )
 ROW_COLUMNS = (*RAW_COLUMNS, "host_time_ns")
+_MAP_POPULATE = getattr(mmap, "MAP_POPULATE", 0)  # Linux
 DEFAULT_CAPACITY = 120_000  # 60 s of full-rate (2 kHz) samples, 4 min at 500 Hz: 9.6 MB
 _H = {name: index for index, name in enumerate(HEADER_FIELDS)}
 _SAMPLES = p.messages.SAMPLES_PER_FULL_FRAME
@@ -62,7 +63,10 @@ class TelemetryRing:
     def __init__(self, path: Path, *, capacity: int | None = None, create: bool = False) -> None:
         self.path = Path(path)
         with open(self.path, "r+b") as handle:
-            self._map = mmap.mmap(handle.fileno(), 0)
+            # every page mapped at once: the ring's memory is taken at the start, not page by
+            # page as it first fills (no page faults in the reader thread, no resident memory
+            # growing for its first minutes)
+            self._map = mmap.mmap(handle.fileno(), 0, flags=mmap.MAP_SHARED | _MAP_POPULATE)
         words = np.frombuffer(self._map, dtype="<i8")
         self._header = words[: len(HEADER_FIELDS)]
         if create:

@@ -188,8 +188,11 @@ class Session:
     @property
     def time_range(self) -> tuple[int, int] | None:
         """(first, last) log time over all messages, ns on the OBC clock; None if empty."""
-        starts = [i.first_log_time_ns for i in self.topics.values() if i.first_log_time_ns]
-        ends = [i.last_log_time_ns for i in self.topics.values() if i.last_log_time_ns]
+        # a log time of 0 is a time (the OBC's first tick), not "no time"
+        starts = [
+            i.first_log_time_ns for i in self.topics.values() if i.first_log_time_ns is not None
+        ]
+        ends = [i.last_log_time_ns for i in self.topics.values() if i.last_log_time_ns is not None]
         if not starts or not ends:
             return None
         return min(starts), max(ends)

@@ -11,6 +11,7 @@ from pathlib import Path
 from mcap.records import Channel, Header, Metadata, Schema
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
+from bench.errors import UsageError
 from bench.sessionfile.metadata import metadata_strings
 from bench.sessionfile.scan import MessageRun, Scanner
 
@@ -52,13 +53,17 @@ def recover_session(
     existing ``out_path`` unless ``overwrite``."""
     source = Path(path)
     output = Path(out_path) if out_path is not None else source.with_suffix(".recovered.mcap")
-    if output.resolve() == source.resolve() or (
-        output.exists() and source.exists() and os.path.samefile(output, source)
-    ):
+    scanner = Scanner(source)  # first: an unreadable source (a symlink loop too) is named
+    try:
+        same = output.resolve() == source.resolve() or (
+            output.exists() and source.exists() and os.path.samefile(output, source)
+        )
+    except (OSError, RuntimeError) as error:  # RuntimeError: pathlib's symlink loop
+        raise UsageError(f"{output}: cannot write the recovered session there: {error}") from None
+    if same:
         raise ValueError(f"recover_session will not write over its source {source}")
     if output.exists() and not overwrite:
         raise FileExistsError(f"{output} exists (pass overwrite=True to replace it)")
-    scanner = Scanner(source)
     temp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
     counts: dict[str, int] = {}
     first: int | None = None

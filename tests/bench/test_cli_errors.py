@@ -108,6 +108,23 @@ def test_corrupt_session_files_give_clear_errors(tmp_path, content, expected):
         assert "Traceback" not in done.stderr
 
 
+def test_a_symlink_loop_is_named_not_a_traceback(tmp_path):
+    loop = tmp_path / "loop.mcap"
+    loop.symlink_to(loop)
+    session = tmp_path / "cut.mcap"
+    session.write_bytes(b"\x89MCAP0\r\n")
+    for command in (
+        ("recover", str(loop)),
+        ("info", str(loop)),
+        ("recover", str(session), "--output", str(loop)),
+    ):
+        done = bench(*command)
+        assert done.returncode == 2, (command, done.stderr)
+        said = done.stderr.lower()
+        assert "loop.mcap" in said and ("symbolic links" in said or "symlink loop" in said)
+        assert "Traceback" not in done.stderr
+
+
 def test_missing_session_file(tmp_path):
     done = bench("info", str(tmp_path / "nope.mcap"))
     assert done.returncode == 2

@@ -364,3 +364,16 @@ def test_close_chunk_writes_the_open_chunk(tmp_path) -> None:
         session = read_session(path)  # the file on disk so far: header + one chunk
         assert session.truncated and session.message_counts == {"/x": 1}
         writer.finish()
+
+
+def test_a_session_that_starts_at_tick_0_spans_from_0(tmp_path) -> None:
+    """A log time of 0 (the OBC's first tick) is a time: ``bench info`` once reported such a
+    session a second short, its start taken from the next topic."""
+    synthetic = SyntheticSession(1.0, tick0=0)
+    with Recorder(tmp_path / "zero.mcap", {}, ident=synthetic.ident) as rec:
+        for frame in synthetic.frames():
+            rec.write_telemetry(frame.telemetry, frame.host_rx_ns)
+    session = read_session(tmp_path / "zero.mcap")
+    first, last = session.time_range
+    assert first == 0
+    assert last == synthetic.frame_tick(len(list(synthetic.frames())) - 1) * NS_PER_TICK
