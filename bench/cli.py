@@ -359,7 +359,15 @@ def cmd_recover(args: argparse.Namespace) -> int:
     from bench.sessionfile.recover import recover_session
 
     report = recover_session(args.session, args.output)
-    out.print(report, markup=False)
+    state = "complete" if report.source_complete else f"damaged: {report.damage}"
+    out.print(f"{report.source}: {state}", markup=False)
+    out.print(
+        f"recovered {report.messages} messages ({report.span_s:.1f} s of OBC time, "
+        f"{report.bytes_out} bytes) into {report.output}",
+        markup=False,
+    )
+    for topic, count in sorted(report.topic_counts.items()):
+        out.print(f"  {topic}: {count}", markup=False)
     return EXIT_OK
 
 

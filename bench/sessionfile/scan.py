@@ -35,6 +35,9 @@ __all__ = ["MCAP_MAGIC", "MessageRun", "Scanner", "run_dtype"]
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 _RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
+# the opcodes MCAP defines; 0x80 and above are private records, which a reader skips; anything
+# else (0x00 above all: a zero-filled region, as a crash or a disk leaves) is no record
+_MCAP_OPCODES: Final = frozenset(int(opcode) for opcode in Opcode)
 _CHUNK_HEAD: Final = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, name length
 _MESSAGE_HEAD: Final = 22  # channel id u16, sequence u32, log time u64, publish time u64
 # a message record from its opcode to its payload (31 bytes)
@@ -239,6 +242,12 @@ class Scanner:
             if pos + 9 > size:
                 raise EOFError("the file ends inside a record" if pos < size else "")
             opcode, length = head(data, pos)
+            if opcode not in _MCAP_OPCODES and opcode < 0x80:
+                zeros = opcode == 0 and length == 0
+                raise _Damage(
+                    f"no MCAP record at byte {pos}"
+                    + (" (zero-filled)" if zeros else f" (opcode 0x{opcode:02x})")
+                )
             if length > size:
                 raise _Damage(f"record of {length} bytes in a file of {size}")
             body, stop = pos + 9, pos + 9 + length

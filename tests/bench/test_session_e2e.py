@@ -246,6 +246,7 @@ def test_kill_9_of_the_engine_then_recover_loses_at_most_one_second(tmp_path):
 
     done = bench("recover", str(path))
     assert done.returncode == 0, done.stderr
+    assert f"{path}: damaged: " in done.stdout and "recovered " in done.stdout  # said plainly
     recovered = out / "session.recovered.mcap"
     assert recovered.exists() and path.exists()  # the original is never overwritten
     session = read_session(recovered)

@@ -73,6 +73,28 @@ def test_a_damaged_chunk_stops_the_reading_there(tmp_path: Path, standard_sessio
     assert info["truncated"] and info["damage"] == session.damage
 
 
+def test_a_zero_filled_region_is_damage_at_its_first_byte(
+    tmp_path: Path, standard_session: Written
+) -> None:
+    """Zeros where records should be (a crash, a disk that lost its tail) are no MCAP records:
+    reading stops at them, instead of stepping through them 9 bytes at a time as empty records
+    of opcode 0 (once 3.5 MB/s)."""
+    data = standard_session.path.read_bytes()
+    with open(standard_session.path, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    third = chunks[2]
+    path = tmp_path / "zeros.mcap"
+    path.write_bytes(data[: third.chunk_start_offset] + bytes(64 * 1024 * 1024))
+    session = read_session(path)
+    assert session.truncated and session.damage_offset == third.chunk_start_offset
+    assert f"no MCAP record at byte {third.chunk_start_offset} (zero-filled)" in session.damage
+    complete = read_session(standard_session.path).telemetry_frames()
+    got = session.telemetry_frames()
+    assert 0 < len(got) < len(complete) and got == complete[: len(got)]
+    report = recover_session(path, tmp_path / "recovered.mcap")
+    assert report.messages > 0 and not read_session(tmp_path / "recovered.mcap").truncated
+
+
 def test_session_info_of_a_complete_session(standard_session: Written) -> None:
     info = session_info(standard_session.path)
     assert info["complete"] and not info["truncated"] and info["damage"] is None
