@@ -135,9 +135,8 @@ def _fraction_words(fraction: np.ndarray, decimals: np.ndarray) -> np.ndarray:
         low = groups[:, g]
         out[:, g] = np.where(after, _DIGITS4[low], _TRAILING4[low])
         after |= low > 0
-    chars = out.view(np.uint8)  # (n, 4 * width) view of ``out``
     first = 4 * width - most  # the fraction's first digit; before it, zeros of the scaling
-    chars = chars.reshape(len(fraction), 4 * width)
+    chars = out.view(np.uint8).reshape(len(fraction), 4 * width)  # a view of ``out``
     chars[:, :first] = 0
     chars[:, first] = np.where(after, chars[:, first], ord("0"))  # a zero fraction is "0"
     return out

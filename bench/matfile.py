@@ -26,7 +26,7 @@ from bench.csvtext import HexColumn
 try:  # ISA-L's deflate: four times as fast as zlib's fastest level, at about its ratio
     from isal import isal_zlib as _zlib
 except ImportError:  # pragma: no cover - an install without it: zlib itself
-    import zlib as _zlib  # type: ignore[no-redef]
+    import zlib as _zlib
 
 __all__ = ["ZLIB_LEVEL", "write_mat"]
 
@@ -69,7 +69,7 @@ def _header(mclass: int, dims: tuple[int, ...], name: bytes, size: int) -> bytes
 
 def _numeric(column: np.ndarray) -> list[Any]:
     mdtype, mclass = _NUMERIC[column.dtype]
-    data = memoryview(np.ascontiguousarray(column)).cast("B")
+    data = np.ascontiguousarray(column).data.cast("B")
     element = _u32(mdtype, len(data))  # n >= 2: never a small element, no padding
     return [_header(mclass, (len(column), 1), b"", len(element) + len(data)), element, data]
 

@@ -123,7 +123,7 @@ class Firmware:
         if self.protocol_minor == 0 and isinstance(msg, p.LinkCounters):
             payload = p.LinkCounters.FIRST_LAYOUT.pack(*msg[:12])
         elif self.newer:
-            if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
+            if isinstance(msg, p.Telemetry):  # TELEMETRY_FULL has no flags
                 msg = msg._replace(flags=msg.flags | NEWER_TELEMETRY_FLAG)
             payload = msg.payload() + NEWER_PAYLOAD_TAIL
         else:

@@ -208,7 +208,8 @@ class TcpTransport:
         if self.rfc2217:
             from serial.rfc2217 import PortManager
 
-            self._manager = PortManager(_VirtualSerialPort(), _TcpClient(client))
+            # PortManager only calls the few methods of a Serial that these two have
+            self._manager = PortManager(_VirtualSerialPort(), _TcpClient(client))  # type: ignore[arg-type]
 
     def read(self) -> bytes:
         if self._client is None:

@@ -413,7 +413,7 @@ def decode_batches(
     for i in np.flatnonzero(unequal).tolist():
         lengths = {names[k]: int(counts[i, k]) for k in items}
         refused[i] = f"{_BATCH_NAMES[key]} message with arrays of different lengths: {lengths}"
-    out = {
+    out: dict[str, Any] = {  # arrays; "data" becomes bytes
         name: np.concatenate(part) if part else np.zeros(0, dtype)
         for part, (name, dtype) in zip(parts, fields, strict=True)
     }

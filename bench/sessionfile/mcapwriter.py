@@ -39,7 +39,7 @@ def _finalize_chunk_at(level: int) -> Callable[..., None] | None:
     if this mcap finishes chunks some other way (its Writer then keeps its own level)."""
     original = getattr(Writer, "_Writer__finalize_chunk", None)
     code = getattr(original, "__code__", None)
-    if code is None or "zstandard" not in code.co_names:
+    if original is None or code is None or "zstandard" not in code.co_names:
         return None
     namespace = {**original.__globals__, "zstandard": _LeveledZstd(level)}
     return types.FunctionType(code, namespace, code.co_name, original.__defaults__)

@@ -39,8 +39,8 @@ TELEMETRY_TABLE_DTYPE: Final = np.dtype(
         ("seq", "<u2"),
         *SAMPLE_FIELDS,
         *[
-            (name, dtype)
-            for name, dtype in TELEMETRY_DTYPE.descr
+            (name, field[0])
+            for name, field in (TELEMETRY_DTYPE.fields or {}).items()
             if name not in ("encoder_count", "u_mv", "current_ma")
         ],
         ("host_time_ns", "<i8"),

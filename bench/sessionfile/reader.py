@@ -71,6 +71,8 @@ __all__ = [  # the result types too, where they were before
 ]
 
 _TOPIC_KEYS: Final = {t.topic: key for key, t in TOPICS.items()}
+# the telemetry profiles a session's samples were recorded in -> its summary's word
+_PROFILE_NAMES: Final[dict[tuple[int, ...], str]] = {(0,): "standard", (1,): "full-rate"}
 
 # --------------------------------------------------------------------------------------------
 # Session
@@ -280,7 +282,7 @@ class Session:
         for i in full.tolist():  # the frame's last row
             first = i - SAMPLES_PER_FULL_FRAME + 1
             samples = tuple(
-                p.TelemetrySample(*(c[j] for c in columns[1:7]), columns[8][j])
+                p.TelemetrySample._make([*(c[j] for c in columns[1:7]), columns[8][j]])
                 for j in range(first, i + 1)
             )
             msg = p.TelemetryFull(columns[0][i], columns[7][i], samples)
@@ -532,7 +534,7 @@ def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         profiles = sorted({int(x) for x in np.unique(profile)})
         telemetry = {
             "samples": len(ticks),
-            "profile": {(0,): "standard", (1,): "full-rate"}.get(tuple(profiles), "mixed"),
+            "profile": _PROFILE_NAMES.get(tuple(profiles), "mixed"),
         }
         if len(ticks):
             telemetry["first_tick"] = int(ticks[0])

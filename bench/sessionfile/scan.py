@@ -51,7 +51,11 @@ _MESSAGE_RECORD: Final = np.dtype(
         ("publish_time", "<u8"),
     ]
 )
-_PARSED: Final = {int(Opcode.SCHEMA): Schema, int(Opcode.CHANNEL): Channel}
+# the records parsed with mcap's own classes (each has a classmethod ``read``)
+_PARSED: Final[dict[int, type[Schema] | type[Channel]]] = {
+    int(Opcode.SCHEMA): Schema,
+    int(Opcode.CHANNEL): Channel,
+}
 
 
 class _Damage(Exception):
@@ -67,7 +71,7 @@ def run_dtype(payload_size: int, payload: Any = None) -> np.dtype:
     """The dtype of a message record (header included) whose payload is ``payload_size`` bytes:
     its fields ``channel``, ``sequence``, ``log_time``, ``publish_time`` and ``payload`` (raw
     bytes, or of the dtype ``payload``)."""
-    fields = _MESSAGE_RECORD.fields or {}
+    fields: dict[str, Any] = dict(_MESSAGE_RECORD.fields or {})
     names = [*fields, "payload"]
     formats = [fields[name][0] for name in fields]
     offsets = [fields[name][1] for name in fields]
@@ -269,8 +273,11 @@ class Scanner:
                     raise _Damage(f"message record of {length} bytes")
                 yield _run(data, pos, length - _MESSAGE_HEAD, 1), stop
             elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
-                kind = Metadata if opcode == Opcode.METADATA else _PARSED[opcode]
-                yield kind.read(_stream(data, body, stop)), stop
+                stream = _stream(data, body, stop)
+                if opcode == Opcode.METADATA:
+                    yield Metadata.read(stream), stop
+                else:
+                    yield _PARSED[opcode].read(stream), stop
             elif opcode == Opcode.FOOTER:
                 if data[stop : stop + len(MCAP_MAGIC)] != MCAP_MAGIC:
                     raise EOFError("the file ends inside its closing magic")

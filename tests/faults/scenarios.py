@@ -346,13 +346,16 @@ class OtherVersion:
     telemetry_flags_seen: int  # OR of every telemetry frame's flags
 
 
-def square_against_protocol_minor(workdir: Path, minor: int) -> OtherVersion:
-    """A square-wave test against an emulated OBC speaking protocol 1.``minor`` (lockstep)."""
+def square_against_protocol_minor(
+    workdir: Path, minor: int, profile: str = "standard"
+) -> OtherVersion:
+    """A square-wave test against an emulated OBC speaking protocol 1.``minor`` (lockstep),
+    with the telemetry ``profile`` (standard or full-rate)."""
     obc = Emulator(workdir / f"v{minor}-obc", "--lockstep", "--protocol-minor", str(minor))
     out = workdir / f"v{minor}"
     try:
         done = bench("square", "--port", str(obc.link), "--amplitude-deg", "5", "--freq-hz",
-                     "1", "--cycles", "3", "--out", str(out))  # fmt: skip
+                     "1", "--cycles", "3", "--profile", profile, "--out", str(out))  # fmt: skip
     finally:
         obc.stop()
     document = json.loads((out / "results.json").read_text())

@@ -67,16 +67,17 @@ def test_kill_9_of_the_link_engine_at_random_moments_loses_at_most_a_second(tmp_
     assert max(trial.killed_after_s for trial in trials) > 2.0  # some while the test streamed
 
 
-@pytest.mark.parametrize("minor", [0, 9])
-def test_an_obc_of_another_minor_version_runs_a_test(tmp_path, minor):
+@pytest.mark.parametrize(("minor", "profile"), [(0, "standard"), (9, "standard"), (9, "full-rate")])
+def test_an_obc_of_another_minor_version_runs_a_test(tmp_path, minor, profile):
     """1.0 (48-byte LINK_COUNTERS, STATUS only on a change) and a newer 1.9 (fields appended to
     every payload, a message type, a telemetry flag and a STATUS reason this bench does not
     know): the test passes, the unknown is counted, nothing is lost or malformed."""
-    seen = square_against_protocol_minor(tmp_path, minor)
+    seen = square_against_protocol_minor(tmp_path, minor, profile)
     assert seen.exit_code == 0, seen.stderr
     assert seen.protocol == f"1.{minor}"
     assert seen.frames_lost == 0 and seen.malformed == 0
     assert seen.unknown_types == seen.unknown_frames_sent
     if minor > p.PROTOCOL_MINOR:
         assert seen.unknown_types >= 1
-        assert seen.telemetry_flags_seen & NEWER_TELEMETRY_FLAG
+        if profile == "standard":  # TELEMETRY_FULL has no flags
+            assert seen.telemetry_flags_seen & NEWER_TELEMETRY_FLAG
