@@ -186,6 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="reset the OBC after S s of OBC time (tick 0 again, disarmed, default "
         "configuration), the pty staying open: a brown-out behind a USB adapter",
     )
+    faults.add_argument(
+        "--faults-after-arm",
+        action="store_true",
+        help="--disconnect-after and --reset-after count from the first ARM, not from boot "
+        "(a fault at a known moment of the first test, however long the host takes to start)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     add_simulate_parser(sub)
     return parser
@@ -219,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
             stall_at_s=args.stall_at_s,
             disconnect_after_s=args.disconnect_after,
             reset_after_s=args.reset_after,
+            from_first_arm=args.faults_after_arm,
             seed=params.seed + 1,
         )
     except (ParamsError, ValueError) as error:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+import protocol as p
 from protocol.framing import FRAME_OVERHEAD, SYNC
 from sim_obc.firmware import Firmware
 
@@ -47,6 +48,9 @@ class FaultInjection:
     stall_at_s: float = 1.0  # ... starting at this OBC time
     disconnect_after_s: float | None = None  # close the pty at this OBC time, then reopen it
     reset_after_s: float | None = None  # the OBC resets at this OBC time (the pty stays open)
+    # the two above count from the first ARM instead of boot: a fault at a known moment of the
+    # first test, however long the host takes to start it
+    from_first_arm: bool = False
     seed: int = 1
 
     def __post_init__(self) -> None:
@@ -412,16 +416,20 @@ def serve(
     log = fault_log if fault_log is not None else LineFaults()
     output = _FaultyOutput(faults or FaultInjection(), rate_hz, log)
     line_in = _FaultyInput(faults or FaultInjection(), log)
-    disconnect_tick = (
-        round(faults.disconnect_after_s * rate_hz)
-        if faults is not None and faults.disconnect_after_s is not None
-        else None
-    )
-    reset_tick = (
-        round(faults.reset_after_s * rate_hz)
-        if faults is not None and faults.reset_after_s is not None and rebuild is not None
-        else None
-    )
+    disconnect_tick: int | None = None  # OBC ticks of the cable pull and the reset, once known
+    reset_tick: int | None = None
+    fault_origin: int | None = None  # the tick they count from: boot, or the first ARM
+
+    def schedule(origin: int) -> None:
+        nonlocal disconnect_tick, reset_tick, fault_origin
+        fault_origin = origin
+        if faults is not None and faults.disconnect_after_s is not None:
+            disconnect_tick = origin + round(faults.disconnect_after_s * rate_hz)
+        if faults is not None and faults.reset_after_s is not None and rebuild is not None:
+            reset_tick = origin + round(faults.reset_after_s * rate_hz)
+
+    if faults is None or not faults.from_first_arm:
+        schedule(0)
     t0 = time.monotonic()
     tick0 = firmware.tick
     try:
@@ -467,6 +475,8 @@ def serve(
                         firmware.last_rx_tick = target
                 firmware.run_to(target)
             transport.write(output.apply(firmware.take_output(), firmware.tick))
+            if fault_origin is None and firmware.state == p.ObcState.ARMED:
+                schedule(firmware.tick)
             if reset_tick is not None and firmware.tick >= reset_tick and rebuild is not None:
                 reset_tick = None
                 log.obc_faults += [[f.tick, f.code, f.detail] for f in firmware.faults]

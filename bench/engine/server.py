@@ -47,6 +47,7 @@ from bench.errors import (
 )
 from bench.health import HostStallMonitor
 from bench.link import DEFAULT_BAUD, Link
+from bench.sessionfile.metadata import config_metadata, ident_metadata
 from bench.setpoints import Waveform
 from bench.streaming import (
     LeadPolicy,
@@ -588,11 +589,7 @@ class Engine:
                 "speed": str(o.speed),
                 "start_time_unix_ns": str(time.time_ns()),
             },
-            "obc_ident": {
-                name: (value.hex() if isinstance(value, bytes) else str(value))
-                for name, value in zip(ident._fields, ident, strict=True)
-            }
-            | {"firmware_name": ident.firmware_name},
+            "obc_ident": ident_metadata(ident),
             "config_start": config_metadata(link.config_report),
         }
 
@@ -715,16 +712,6 @@ class Engine:
         )
         self._health_sent, self._config_sent, self._ident_sent = health, config, ident
         return status
-
-
-def config_metadata(report: p.ConfigReport | None) -> dict[str, str]:
-    if report is None:
-        return {"config_hash": "unknown"}
-    out = {name: str(value) for name, value in zip(report._fields, report, strict=True)}
-    out["config_hash"] = f"{report.config_hash:08x}"
-    out["controller_name"] = p.ControllerKind(report.controller).name.lower()
-    out["feedback_name"] = p.FeedbackSource(report.feedback).name.lower()
-    return out
 
 
 def _answers(msg: Any, seq: int) -> bool:

@@ -477,7 +477,7 @@ def _session_section(page: Page) -> str:
     else:
         end_text = end or "not recorded (session not closed cleanly, or no session)"
     obc = document.obc
-    firmware = ident.get("firmware_name") or ident.get("firmware_id") or obc.firmware
+    firmware = ident.get("firmware_name") or obc.firmware
     version = ident.get("firmware_version") or obc.firmware_version
     if not version and all(k in ident for k in ("fw_major", "fw_minor", "fw_patch")):
         version = f"{ident['fw_major']}.{ident['fw_minor']}.{ident['fw_patch']}"

@@ -41,9 +41,13 @@ def metadata_strings(data: Mapping[str, Any]) -> dict[str, str]:
 
 
 def ident_metadata(ident: p.Ident) -> dict[str, str]:
-    """The ``obc_ident`` metadata record: every IDENT field, plus readable names."""
-    data: dict[str, Any] = ident._asdict()
-    data["firmware_id"] = ident.firmware_name
+    """The ``obc_ident`` metadata record: every IDENT field (bytes in hex), plus readable
+    names. The one builder of it (the link engine's sessions and the test fixtures alike)."""
+    data: dict[str, Any] = {
+        name: value.hex() if isinstance(value, bytes) else value
+        for name, value in ident._asdict().items()
+    }
+    data["firmware_name"] = ident.firmware_name
     data["firmware_version"] = ident.firmware_version
     data["protocol_version"] = f"{ident.proto_major}.{ident.proto_minor}"
     data["capability_names"] = ",".join(
@@ -52,13 +56,17 @@ def ident_metadata(ident: p.Ident) -> dict[str, str]:
     return metadata_strings(data)
 
 
-def config_metadata(report: p.ConfigReport) -> dict[str, str]:
-    """A ``config_start`` / ``config_end`` metadata record: the CONFIG_REPORT fields and hash."""
+def config_metadata(report: p.ConfigReport | None) -> dict[str, str]:
+    """A ``config_start`` / ``config_end`` metadata record: the CONFIG_REPORT fields, the hash
+    in the form results.json gives it (8 hex digits), readable names; ``unknown`` without a
+    report. The one builder of it."""
+    if report is None:
+        return {"config_hash": "unknown"}
     data: dict[str, Any] = report._asdict()
-    data["config_hash_hex"] = f"0x{report.config_hash:08X}"
-    data["controller_name"] = enum_name(p.ControllerKind, report.controller)
-    data["feedback_name"] = enum_name(p.FeedbackSource, report.feedback)
-    data["telemetry_profile_name"] = enum_name(p.TelemetryProfile, report.telemetry_profile)
+    data["config_hash"] = f"{report.config_hash:08x}"
+    data["controller_name"] = enum_name(p.ControllerKind, report.controller).lower()
+    data["feedback_name"] = enum_name(p.FeedbackSource, report.feedback).lower()
+    data["telemetry_profile_name"] = enum_name(p.TelemetryProfile, report.telemetry_profile).lower()
     return metadata_strings(data)
 
 

@@ -304,7 +304,7 @@ def test_an_obc_reset_mid_test_stops_the_test_with_that_reason(sim_obc, tmp_path
     """A brown-out behind a USB adapter that stays: the port stays open, the OBC's clock
     starts again at 0, disarmed. The running test stops naming the restart, the results and
     the recording keep everything, and the recording goes on after the restart."""
-    obc = sim_obc("--reset-after", "3")
+    obc = sim_obc("--reset-after", "3", "--faults-after-arm")  # 3 s into the test
     out = tmp_path / "reset"
     done = bench(
         "sine",

@@ -248,7 +248,9 @@ def cable_pull_mid_run(workdir: Path, *, pull_at_s: float = 5.0) -> CablePull:
     the port was gone is lost (the FAULT frame too: the emulator's fault log says when)."""
     fault_log = workdir / "pulled-faults.json"
     obc = Emulator(
-        workdir / "pulled-obc", "--disconnect-after", str(pull_at_s), "--fault-log", str(fault_log)
+        workdir / "pulled-obc",
+        *("--disconnect-after", str(pull_at_s), "--faults-after-arm"),  # into the test
+        *("--fault-log", str(fault_log)),
     )
     out = workdir / "pulled"
     try:

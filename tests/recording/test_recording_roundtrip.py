@@ -164,9 +164,9 @@ def test_metadata_at_start_and_end(standard_session: Written) -> None:
         "emulated": "true",
         "campaign": "test",
     }
-    assert meta["config_start"]["config_hash"] == str(CONFIG.config_hash)
-    assert meta["config_end"]["config_hash_hex"] == f"0x{CONFIG.config_hash:08X}"
-    assert meta["obc_ident"]["firmware_id"] == "SYNTH"
+    assert meta["config_start"]["config_hash"] == f"{CONFIG.config_hash:08x}"
+    assert meta["config_end"]["config_hash"] == f"{CONFIG.config_hash:08x}"
+    assert meta["obc_ident"]["firmware_name"] == "SYNTH"
     assert meta["scaling"]["pot_deg_per_lsb"] == repr(60.0 / 4096.0)
     assert meta["recording"]["format"] == "afc-bench-session"
     assert meta["counters_end"] == {"frames": str(len(standard_session.frames))}
