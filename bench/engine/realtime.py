@@ -19,6 +19,8 @@ a process of its own; see ``bench/engine/__init__.py``).
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import gc
 import sys
 import time
@@ -53,10 +55,12 @@ class RealtimePolicy:
         self._last_full = time.monotonic()
 
     def idle(self) -> None:
-        """Call when no test runs: a full collection if one is due."""
+        """Call when no test runs: a full collection if one is due, and the C heap's free
+        pages given back (:func:`trim_heap`)."""
         if self._saved is None or time.monotonic() - self._last_full < self.period_s:
             return
         gc.collect()
+        trim_heap()
         self.full_collections += 1
         self._last_full = time.monotonic()
 
@@ -69,3 +73,24 @@ class RealtimePolicy:
         sys.setswitchinterval(interval)
         gc.unfreeze()
         self._saved = None
+
+
+def _malloc_trim() -> object | None:
+    """glibc's ``malloc_trim``, or None (another C library)."""
+    name = ctypes.util.find_library("c")
+    try:
+        return getattr(ctypes.CDLL(name), "malloc_trim", None) if name else None
+    except OSError:
+        return None
+
+
+_MALLOC_TRIM = _malloc_trim()
+
+
+def trim_heap() -> None:
+    """Give the free pages of the C heap back to the system (glibc's ``malloc_trim(0)``, as
+    Dask's workers do): each test's arrays and frame lists are freed in pieces that glibc
+    otherwise keeps (20 one-minute tests back to back: 3.0 MB of growth without, 1.0 MB
+    with; ``benchmarks/soak.py``)."""
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)  # type: ignore[operator]

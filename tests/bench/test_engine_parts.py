@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 import protocol as p
+from bench.engine import realtime
 from bench.engine.ipc import RemoteError
 from bench.engine.realtime import RealtimePolicy
 from bench.engine.ring import ROW_COLUMNS, TelemetryRing, create_ring_file
@@ -166,7 +167,11 @@ def test_a_stop_request_keeps_its_first_reason_and_an_estop_overrides():
     assert request.estop and request.reason == "E-STOP pressed"
 
 
-def test_realtime_policy_freezes_and_restores():
+def test_realtime_policy_freezes_and_restores(monkeypatch):
+    trims: list[int] = []
+    if sys.platform.startswith("linux"):  # glibc's malloc_trim is found there
+        assert realtime._MALLOC_TRIM is not None
+    monkeypatch.setattr(realtime, "_MALLOC_TRIM", trims.append)
     before = (gc.get_threshold(), sys.getswitchinterval(), gc.get_freeze_count())
     policy = RealtimePolicy(period_s=0.0)
     policy.start()
@@ -175,6 +180,7 @@ def test_realtime_policy_freezes_and_restores():
         assert sys.getswitchinterval() == pytest.approx(0.001)
         policy.idle()
         assert policy.full_collections == 1
+        assert trims == [0]  # the C heap's free pages given back with the full collection
     finally:
         policy.stop()
     assert (gc.get_threshold(), sys.getswitchinterval()) == before[:2]
