@@ -38,7 +38,7 @@ from bench.campaign import (
     run_campaign,
     validate_gains,
 )
-from bench.errors import BenchError, ExitCode, LinkError
+from bench.errors import BenchError, ExitCode, LinkError, RecordingError
 from bench.experiments import write_frequency_response_csv
 from bench.junit import write_junit
 from bench.link import DEFAULT_BAUD
@@ -48,7 +48,7 @@ from bench.setpoints import Waveform, parse_waveform
 from bench.telemetry import TelemetryArrays
 
 EXIT_OK, EXIT_TEST_FAILED = ExitCode.OK, ExitCode.TEST_FAILED  # the commands' normal ends
-RECORD_SILENCE_LIMIT_S = 30.0  # `bench record` gives up on an OBC silent this long
+RECORD_SILENCE_LIMIT_S = 30.0  # `bench record` gives up on an OBC silent this long (default)
 INTERRUPT_OUTCOME: dict[str, str] = {}  # filled by the session as it closes (see _on_close)
 
 console = Console(stderr=True, soft_wrap=True)  # never break an error message mid-path
@@ -181,6 +181,13 @@ def build_parser() -> argparse.ArgumentParser:
     record = sub.add_parser("record", help="free-running recording")
     _add_link_options(record)
     record.add_argument("--duration-s", type=_positive, required=True)
+    record.add_argument(
+        "--give-up-after-s",
+        type=_positive,
+        default=RECORD_SILENCE_LIMIT_S,
+        help="stop (exit 3, the recording kept) when the OBC has sent nothing for this long "
+        f"(default {RECORD_SILENCE_LIMIT_S:g})",
+    )
 
     tests = []
     for name, help_text in (
@@ -394,9 +401,8 @@ def cmd_config(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     """Free-running recording of ``--duration-s`` of OBC time (summed across OBC restarts); a
     lockstep emulator runs as fast as it can. Gives up when the OBC has been silent (link down
-    or no telemetry) for RECORD_SILENCE_LIMIT_S."""
-    from bench.errors import RecordingError
-
+    or no telemetry) for ``--give-up-after-s``."""
+    silence_limit_s = args.give_up_after_s
     with open_session(args) as session:
         link = session.link
         assert link is not None
@@ -416,10 +422,10 @@ def cmd_record(args: argparse.Namespace) -> int:
                 now = time.monotonic()
                 if recorded != last_progress:
                     last_progress, silent_since = recorded, now
-                elif now - silent_since > RECORD_SILENCE_LIMIT_S:
+                elif now - silent_since > silence_limit_s:
                     state = "the link is down" if not link.connected else "no telemetry"
                     raise LinkError(
-                        f"{state} for {RECORD_SILENCE_LIMIT_S:g} s: the OBC is gone; "
+                        f"{state} for {silence_limit_s:g} s: the OBC is gone; "
                         f"{recorded / link.ident.tick_rate_hz:.1f} s of OBC time recorded to "
                         f"{session.session_path}"
                     )

@@ -190,6 +190,27 @@ def test_reconnect_after_the_emulator_restarts_mid_recording(sim_obc, tmp_path):
     assert second.process.poll() is None
 
 
+def test_a_recording_whose_obc_is_gone_for_good_gives_up_and_keeps_the_file(sim_obc, tmp_path):
+    """Issue 10, cause 6: the emulator killed for good during a `--port` recording; `bench
+    record` once waited forever. It gives up after --give-up-after-s, naming why, exit 3, and
+    the file holds what came before."""
+    link = tmp_path / "obc"
+    obc = sim_obc(link=link)
+    out = tmp_path / "gone"
+    recording = start_bench(
+        "record", "--duration-s", "600", "--give-up-after-s", "2", "--port", str(link),
+        "--out", str(out),
+    )  # fmt: skip
+    wait_for_session_bytes(out / "session.mcap", 20_000)
+    obc.stop()
+    _stdout, stderr = recording.communicate(timeout=60)
+    assert recording.returncode == 3, stderr
+    assert "the link is down for 2 s: the OBC is gone" in stderr
+    assert str(out / "session.mcap") in stderr
+    session = read_session(out / "session.mcap")
+    assert not session.truncated and len(session.telemetry()) > 500
+
+
 def children_of(pid: int) -> list[int]:
     found = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
     return [int(child) for child in found.stdout.split()]
