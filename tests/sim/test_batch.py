@@ -1,0 +1,115 @@
+"""The batched simulator against the single-plant emulator: telemetry equal bit for bit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim_obc.batch import BATCH_FIELDS, CHUNK_TICKS, BatchLoop
+from sim_obc.loop import ActuatorLoop
+from sim_obc.params import load_params
+from sim_obc.simulate import reference_deg
+
+# Every branch of the scalar code: both gear models, feedbacks, controllers, driver models,
+# electrical dynamics, the derivative filter, stiction, viscous friction, no backlash, no
+# anti-windup, a low speed limit (rate limiting) and an output limit that saturates.
+CASES = [
+    {},
+    {"seed": 3, "controller.kind": "mpid", "controller.feedback": "pot"},
+    {
+        "seed": 5,
+        "driver.model": "switching",
+        "motor.electrical_dynamics": True,
+        "controller.derivative_filter_hz": 50.0,
+        "mechanics.static_friction_ratio": 1.3,
+        "mechanics.viscous_b_nm_s_per_rad": 1e-5,
+    },
+    {
+        "seed": 9,
+        "mechanics.gear_model": "constant",
+        "controller.anti_windup": "none",
+        "mechanics.backlash_deg": 0.0,
+        "controller.kp_v_per_deg": 4.0,
+    },
+    {"seed": 11, "motor.omega_max_rpm": 3000.0, "mechanics.friction_tf_nm": 2.0},
+]
+
+
+def _scalar(params, refs, enabled=None):
+    loop = ActuatorLoop(params)
+    loop.reset()
+    flags = [True] * len(refs) if enabled is None else enabled
+    return [loop.tick(float(r), bool(e)) for r, e in zip(refs, flags, strict=True)]
+
+
+def _assert_equal(samples, out, plant, every=1, first=0):
+    picked = samples[first::every]
+    for name in BATCH_FIELDS:
+        expected = np.array([getattr(s, name) for s in picked])
+        got = out[name][plant]
+        assert got.shape == expected.shape, name
+        # exact equality, bit for bit (no tolerance)
+        bad = np.flatnonzero(expected != got)
+        assert bad.size == 0, f"plant {plant} {name}: first difference at {bad[0]}"
+    assert np.array_equal(out["t_s"], np.array([s.t_s for s in picked]))
+    assert np.array_equal(out["tick"], np.array([s.tick for s in picked]))
+
+
+def _square(n, amplitude=9.0, freq=1.0):
+    return np.array([reference_deg("square", amplitude, freq, 0.0, k * 5e-4) for k in range(n)])
+
+
+def test_batch_equals_single_plant_bit_for_bit():
+    params = [load_params(overrides=case) for case in CASES]
+    refs = _square(CHUNK_TICKS + 1500)  # crosses a chunk (and noise block) boundary
+    out = BatchLoop(params).run(refs)
+    for index, p in enumerate(params):
+        _assert_equal(_scalar(p, refs), out, index)
+
+
+def test_per_plant_reference_decimation_and_continuation():
+    params = [load_params(overrides=case) for case in CASES[:3]]
+    n = 3000
+    t = np.arange(n) * 5e-4
+    refs = np.stack(
+        [
+            _square(n, 5.0, 2.0),
+            8.0 * np.sin(2.0 * math.pi * 1.5 * t),
+            np.full(n, -3.0),
+        ]
+    )
+    batch = BatchLoop(params)
+    first = batch.run(refs[:, :1401], record_every=4)
+    second = batch.run(refs[:, 1401:], record_every=4)
+    assert batch.tick_count == n
+    for index, p in enumerate(params):
+        samples = _scalar(p, refs[index])
+        _assert_equal(samples[:1401], first, index, every=4)
+        _assert_equal(samples, second, index, every=4, first=1404)
+
+
+def test_disarmed_ticks_and_reset():
+    params = [load_params(overrides={"seed": 2})]
+    refs = _square(2000, 4.0, 2.0)
+    enabled = [k >= 300 for k in range(2000)]
+    out = BatchLoop(params).run(refs, enabled)
+    _assert_equal(_scalar(params[0], refs, enabled), out, 0)
+    assert not out["enabled"][0] and out["enabled"][-1]
+    assert np.all(out["u_v"][0][:300] == 0.0)
+
+
+def test_reference_beyond_the_command_limit_names_plant_and_tick():
+    batch = BatchLoop([load_params(), load_params(overrides={"mechanics.delta_max_deg": 5.0})])
+    refs = np.zeros((2, 10))
+    refs[1, 7] = 6.0
+    with pytest.raises(ValueError, match=r"at tick 7 .*5 deg command limit of plant 1"):
+        batch.run(refs)
+    with pytest.raises(ValueError, match="ref_deg: expected shape"):
+        batch.run(np.zeros((3, 10)))
+
+
+def test_plants_must_share_the_control_rate():
+    with pytest.raises(ValueError, match=r"firmware\.control_rate_hz"):
+        BatchLoop([load_params(), load_params(overrides={"firmware.control_rate_hz": 4000.0})])
