@@ -142,6 +142,8 @@ def _kernel(
     out_f: np.ndarray,
     out_i: np.ndarray,
     out_b: np.ndarray,
+    first_stop: np.ndarray,
+    max_disagree: np.ndarray,
 ) -> None:
     """Advance every plant over ``enabled.size`` ticks; record every ``record_every``-th.
 
@@ -150,6 +152,11 @@ def _kernel(
     scalar emulator's code (see the module docstring): keep it in step with
     ``sim_obc.loop``, ``sim_obc.sensors``, ``sim_obc.controllers``, ``sim_obc.driver`` and
     ``sim_obc.plant``.
+
+    ``first_stop[p]`` is set to the first armed tick of plant ``p`` whose sample reports the
+    end stop (if still -1), and ``max_disagree[p]`` raised to the largest ``|encoder-side fin
+    angle - pot angle|`` of its other armed ticks: the firmware's LIMIT and
+    SENSOR_DISAGREEMENT fault checks, made on every tick, recorded or not.
     """
     n_plants = cf.shape[0]
     n_ticks = enabled.size
@@ -428,8 +435,22 @@ def _kernel(
                 i_act = cur
             if th >= thmax or th <= -thmax:
                 hit = True
-            # --- the TickSample of this tick (state at its start, what it applied)
             kk = k_first + k
+            # --- the firmware's fault checks on this sample
+            if armed:
+                if hit:
+                    if first_stop[p] < 0:
+                        first_stop[p] = kk
+                else:
+                    if fb_encoder:
+                        enc_fin = fb
+                    else:
+                        xe = enc * enc_x
+                        enc_fin = (math.atan(math.sinh(xe)) if cos_model else xe) * deg
+                    diff = abs(enc_fin - pot_deg)
+                    if diff > max_disagree[p]:
+                        max_disagree[p] = diff
+            # --- the TickSample of this tick (state at its start, what it applied)
             if kk % record_every == 0:
                 row = kk // record_every - rec_first
                 out_f[0, p, row] = fin0 * deg
@@ -621,7 +642,11 @@ class BatchLoop:
             ``tick`` and ``t_s`` (recorded ticks), ``ref_deg`` and ``enabled`` (as given, at
             the recorded ticks: 1-D, or 2-D for a per-plant reference), and one
             ``(n_plants, n_recorded)`` array per :data:`BATCH_FIELDS` name, equal to the
-            :class:`~sim_obc.loop.TickSample` fields of the same ticks.
+            :class:`~sim_obc.loop.TickSample` fields of the same ticks; and, per plant, over
+            every armed tick of the run (recorded or not), ``first_end_stop_tick`` (the first
+            whose sample reports the end stop, -1 if none: the firmware's LIMIT fault) and
+            ``max_sensor_disagreement_deg`` (the largest ``|encoder-side fin angle - pot
+            angle|`` of the others: what the firmware's SENSOR_DISAGREEMENT check compares).
 
         Raises:
             ValueError: a reference that is not finite or beyond a plant's command limit
@@ -664,6 +689,8 @@ class BatchLoop:
         out_i = np.zeros((len(_I_OUT), n, n_rec), dtype=np.int64)
         out_b = np.zeros((len(_B_OUT), n, n_rec), dtype=np.bool_)
         noise = np.empty((n, 2 * CHUNK_TICKS))
+        first_stop = np.full(n, -1, dtype=np.int64)
+        max_disagree = np.zeros(n)
         for start in range(0, n_ticks, CHUNK_TICKS):
             stop = min(start + CHUNK_TICKS, n_ticks)
             count = stop - start
@@ -684,6 +711,8 @@ class BatchLoop:
                 out_f,
                 out_i,
                 out_b,
+                first_stop,
+                max_disagree,
             )
         self.tick_count = k0 + n_ticks
         ticks = np.arange(rec_first, rec_end, dtype=np.int64) * record_every
@@ -693,6 +722,8 @@ class BatchLoop:
             "t_s": ticks * self.period_s,
             "ref_deg": ref[..., local],
             "enabled": en[local].astype(bool),
+            "first_end_stop_tick": first_stop,
+            "max_sensor_disagreement_deg": max_disagree,
         }
         for row, name in enumerate((*_F_OUT, *_F_OUT2)):
             result[name] = out_f[row]

@@ -34,6 +34,7 @@ CASES = [
         "controller.kp_v_per_deg": 4.0,
     },
     {"seed": 11, "motor.omega_max_rpm": 3000.0, "mechanics.friction_tf_nm": 2.0},
+    {"seed": 12, "mechanics.end_stop_deg": 10.0, "controller.kp_v_per_deg": 6.0},  # hits a stop
 ]
 
 
@@ -63,10 +64,18 @@ def _square(n, amplitude=9.0, freq=1.0):
 
 def test_batch_equals_single_plant_bit_for_bit():
     params = [load_params(overrides=case) for case in CASES]
-    refs = _square(CHUNK_TICKS + 1500)  # crosses a chunk (and noise block) boundary
+    refs = _square(CHUNK_TICKS + 1500, 10.0)  # crosses a chunk (and noise block) boundary
     out = BatchLoop(params).run(refs)
     for index, p in enumerate(params):
-        _assert_equal(_scalar(p, refs), out, index)
+        samples = _scalar(p, refs)
+        _assert_equal(samples, out, index)
+        # the firmware's fault checks, on every tick
+        stops = [s.tick for s in samples if s.at_end_stop]
+        assert out["first_end_stop_tick"][index] == (stops[0] if stops else -1)
+        loop = ActuatorLoop(p)
+        worst = max(abs(loop.sensor_disagreement_deg(s)) for s in samples if not s.at_end_stop)
+        assert out["max_sensor_disagreement_deg"][index] == worst
+    assert out["first_end_stop_tick"][-1] >= 0  # the last case does reach its end stop
 
 
 def test_per_plant_reference_decimation_and_continuation():
