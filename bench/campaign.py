@@ -248,6 +248,26 @@ class _KeyProblem(Exception):
         self.message = message
 
 
+class TestKeyError(ValueError):
+    """A ``[[test]]`` table's problem: ``key`` is the offending key, ``message`` what is wrong."""
+
+    __test__ = False  # not a pytest test class
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(f"{key}: {message}")
+        self.key = key
+        self.message = message
+
+
+def parse_test_table(raw: Mapping[str, Any], index: int = 0, line: int = 0) -> TestSpec:
+    """A ``[[test]]`` table (with the defaults merged in) checked exactly as a campaign's is,
+    for other files that hold campaign tests (``sim-obc study``); TestKeyError names the key."""
+    try:
+        return _parse_test(raw, index, line)
+    except _KeyProblem as problem:
+        raise TestKeyError(problem.key, problem.message) from None
+
+
 def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
     name = raw.get("name", f"test{index + 1}")
     if not isinstance(name, str) or not name:
@@ -634,7 +654,7 @@ def _run_sweep_test(
     results = {s.controller: sweep_results(s) for s in sweeps}
     checks: list[LimitCheck] = []
     for controller, result in results.items():
-        for item in evaluate_limits(_limits_for(spec.limits, controller), result):
+        for item in evaluate_limits(limits_for(spec.limits, controller), result):
             checks.append(replace(item, controller=controller))
         for run in result.runs:
             for item in run.validity():
@@ -655,7 +675,7 @@ def _run_sweep_test(
     )
 
 
-def _limits_for(limits: tuple[Limit, ...], controller: str) -> tuple[Limit, ...]:
+def limits_for(limits: tuple[Limit, ...], controller: str) -> tuple[Limit, ...]:
     """A sweep's limits for one controller: "pid.bandwidth_hz > 2" is pid's only,
     "bandwidth_hz > 2" every controller's."""
     out = []

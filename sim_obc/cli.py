@@ -2,6 +2,7 @@
 
     sim-obc --pty [--link PATH] [--speed X | --lockstep] [--seed N] [--params FILE] ...
     sim-obc simulate --waveform square --amplitude-deg 10 --freq-hz 0.5 --duration-s 4 ...
+    sim-obc study STUDY.toml [--out DIR] [--scheduler tcp://HOST:8786]   (the study package)
 
 With ``--pty`` the first line on stdout is the device path to open.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
 import protocol as p
@@ -27,6 +29,19 @@ from sim_obc.serve import (
 from sim_obc.simulate import add_simulate_parser, run_simulate
 
 EXIT_USAGE = 2
+
+#: Entry-point group of commands other packages add to ``sim-obc`` (``sim-obc study`` is the
+#: ``study`` package's). The emulator never imports them: a command is looked up by name and
+#: loaded only when it is the one asked for.
+COMMAND_GROUP = "sim_obc.commands"
+
+
+def plugin_command(name: str) -> EntryPoint | None:
+    """The installed ``sim-obc NAME`` command of another package, if there is one."""
+    for entry in entry_points(group=COMMAND_GROUP):
+        if entry.name == name:
+            return entry
+    return None
 
 
 def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcConstants:
@@ -198,12 +213,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and not argv[0].startswith("-"):
+        command = plugin_command(argv[0])
+        if command is not None:
+            return int(command.load()(argv[1:]))
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "simulate":
         return run_simulate(args)
     if not (args.pty or args.tcp):
-        parser.error("nothing to do: give --pty or --tcp to serve, or a COMMAND (simulate)")
+        parser.error("nothing to do: give --pty or --tcp to serve, or a COMMAND (simulate, study)")
     if args.rfc2217 and not args.tcp:
         parser.error("--rfc2217 goes with --tcp HOST:PORT")
     if args.tcp and args.link:
