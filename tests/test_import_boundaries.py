@@ -67,3 +67,10 @@ def test_session_readers_never_import_the_writer(module):
 def test_the_link_knows_nothing_of_the_session_file():
     loaded = loaded_after_import("bench.link")
     assert not {m for m in loaded if m.startswith("bench.sessionfile")}
+
+
+@pytest.mark.parametrize("module", ["sim_obc.cli", "sim_obc.batch", "bench.cli", "bench.campaign"])
+def test_nothing_of_ours_imports_the_study_package(module):
+    # sim-obc study is found through the sim_obc.commands entry point, loaded only when asked
+    loaded = loaded_after_import(module)
+    assert not {m for m in loaded if m.split(".")[0] == "study"}
