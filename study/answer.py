@@ -352,7 +352,13 @@ def _figures(
             ),
         )
         chosen = (limited + ranked)[:6]
-        shown = params[:8]
+
+        def strength(param: str, _chosen: list[str] = chosen) -> float:
+            key = param[len("param:") :]
+            rhos = [abs(answer.sensitivity[n][key]) for n in _chosen]
+            return max((r for r in rhos if math.isfinite(r)), default=0.0)
+
+        shown = sorted(params, key=lambda p: -strength(p))[:8]  # the parameters that move them
         fig, axes = plt.subplots(
             len(chosen), len(shown), figsize=(3 * len(shown), 2.5 * len(chosen)), squeeze=False
         )
