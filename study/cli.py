@@ -101,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 130
+        except StudyError as error:  # the results directory turned out unreadable
+            return _error(str(error))
         except OSError as error:  # the scheduler could not be reached
             return _error(f"cluster: {error}", 3)
         if run.ran:
@@ -110,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
                 "s per wall s",
                 file=sys.stderr,
             )
-    answer, report = write_answer(study, store)
+    try:
+        answer, report = write_answer(study, store)
+    except StudyError as error:
+        return _error(str(error))
     for line in summary_lines(answer):
         print(line)
     print(f"answer: {out / 'answer.json'}; report: {report}; worst samples: {out / 'worst'}")
