@@ -1,9 +1,9 @@
 """Running a study's tests on a batch of samples: the batched simulator, the bench's analysis.
 
 Each test runs as a lockstep campaign runs it on the emulated OBC, from rest at 0 deg, armed
-from the first tick: the setpoints are the waveform sampled at the telemetry rate
-(``bench.streaming.sample_waveform``: rounded to mdeg, each applied for ``ticks_per_telemetry``
-ticks), the telemetry is every ``ticks_per_telemetry``-th tick (``profile = "full-rate"``:
+from the first tick. The setpoints are ``bench.streaming.sample_waveform``'s (the waveform at
+the telemetry rate, in whole mdeg), interpolated between as the firmware's LINEAR reference
+mode does. The telemetry is every ``ticks_per_telemetry``-th tick (``profile = "full-rate"``:
 every tick), converted as ``bench.telemetry`` converts it (pot and encoder scalings, current
 in mA), and analysed by ``bench.experiments.analyse_square`` / ``analyse_step`` /
 ``analyse_sine`` with the test's ``AnalysisSettings``; limits are checked by
@@ -38,6 +38,7 @@ from bench.campaign import TestSpec, evaluate_limits, limits_for, tracking_error
 from bench.experiments import analyse_sine, analyse_square, analyse_step, sweep_waveforms
 from bench.results import Gains, SweepResult, TestResult
 from bench.setpoints import Waveform
+from protocol.limits import INTERPOLATE_MAX_STEP_MDEG, INTERPOLATE_MAX_TICKS
 from protocol.messages import MA_PER_A, MDEG_PER_DEG
 from protocol.scaling import encoder_fin_deg_array
 from sim_obc.batch import BatchLoop
@@ -117,10 +118,28 @@ def _overrides(spec: TestSpec, controller: str) -> dict[str, Any]:
 
 
 def _reference(waveform: Waveform, ticks_per_sample: int, tick_rate_hz: float) -> np.ndarray:
-    """Per-tick reference as the OBC applies a streamed waveform (bench.streaming)."""
+    """Per-tick reference as the OBC applies a streamed waveform.
+
+    The setpoints are ``bench.streaming.sample_waveform``'s (the waveform at the telemetry
+    rate, in whole mdeg), one every ``ticks_per_sample`` ticks; between two of them the
+    firmware's default LINEAR reference mode interpolates in integer mdeg (SPEC section 6,
+    ``sim_obc.firmware.Firmware._reference_at``) when they are at most
+    ``INTERPOLATE_MAX_TICKS`` apart and differ by at most ``INTERPOLATE_MAX_STEP_MDEG``
+    (a square wave's edges are larger: held). The last setpoint is held (in a campaign the
+    return to rest follows it).
+    """
     t_s = waveform.sample_times_s(tick_rate_hz / ticks_per_sample)
     ref_mdeg = np.rint(waveform.sample(t_s) * 1000.0).astype(np.int64)
-    return np.repeat(ref_mdeg, ticks_per_sample) / MDEG_PER_DEG
+    span = ticks_per_sample
+    per_tick = np.repeat(ref_mdeg, span)
+    if p.Config().reference_mode == p.ReferenceMode.LINEAR and 0 < span <= INTERPOLATE_MAX_TICKS:
+        delta = np.diff(ref_mdeg)
+        ok = np.abs(delta) <= INTERPOLATE_MAX_STEP_MDEG
+        into = np.arange(span, dtype=np.int64)  # ticks since the setpoint in force
+        step = (2 * np.abs(delta)[:, np.newaxis] * into + span) // (2 * span)
+        step = np.where(ok[:, np.newaxis], np.where(delta[:, np.newaxis] >= 0, step, -step), 0)
+        per_tick[: step.size] += step.reshape(-1)
+    return per_tick / MDEG_PER_DEG
 
 
 class _Run:

@@ -250,3 +250,28 @@ def test_sim_obc_study_command(study_file, tmp_path):
     )
     assert result.returncode == 2
     assert f"{bad}:2: samples:" in result.stderr
+
+
+def test_a_streamed_sine_is_interpolated_as_the_firmware_does():
+    # the OBC's LINEAR reference mode turns the 500 Hz setpoints into a 2 kHz ramp between
+    # them: the response is the one to the continuous sine (a 500 Hz staircase would kick the
+    # derivative every fourth tick and lag ~9 deg more at 0.5 Hz)
+    from bench.analysis import AnalysisSettings, sine_response
+    from bench.experiments import analyse_sine
+    from bench.setpoints import Sine
+    from sim_obc.simulate import simulate_waveform
+    from study import run as study_run
+
+    params = load_params(overrides={"seed": 5})
+    wave = Sine(amplitude_deg=10.0, freq_hz=1.0, cycles=3)
+    ref = study_run._reference(wave, 4, 2000.0)
+    steps = np.diff(np.rint(ref * 1000.0))
+    assert np.all(np.abs(steps) <= 40)  # mdeg per tick: a ramp, not 126 mdeg stairs
+    out, errors = study_run._simulate([params], ref, 4)
+    assert errors == [None]
+    run = study_run._Run(params, out, 0, 2000.0)
+    fin = analyse_sine(run, 1.0, AnalysisSettings(), params.driver.i_max_a)["fin"]  # type: ignore[arg-type]
+    data = simulate_waveform(params, "sine", 10.0, 1.0, 3.0)
+    direct = sine_response(data["t_s"], data["ref_deg"], data["pot_deg"], 1.0, settle_cycles=1)
+    assert fin.mag_db == pytest.approx(direct.mag_db, abs=0.05)
+    assert fin.phase_deg == pytest.approx(direct.phase_deg, abs=0.5)
