@@ -21,11 +21,14 @@ compiled kernel. Every plant's telemetry is **bit-for-bit** the one
 * the sensor noise is each plant's own ``PCG64(seed)`` stream, drawn in the same
   ``2 * NOISE_BLOCK`` blocks as :class:`~sim_obc.sensors.Sensors`.
 
-The kernel is compiled with numba (``pip install afc-bench[study]``) when it is installed
-(``benchmarks/study.py`` measures its speed against the single-plant emulator; with the
-default ``cos`` gear model the C library's ``atan(sinh(x))`` at every 10 kHz substep is most
-of the time). Without numba the same kernel runs as plain Python (same results, slower than
-the scalar emulator).
+The kernel is compiled with numba (``pip install afc-bench[study]``) when it is installed.
+``benchmarks/study.py`` measures it against the single-plant emulator: 10 to 16 times its
+speed per core here (550-820 simulated s per wall s on a loaded two-core machine), short of
+the 5,000 the study issue asks for. With the default ``cos`` gear model the C library's
+``atan(sinh(x))`` at every 10 kHz substep is most of the time (about 50 ns a call here; the
+``constant`` model runs about 3.5 times faster), and bit equality rules out replacing it.
+Without numba the same kernel runs as plain Python (same results, slower than the scalar
+emulator).
 
 Layout: the outer loop of the kernel is over plants and the inner one over the ticks of a
 chunk (4096 ticks, one noise block), so each plant's state stays in registers for a whole
