@@ -13,11 +13,11 @@ each frequency from rest (a campaign runs them one after the other, back at rest
 
 Row columns (:func:`columns`): ``sample``, ``seed``, ``status`` (``ok``, or ``failed``: the
 sample could not be simulated, e.g. a drawn value out of range), ``error``, ``passed`` (every
-test passed), ``param:KEY`` for each varied parameter, and per test and controller
-``TEST.CTRL.passed``, ``TEST.CTRL.error``, ``TEST.CTRL.METRIC`` (the fin metrics, named as
-the limit paths: ``rising.settling_time_s`` is the mean over the rising edges, as in
-results.json) and ``TEST.CTRL.limit:TEXT`` / ``TEST.CTRL.worst:TEXT`` (the limit's verdict and
-the worst value it checked).
+test passed), ``wall_s`` (its batch's wall time over its samples), ``param:KEY`` for each
+varied parameter, and per test and controller ``TEST.CTRL.passed``, ``TEST.CTRL.error``,
+``TEST.CTRL.METRIC`` (the fin metrics, named as the limit paths: ``rising.settling_time_s``
+is the mean over the rising edges, as in results.json) and ``TEST.CTRL.limit:TEXT`` /
+``TEST.CTRL.worst:TEXT`` (the limit's verdict and the worst value it checked).
 """
 
 from __future__ import annotations
