@@ -26,7 +26,7 @@ from bench.csvtext import HexColumn
 try:  # ISA-L's deflate: four times as fast as zlib's fastest level, at about its ratio
     from isal import isal_zlib as _zlib
 except ImportError:  # pragma: no cover - an install without it: zlib itself
-    import zlib as _zlib
+    import zlib as _zlib  # type: ignore[no-redef]
 
 __all__ = ["ZLIB_LEVEL", "write_mat"]
 
