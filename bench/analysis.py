@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields, is_dataclass
+from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -36,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "AnalysisSettings",
+    "BroadbandResponse",
     "DirectionSummary",
     "MetricStats",
     "SineResponse",
@@ -44,10 +45,12 @@ __all__ = [
     "SweepComparison",
     "SweepPoint",
     "SweepSummary",
+    "broadband_response",
     "compare_sweeps",
     "sine_response",
     "square_wave_metrics",
     "step_metrics",
+    "summarise_points",
     "summarise_sweep",
     "unwrap_phase_deg",
     "wrap_phase_deg",
@@ -989,6 +992,191 @@ def unwrap_phase_deg(phases_deg: ArrayLike) -> FloatArray:
 
 
 # --------------------------------------------------------------------------------------------
+# Broadband response (chirp, multisine)
+# --------------------------------------------------------------------------------------------
+
+#: A line whose coherence is below this is flagged (and not used for the figures of merit).
+COHERENCE_MIN = 0.9
+
+
+@dataclass(frozen=True)
+class BroadbandResponse(_ToDict):
+    """Closed-loop response at the lines of a broadband (periodic) excitation; definitions in
+    :func:`broadband_response`. Per-line values are tuples in the order of ``freq_hz``."""
+
+    freq_hz: tuple[float, ...]
+    mag_ratio: tuple[float, ...]
+    mag_db: tuple[float, ...]
+    phase_deg: tuple[float, ...]
+    """Wrapped to (-180, 180], deg (unwrapped across the sweep by :func:`summarise_points`)."""
+    coherence: tuple[float, ...]
+    low_coherence: tuple[bool, ...]
+    mag_db_uncertainty: tuple[float, ...]
+    phase_deg_uncertainty: tuple[float, ...]
+    segments: int
+    """Segments averaged (one period each, half overlapping)."""
+    segment_s: float
+    smoothing_bins: int
+    """Bins summed on each side of a line (frequency smoothing), so ``2 m + 1`` bins a line."""
+    averages: int
+    """``segments * (2 smoothing_bins + 1)``: the spectra averaged at each line."""
+    coherence_min: float
+    t_start_s: float
+    """Start of the analysed record (after the settling time), s."""
+    t_stop_s: float
+    """End of the last segment, exclusive, s."""
+    n_samples: int
+
+
+def broadband_response(
+    t_s: ArrayLike,
+    ref_deg: ArrayLike,
+    out_deg: ArrayLike,
+    freqs_hz: ArrayLike,
+    *,
+    period_s: float,
+    settle_s: float = 0.0,
+    smoothing_bins: int = 2,
+    coherence_min: float = COHERENCE_MIN,
+) -> BroadbandResponse:
+    """The frequency response ``H1 = Sxy / Sxx`` of ``out_deg`` to ``ref_deg`` at ``freqs_hz``,
+    from a periodic excitation (period ``period_s``: a periodic chirp or a multisine), and the
+    coherence of every line.
+
+    * Record: the samples from ``t_s[0] + settle_s`` (the transient discarded); it must be
+      evenly sampled (no telemetry gap) and hold at least one period.
+    * Spectra: ``scipy.signal.csd`` / ``welch`` with one-period segments (``nperseg`` =
+      ``period_s`` in samples, which must be whole), half overlapping, a rectangular window
+      and no detrending: on a periodic steady state every segment holds whole periods of every
+      line, so there is no leakage at the multiples of ``1 / period_s`` (the bins).
+    * Frequency smoothing (Daniell): at a line, ``Sxy``, ``Sxx`` and ``Syy`` are summed over the
+      ``2 m + 1`` bins centred on it (``m = smoothing_bins``, clipped at the ends). For a
+      linear system this changes nothing beyond noise, where ``H`` is smooth over the band;
+      for a nonlinear one (friction, backlash) it averages out the distortion products, which
+      a chirp puts at every bin with a phase that turns from bin to bin.
+    * ``H1 = sum Sxy / sum Sxx`` (the output over the reference: negative phase = lag);
+      ``coherence = |sum Sxy|^2 / (sum Sxx sum Syy)``; a line below ``coherence_min`` is
+      flagged ``low_coherence``.
+    * Uncertainty (random error of H1, Bendat & Piersol): ``e = sqrt(1 - g) / sqrt(2 n g)``
+      with ``g`` the coherence and ``n = averages``; ``mag_db_uncertainty = 20 log10(e) `` in
+      the small-error form ``(20 / ln 10) e`` dB, ``phase_deg_uncertainty = degrees(e)``.
+      Overlapping segments are not independent: these are indications, not bounds.
+
+    Raises ValueError naming the argument: malformed arrays, uneven sampling, a period that is
+    not a whole number of samples, too little data after ``settle_s``, a frequency that is not
+    a whole multiple of ``1 / period_s`` or not below Nyquist, or no excitation at a line.
+    """
+    t, sig = _signals(t_s, 8, ref_deg=ref_deg, out_deg=out_deg)
+    ref, out = sig["ref_deg"], sig["out_deg"]
+    period = _positive("period_s", period_s, "s")
+    settle = float(settle_s)
+    if not (math.isfinite(settle) and settle >= 0.0):
+        raise ValueError(f"settle_s: must be a finite number >= 0 in s, got {settle_s!r}")
+    if isinstance(smoothing_bins, bool) or not isinstance(smoothing_bins, int | np.integer):
+        raise ValueError(f"smoothing_bins: must be an integer >= 0, got {smoothing_bins!r}")
+    if smoothing_bins < 0:
+        raise ValueError(f"smoothing_bins: must be an integer >= 0, got {smoothing_bins!r}")
+    gamma_min = _fraction("coherence_min", coherence_min)
+    freqs = _series("freqs_hz", freqs_hz)
+    if freqs.size == 0 or np.any(freqs <= 0.0):
+        raise ValueError("freqs_hz: give at least one frequency, every one > 0 Hz")
+    dt = np.diff(t)
+    dt_med = float(np.median(dt))
+    uneven = np.flatnonzero(np.abs(dt - dt_med) > 0.01 * dt_med)
+    if uneven.size:
+        i = int(uneven[0])
+        raise ValueError(
+            f"t_s: not evenly sampled: a step of {dt[i]:.6g} s at t = {t[i]:.6g} s where the "
+            f"samples are {dt_med:.6g} s apart (a telemetry gap?); the broadband estimate "
+            "needs an unbroken record"
+        )
+    fs = 1.0 / dt_med
+    per_samples = period * fs
+    nperseg = round(per_samples)
+    if abs(per_samples - nperseg) > 1e-6 * per_samples or nperseg < 8:
+        raise ValueError(
+            f"period_s: {period!r} s is {per_samples:.6g} samples at {fs:g} Hz; it must be a "
+            "whole number of samples (>= 8)"
+        )
+    bins = freqs * period
+    index = np.rint(bins).astype(np.int64)
+    off_grid = np.flatnonzero(np.abs(bins - index) > 1e-6 * np.maximum(1.0, bins))
+    if off_grid.size or np.any(index < 1):
+        f_bad = float(freqs[off_grid[0]] if off_grid.size else freqs[np.argmin(index)])
+        raise ValueError(
+            f"freqs_hz: {f_bad!r} Hz is not a whole multiple of 1 / period_s = {1 / period:g} Hz"
+        )
+    if np.any(index >= nperseg // 2):
+        raise ValueError(
+            f"freqs_hz: {float(freqs.max())!r} Hz is not below the Nyquist frequency "
+            f"{fs / 2:g} Hz of the data"
+        )
+    start = int(np.searchsorted(t, t[0] + settle - 1e-9 * dt_med))
+    available = t.size - start
+    if available < nperseg:
+        raise ValueError(
+            f"t_s: {t[-1] - t[0] + dt_med:.6g} s of data hold no whole period of {period:g} s "
+            f"after the {settle:g} s settling time"
+        )
+    hop = nperseg - nperseg // 2
+    segments = 1 + (available - nperseg) // hop
+    used = nperseg + (segments - 1) * hop
+    x = ref[start : start + used]
+    y = out[start : start + used]
+    import scipy.signal
+
+    common: dict[str, Any] = dict(
+        fs=fs, window="boxcar", nperseg=nperseg, noverlap=nperseg // 2, detrend=False
+    )
+    _, pxy = scipy.signal.csd(x, y, **common)
+    _, pxx = scipy.signal.welch(x, **common)
+    _, pyy = scipy.signal.welch(y, **common)
+    m = int(smoothing_bins)
+    sxy = np.empty(index.size, dtype=np.complex128)
+    sxx = np.empty(index.size)
+    syy = np.empty(index.size)
+    for j, k in enumerate(index):
+        lo, hi = max(1, int(k) - m), min(pxx.size - 1, int(k) + m) + 1
+        sxy[j] = pxy[lo:hi].sum()
+        sxx[j] = pxx[lo:hi].sum()
+        syy[j] = pyy[lo:hi].sum()
+    floor = 1e-12 * float(np.max(pxx[1:])) if pxx.size > 1 else 0.0
+    dead = np.flatnonzero(sxx <= floor)
+    if dead.size:
+        raise ValueError(
+            f"ref_deg: no excitation at {float(freqs[dead[0]])!r} Hz in the analysed record"
+        )
+    h = sxy / sxx
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gamma = np.where(syy > 0.0, np.abs(sxy) ** 2 / (sxx * syy), 0.0)
+    gamma = np.clip(gamma, 0.0, 1.0)
+    averages = segments * (2 * m + 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        error = np.sqrt(1.0 - gamma) / np.sqrt(2.0 * averages * gamma)
+    mag = np.abs(h)
+    with np.errstate(divide="ignore"):
+        mag_db = 20.0 * np.log10(mag)
+    return BroadbandResponse(
+        freq_hz=tuple(float(f) for f in freqs),
+        mag_ratio=tuple(float(v) for v in mag),
+        mag_db=tuple(float(v) for v in mag_db),
+        phase_deg=tuple(float(wrap_phase_deg(math.degrees(math.atan2(v.imag, v.real)))) for v in h),
+        coherence=tuple(float(v) for v in gamma),
+        low_coherence=tuple(bool(v < gamma_min) for v in gamma),
+        mag_db_uncertainty=tuple(float(20.0 / math.log(10.0) * e) for e in error),
+        phase_deg_uncertainty=tuple(float(math.degrees(e)) for e in error),
+        segments=int(segments),
+        segment_s=nperseg / fs,
+        smoothing_bins=m,
+        averages=int(averages),
+        coherence_min=gamma_min,
+        t_start_s=float(t[start]),
+        t_stop_s=float(t[start]) + used / fs,
+        n_samples=int(used),
+    )
+
+
+# --------------------------------------------------------------------------------------------
 # Sweeps
 # --------------------------------------------------------------------------------------------
 
@@ -1007,6 +1195,11 @@ class SweepPoint(_ToDict):
     thd_pct: float
     saturated_pct: float
     rate_limited: bool
+    coherence: float = _NAN
+    """Of the broadband estimate at this line (:func:`broadband_response`); ``nan`` for a
+    stepped sine, which measures one frequency at a time."""
+    low_coherence: bool = False
+    """Coherence below the threshold: shown, but not used for the figures of merit."""
 
 
 @dataclass(frozen=True)
@@ -1065,46 +1258,72 @@ def summarise_sweep(
     if len(points) == 0:
         raise ValueError("points: the sweep is empty")
     drop = float(bandwidth_drop_db)
-    if not (math.isfinite(drop) and drop < 0.0):
-        raise ValueError(
-            f"bandwidth_drop_db: must be a negative number of dB, got {bandwidth_drop_db!r}"
-        )
-    ordered = sorted(points, key=lambda p: p.freq_hz)
-    freq = np.array([p.freq_hz for p in ordered])
-    dup = np.flatnonzero(np.diff(freq) <= 0.0)
-    if dup.size:
-        raise ValueError(f"points: two responses at {float(freq[dup[0]])!r} Hz")
-    mag = np.array([p.mag_db for p in ordered])
-    phase = unwrap_phase_deg([p.phase_deg for p in ordered])
-    sweep_points = tuple(
+    sweep_points = [
         SweepPoint(
             freq_hz=p.freq_hz,
             mag_ratio=p.mag_ratio,
             mag_db=p.mag_db,
-            phase_deg=float(ph),
+            phase_deg=p.phase_deg,
             mag_db_uncertainty=p.mag_db_uncertainty,
             phase_deg_uncertainty=p.phase_deg_uncertainty,
             thd_pct=p.thd_pct,
             saturated_pct=p.saturated_pct,
             rate_limited=p.rate_limited,
         )
-        for p, ph in zip(ordered, phase, strict=True)
+        for p in points
+    ]
+    return summarise_points(sweep_points, bandwidth_drop_db=drop)
+
+
+def summarise_points(
+    points: Sequence[SweepPoint], *, bandwidth_drop_db: float = -3.0
+) -> SweepSummary:
+    """:func:`summarise_sweep` on points already made (a broadband estimate's lines, phases
+    wrapped or not): sorted, the phase unwrapped, the figures of merit taken over the points
+    **not** flagged ``low_coherence`` (a flagged line is kept in ``points``, shown, never used:
+    with every line flagged the figures are ``nan``)."""
+    if len(points) == 0:
+        raise ValueError("points: the sweep is empty")
+    drop = float(bandwidth_drop_db)
+    if not (math.isfinite(drop) and drop < 0.0):
+        raise ValueError(
+            f"bandwidth_drop_db: must be a negative number of dB, got {bandwidth_drop_db!r}"
+        )
+    ordered = sorted(points, key=lambda p: p.freq_hz)
+    freq_all = np.array([p.freq_hz for p in ordered])
+    dup = np.flatnonzero(np.diff(freq_all) <= 0.0)
+    if dup.size:
+        raise ValueError(f"points: two responses at {float(freq_all[dup[0]])!r} Hz")
+    phase_all = unwrap_phase_deg([p.phase_deg for p in ordered])
+    sweep_points = tuple(
+        replace(p, phase_deg=float(ph)) for p, ph in zip(ordered, phase_all, strict=True)
     )
-    bandwidth = _first_fall_hz(freq, mag, drop)
-    lower_bound = bool(np.all(mag > drop))
-    limited = [p.freq_hz for p in ordered if p.rate_limited]
-    finite_mag = np.where(np.isfinite(mag), mag, -np.inf)
-    i_peak = int(np.argmax(finite_mag))
+    good = [p for p in sweep_points if not p.low_coherence]
+    freq = np.array([p.freq_hz for p in good])
+    mag = np.array([p.mag_db for p in good])
+    phase = np.array([p.phase_deg for p in good])
+    limited = [p.freq_hz for p in good if p.rate_limited]
+    if good:
+        finite_mag = np.where(np.isfinite(mag), mag, -np.inf)
+        i_peak = int(np.argmax(finite_mag))
+        bandwidth = _first_fall_hz(freq, mag, drop)
+        # above the sweep only if the highest line is one used (else: unknown, nan and False)
+        lower_bound = bool(np.all(mag > drop)) and not sweep_points[-1].low_coherence
+        phase_90 = _first_fall_hz(freq, phase, -90.0)
+        peak_mag, peak_freq = float(mag[i_peak]), float(freq[i_peak])
+    else:
+        bandwidth = phase_90 = peak_mag = peak_freq = _NAN
+        lower_bound = False
     return SweepSummary(
         points=sweep_points,
-        freq_min_hz=float(freq[0]),
-        freq_max_hz=float(freq[-1]),
+        freq_min_hz=float(freq_all[0]),
+        freq_max_hz=float(freq_all[-1]),
         bandwidth_hz=bandwidth,
         bandwidth_is_lower_bound=lower_bound,
         bandwidth_drop_db=drop,
-        phase_90_hz=_first_fall_hz(freq, phase, -90.0),
-        peak_mag_db=float(mag[i_peak]),
-        peak_freq_hz=float(freq[i_peak]),
+        phase_90_hz=phase_90,
+        peak_mag_db=peak_mag,
+        peak_freq_hz=peak_freq,
         first_rate_limited_hz=float(limited[0]) if limited else _NAN,
     )
 

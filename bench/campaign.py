@@ -19,9 +19,11 @@ limits = ["rising.settling_time_s < 0.6", "falling.overshoot_pct <= 5"]
 
 Gains: ``kp``, ``ki``, ``kd`` (V/deg, V/(deg s), V s/deg), ``feedback`` (encoder, pot),
 ``output_limit_v``. Sweep tests: ``freqs = "0.1:3.0:0.1"``, ``amplitude_deg``, ``cycles``,
-``settle_cycles``. Analysis: ``settling_band_deg`` (or ``settling_band_frac``),
-``rise_limits``, ``discard_edges``, ``settle_cycles``. Every other key is a waveform parameter
-(see ``bench.setpoints.parse_waveform``).
+``settle_cycles``, ``method`` (``stepped``, the default: one sine per frequency; ``chirp`` or
+``multisine``: one broadband record, see ``bench.experiments.broadband_waveform``).
+Analysis: ``settling_band_deg`` (or ``settling_band_frac``), ``rise_limits``,
+``discard_edges``, ``settle_cycles``. Every other key is a waveform parameter (see
+``bench.setpoints.parse_waveform``).
 
 Limits are ``PATH OP VALUE`` with OP one of ``< <= > >= ==``; PATH is a metric of the test's
 results, looked up in the fin (potentiometer) results unless it starts with ``motor_side.``.
@@ -55,14 +57,17 @@ from bench.errors import (
     UsageError,
 )
 from bench.experiments import (
+    SWEEP_METHODS,
     AnalysisSettings,
     analyse_sine,
     analyse_square,
     analyse_step,
+    broadband_waveform,
     compare_results,
     frequency_response_rows,
     parse_freqs,
     run_sweep,
+    sweep_duration_s,
     sweep_results,
     sweep_waveforms,
 )
@@ -101,7 +106,7 @@ ANALYSIS_KEYS = {
     "rate_limit_deg_s",
 }
 TEST_KEYS = {"name", "kind", "repetitions", "limits", "description"}
-SWEEP_KEYS = {"freqs", "amplitude_deg", "offset_deg", "cycles"}
+SWEEP_KEYS = {"freqs", "amplitude_deg", "offset_deg", "cycles", "method"}
 CAMPAIGN_KEYS = {"name", "description", "defaults", "test"}
 _OPS: dict[str, Callable[[float, float], bool]] = {
     "<=": operator.le,
@@ -324,6 +329,12 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             sweep[key] = number_type(value)
         if sweep["cycles"] < 1:
             raise _KeyProblem("cycles", f"must be >= 1; got {sweep['cycles']}")
+        method = waveform_params.get("method", "stepped")
+        if method not in SWEEP_METHODS:
+            raise _KeyProblem(
+                "method", f"must be one of {', '.join(SWEEP_METHODS)}; got {method!r}"
+            )
+        sweep["method"] = method
         peak = abs(sweep["amplitude_deg"]) + abs(sweep["offset_deg"])
         if peak > p.FIN_LIMIT_DEG:
             raise _KeyProblem(
@@ -340,13 +351,21 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
                 f"the {MAX_DURATION_S:g} s a test may stream",
             )
         try:
-            sweep_waveforms(
-                sweep["freqs_hz"],
-                amplitude_deg=sweep["amplitude_deg"],
-                offset_deg=sweep["offset_deg"],
-                cycles=cycles_per_point,
-            )
-        except SetpointLimitError as error:
+            if method == "stepped":
+                sweep_waveforms(
+                    sweep["freqs_hz"],
+                    amplitude_deg=sweep["amplitude_deg"],
+                    offset_deg=sweep["offset_deg"],
+                    cycles=cycles_per_point,
+                )
+            else:
+                broadband_waveform(
+                    method,
+                    sweep["freqs_hz"],
+                    amplitude_deg=sweep["amplitude_deg"],
+                    offset_deg=sweep["offset_deg"],
+                )
+        except (SetpointLimitError, UsageError) as error:
             raise _KeyProblem("freqs", str(error)) from None
         waveform_params = {}
     spec = TestSpec(
@@ -499,9 +518,10 @@ def campaign_duration_s(campaign: Campaign) -> float:
     for spec in campaign.tests:
         runs = spec.repetitions * len(spec.controllers)
         if spec.kind == "sweep":
-            per = sum(
-                (math.ceil(spec.settings.settle_cycles) + spec.sweep["cycles"]) / f
-                for f in spec.sweep["freqs_hz"]
+            per = sweep_duration_s(
+                spec.sweep["method"],
+                spec.sweep["freqs_hz"],
+                cycles_per_point=math.ceil(spec.settings.settle_cycles) + spec.sweep["cycles"],
             )
         else:
             per = spec.waveform().duration_s
@@ -627,6 +647,7 @@ def _run_sweep_test(
                 cycles=spec.sweep["cycles"],
                 settings=spec.settings,
                 progress=step_progress,
+                method=spec.sweep["method"],
             )
         )
     if sweep_rows is not None:
@@ -646,7 +667,11 @@ def _run_sweep_test(
     return replace(
         head,
         sweep=SweepSpec(
-            tuple(sweep["freqs_hz"]), sweep["amplitude_deg"], sweep["offset_deg"], sweep["cycles"]
+            tuple(sweep["freqs_hz"]),
+            sweep["amplitude_deg"],
+            sweep["offset_deg"],
+            sweep["cycles"],
+            method=sweep["method"],
         ),
         controllers=results,
         comparison=compare_results(sweeps[0], sweeps[1]) if len(sweeps) == 2 else None,

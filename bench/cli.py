@@ -212,6 +212,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--settle-cycles", type=_non_negative_int, default=1, help="cycles discarded per frequency"
     )
     sweep.add_argument("--compare", action="store_true", help="run both pid and mpid")
+    sweep.add_argument(
+        "--method",
+        choices=("stepped", "chirp", "multisine"),
+        default="stepped",
+        help="stepped: one sine per frequency (the paper's, default); chirp (periodic, "
+        "logarithmic) or multisine (Schroeder phases): one broadband record, H1 = Sxy/Sxx "
+        "with the coherence of every line (--cycles and --settle-cycles are the stepped "
+        "sine's)",
+    )
     for test_parser in (*tests, sweep):
         _add_junit_option(test_parser)
 
@@ -432,6 +441,7 @@ def _cli_test_spec(args: argparse.Namespace) -> TestSpec:
             amplitude_deg=args.amplitude_deg,
             cycles=args.cycles,
             settle_cycles=args.settle_cycles,
+            method=args.method,
         )
         raw["controllers"] = ["pid", "mpid"] if args.compare else [args.controller]
     else:

@@ -13,6 +13,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from bench.analysis import SIGNALS, AnalysisSettings
 from bench.errors import SetpointLimitError, UsageError
 from bench.results import SquareResult, SweepComparisonResult, SweepResult
 from bench.runner import BenchSession, WaveformRun, gains_of, run_waveform
-from bench.setpoints import Sine, Waveform, check_limits
+from bench.setpoints import Multisine, PeriodicChirp, Sine, Waveform, check_limits
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 MAX_SWEEP_POINTS = 1000  # frequencies in one sweep (the paper's has 30)
@@ -42,7 +43,24 @@ FREQUENCY_RESPONSE_COLUMNS = (
     "cycles_used",
     "motor_side_mag_db",
     "motor_side_phase_deg",
+    "coherence",
+    "low_coherence",
+    "method",
 )
+#: How a sweep measures: one sine per frequency (the paper's), or one broadband record.
+SWEEP_METHODS = ("stepped", "chirp", "multisine")
+#: Broadband sweeps: the transient discarded before the first segment, s; the segments (one
+#: period each, half overlapping, so the record is settle + (segments + 1) / 2 periods); the
+#: bins summed either side of a line (frequency smoothing, see analysis.broadband_response).
+BROADBAND_SETTLE_S = 2.0
+BROADBAND_SEGMENTS = 2
+BROADBAND_SMOOTHING_BINS = 2
+#: The longest period a broadband sweep may need (its frequencies' common spacing), s.
+MAX_BROADBAND_PERIOD_S = 100.0
+#: The periodic chirp's band around the sweep's: from CHIRP_LOW_FRAC of the lowest frequency
+#: to at least CHIRP_HIGH_FRAC of the highest (so the smoothing has excitation at the edges).
+CHIRP_LOW_FRAC = 0.75
+CHIRP_HIGH_FRAC = 1.2
 
 
 def analyse_square(run: WaveformRun, settings: AnalysisSettings) -> dict[str, SquareResult]:
@@ -150,13 +168,139 @@ def parse_freqs(text: str) -> list[float]:
 
 @dataclass(frozen=True)
 class SweepRun:
+    """One controller's sweep: a stepped sine (a run and a SineResponse per frequency) or a
+    broadband one (one run, a BroadbandResponse per signal)."""
+
     controller: str
     config: p.ConfigReport
     runs: tuple[WaveformRun, ...]
     responses: tuple[dict[str, analysis.SineResponse], ...]
+    method: str = "stepped"
+    broadband: dict[str, analysis.BroadbandResponse] | None = None
+    broadband_points: dict[str, tuple[analysis.SweepPoint, ...]] | None = None
+    obc_time_s: float = math.nan
+    """OBC time the sweep took, from the first run's start to the last one's end (the fin's
+    returns to rest and the arming between runs included), s."""
+    amplitude_deg: float = math.nan
 
     def summary(self, signal: str = "fin") -> analysis.SweepSummary:
+        if self.broadband_points is not None:
+            return analysis.summarise_points(self.broadband_points[signal])
         return analysis.summarise_sweep([r[signal] for r in self.responses])
+
+    def cycles_used(self) -> list[int]:
+        """Per frequency (increasing): the cycles analysed."""
+        if self.broadband is not None:
+            fin = self.broadband["fin"]
+            record_s = fin.t_stop_s - fin.t_start_s
+            return [round(f * record_s) for f in sorted(fin.freq_hz)]
+        ordered = sorted(self.responses, key=lambda r: r["fin"].freq_hz)
+        return [r["fin"].cycles_used for r in ordered]
+
+
+def broadband_points(
+    response: analysis.BroadbandResponse,
+    *,
+    saturated_pct: float = math.nan,
+    rate_limited: Sequence[bool] | None = None,
+) -> tuple[analysis.SweepPoint, ...]:
+    """The lines of a broadband estimate as sweep points (no THD: the lines share the record)."""
+    limited = list(rate_limited) if rate_limited is not None else [False] * len(response.freq_hz)
+    return tuple(
+        analysis.SweepPoint(
+            freq_hz=f,
+            mag_ratio=response.mag_ratio[i],
+            mag_db=response.mag_db[i],
+            phase_deg=response.phase_deg[i],
+            mag_db_uncertainty=response.mag_db_uncertainty[i],
+            phase_deg_uncertainty=response.phase_deg_uncertainty[i],
+            thd_pct=math.nan,
+            saturated_pct=saturated_pct,
+            rate_limited=bool(limited[i]),
+            coherence=response.coherence[i],
+            low_coherence=response.low_coherence[i],
+        )
+        for i, f in enumerate(response.freq_hz)
+    )
+
+
+def broadband_period_s(freqs_hz: Sequence[float]) -> float:
+    """The period whose harmonics hold every frequency: 1 / their common spacing (the largest
+    frequency of which each is a whole multiple, to 1e-6 Hz). UsageError if it is longer
+    than MAX_BROADBAND_PERIOD_S."""
+    fractions = [Fraction(f).limit_denominator(1_000_000) for f in freqs_hz]
+    spacing = fractions[0]
+    for value in fractions[1:]:
+        spacing = Fraction(
+            math.gcd(spacing.numerator * value.denominator, value.numerator * spacing.denominator),
+            spacing.denominator * value.denominator,
+        )
+    period = float(1 / spacing)
+    if period > MAX_BROADBAND_PERIOD_S:
+        raise UsageError(
+            f"the frequencies' common spacing is {float(spacing):.6g} Hz, which needs a "
+            f"{period:.6g} s period, more than the {MAX_BROADBAND_PERIOD_S:g} s a broadband "
+            "sweep may use; put the frequencies on a coarser grid (e.g. multiples of 0.1 Hz)"
+        )
+    return period
+
+
+def broadband_waveform(
+    method: str,
+    freqs_hz: Sequence[float],
+    *,
+    amplitude_deg: float,
+    offset_deg: float = 0.0,
+    settle_s: float = BROADBAND_SETTLE_S,
+    segments: int = BROADBAND_SEGMENTS,
+) -> tuple[Waveform, float]:
+    """The excitation of a broadband sweep and its period: a periodic log chirp over the band
+    (CHIRP_LOW_FRAC, CHIRP_HIGH_FRAC) or a Schroeder multisine with a line at every frequency;
+    checked against the fin and setpoint-rate limits like every sweep."""
+    if method not in ("chirp", "multisine"):
+        raise UsageError(f"method: {method!r} is not a broadband method (chirp, multisine)")
+    freqs = sorted(float(f) for f in freqs_hz)
+    period = broadband_period_s(freqs)
+    duration = settle_s + 0.5 * (segments + 1) * period
+    waveform: Waveform
+    if method == "chirp":
+        waveform = PeriodicChirp.spanning(
+            amplitude_deg,
+            CHIRP_LOW_FRAC * freqs[0],
+            CHIRP_HIGH_FRAC * freqs[-1],
+            period,
+            duration,
+            offset_deg,
+        )
+    else:
+        waveform = Multisine(amplitude_deg, tuple(freqs), period, duration, offset_deg)
+    try:
+        check_limits(
+            waveform, fin_limit_deg=p.FIN_LIMIT_DEG, rate_limit_deg_s=MAX_SETPOINT_RATE_DEG_S
+        )
+    except SetpointLimitError as error:
+        raise SetpointLimitError(
+            f"the {method} of the sweep: {error}",
+            limit=error.limit,
+            value=error.value,
+            limit_value=error.limit_value,
+            excess=error.excess,
+        ) from None
+    return waveform, period
+
+
+def sweep_duration_s(
+    method: str,
+    freqs_hz: Sequence[float],
+    *,
+    cycles_per_point: int,
+    settle_s: float = BROADBAND_SETTLE_S,
+) -> float:
+    """The OBC time a sweep streams (without the returns to rest), s."""
+    if method == "stepped":
+        return sum(cycles_per_point / f for f in freqs_hz)
+    period = broadband_period_s(freqs_hz)
+    return settle_s + 0.5 * (BROADBAND_SEGMENTS + 1) * period
 
 
 def sweep_waveforms(
@@ -196,8 +340,23 @@ def run_sweep(
     cycles: int,
     settings: AnalysisSettings,
     progress: Callable[[float, str], None] | None = None,
+    method: str = "stepped",
 ) -> SweepRun:
-    """One sine test per frequency (settle cycles + measured cycles), analysed as it goes."""
+    """One sine test per frequency (settle cycles + measured cycles), analysed as it goes;
+    or, for ``method`` chirp or multisine, one broadband run (:func:`run_broadband_sweep`)."""
+    if method != "stepped":
+        return run_broadband_sweep(
+            session,
+            config,
+            freqs_hz,
+            method=method,
+            amplitude_deg=amplitude_deg,
+            offset_deg=offset_deg,
+            progress=progress,
+        )
+    link = session.link
+    assert link is not None and link.ident is not None
+    ticks_before = link.obc_ticks_elapsed
     waveforms = sweep_waveforms(
         freqs_hz,
         amplitude_deg=amplitude_deg,
@@ -208,8 +367,6 @@ def run_sweep(
     done_s = 0.0
     runs, responses = [], []
     controller = p.ControllerKind(config.controller).name.lower()
-    link = session.link
-    assert link is not None and link.ident is not None
     max_current_a = link.ident.max_current_a
     report = None
     for freq, waveform in zip(freqs_hz, waveforms, strict=True):
@@ -228,7 +385,84 @@ def run_sweep(
         responses.append(analyse_sine(run, freq, settings, max_current_a))
         done_s += waveform.duration_s
     assert report is not None
-    return SweepRun(controller, report, tuple(runs), tuple(responses))
+    obc_time_s = (link.obc_ticks_elapsed - ticks_before) / link.ident.tick_rate_hz
+    return SweepRun(
+        controller,
+        report,
+        tuple(runs),
+        tuple(responses),
+        obc_time_s=obc_time_s,
+        amplitude_deg=amplitude_deg,
+    )
+
+
+def run_broadband_sweep(
+    session: BenchSession,
+    config: p.Config,
+    freqs_hz: Sequence[float],
+    *,
+    method: str,
+    amplitude_deg: float,
+    offset_deg: float = 0.0,
+    progress: Callable[[float, str], None] | None = None,
+) -> SweepRun:
+    """One periodic chirp or multisine run over the band, analysed at ``freqs_hz`` for the fin
+    and the motor side (``analysis.broadband_response``)."""
+    waveform, period_s = broadband_waveform(
+        method, freqs_hz, amplitude_deg=amplitude_deg, offset_deg=offset_deg
+    )
+    link = session.link
+    assert link is not None and link.ident is not None
+    ticks_before = link.obc_ticks_elapsed
+    controller = p.ControllerKind(config.controller).name.lower()
+
+    def run_progress(fraction: float) -> None:
+        if progress is not None:
+            progress(fraction, method)
+
+    run = run_waveform(
+        session, f"sweep {controller} {method}", waveform, config, progress=run_progress
+    )
+    obc_time_s = (link.obc_ticks_elapsed - ticks_before) / link.ident.tick_rate_hz
+    tel = run.telemetry
+    freqs = sorted(float(f) for f in freqs_hz)
+    responses = {}
+    points = {}
+    for name, column in SIGNALS.items():
+        response = analysis.broadband_response(
+            tel.t_s,
+            tel.ref_deg,
+            getattr(tel, column),
+            freqs,
+            period_s=period_s,
+            settle_s=BROADBAND_SETTLE_S,
+            smoothing_bins=BROADBAND_SMOOTHING_BINS,
+        )
+        window = (tel.t_s >= response.t_start_s) & (tel.t_s < response.t_stop_s)
+        limit_a = link.ident.max_current_a
+        saturated = 100.0 * float(np.mean(np.abs(tel.current_a[window]) >= 0.99 * limit_a))
+        limited_at = tel.rate_limited[window]
+        if isinstance(waveform, PeriodicChirp):
+            # a line is rate-limited if the OBC said so while the chirp was within its band
+            t0 = float(tel.t_s[0])
+            inst = waveform.instantaneous_freq_hz(tel.t_s[window] - t0)
+            half_band = (BROADBAND_SMOOTHING_BINS + 0.5) / period_s
+            limited = [bool(np.any(limited_at & (np.abs(inst - f) <= half_band))) for f in freqs]
+        else:
+            limited = [bool(np.any(limited_at))] * len(freqs)
+        responses[name] = response
+        points[name] = broadband_points(response, saturated_pct=saturated, rate_limited=limited)
+    return SweepRun(
+        controller,
+        run.config,
+        (run,),
+        (),
+        method=method,
+        broadband=responses,
+        broadband_points=points,
+        obc_time_s=obc_time_s,
+        amplitude_deg=amplitude_deg,
+    )
 
 
 def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
@@ -236,11 +470,8 @@ def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
     for sweep in sweeps:
         summary = sweep.summary("fin")
         motor = sweep.summary("motor_side")
-        for point, motor_point, response in zip(
-            summary.points,
-            motor.points,
-            sorted(sweep.responses, key=lambda r: r["fin"].freq_hz),
-            strict=True,
+        for point, motor_point, cycles in zip(
+            summary.points, motor.points, sweep.cycles_used(), strict=True
         ):
             rows.append(
                 {
@@ -254,9 +485,12 @@ def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
                     "mag_ratio": point.mag_ratio,
                     "mag_db_uncertainty": point.mag_db_uncertainty,
                     "phase_deg_uncertainty": point.phase_deg_uncertainty,
-                    "cycles_used": response["fin"].cycles_used,
+                    "cycles_used": cycles,
                     "motor_side_mag_db": motor_point.mag_db,
                     "motor_side_phase_deg": motor_point.phase_deg,
+                    "coherence": point.coherence,
+                    "low_coherence": point.low_coherence,
+                    "method": sweep.method,
                 }
             )
     return rows
@@ -290,6 +524,8 @@ def sweep_results(sweep: SweepRun) -> SweepResult:
         fin=fin,
         motor_side=sweep.summary("motor_side"),
         runs=tuple(run.summary() for run in sweep.runs),
+        method=sweep.method,
+        obc_time_s=sweep.obc_time_s,
     )
 
 

@@ -350,6 +350,7 @@ class SweepSpec:
     amplitude_deg: float
     offset_deg: float
     cycles: int
+    method: str = "stepped"  # stepped (one sine per frequency), chirp or multisine
 
 
 @dataclass(frozen=True)
@@ -367,6 +368,8 @@ class SweepResult:
     fin: SweepSummary
     motor_side: SweepSummary
     runs: tuple[RunRecord, ...]
+    method: str = "stepped"  # stepped, chirp or multisine
+    obc_time_s: float = math.nan  # OBC time the sweep took (rests and arming included)
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,8 @@ from bench.errors import ProfileFormatError, SetpointLimitError, UsageError
 __all__ = [
     "Chirp",
     "CustomProfile",
+    "Multisine",
+    "PeriodicChirp",
     "ProfileFormatError",
     "Ramp",
     "SetpointLimitError",
@@ -498,6 +500,261 @@ class Chirp(Waveform):
         return _nyquist_problem(self.kind, max(self.f0_hz, self.f1_hz), sample_rate_hz)
 
 
+#: Grid of the peak and rate bounds of a multisine: points per period of its highest line.
+MULTISINE_GRID_PER_LINE_PERIOD = 256
+
+
+@dataclass(frozen=True)
+class PeriodicChirp(Waveform):
+    """Logarithmic chirp ``offset_deg + amplitude_deg * sin(phase(t))`` from ``f0_hz`` to
+    ``f1_hz`` over ``period_s``, repeated for ``duration_s`` (which need not be a whole number
+    of periods). Instantaneous frequency ``f0 (f1 / f0) ** (tau / period_s)``, ``tau`` the time
+    within the period. Each period holds a whole number of cycles,
+    ``period_s (f1 - f0) / ln(f1 / f0)``, so it ends on the offset where the next one begins
+    (no jump; the rate steps from ``2 pi A f1`` to ``2 pi A f0``) and the steady-state response
+    is periodic: the frequency-response estimate over whole periods is then free of leakage at
+    the multiples of ``1 / period_s``. :meth:`spanning` picks ``f1_hz`` for a band."""
+
+    kind: ClassVar[str] = "periodic_chirp"
+    amplitude_deg: float
+    f0_hz: float
+    f1_hz: float
+    period_s: float
+    duration_s: float
+    offset_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        k = self.kind
+        _set(self, "amplitude_deg", _non_negative(k, "amplitude_deg", self.amplitude_deg, "deg"))
+        _set(self, "f0_hz", _positive(k, "f0_hz", self.f0_hz, "Hz"))
+        _set(self, "f1_hz", _positive(k, "f1_hz", self.f1_hz, "Hz"))
+        _set(self, "period_s", _positive(k, "period_s", self.period_s, "s"))
+        _set(self, "duration_s", _positive(k, "duration_s", self.duration_s, "s"))
+        _set(self, "offset_deg", _number(k, "offset_deg", self.offset_deg, "deg"))
+        if not self.f1_hz > self.f0_hz * (1.0 + 1e-9):
+            raise UsageError(
+                f"{k}: f1_hz must be above f0_hz (a rising sweep), got f0_hz {self.f0_hz:g} Hz "
+                f"and f1_hz {self.f1_hz:g} Hz"
+            )
+        cycles = self.cycles_per_period
+        if abs(cycles - round(cycles)) > 1e-6 * max(1.0, cycles) or round(cycles) < 1:
+            suggestion = _chirp_f1_hz(self.f0_hz, self.f1_hz, self.period_s)
+            raise UsageError(
+                f"{k}: f0_hz {self.f0_hz:g} Hz to f1_hz {self.f1_hz:g} Hz over period_s "
+                f"{self.period_s:g} s gives {cycles:.6g} cycles per period; it needs a whole "
+                f"number (f1_hz {suggestion:.9g} Hz gives {math.ceil(cycles - 1e-6)})"
+            )
+
+    @property
+    def cycles_per_period(self) -> float:
+        """Cycles in one period: ``period_s (f1 - f0) / ln(f1 / f0)``."""
+        return self.period_s * (self.f1_hz - self.f0_hz) / math.log(self.f1_hz / self.f0_hz)
+
+    @classmethod
+    def spanning(
+        cls,
+        amplitude_deg: float,
+        f_low_hz: float,
+        f_high_hz: float,
+        period_s: float,
+        duration_s: float,
+        offset_deg: float = 0.0,
+    ) -> PeriodicChirp:
+        """The chirp from ``f_low_hz`` whose ``f1_hz`` is the lowest at or above
+        ``f_high_hz`` giving a whole number of cycles per period."""
+        k = cls.kind
+        low = _positive(k, "f_low_hz", f_low_hz, "Hz")
+        high = _positive(k, "f_high_hz", f_high_hz, "Hz")
+        if not high > low:
+            raise UsageError(f"{k}: f_high_hz {high:g} Hz must be above f_low_hz {low:g} Hz")
+        period = _positive(k, "period_s", period_s, "s")
+        return cls(
+            amplitude_deg, low, _chirp_f1_hz(low, high, period), period, duration_s, offset_deg
+        )
+
+    def _sample(self, t: FloatArray) -> FloatArray:
+        log_ratio = math.log(self.f1_hz / self.f0_hz)
+        tau = np.mod(t, self.period_s)
+        phase = (
+            2.0
+            * math.pi
+            * self.f0_hz
+            * self.period_s
+            / log_ratio
+            * np.expm1(log_ratio * tau / self.period_s)
+        )
+        return self.offset_deg + self.amplitude_deg * np.sin(phase)
+
+    def instantaneous_freq_hz(self, t_s: ArrayLike) -> FloatArray:
+        """Instantaneous frequency at ``t_s``, Hz."""
+        tau = np.mod(np.asarray(t_s, dtype=np.float64), self.period_s) / self.period_s
+        return self.f0_hz * (self.f1_hz / self.f0_hz) ** tau
+
+    def final_deg(self) -> float:
+        return float(self._sample(np.array([self.duration_s * (1.0 - 1e-12)]))[0])
+
+    def peak_abs_deg(self) -> float:
+        return abs(self.offset_deg) + self.amplitude_deg
+
+    def max_rate_deg_s(self) -> float:
+        """``2 pi amplitude_deg f1_hz`` (reached at the end of each period)."""
+        return 2.0 * math.pi * self.amplitude_deg * self.f1_hz
+
+    def _stream_problem(self, sample_rate_hz: float) -> tuple[str, float, float] | None:
+        return _nyquist_problem(self.kind, self.f1_hz, sample_rate_hz)
+
+
+def _chirp_f1_hz(f0_hz: float, f_high_hz: float, period_s: float) -> float:
+    """The lowest ``f1 >= f_high_hz`` with a whole number of log-chirp cycles per period."""
+    from scipy.optimize import brentq
+
+    def cycles(f1: float) -> float:
+        return period_s * (f1 - f0_hz) / math.log(f1 / f0_hz)
+
+    if f_high_hz <= f0_hz:
+        f_high_hz = f0_hz * (1.0 + 1e-6)
+    wanted = max(1, math.ceil(cycles(f_high_hz) - 1e-9))
+    high = f_high_hz
+    while cycles(high) < wanted:
+        high *= 2.0
+    return float(brentq(lambda f1: cycles(f1) - wanted, f_high_hz, high, xtol=1e-13, rtol=1e-15))
+
+
+@dataclass(frozen=True)
+class Multisine(Waveform):
+    """Sum of equal-amplitude sines at ``freqs_hz`` (each a whole multiple of ``1 / period_s``)
+    with Schroeder phases ``-pi k (k - 1) / N`` (line ``k`` of ``N`` by increasing frequency:
+    a low crest factor), repeated for ``duration_s``; ``offset_deg`` added. The time origin is
+    moved to a rising zero crossing of the sum, so the stream begins at the offset without a
+    jump. ``amplitude_deg`` is the peak: the sum is scaled so that a bound on its peak
+    (the largest of ``MULTISINE_GRID_PER_LINE_PERIOD`` samples per period of the highest line,
+    widened by the Bernstein bound on what lies between samples: under 0.01 %) equals it.
+    ``line_amplitude_deg`` is each line's amplitude, ``max_rate_deg_s()`` a bound of the same
+    kind on the slope."""
+
+    kind: ClassVar[str] = "multisine"
+    # derived in __post_init__, per instance (not fields: to_dict() and parse_waveform() see
+    # only the parameters); ClassVar only keeps them out of the dataclass's fields
+    _harmonics: ClassVar[FloatArray]
+    _phases: ClassVar[FloatArray]
+    _shift: ClassVar[float]
+    _scale: ClassVar[float]
+    _rate_bound: ClassVar[float]
+    amplitude_deg: float
+    freqs_hz: tuple[float, ...]
+    period_s: float
+    duration_s: float
+    offset_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        k = self.kind
+        _set(self, "amplitude_deg", _non_negative(k, "amplitude_deg", self.amplitude_deg, "deg"))
+        _set(self, "period_s", _positive(k, "period_s", self.period_s, "s"))
+        _set(self, "duration_s", _positive(k, "duration_s", self.duration_s, "s"))
+        _set(self, "offset_deg", _number(k, "offset_deg", self.offset_deg, "deg"))
+        lines = self.freqs_hz
+        if isinstance(lines, str | bytes) or not isinstance(lines, Iterable):
+            raise UsageError(
+                f"{k}: freqs_hz must be a sequence of frequencies in Hz, got {lines!r}"
+            )
+        freqs = tuple(sorted(_positive(k, "freqs_hz", f, "Hz") for f in lines))
+        if not freqs:
+            raise UsageError(f"{k}: freqs_hz must hold at least one frequency (Hz)")
+        if len(freqs) > 1000:
+            raise UsageError(f"{k}: freqs_hz holds {len(freqs)} lines, more than 1000")
+        harmonics = []
+        for f in freqs:
+            h = f * self.period_s
+            if abs(h - round(h)) > 1e-6 * max(1.0, h) or round(h) < 1:
+                raise UsageError(
+                    f"{k}: freqs_hz {f:g} Hz is not a whole multiple of 1 / period_s = "
+                    f"{1.0 / self.period_s:g} Hz"
+                )
+            harmonics.append(round(h))
+        if len(set(harmonics)) != len(harmonics):
+            raise UsageError(f"{k}: freqs_hz names a line twice: {list(freqs)!r}")
+        _set(self, "freqs_hz", freqs)
+        n = len(harmonics)
+        index = np.arange(1, n + 1)
+        phases = -math.pi * index * (index - 1) / n
+        _set(self, "_harmonics", np.asarray(harmonics, dtype=np.float64))
+        _set(self, "_phases", phases)
+        top = max(harmonics)
+        grid_n = MULTISINE_GRID_PER_LINE_PERIOD * top
+        grid = np.arange(grid_n) / grid_n  # one period, in periods
+        unit = self._unit_sum(grid, 0.0)
+        # a rising zero crossing of the sum becomes t = 0
+        crossing = np.flatnonzero((unit[:-1] < 0.0) & (unit[1:] >= 0.0))
+        if crossing.size:
+            i = int(crossing[0])
+            frac = unit[i] / (unit[i] - unit[i + 1])
+            shift = (i + frac) / grid_n
+            shift = _refine_zero(
+                lambda x: float(self._unit_sum(np.array([x]), 0.0)[0]), shift, 1.0 / grid_n
+            )
+        else:
+            shift = 0.0
+        _set(self, "_shift", shift)
+        # Bernstein: a trigonometric polynomial of degree `top` whose samples on this grid stay
+        # within m stays within m / (1 - (pi top / grid_n)^2 / 2)
+        widen = 1.0 / (1.0 - 0.5 * (math.pi * top / grid_n) ** 2)
+        peak = float(np.max(np.abs(self._unit_sum(grid, shift)))) * widen
+        slope = float(np.max(np.abs(self._unit_slope(grid, shift)))) * widen
+        scale = self.amplitude_deg / peak if peak > 0.0 else 0.0
+        _set(self, "_scale", scale)
+        _set(self, "_rate_bound", scale * slope / self.period_s)
+
+    def _unit_sum(self, x_periods: FloatArray, shift: float) -> FloatArray:
+        angle = 2.0 * math.pi * np.multiply.outer(x_periods + shift, self._harmonics)
+        return np.asarray(np.sin(angle + self._phases).sum(axis=-1), dtype=np.float64)
+
+    def _unit_slope(self, x_periods: FloatArray, shift: float) -> FloatArray:
+        """d(unit sum)/d(x) per period."""
+        angle = 2.0 * math.pi * np.multiply.outer(x_periods + shift, self._harmonics)
+        weights = 2.0 * math.pi * self._harmonics
+        return np.asarray((np.cos(angle + self._phases) * weights).sum(axis=-1), dtype=np.float64)
+
+    @property
+    def line_amplitude_deg(self) -> float:
+        """The amplitude of each line, deg."""
+        return float(self._scale)
+
+    @property
+    def phases_rad(self) -> tuple[float, ...]:
+        """Schroeder phases of the lines at the original origin (before the shift), rad."""
+        return tuple(float(v) for v in self._phases)
+
+    def _sample(self, t: FloatArray) -> FloatArray:
+        x = np.mod(t / self.period_s, 1.0)
+        return self.offset_deg + self._scale * self._unit_sum(x, self._shift)
+
+    def final_deg(self) -> float:
+        return float(self._sample(np.array([self.duration_s * (1.0 - 1e-12)]))[0])
+
+    def peak_abs_deg(self) -> float:
+        return abs(self.offset_deg) + self.amplitude_deg
+
+    def max_rate_deg_s(self) -> float:
+        """Bound on the slope (see the class), deg/s."""
+        return float(self._rate_bound)
+
+    def _stream_problem(self, sample_rate_hz: float) -> tuple[str, float, float] | None:
+        return _nyquist_problem(self.kind, max(self.freqs_hz), sample_rate_hz)
+
+
+def _refine_zero(function: Any, x0: float, width: float) -> float:
+    """A zero of ``function`` bracketed within ``x0 +- width`` (bisection), else ``x0``."""
+    from scipy.optimize import brentq
+
+    a, b = x0 - width, x0 + width
+    try:
+        if function(a) * function(b) < 0.0:
+            return float(brentq(function, a, b, xtol=1e-15))
+    except ValueError:
+        pass
+    return x0
+
+
 @dataclass(frozen=True)
 class Ramp(Waveform):
     """Straight line from ``start_deg`` at t = 0 to ``end_deg`` at ``duration_s``.
@@ -702,14 +959,26 @@ def _csv_number(path: str, line: int, column: str, text: str) -> float:
 
 
 _REGISTRY: dict[str, type[Waveform]] = {
-    cls.kind: cls for cls in (Square, Sine, Step, Staircase, Chirp, Ramp, CustomProfile)
+    cls.kind: cls
+    for cls in (
+        Square,
+        Sine,
+        Step,
+        Staircase,
+        Chirp,
+        PeriodicChirp,
+        Multisine,
+        Ramp,
+        CustomProfile,
+    )
 }
 
 
 def parse_waveform(kind: str, **kwargs: Any) -> Waveform:
     """Build a waveform from its name and parameters (CLI, campaign files, session metadata).
 
-    ``kind`` is one of chirp, custom, ramp, sine, square, staircase, step (case-insensitive);
+    ``kind`` is one of chirp, custom, multisine, periodic_chirp, ramp, sine, square,
+    staircase, step (case-insensitive);
     the keyword arguments are the dataclass's constructor parameters. ``duration_s`` may also
     be given where it is derived, and must then agree. Extra forms: staircase with
     ``step_deg``, ``n_steps``, ``dwell_s`` [, ``start_deg``] (see :meth:`Staircase.uniform`);

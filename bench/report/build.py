@@ -177,6 +177,12 @@ def render_report(
     for sweep in sweep_list:
         amplitude = sweep.test.sweep.amplitude_deg if sweep.test.sweep is not None else math.nan
         at = f" at {amplitude:g} deg amplitude" if math.isfinite(amplitude) else ""
+        method = sweep.test.sweep.method if sweep.test.sweep is not None else "stepped"
+        if method != "stepped":
+            at += (
+                f", by {'periodic log chirp' if method == 'chirp' else 'Schroeder multisine'} "
+                "(H1 = Sxy/Sxx; lines with a coherence below 0.9 crossed and not used)"
+            )
         stem = _slug(sweep.title)
         magnitude, phase = fig.magnitude_phase_figures(sweep)
         add(

@@ -259,8 +259,9 @@ def _points(result: SweepResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 
 def _draw_response(ax: Axes, sweep: Sweep, quantity: Quantity) -> float:
     """Every controller's magnitude (dB) or phase (deg) on ``ax``: points joined, rate-limited
-    points ringed, the -3 dB (-90 deg) line drawn and each controller's bandwidth (-90 deg
-    frequency) marked. Returns the highest frequency drawn (0 if none)."""
+    points ringed, lines of a broadband sweep with a low coherence crossed, the -3 dB (-90 deg)
+    line drawn and each controller's bandwidth (-90 deg frequency) marked. Returns the highest
+    frequency drawn (0 if none)."""
     f_max = 0.0
     for index, (controller, result) in enumerate(sweep.ordered()):
         freq, mag, phase, limited = _points(result)
@@ -281,6 +282,23 @@ def _draw_response(ax: Axes, sweep: Sweep, quantity: Quantity) -> float:
                 mec=line_color,
                 mew=1.2,
                 label=f"{name}: rate-limited",
+            )
+        weak = np.array(
+            [
+                point.low_coherence
+                for point in sorted(result.fin.points, key=lambda point: point.freq_hz)
+            ],
+            dtype=bool,
+        )
+        if np.any(weak):
+            ax.plot(
+                freq[weak],
+                values[weak],
+                ls="none",
+                marker="x",
+                ms=8,
+                color=line_color,
+                label=f"{name}: coherence < 0.9 (not used)",
             )
         if quantity == "magnitude" and math.isfinite(result.bandwidth_hz):
             ax.axvline(result.bandwidth_hz, color=line_color, lw=0.8, ls=":")

@@ -412,9 +412,10 @@ def _sweep_section(sweeps: Sequence[Sweep]) -> str:
     comparisons = []
     for sweep in sweeps:
         for controller, result in sweep.ordered():
+            method = sweep.test.sweep.method if sweep.test.sweep is not None else "stepped"
             rows.append(
                 [
-                    sweep.title,
+                    sweep.title if method == "stepped" else f"{sweep.title} ({method})",
                     label(controller),
                     result.config_hash,
                     _bandwidth_text(result),
