@@ -47,6 +47,7 @@ __all__ = [
     "SweepSummary",
     "broadband_response",
     "compare_sweeps",
+    "peak_rate_deg_s",
     "sine_response",
     "square_wave_metrics",
     "step_metrics",
@@ -306,6 +307,17 @@ def _rate_deg_s(t: FloatArray, y: FloatArray, window_samples: int) -> tuple[Floa
         return rate, 0
     kernel = np.full(window_samples, 1.0 / window_samples)
     return np.convolve(rate, kernel, mode="valid"), (window_samples - 1) // 2
+
+
+def peak_rate_deg_s(t_s: ArrayLike, y_deg: ArrayLike, window_samples: int = 11) -> float:
+    """The largest ``|dy/dt|`` (deg/s) of ``y_deg``, smoothed over ``window_samples`` as in
+    :func:`step_metrics`; ``nan`` with fewer samples than the window."""
+    t, sig = _signals(t_s, 2, y_deg=y_deg)
+    window = _window("window_samples", window_samples)
+    if t.size < window:
+        return _NAN
+    rate, _ = _rate_deg_s(t, sig["y_deg"], window)
+    return float(np.max(np.abs(rate))) if rate.size else _NAN
 
 
 def wrap_phase_deg(phase_deg: ArrayLike) -> Any:

@@ -20,7 +20,9 @@ limits = ["rising.settling_time_s < 0.6", "falling.overshoot_pct <= 5"]
 Gains: ``kp``, ``ki``, ``kd`` (V/deg, V/(deg s), V s/deg), ``feedback`` (encoder, pot),
 ``output_limit_v``. Sweep tests: ``freqs = "0.1:3.0:0.1"``, ``amplitude_deg``, ``cycles``,
 ``settle_cycles``, ``method`` (``stepped``, the default: one sine per frequency; ``chirp`` or
-``multisine``: one broadband record, see ``bench.experiments.broadband_waveform``).
+``multisine``: one broadband record, see ``bench.experiments.broadband_waveform``),
+``amplitudes_deg = [1, 2, 5, 10]`` (an amplitude map: the sweep at each amplitude instead of
+``amplitude_deg``; limits must hold at every amplitude).
 Analysis: ``settling_band_deg`` (or ``settling_band_frac``), ``rise_limits``,
 ``discard_edges``, ``settle_cycles``. Every other key is a waveform parameter (see
 ``bench.setpoints.parse_waveform``).
@@ -59,10 +61,12 @@ from bench.errors import (
 from bench.experiments import (
     SWEEP_METHODS,
     AnalysisSettings,
+    amplitude_map,
     analyse_sine,
     analyse_square,
     analyse_step,
     broadband_waveform,
+    check_amplitudes,
     compare_results,
     frequency_response_rows,
     parse_freqs,
@@ -72,6 +76,7 @@ from bench.experiments import (
     sweep_waveforms,
 )
 from bench.results import (
+    AmplitudeSweep,
     CampaignInfo,
     DirectionResult,
     LimitCheck,
@@ -106,7 +111,7 @@ ANALYSIS_KEYS = {
     "rate_limit_deg_s",
 }
 TEST_KEYS = {"name", "kind", "repetitions", "limits", "description"}
-SWEEP_KEYS = {"freqs", "amplitude_deg", "offset_deg", "cycles", "method"}
+SWEEP_KEYS = {"freqs", "amplitude_deg", "amplitudes_deg", "offset_deg", "cycles", "method"}
 CAMPAIGN_KEYS = {"name", "description", "defaults", "test"}
 _OPS: dict[str, Callable[[float, float], bool]] = {
     "<=": operator.le,
@@ -329,16 +334,30 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             sweep[key] = number_type(value)
         if sweep["cycles"] < 1:
             raise _KeyProblem("cycles", f"must be >= 1; got {sweep['cycles']}")
+        amplitudes = waveform_params.get("amplitudes_deg")
+        if amplitudes is not None:
+            if not isinstance(amplitudes, list):
+                raise _KeyProblem(
+                    "amplitudes_deg", f"must be a list of amplitudes in deg; got {amplitudes!r}"
+                )
+            try:
+                sweep["amplitudes_deg"] = tuple(check_amplitudes(amplitudes))
+            except UsageError as error:
+                raise _KeyProblem("amplitudes_deg", str(error)) from None
+        else:
+            sweep["amplitudes_deg"] = ()
         method = waveform_params.get("method", "stepped")
         if method not in SWEEP_METHODS:
             raise _KeyProblem(
                 "method", f"must be one of {', '.join(SWEEP_METHODS)}; got {method!r}"
             )
         sweep["method"] = method
-        peak = abs(sweep["amplitude_deg"]) + abs(sweep["offset_deg"])
+        levels = sweep["amplitudes_deg"] or (sweep["amplitude_deg"],)
+        amplitude_key = "amplitudes_deg" if sweep["amplitudes_deg"] else "amplitude_deg"
+        peak = max(abs(a) for a in levels) + abs(sweep["offset_deg"])
         if peak > p.FIN_LIMIT_DEG:
             raise _KeyProblem(
-                "amplitude_deg",
+                amplitude_key,
                 f"sweep peak {peak:g} deg exceeds the fin limit +-{p.FIN_LIMIT_DEG:g} deg by "
                 f"{peak - p.FIN_LIMIT_DEG:g} deg",
             )
@@ -350,23 +369,25 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
                 f"the {slowest:g} Hz point lasts {cycles_per_point / slowest:.6g} s, more than "
                 f"the {MAX_DURATION_S:g} s a test may stream",
             )
-        try:
-            if method == "stepped":
-                sweep_waveforms(
-                    sweep["freqs_hz"],
-                    amplitude_deg=sweep["amplitude_deg"],
-                    offset_deg=sweep["offset_deg"],
-                    cycles=cycles_per_point,
-                )
-            else:
-                broadband_waveform(
-                    method,
-                    sweep["freqs_hz"],
-                    amplitude_deg=sweep["amplitude_deg"],
-                    offset_deg=sweep["offset_deg"],
-                )
-        except (SetpointLimitError, UsageError) as error:
-            raise _KeyProblem("freqs", str(error)) from None
+        for level in levels:
+            try:
+                if method == "stepped":
+                    sweep_waveforms(
+                        sweep["freqs_hz"],
+                        amplitude_deg=level,
+                        offset_deg=sweep["offset_deg"],
+                        cycles=cycles_per_point,
+                    )
+                else:
+                    broadband_waveform(
+                        method,
+                        sweep["freqs_hz"],
+                        amplitude_deg=level,
+                        offset_deg=sweep["offset_deg"],
+                    )
+            except (SetpointLimitError, UsageError) as error:
+                at = f" (at {level:g} deg)" if sweep["amplitudes_deg"] else ""
+                raise _KeyProblem("freqs", f"{error}{at}") from None
         waveform_params = {}
     spec = TestSpec(
         name=name,
@@ -518,6 +539,7 @@ def campaign_duration_s(campaign: Campaign) -> float:
     for spec in campaign.tests:
         runs = spec.repetitions * len(spec.controllers)
         if spec.kind == "sweep":
+            runs *= max(1, len(spec.sweep["amplitudes_deg"]))
             per = sweep_duration_s(
                 spec.sweep["method"],
                 spec.sweep["freqs_hz"],
@@ -631,50 +653,71 @@ def _run_sweep_test(
     progress: Callable[[str, float, str], None] | None,
     sweep_rows: list[dict[str, Any]] | None,
 ) -> TestResult:
-    sweeps = []
-    for controller in spec.controllers:
-        label = f"{text} {controller}"
-        step_progress: Callable[[float, str], None] | None = None
-        if progress is not None:
-            step_progress = lambda f, detail, _l=label: progress(_l, f, detail)  # noqa: E731
-        sweeps.append(
-            run_sweep(
-                session,
-                config_for(base, spec, controller),
-                spec.sweep["freqs_hz"],
-                amplitude_deg=spec.sweep["amplitude_deg"],
-                offset_deg=spec.sweep["offset_deg"],
-                cycles=spec.sweep["cycles"],
-                settings=spec.settings,
-                progress=step_progress,
-                method=spec.sweep["method"],
-            )
-        )
-    if sweep_rows is not None:
-        sweep_rows.extend(frequency_response_rows(sweeps))
-    results = {s.controller: sweep_results(s) for s in sweeps}
-    checks: list[LimitCheck] = []
-    for controller, result in results.items():
-        for item in evaluate_limits(_limits_for(spec.limits, controller), result):
-            checks.append(replace(item, controller=controller))
-        for run in result.runs:
-            for item in run.validity():
-                if not item.passed:
-                    checks.append(
-                        replace(item, controller=controller, limit=f"{run.test}: {item.limit}")
-                    )
+    """A sweep of every controller, or, for an amplitude map, one at each amplitude."""
     sweep = spec.sweep
+    levels = sweep["amplitudes_deg"] or (sweep["amplitude_deg"],)
+    per_amplitude: list[AmplitudeSweep] = []
+    checks: list[LimitCheck] = []
+    for level in levels:
+        sweeps = []
+        for controller in spec.controllers:
+            label = f"{text} {controller}"
+            if sweep["amplitudes_deg"]:
+                label += f" {level:g} deg"
+            step_progress: Callable[[float, str], None] | None = None
+            if progress is not None:
+                step_progress = lambda f, detail, _l=label: progress(_l, f, detail)  # noqa: E731
+            sweeps.append(
+                run_sweep(
+                    session,
+                    config_for(base, spec, controller),
+                    sweep["freqs_hz"],
+                    amplitude_deg=level,
+                    offset_deg=sweep["offset_deg"],
+                    cycles=sweep["cycles"],
+                    settings=spec.settings,
+                    progress=step_progress,
+                    method=sweep["method"],
+                )
+            )
+        if sweep_rows is not None:
+            sweep_rows.extend(frequency_response_rows(sweeps))
+        results = {s.controller: sweep_results(s) for s in sweeps}
+        at = f" at {level:g} deg" if sweep["amplitudes_deg"] else ""
+        for controller, result in results.items():
+            for item in evaluate_limits(_limits_for(spec.limits, controller), result):
+                note = f"{item.note}{at}".strip() if at else item.note
+                checks.append(replace(item, controller=controller, note=note))
+            for run in result.runs:
+                for item in run.validity():
+                    if not item.passed:
+                        checks.append(
+                            replace(item, controller=controller, limit=f"{run.test}: {item.limit}")
+                        )
+        comparison = compare_results(sweeps[0], sweeps[1]) if len(sweeps) == 2 else None
+        per_amplitude.append(AmplitudeSweep(level, results, comparison))
+    spec_record = SweepSpec(
+        tuple(sweep["freqs_hz"]),
+        sweep["amplitude_deg"] if not sweep["amplitudes_deg"] else math.nan,
+        sweep["offset_deg"],
+        sweep["cycles"],
+        method=sweep["method"],
+        amplitudes_deg=tuple(sweep["amplitudes_deg"]),
+    )
+    if sweep["amplitudes_deg"]:
+        return replace(
+            head,
+            sweep=spec_record,
+            amplitude_map=amplitude_map(per_amplitude),
+            limits=tuple(checks),
+            passed=all(c.passed for c in checks),
+        )
+    (only,) = per_amplitude
     return replace(
         head,
-        sweep=SweepSpec(
-            tuple(sweep["freqs_hz"]),
-            sweep["amplitude_deg"],
-            sweep["offset_deg"],
-            sweep["cycles"],
-            method=sweep["method"],
-        ),
-        controllers=results,
-        comparison=compare_results(sweeps[0], sweeps[1]) if len(sweeps) == 2 else None,
+        sweep=spec_record,
+        controllers=only.controllers,
+        comparison=only.comparison,
         limits=tuple(checks),
         passed=all(c.passed for c in checks),
     )

@@ -39,7 +39,7 @@ from bench.campaign import (
     validate_gains,
 )
 from bench.errors import BenchError, ExitCode, LinkError
-from bench.experiments import write_frequency_response_csv
+from bench.experiments import parse_amplitudes, write_frequency_response_csv
 from bench.junit import write_junit
 from bench.link import DEFAULT_BAUD
 from bench.results import ResultsDocument, TestResult
@@ -205,6 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_controller_options(sweep, defaults=True)
     sweep.add_argument("--freqs", default="0.1:3.0:0.1", help="START:STOP:STEP or a comma list, Hz")
     sweep.add_argument("--amplitude-deg", type=float, default=10.0)
+    sweep.add_argument(
+        "--amplitudes",
+        metavar="DEG,DEG,...",
+        help="an amplitude map: the sweep at each amplitude (deg, e.g. 1,2,5,10), instead of "
+        "--amplitude-deg; the report draws the response against frequency and amplitude",
+    )
     sweep.add_argument(
         "--cycles", type=_non_negative_int, default=2, help="measured cycles per frequency"
     )
@@ -443,6 +449,8 @@ def _cli_test_spec(args: argparse.Namespace) -> TestSpec:
             settle_cycles=args.settle_cycles,
             method=args.method,
         )
+        if args.amplitudes is not None:
+            raw["amplitudes_deg"] = parse_amplitudes(args.amplitudes)
         raw["controllers"] = ["pid", "mpid"] if args.compare else [args.controller]
     else:
         waveform = waveform_from_args(args)

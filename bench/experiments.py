@@ -23,7 +23,13 @@ import protocol as p
 from bench import analysis
 from bench.analysis import SIGNALS, AnalysisSettings
 from bench.errors import SetpointLimitError, UsageError
-from bench.results import SquareResult, SweepComparisonResult, SweepResult
+from bench.results import (
+    AmplitudeMap,
+    AmplitudeSweep,
+    SquareResult,
+    SweepComparisonResult,
+    SweepResult,
+)
 from bench.runner import BenchSession, WaveformRun, gains_of, run_waveform
 from bench.setpoints import Multisine, PeriodicChirp, Sine, Waveform, check_limits
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
@@ -46,6 +52,7 @@ FREQUENCY_RESPONSE_COLUMNS = (
     "coherence",
     "low_coherence",
     "method",
+    "amplitude_deg",
 )
 #: How a sweep measures: one sine per frequency (the paper's), or one broadband record.
 SWEEP_METHODS = ("stepped", "chirp", "multisine")
@@ -187,6 +194,18 @@ class SweepRun:
         if self.broadband_points is not None:
             return analysis.summarise_points(self.broadband_points[signal])
         return analysis.summarise_sweep([r[signal] for r in self.responses])
+
+    def fin_peak_rate_deg_s(self) -> float:
+        """The fin's fastest (potentiometer, 11-sample smoothed derivative) over the analysed
+        windows, deg/s."""
+        if self.broadband is not None:
+            window = self.broadband["fin"]
+            tel = _bridged(self.runs[0].telemetry, self.method)
+            inside = (tel.t_s >= window.t_start_s) & (tel.t_s < window.t_stop_s)
+            return analysis.peak_rate_deg_s(tel.t_s[inside], tel.pot_deg[inside])
+        rates = [r["fin"].peak_rate_deg_s for r in self.responses]
+        finite = [v for v in rates if math.isfinite(v)]
+        return max(finite) if finite else math.nan
 
     def cycles_used(self) -> list[int]:
         """Per frequency (increasing): the cycles analysed."""
@@ -424,7 +443,7 @@ def run_broadband_sweep(
         session, f"sweep {controller} {method}", waveform, config, progress=run_progress
     )
     obc_time_s = (link.obc_ticks_elapsed - ticks_before) / link.ident.tick_rate_hz
-    tel = run.telemetry
+    tel = _bridged(run.telemetry, method)
     freqs = sorted(float(f) for f in freqs_hz)
     responses = {}
     points = {}
@@ -465,6 +484,50 @@ def run_broadband_sweep(
     )
 
 
+#: The longest telemetry gap a broadband run bridges (linear interpolation), s; the run's
+#: validity check still reports the missing frames.
+MAX_BRIDGED_GAP_S = 0.02
+
+
+@dataclass(frozen=True)
+class _EvenTelemetry:
+    t_s: np.ndarray
+    ref_deg: np.ndarray
+    pot_deg: np.ndarray
+    encoder_fin_deg: np.ndarray
+    current_a: np.ndarray
+    rate_limited: np.ndarray
+
+
+def _bridged(tel: Any, method: str) -> _EvenTelemetry:
+    """The run's telemetry on an even time base: a few lost frames (up to MAX_BRIDGED_GAP_S)
+    bridged by linear interpolation (the rate-limited flag held); a longer gap is refused."""
+    t = np.asarray(tel.t_s, dtype=np.float64)
+    columns = ("ref_deg", "pot_deg", "encoder_fin_deg", "current_a")
+    if t.size < 2:
+        raise UsageError(f"the {method} run recorded {t.size} telemetry samples")
+    steps = np.diff(t)
+    dt = float(np.median(steps))
+    if not np.any(steps > 1.5 * dt):
+        values = {c: np.asarray(getattr(tel, c), dtype=np.float64) for c in columns}
+        return _EvenTelemetry(
+            t_s=t, rate_limited=np.asarray(tel.rate_limited, dtype=bool), **values
+        )
+    worst = int(np.argmax(steps))
+    if steps[worst] > MAX_BRIDGED_GAP_S:
+        raise UsageError(
+            f"the telemetry of the {method} run has a gap of {steps[worst] * 1e3:.3g} ms at "
+            f"t = {t[worst]:.6g} s; a broadband estimate needs an unbroken record (gaps up to "
+            f"{MAX_BRIDGED_GAP_S * 1e3:g} ms are bridged)"
+        )
+    grid = t[0] + dt * np.arange(round((t[-1] - t[0]) / dt) + 1)
+    held = np.clip(np.searchsorted(t, grid + 1e-9 * dt, side="right") - 1, 0, t.size - 1)
+    values = {c: np.interp(grid, t, np.asarray(getattr(tel, c), dtype=np.float64)) for c in columns}
+    return _EvenTelemetry(
+        t_s=grid, rate_limited=np.asarray(tel.rate_limited, dtype=bool)[held], **values
+    )
+
+
 def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
     rows = []
     for sweep in sweeps:
@@ -491,6 +554,7 @@ def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
                     "coherence": point.coherence,
                     "low_coherence": point.low_coherence,
                     "method": sweep.method,
+                    "amplitude_deg": sweep.amplitude_deg,
                 }
             )
     return rows
@@ -526,9 +590,166 @@ def sweep_results(sweep: SweepRun) -> SweepResult:
         runs=tuple(run.summary() for run in sweep.runs),
         method=sweep.method,
         obc_time_s=sweep.obc_time_s,
+        amplitude_deg=sweep.amplitude_deg,
+        fin_peak_rate_deg_s=sweep.fin_peak_rate_deg_s(),
     )
 
 
 def compare_results(a: SweepRun, b: SweepRun) -> SweepComparisonResult:
     comparison = analysis.compare_sweeps(a.summary("fin"), b.summary("fin"))
     return SweepComparisonResult.of(a.controller, b.controller, comparison)
+
+
+# ---------------------------------------------------------------------------- amplitude maps
+
+#: Bandwidths closer than this are the same for the amplitude map's statement, Hz.
+SAME_BANDWIDTH_TOL_HZ = 0.005
+
+
+def parse_amplitudes(text: str) -> list[float]:
+    """A comma list of amplitudes in deg (``1,2,5,10``): each finite and > 0, none twice."""
+    try:
+        values = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise UsageError(
+            f"amplitudes: expected a comma list of amplitudes in deg (e.g. 1,2,5,10); got {text!r}"
+        ) from None
+    return check_amplitudes(values, text)
+
+
+def check_amplitudes(values: Sequence[Any], shown: Any = None) -> list[float]:
+    shown = values if shown is None else shown
+    if not values:
+        raise UsageError(f"amplitudes: give at least one amplitude in deg; got {shown!r}")
+    out = []
+    for value in values:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise UsageError(f"amplitudes: {value!r} is not an amplitude in deg")
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(
+                f"amplitudes: every amplitude must be finite and > 0 deg; got {value!r}"
+            )
+        out.append(float(value))
+    if len(set(out)) != len(out):
+        raise UsageError(f"amplitudes: an amplitude is given twice in {shown!r}")
+    return sorted(out)
+
+
+def _bandwidth_interval(result: SweepResult) -> tuple[float, float] | None:
+    """Where the bandwidth lies, Hz: the value; above the sweep (a lower bound); below its
+    lowest frequency (already at -3 dB there); None when the sweep cannot place it."""
+    if math.isfinite(result.bandwidth_hz):
+        return result.bandwidth_hz, result.bandwidth_hz
+    if result.bandwidth_is_lower_bound:
+        return result.fin.freq_max_hz, math.inf
+    used = [pt for pt in result.fin.points if not pt.low_coherence]
+    if used and math.isfinite(used[0].mag_db) and used[0].mag_db <= result.fin.bandwidth_drop_db:
+        return 0.0, used[0].freq_hz
+    return None
+
+
+def _wider(pid: SweepResult, mpid: SweepResult) -> bool | None:
+    """Is the modified PID's bandwidth wider? None: the sweep cannot tell (both above it, or a
+    bandwidth it cannot place)."""
+    a, b = _bandwidth_interval(pid), _bandwidth_interval(mpid)
+    if a is None or b is None:
+        return None
+    if b[0] - a[1] >= SAME_BANDWIDTH_TOL_HZ:
+        return True
+    if math.isinf(a[1]) and math.isinf(b[1]):
+        return None
+    if b[1] - a[0] < SAME_BANDWIDTH_TOL_HZ or (a[0] == a[1] and b[0] == b[1]):
+        return False
+    return None
+
+
+def _bandwidth_words(result: SweepResult) -> str:
+    if result.bandwidth_is_lower_bound:
+        return f"above {result.fin.freq_max_hz:g} Hz"
+    if math.isfinite(result.bandwidth_hz):
+        return f"{result.bandwidth_hz:.2f} Hz"
+    place = _bandwidth_interval(result)
+    if place is not None:
+        return f"below {place[1]:g} Hz (already under -3 dB at the lowest frequency)"
+    return "undefined"
+
+
+def amplitude_map(sweeps: Sequence[AmplitudeSweep]) -> AmplitudeMap:
+    """The map of sweeps at several amplitudes: bandwidth per controller and amplitude, the
+    rate-limit boundary from the fin's fastest measured rate, and at which amplitudes the
+    modified PID's bandwidth is wider than the PID's (said in words too)."""
+    ordered = sorted(sweeps, key=lambda s: s.amplitude_deg)
+    amplitudes = tuple(s.amplitude_deg for s in ordered)
+    controllers = sorted({c for s in ordered for c in s.controllers})
+    bandwidth = {c: tuple(s.controllers[c].bandwidth_hz for s in ordered) for c in controllers}
+    bound = {
+        c: tuple(s.controllers[c].bandwidth_is_lower_bound for s in ordered) for c in controllers
+    }
+    rates = [
+        r.fin_peak_rate_deg_s
+        for s in ordered
+        for r in s.controllers.values()
+        if math.isfinite(r.fin_peak_rate_deg_s)
+    ]
+    peak_rate = max(rates) if rates else math.nan
+    boundary = tuple(peak_rate / (2.0 * math.pi * a) for a in amplitudes)
+    wider: list[float] = []
+    unknown: list[float] = []
+    if {"pid", "mpid"} <= set(controllers):
+        verdicts = [
+            (s.amplitude_deg, _wider(s.controllers["pid"], s.controllers["mpid"])) for s in ordered
+        ]
+        wider = [a for a, v in verdicts if v]
+        narrower = [a for a, v in verdicts if v is False]
+        unknown = [a for a, v in verdicts if v is None]
+        detail = "; ".join(
+            f"{s.amplitude_deg:g} deg: modified PID {_bandwidth_words(s.controllers['mpid'])}, "
+            f"PID {_bandwidth_words(s.controllers['pid'])}"
+            for s in ordered
+        )
+
+        def listed(values: list[float]) -> str:
+            return ", ".join(f"{v:g}" for v in values) + " deg"
+
+        if wider:
+            text = f"The modified PID's -3 dB bandwidth is wider at {listed(wider)}"
+        else:
+            text = "The modified PID's -3 dB bandwidth is wider at none of the amplitudes"
+        places = {
+            s.amplitude_deg: (
+                _bandwidth_interval(s.controllers["pid"]),
+                _bandwidth_interval(s.controllers["mpid"]),
+            )
+            for s in ordered
+        }
+        strictly = [
+            a
+            for a in narrower
+            if (pair := places[a])[0] is not None
+            and pair[1] is not None
+            and pair[0][0] - pair[1][1] >= SAME_BANDWIDTH_TOL_HZ
+        ]
+        same = [a for a in narrower if a not in strictly]
+        if strictly:
+            text += f"; narrower at {listed(strictly)}"
+        if same:
+            text += f"; the same (within {SAME_BANDWIDTH_TOL_HZ:g} Hz) at {listed(same)}"
+        if unknown:
+            text += f"; the sweep cannot tell at {listed(unknown)}"
+        statement = f"{text} ({detail})."
+    else:
+        statement = (
+            f"Only {', '.join(controllers)} swept: no comparison of the two controllers' "
+            "bandwidths."
+        )
+    return AmplitudeMap(
+        amplitudes_deg=amplitudes,
+        sweeps=tuple(ordered),
+        bandwidth_hz=bandwidth,
+        bandwidth_is_lower_bound=bound,
+        fin_peak_rate_deg_s=peak_rate,
+        rate_limit_boundary_hz=boundary,
+        mpid_wider_at_deg=tuple(wider),
+        undecided_at_deg=tuple(unknown),
+        bandwidth_statement=statement,
+    )

@@ -351,6 +351,7 @@ class SweepSpec:
     offset_deg: float
     cycles: int
     method: str = "stepped"  # stepped (one sine per frequency), chirp or multisine
+    amplitudes_deg: tuple[float, ...] = ()  # an amplitude map: the sweep at each (else empty)
 
 
 @dataclass(frozen=True)
@@ -370,6 +371,8 @@ class SweepResult:
     runs: tuple[RunRecord, ...]
     method: str = "stepped"  # stepped, chirp or multisine
     obc_time_s: float = math.nan  # OBC time the sweep took (rests and arming included)
+    amplitude_deg: float = math.nan
+    fin_peak_rate_deg_s: float = math.nan  # the fin's fastest over the analysed windows
 
 
 @dataclass(frozen=True)
@@ -398,6 +401,41 @@ class SweepComparisonResult:
         return cls(a=a, b=b, **{name: getattr(comparison, name) for name in names})
 
 
+@dataclass(frozen=True)
+class AmplitudeSweep:
+    """The sweep of every controller at one amplitude of an amplitude map."""
+
+    amplitude_deg: float
+    controllers: dict[str, SweepResult]
+    comparison: SweepComparisonResult | None = None
+
+
+@dataclass(frozen=True)
+class AmplitudeMap:
+    """A sweep repeated at several amplitudes: the response against frequency and amplitude,
+    the fin's rate-limit boundary and the -3 dB bandwidth per amplitude."""
+
+    amplitudes_deg: tuple[float, ...]
+    sweeps: tuple[AmplitudeSweep, ...]
+    """One per amplitude, in the order of ``amplitudes_deg``."""
+    bandwidth_hz: dict[str, tuple[float, ...]]
+    """Per controller, per amplitude (``nan``: above the sweep, see the flags, or already
+    below -3 dB at the lowest frequency)."""
+    bandwidth_is_lower_bound: dict[str, tuple[bool, ...]]
+    fin_peak_rate_deg_s: float
+    """The fin's fastest measured over the whole map (its rate limit where a point is
+    rate-limited; else a lower bound of it), deg/s."""
+    rate_limit_boundary_hz: tuple[float, ...]
+    """Per amplitude, where ``amplitude x 2 pi f`` reaches ``fin_peak_rate_deg_s``, Hz."""
+    mpid_wider_at_deg: tuple[float, ...]
+    """The amplitudes at which the modified PID's bandwidth is wider than the PID's."""
+    undecided_at_deg: tuple[float, ...]
+    """The amplitudes at which the sweep cannot tell (both bandwidths above it, or one it
+    cannot place)."""
+    bandwidth_statement: str
+    """The comparison in words (what the report says)."""
+
+
 # ---------------------------------------------------------------------------- tests and documents
 
 
@@ -423,6 +461,7 @@ class TestResult:
     controllers: dict[str, SweepResult] | None = None
     comparison: SweepComparisonResult | None = None
     error: str | None = None
+    amplitude_map: AmplitudeMap | None = None
 
     @classmethod
     def from_json_data(cls, data: Any, where: str) -> TestResult:

@@ -19,7 +19,15 @@ from matplotlib.figure import Figure
 from bench.errors import BenchError, UsageError
 from bench.report import figures as fig
 from bench.report import html
-from bench.report.contents import DIRECTIONS, emulated, label, square_groups, sweeps
+from bench.report.contents import (
+    DIRECTIONS,
+    amplitude_maps,
+    emulated,
+    label,
+    ordered,
+    square_groups,
+    sweeps,
+)
 from bench.report.paper import compare_with_paper
 from bench.results import ResultsDocument
 from bench.telemetry import TelemetryArrays
@@ -175,9 +183,9 @@ def render_report(
         notes_list.append("No sweep: the magnitude and phase figures are omitted.")
     frequency_figures: list[html.FigureFile] = []
     for sweep in sweep_list:
-        amplitude = sweep.test.sweep.amplitude_deg if sweep.test.sweep is not None else math.nan
+        amplitude = sweep.amplitude_deg
         at = f" at {amplitude:g} deg amplitude" if math.isfinite(amplitude) else ""
-        method = sweep.test.sweep.method if sweep.test.sweep is not None else "stepped"
+        method = sweep.method
         if method != "stepped":
             at += (
                 f", by {'periodic log chirp' if method == 'chirp' else 'Schroeder multisine'} "
@@ -203,6 +211,27 @@ def render_report(
             f"{stem}_bode",
             f"Bode view: closed-loop magnitude over phase{at} on a logarithmic frequency "
             "axis; rate-limited points ringed.",
+        )
+
+    for title, _test, amplitude_map in amplitude_maps(document.tests):
+        stem = _slug(title)
+        for controller in ordered(amplitude_map.sweeps[0].controllers):
+            for quantity in ("magnitude", "phase"):
+                add(
+                    frequency_figures,
+                    fig.amplitude_map_figure(amplitude_map, controller, quantity, title),
+                    f"{stem}_{controller}_{quantity}_map",
+                    f"{label(controller)}: closed-loop {quantity} against frequency and "
+                    "amplitude; the dashed curve is the fin's rate-limit boundary, amplitude x "
+                    f"2 pi f = {amplitude_map.fin_peak_rate_deg_s:.0f} deg/s (the fin's fastest "
+                    "measured): above and to the right of it the fin cannot follow.",
+                )
+        add(
+            frequency_figures,
+            fig.bandwidth_amplitude_figure(amplitude_map, title),
+            f"{stem}_bandwidth",
+            "The -3 dB bandwidth against amplitude, per controller (a bandwidth above the "
+            "sweep drawn as a triangle at its top). " + amplitude_map.bandwidth_statement,
         )
 
     metadata = session.metadata if session is not None else {}

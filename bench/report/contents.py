@@ -5,10 +5,18 @@ all read the results through these."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from bench.results import ResultsDocument, SquareResult, SweepResult, TestResult
+from bench.results import (
+    AmplitudeMap,
+    ResultsDocument,
+    SquareResult,
+    SweepComparisonResult,
+    SweepResult,
+    TestResult,
+)
 
 #: How the report names the controllers (results use ``pid`` and ``mpid``).
 CONTROLLER_LABELS = {"pid": "PID", "mpid": "modified PID"}
@@ -70,11 +78,14 @@ class SquareGroup:
 
 @dataclass(frozen=True)
 class Sweep:
-    """A sweep test with its per-controller results."""
+    """A sweep test (or one amplitude of an amplitude map) with its per-controller results."""
 
     title: str
     test: TestResult
     controllers: Mapping[str, SweepResult]
+    amplitude_deg: float = math.nan
+    comparison: SweepComparisonResult | None = None
+    method: str = "stepped"
 
     def ordered(self) -> list[tuple[str, SweepResult]]:
         return [(c, self.controllers[c]) for c in ordered(self.controllers)]
@@ -94,10 +105,37 @@ def square_groups(tests: Sequence[TestResult]) -> list[SquareGroup]:
 
 def sweeps(tests: Sequence[TestResult]) -> list[Sweep]:
     """Every sweep test with per-controller results (a failed sweep has none)."""
+    out = []
+    for test in tests:
+        if test.kind != "sweep":
+            continue
+        spec = test.sweep
+        method = spec.method if spec is not None else "stepped"
+        title = titled(test.name, test.repetition)
+        if test.amplitude_map is not None:
+            for entry in test.amplitude_map.sweeps:
+                out.append(
+                    Sweep(
+                        f"{title} at {entry.amplitude_deg:g} deg",
+                        test,
+                        entry.controllers,
+                        entry.amplitude_deg,
+                        entry.comparison,
+                        method,
+                    )
+                )
+        elif test.controllers:
+            amplitude = spec.amplitude_deg if spec is not None else math.nan
+            out.append(Sweep(title, test, test.controllers, amplitude, test.comparison, method))
+    return out
+
+
+def amplitude_maps(tests: Sequence[TestResult]) -> list[tuple[str, TestResult, AmplitudeMap]]:
+    """Every sweep test that is an amplitude map: (title, test, map)."""
     return [
-        Sweep(titled(test.name, test.repetition), test, test.controllers)
+        (titled(test.name, test.repetition), test, test.amplitude_map)
         for test in tests
-        if test.kind == "sweep" and test.controllers
+        if test.kind == "sweep" and test.amplitude_map is not None
     ]
 
 

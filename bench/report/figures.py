@@ -19,7 +19,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -29,7 +29,7 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from bench.analysis import StepMetrics
 from bench.report.contents import Sweep, color, controller_of, label, square_of
-from bench.results import SquareResult, SweepResult, TestResult
+from bench.results import AmplitudeMap, SquareResult, SweepResult, TestResult
 from bench.telemetry import TelemetryArrays
 
 #: Half-height of the steady-state zooms around the final reference, deg (widened to show a
@@ -369,4 +369,158 @@ def bode_figure(sweep: Sweep) -> Figure:
         ax_phase.set_xlim(min(freqs) / 1.15, max(freqs) * 1.15)
     ax_phase.set_xlabel("frequency (Hz, logarithmic)")
     ax_mag.set_title(_with_title("closed-loop response (Bode view)", sweep.title), fontsize=10)
+    return figure
+
+
+def _edges(centres: np.ndarray, log: bool) -> np.ndarray:
+    """Cell edges around sorted centres: midpoints (geometric if ``log``), the ends mirrored."""
+    values = np.log(centres) if log else centres.astype(float)
+    if values.size == 1:
+        half = 0.5 if not log else 0.3
+        edges = np.array([values[0] - half, values[0] + half])
+    else:
+        mid = 0.5 * (values[1:] + values[:-1])
+        edges = np.concatenate(
+            [[values[0] - (mid[0] - values[0])], mid, [values[-1] + (values[-1] - mid[-1])]]
+        )
+    return np.exp(edges) if log else edges
+
+
+def amplitude_map_figure(
+    amplitude_map: AmplitudeMap, controller: str, quantity: Quantity, title: str = ""
+) -> Figure:
+    """One controller's closed-loop magnitude (dB) or phase (deg) against frequency (x) and
+    amplitude (y, logarithmic): a cell per measured point, rate-limited points ringed, lines of
+    low coherence crossed, and the rate-limit boundary ``amplitude x 2 pi f`` = the fin's
+    fastest measured rate drawn across."""
+    rows = []
+    for entry in amplitude_map.sweeps:
+        result = entry.controllers.get(controller)
+        if result is None:
+            raise ValueError(f"amplitude_map: no {controller} sweep at {entry.amplitude_deg:g} deg")
+        rows.append(result)
+    freq = np.array(sorted({p.freq_hz for r in rows for p in r.fin.points}), dtype=float)
+    amplitudes = np.array(amplitude_map.amplitudes_deg, dtype=float)
+    values = np.full((amplitudes.size, freq.size), np.nan)
+    figure = new_figure(7.0, 4.6)
+    ax = figure.add_subplot()
+    for i, result in enumerate(rows):
+        for point in result.fin.points:
+            j = int(np.searchsorted(freq, point.freq_hz))
+            values[i, j] = point.mag_db if quantity == "magnitude" else point.phase_deg
+            marker: dict[str, Any] | None = None
+            if point.low_coherence:
+                marker = dict(marker="x", color="k", ms=6)
+            elif point.rate_limited:
+                marker = dict(marker="o", mfc="none", mec="k", ms=6)
+            if marker is not None:
+                ax.plot(point.freq_hz, amplitudes[i], ls="none", **marker)
+    mesh = ax.pcolormesh(
+        _edges(freq, log=False),
+        _edges(amplitudes, log=True),
+        np.ma.masked_invalid(values),
+        cmap="viridis",
+        shading="flat",
+    )
+    colorbar = figure.colorbar(mesh, ax=ax)
+    colorbar.set_label("magnitude (dB)" if quantity == "magnitude" else "phase (deg)")
+    rate = amplitude_map.fin_peak_rate_deg_s
+    if math.isfinite(rate) and rate > 0:
+        a_line = np.geomspace(amplitudes[0] * 0.7, amplitudes[-1] * 1.4, 200)
+        f_line = rate / (2.0 * math.pi * a_line)
+        ax.plot(
+            f_line,
+            a_line,
+            color="w",
+            lw=2.2,
+            ls="--",
+            label=f"rate limit: A x 2 pi f = {rate:.0f} deg/s",
+        )
+        ax.plot(f_line, a_line, color="k", lw=0.9, ls="--")
+    ax.set_yscale("log")
+    ax.set_yticks(amplitudes)
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    edges_f = _edges(freq, log=False)
+    ax.set_xlim(edges_f[0], edges_f[-1])
+    edges_a = _edges(amplitudes, log=True)
+    ax.set_ylim(edges_a[0], edges_a[-1])
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("amplitude (deg)")
+    if math.isfinite(rate) and rate > 0:
+        ax.legend(fontsize=7, loc="upper right")
+    what = f"{label(controller)}: closed-loop {quantity} against frequency and amplitude"
+    ax.set_title(_with_title(what, title), fontsize=10)
+    return figure
+
+
+def bandwidth_amplitude_figure(amplitude_map: AmplitudeMap, title: str = "") -> Figure:
+    """The -3 dB bandwidth against amplitude (logarithmic), one line per controller; a
+    bandwidth above the sweep is a triangle up at the sweep's top frequency, one below it
+    (under -3 dB already at the lowest frequency) a triangle down at its lowest."""
+    figure = new_figure(6.0, 3.8)
+    ax = figure.add_subplot()
+    amplitudes = np.array(amplitude_map.amplitudes_deg, dtype=float)
+    for index, controller in enumerate(amplitude_map.bandwidth_hz):
+        line_color, name = color(controller, index), label(controller)
+        bandwidth = np.array(amplitude_map.bandwidth_hz[controller], dtype=float)
+        ax.plot(amplitudes, bandwidth, color=line_color, marker="o", lw=1.2, label=name)
+        above = np.array(amplitude_map.bandwidth_is_lower_bound[controller], dtype=bool)
+        if np.any(above):
+            tops = np.array(
+                [entry.controllers[controller].fin.freq_max_hz for entry in amplitude_map.sweeps]
+            )
+            ax.plot(
+                amplitudes[above],
+                tops[above],
+                ls="none",
+                marker="^",
+                ms=8,
+                color=line_color,
+                label=f"{name}: above the sweep",
+            )
+        below = [
+            (a, entry.controllers[controller])
+            for a, entry, bw, up in zip(
+                amplitudes, amplitude_map.sweeps, bandwidth, above, strict=True
+            )
+            if not math.isfinite(bw) and not up
+        ]
+        below = [(a, r) for a, r in below if r.fin.points and r.fin.points[0].mag_db <= -3.0]
+        if below:
+            ax.plot(
+                [a for a, _ in below],
+                [r.fin.freq_min_hz for _, r in below],
+                ls="none",
+                marker="v",
+                ms=8,
+                color=line_color,
+                label=f"{name}: below the sweep",
+            )
+    rate = amplitude_map.fin_peak_rate_deg_s
+    if math.isfinite(rate) and rate > 0:
+        a_line = np.geomspace(amplitudes[0], amplitudes[-1], 100)
+        ax.plot(
+            a_line,
+            rate / (2 * math.pi * a_line),
+            color="0.4",
+            ls="--",
+            lw=0.9,
+            label="rate-limit boundary",
+        )
+        top = max(
+            entry.controllers[c].fin.freq_max_hz
+            for entry in amplitude_map.sweeps
+            for c in entry.controllers
+        )
+        ax.set_ylim(0.0, top * 1.15)
+    ax.set_xscale("log")
+    ax.set_xticks(amplitudes)
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel("amplitude (deg)")
+    ax.set_ylabel("-3 dB bandwidth (Hz)")
+    ax.grid(True, which="both", lw=0.4, alpha=0.6)
+    ax.legend(fontsize=7)
+    ax.set_title(_with_title("bandwidth against amplitude", title), fontsize=10)
     return figure

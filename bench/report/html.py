@@ -412,7 +412,7 @@ def _sweep_section(sweeps: Sequence[Sweep]) -> str:
     comparisons = []
     for sweep in sweeps:
         for controller, result in sweep.ordered():
-            method = sweep.test.sweep.method if sweep.test.sweep is not None else "stepped"
+            method = sweep.method
             rows.append(
                 [
                     sweep.title if method == "stepped" else f"{sweep.title} ({method})",
@@ -422,7 +422,7 @@ def _sweep_section(sweeps: Sequence[Sweep]) -> str:
                     *(format_value(getattr(result, key)) for key, _, _ in SWEEP_METRICS[1:]),
                 ]
             )
-        comparison = sweep.test.comparison
+        comparison = sweep.comparison
         if comparison is not None:
             deltas = [abs(v) for v in comparison.delta_mag_db if math.isfinite(v)]
             comparisons.append(

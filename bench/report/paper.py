@@ -19,7 +19,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from bench.report.contents import DIRECTIONS, SquareGroup, Sweep, label, square_groups, square_of
+from bench.report.contents import (
+    DIRECTIONS,
+    SquareGroup,
+    Sweep,
+    amplitude_maps,
+    label,
+    square_groups,
+    square_of,
+)
 from bench.report.contents import sweeps as sweeps_of
 from bench.results import DirectionResult, ResultsDocument, SweepResult
 
@@ -242,6 +250,21 @@ def compare_with_paper(document: ResultsDocument, *, emulated: bool | None) -> l
         statements.append(_bandwidth_statement(sweep, source))
     if not sweeps:
         statements.append(_cannot_check("sweep", "bandwidth"))
+    for title, _test, amplitude_map in amplitude_maps(document.tests):
+        controllers = amplitude_map.sweeps[0].controllers if amplitude_map.sweeps else {}
+        if not {"pid", "mpid"} <= controllers.keys():
+            continue
+        wider = amplitude_map.mpid_wider_at_deg
+        told = set(amplitude_map.amplitudes_deg) - set(amplitude_map.undecided_at_deg)
+        agrees = None if not told else bool(wider)
+        statements.append(
+            PaperStatement(
+                f"Over the amplitude map {title!r} "
+                f"({', '.join(f'{a:g}' for a in amplitude_map.amplitudes_deg)} deg): "
+                + amplitude_map.bandwidth_statement,
+                agrees,
+            )
+        )
     return statements
 
 

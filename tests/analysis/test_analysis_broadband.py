@@ -166,3 +166,38 @@ def test_no_excitation_at_a_line_is_refused(sensor) -> None:
         broadband_response(
             t, ref, out, (2.5,), period_s=PERIOD_S, settle_s=SETTLE_S, smoothing_bins=0
         )
+
+
+def test_a_few_lost_frames_are_bridged_for_the_sweep_and_a_long_gap_is_refused(sensor) -> None:
+    """bench's broadband sweep bridges a lost frame or two (the run's validity check still
+    reports them) and gives the same response; a gap longer than 20 ms is refused."""
+    from types import SimpleNamespace
+
+    from bench.errors import UsageError
+    from bench.experiments import _bridged
+
+    system = second_order(2.0, 0.7)
+    t, ref, out = measure(system, EXCITATIONS["chirp"](5.0), sensor)
+
+    def telemetry(keep):
+        return SimpleNamespace(
+            t_s=t[keep],
+            ref_deg=ref[keep],
+            pot_deg=out[keep],
+            encoder_fin_deg=out[keep],
+            current_a=np.zeros(keep.sum()),
+            rate_limited=np.zeros(keep.sum(), dtype=bool),
+        )
+
+    keep = np.ones(t.size, dtype=bool)
+    keep[5000:5004] = False  # one full-rate frame's worth, 8 ms at 500 Hz
+    even = _bridged(telemetry(keep), "chirp")
+    assert even.t_s.size == t.size and np.allclose(even.t_s, t)
+    whole = broadband_response(t, ref, out, FREQS_HZ, period_s=PERIOD_S, settle_s=SETTLE_S)
+    bridged = broadband_response(
+        even.t_s, even.ref_deg, even.pot_deg, FREQS_HZ, period_s=PERIOD_S, settle_s=SETTLE_S
+    )
+    assert np.max(np.abs(np.subtract(whole.mag_db, bridged.mag_db))) < 0.05
+    keep[5000:5020] = False  # 40 ms
+    with pytest.raises(UsageError, match=r"gap of 42 ms at t = 9\.998 s"):
+        _bridged(telemetry(keep), "chirp")
