@@ -270,7 +270,10 @@ def test_parse_waveform_forms_and_errors(tmp_path: Path) -> None:
     assert isinstance(custom, CustomProfile) and custom.source == str(path)
     assert parse_waveform("sine", amplitude_deg=1, freq_hz=2, cycles=3, duration_s=1.5).cycles == 3
 
-    with pytest.raises(ValueError, match="valid kinds: chirp, custom, multisine, periodic_chirp, ramp, sine, square"):
+    with pytest.raises(
+        ValueError,
+        match="valid kinds: chirp, custom, multisine, periodic_chirp, ramp, sine, square",
+    ):
         parse_waveform("triangle")
     with pytest.raises(ValueError, match=r"unknown parameter\(s\) amp; valid: amplitude_deg"):
         parse_waveform("sine", amp=1, freq_hz=2)
