@@ -2,6 +2,7 @@
 
     sim-obc --pty [--link PATH] [--speed X | --lockstep] [--seed N] [--params FILE] ...
     sim-obc simulate --waveform square --amplitude-deg 10 --freq-hz 0.5 --duration-s 4 ...
+    sim-obc fit SESSION_EXPORT_DIR --params BASE.toml --out FITTED.toml
 
 With ``--pty`` the first line on stdout is the device path to open.
 """
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import protocol as p
 from sim_obc.firmware import Firmware, ObcConstants
+from sim_obc.fit import add_fit_parser, run_fit
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params, ParamsError, load_params
 from sim_obc.serve import (
@@ -188,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     add_simulate_parser(sub)
+    add_fit_parser(sub)
     return parser
 
 
@@ -196,8 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "simulate":
         return run_simulate(args)
+    if args.command == "fit":
+        return run_fit(args)
     if not (args.pty or args.tcp):
-        parser.error("nothing to do: give --pty or --tcp to serve, or a COMMAND (simulate)")
+        parser.error("nothing to do: give --pty or --tcp to serve, or a COMMAND (simulate, fit)")
     if args.rfc2217 and not args.tcp:
         parser.error("--rfc2217 goes with --tcp HOST:PORT")
     if args.tcp and args.link:

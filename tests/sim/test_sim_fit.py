@@ -1,0 +1,162 @@
+"""``sim-obc fit``: sessions recorded from emulators with perturbed parameters (through the
+bench, exported with ``bench export --format csv``, the fit's only input) are fitted back."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_obc.fit import FitError, fit_session
+from sim_obc.params import Params, load_params
+
+pytestmark = pytest.mark.e2e
+
+#: Perturbed benches: every fitted parameter away from the paper's value (J as j_motor).
+BENCHES = {
+    "stiff, loose, slippery": {
+        "mechanics": {
+            "friction_tf_nm": 8.0,
+            "viscous_b_nm_s_per_rad": 2e-5,
+            "ta_max_nm": 22.0,
+            "backlash_deg": 0.3,
+        },
+        "motor": {"j_motor_kg_m2": 4.0e-6, "torque_constant_nm_per_a": 0.028},
+    },
+    "soft, tight, sticky": {
+        "mechanics": {
+            "friction_tf_nm": 11.5,
+            "viscous_b_nm_s_per_rad": 1e-5,
+            "ta_max_nm": 16.0,
+            "backlash_deg": 0.1,
+        },
+        "motor": {"j_motor_kg_m2": 2.8e-6, "torque_constant_nm_per_a": 0.024},
+    },
+    "heavy, viscous": {
+        "mechanics": {
+            "friction_tf_nm": 9.0,
+            "viscous_b_nm_s_per_rad": 3e-5,
+            "ta_max_nm": 19.0,
+            "backlash_deg": 0.25,
+        },
+        "motor": {"j_motor_kg_m2": 5.0e-6, "torque_constant_nm_per_a": 0.027},
+    },
+}
+
+
+def toml(values: dict) -> str:
+    lines = []
+    for section, entries in values.items():
+        lines.append(f"[{section}]")
+        lines += [f"{key} = {value!r}" for key, value in entries.items()]
+    return "\n".join(lines) + "\n"
+
+
+def run(*args: str, ok: tuple[int, ...] = (0,)) -> subprocess.CompletedProcess:
+    done = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert done.returncode in ok, done.stdout + done.stderr
+    return done
+
+
+def only_the_full_rate_echo_check_failed(results: Path) -> bool:
+    """With the full-rate profile the run-validity check "echoed reference = setpoints sent"
+    fails on every run (it compares the OBC's 2 kHz interpolated reference with the 500 Hz
+    setpoints: a bench bug, not the fit's); every other check must pass."""
+    (test,) = json.loads(results.read_text())["tests"]
+    failed = [c["limit"] for c in test["limits"] if not c["passed"]]
+    return all(text.endswith("echoed reference = setpoints sent") for text in failed)
+
+
+@pytest.fixture(scope="module", params=sorted(BENCHES))
+def fitted(request, tmp_path_factory):
+    """A chirp sweep of the perturbed emulator (full-rate telemetry), exported and fitted."""
+    root = tmp_path_factory.mktemp("fit")
+    truth_file = root / "bench.toml"
+    truth_file.write_text(toml(BENCHES[request.param]))
+    seed = str(3 + sorted(BENCHES).index(request.param))
+    run(
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "sweep",
+        "--freqs",
+        "0.2:3.0:0.1",
+        "--amplitude-deg",
+        "5",
+        "--method",
+        "chirp",
+        "--profile",
+        "full-rate",
+        "--lockstep",
+        "--seed",
+        seed,
+        "--emulator-params",
+        str(truth_file),
+        "--out",
+        str(root / "run"),
+        ok=(0, 1),
+    )
+    assert only_the_full_rate_echo_check_failed(root / "run" / "results.json")
+    run(
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "export",
+        str(root / "run" / "session.mcap"),
+        "--format",
+        "csv",
+        "--out",
+        str(root / "csv"),
+    )
+    out = root / "fitted.toml"
+    done = run(
+        sys.executable, "-m", "sim_obc.cli", "fit", str(root / "csv"), "--out", str(out), "--json"
+    )
+    return load_params(truth_file), json.loads(done.stdout), load_params(out)
+
+
+def test_parameters_recovered_within_5_percent(fitted) -> None:
+    truth, report, params = fitted
+    estimates = {p["name"]: p for p in report["parameters"]}
+    expected = {
+        "total inertia": truth.j_total_kg_m2,
+        "Coulomb friction Tf": truth.mechanics.friction_tf_nm,
+        "viscous friction B": truth.mechanics.viscous_b_nm_s_per_rad,
+        "torsion-bar stiffness": truth.mechanics.torsion_stiffness_nm_per_deg,
+        "torque constant K_M": truth.motor.torque_constant_nm_per_a,
+    }
+    for name, value in expected.items():
+        assert estimates[name]["value"] == pytest.approx(value, rel=0.05), name
+        assert estimates[name]["ci95"] > 0
+    assert abs(estimates["backlash"]["value"] - truth.mechanics.backlash_deg) < 0.05
+    # the emulator has no sensor offsets: the fit finds none
+    assert abs(estimates["potentiometer offset"]["value"]) < 0.01
+    assert abs(estimates["load-cell offset"]["value"]) < 0.02
+    # written where sim-obc --params reads them
+    assert params.j_total_kg_m2 == pytest.approx(estimates["total inertia"]["value"])
+    assert params.mechanics.backlash_deg == pytest.approx(estimates["backlash"]["value"])
+    assert params.motor.torque_constant_nm_per_a == pytest.approx(
+        estimates["torque constant K_M"]["value"]
+    )
+    # and a residual per channel, in its unit
+    assert set(report["residual_rms"]) == {"backlash", "torsion_bar", "motion"}
+    assert report["residual_unit"] == {"backlash": "deg", "torsion_bar": "N m", "motion": "N m"}
+    assert report["residual_rms"]["backlash"] < 0.05  # the pot noise, 0.02 deg
+    assert report["residual_rms"]["torsion_bar"] < 0.1  # the load-cell noise, 0.05 N m
+
+
+def test_bad_exports_are_named(tmp_path) -> None:
+    with pytest.raises(FitError, match="not a directory"):
+        fit_session(tmp_path / "missing", Params())
+    (tmp_path / "telemetry.csv").write_text("t_s,pot_deg\n0,0\n")
+    with pytest.raises(FitError, match=r"no column motor_deg, encoder_fin_deg"):
+        fit_session(tmp_path, Params())
+    done = subprocess.run(
+        [sys.executable, "-m", "sim_obc.cli", "fit", str(tmp_path), "--out", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and "sim-obc fit:" in done.stderr and "no column" in done.stderr
