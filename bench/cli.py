@@ -238,6 +238,13 @@ def build_parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="figures and an HTML report from a results directory")
     report.add_argument("source", type=Path, help="results directory or session .mcap")
     report.add_argument("--out", type=Path, dest="report_out", help="default: SOURCE/report")
+    report.add_argument(
+        "--against",
+        type=Path,
+        metavar="DIR",
+        help="a second results directory (e.g. the same sweep of the emulator fitted to this "
+        "bench, sim-obc fit): the Bode difference of the sweeps they share",
+    )
     return parser
 
 
@@ -543,7 +550,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     source: Path = args.source
     default_out = (source if source.is_dir() else source.parent) / "report"
-    result = build_report(source, args.report_out or default_out)
+    result = build_report(source, args.report_out or default_out, against=args.against)
     out.print(f"wrote {result.html}", markup=False)
     return EXIT_OK
 

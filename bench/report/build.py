@@ -111,10 +111,14 @@ def render_report(
     notes: Sequence[str] = (),
     source: Path | None = None,
     motor_side: bool = True,
+    against: ResultsDocument | None = None,
+    against_source: Path | None = None,
 ) -> ReportResult:
     """Write the figures and ``report.html`` for ``document`` (read from ``source``) and the
     session's telemetry and metadata (None: no time-response figures). ``notes`` are shown at
-    the top of the page beside the report's own."""
+    the top of the page beside the report's own. With ``against`` (a second results document,
+    e.g. a sweep of the emulator fitted to this bench), the Bode difference of the sweeps the
+    two share (same title, same controller) is drawn and stated."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes_list = [*notes, *(session.notes if session is not None else ())]
@@ -234,6 +238,31 @@ def render_report(
             "sweep drawn as a triangle at its top). " + amplitude_map.bandwidth_statement,
         )
 
+    if against is not None:
+        other = {sweep.title: sweep for sweep in sweeps(against.tests)}
+        pairs = [(sweep, other[sweep.title]) for sweep in sweep_list if sweep.title in other]
+        where = str(against_source) if against_source is not None else "the other results"
+        if not pairs:
+            notes_list.append(
+                f"No sweep of {where} has the title of one of these: no Bode difference."
+            )
+        for mine, theirs in pairs:
+            figure, worst = fig.bode_difference_figure(mine, theirs, f"{mine.title}: {where}")
+            words = "; ".join(
+                f"{label(c)}: at most {db:.2f} dB and {deg:.1f} deg over {n} frequencies"
+                for c, (db, deg, n) in worst.items()
+            )
+            if not worst:
+                notes_list.append(f"The sweep {mine.title!r} of {where} shares no controller.")
+                continue
+            add(
+                frequency_figures,
+                figure,
+                f"{_slug(mine.title)}_bode_difference",
+                f"Bode difference, this sweep minus the same sweep of {where} (fin, at the "
+                f"frequencies both measured): {words}.",
+            )
+
     metadata = session.metadata if session is not None else {}
     from_emulator = emulated(document, metadata.get("session", {}))
     campaign = document.campaign.name
@@ -256,7 +285,7 @@ def render_report(
     return ReportResult(out_dir, html_path, tuple(written), tuple(notes_list))
 
 
-def build_report(source: Path, out_dir: Path) -> ReportResult:
+def build_report(source: Path, out_dir: Path, against: Path | None = None) -> ReportResult:
     """Report of a results directory (``results.json`` + ``session.mcap``) or of a session file
     ``X.mcap`` (with ``results.json`` beside it), written into ``out_dir`` (created).
 
@@ -277,4 +306,16 @@ def build_report(source: Path, out_dir: Path) -> ReportResult:
             notes.append(f"session {session_path} not read: {error}")
     else:
         notes.append(f"session file {session_path} not found: no telemetry or metadata")
-    return render_report(document, session, Path(out_dir), notes=notes, source=results_path)
+    other = None
+    if against is not None:
+        other_path, _ = _paths(Path(against))
+        other = ResultsDocument.load(other_path)
+    return render_report(
+        document,
+        session,
+        Path(out_dir),
+        notes=notes,
+        source=results_path,
+        against=other,
+        against_source=Path(against) if against is not None else None,
+    )

@@ -524,3 +524,50 @@ def bandwidth_amplitude_figure(amplitude_map: AmplitudeMap, title: str = "") -> 
     ax.legend(fontsize=7)
     ax.set_title(_with_title("bandwidth against amplitude", title), fontsize=10)
     return figure
+
+
+def bode_difference_figure(
+    mine: Sweep, theirs: Sweep, title: str = ""
+) -> tuple[Figure, dict[str, tuple[float, float, int]]]:
+    """Magnitude (dB) and phase (deg, wrapped) of ``mine`` minus ``theirs`` against frequency
+    (logarithmic), per controller both have, at the frequencies both measured (lines of low
+    coherence in either left out). Returns the figure and, per controller, the largest
+    |delta dB|, |delta deg| and the number of frequencies compared."""
+    from bench.analysis import compare_sweeps
+
+    figure = new_figure(7.0, 5.0)
+    ax_mag, ax_phase = figure.subplots(2, 1, sharex=True)
+    worst: dict[str, tuple[float, float, int]] = {}
+    for index, (controller, result) in enumerate(mine.ordered()):
+        other = theirs.controllers.get(controller)
+        if other is None:
+            continue
+        try:
+            comparison = compare_sweeps(other.fin, result.fin)
+        except ValueError:
+            continue
+        flagged = {p.freq_hz for p in (*result.fin.points, *other.fin.points) if p.low_coherence}
+        keep = [i for i, f in enumerate(comparison.freq_hz) if f not in flagged]
+        if not keep:
+            continue
+        freq = np.array([comparison.freq_hz[i] for i in keep])
+        d_mag = np.array([comparison.delta_mag_db[i] for i in keep])
+        d_phase = np.array([comparison.delta_phase_deg[i] for i in keep])
+        line_color, name = color(controller, index), label(controller)
+        ax_mag.plot(freq, d_mag, color=line_color, marker="o", ms=3.5, lw=1.0, label=name)
+        ax_phase.plot(freq, d_phase, color=line_color, marker="o", ms=3.5, lw=1.0, label=name)
+        worst[controller] = (
+            float(np.nanmax(np.abs(d_mag))),
+            float(np.nanmax(np.abs(d_phase))),
+            len(keep),
+        )
+    for ax, unit in ((ax_mag, "dB"), (ax_phase, "deg")):
+        ax.axhline(0.0, color="0.3", lw=0.8)
+        ax.set_xscale("log")
+        ax.grid(True, which="both", lw=0.4, alpha=0.6)
+        ax.set_ylabel(f"difference ({unit})")
+    ax_phase.set_xlabel("frequency (Hz)")
+    if worst:
+        ax_mag.legend(fontsize=7)
+    ax_mag.set_title(_with_title("Bode difference", title), fontsize=10)
+    return figure, worst

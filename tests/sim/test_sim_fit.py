@@ -4,6 +4,7 @@ bench, exported with ``bench export --format csv``, the fit's only input) are fi
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -115,11 +116,11 @@ def fitted(request, tmp_path_factory):
     done = run(
         sys.executable, "-m", "sim_obc.cli", "fit", str(root / "csv"), "--out", str(out), "--json"
     )
-    return load_params(truth_file), json.loads(done.stdout), load_params(out)
+    return load_params(truth_file), json.loads(done.stdout), load_params(out), root
 
 
 def test_parameters_recovered_within_5_percent(fitted) -> None:
-    truth, report, params = fitted
+    truth, report, params, _root = fitted
     estimates = {p["name"]: p for p in report["parameters"]}
     expected = {
         "total inertia": truth.j_total_kg_m2,
@@ -160,3 +161,47 @@ def test_bad_exports_are_named(tmp_path) -> None:
         text=True,
     )
     assert done.returncode == 2 and "sim-obc fit:" in done.stderr and "no column" in done.stderr
+
+
+def test_the_fitted_emulator_answers_like_the_bench(fitted, tmp_path) -> None:
+    """The same chirp sweep of the bench (the perturbed emulator) and of the emulator with the
+    fitted parameters: `bench report --against` shows their Bode difference, within 0.05 dB and
+    0.5 deg at every line."""
+    _truth, _report, _params, root = fitted
+    for name, params in (("bench", root / "bench.toml"), ("fitted", root / "fitted.toml")):
+        run(
+            sys.executable,
+            "-m",
+            "bench.cli",
+            "sweep",
+            "--freqs",
+            "0.2:3.0:0.1",
+            "--amplitude-deg",
+            "5",
+            "--method",
+            "chirp",
+            "--lockstep",
+            "--seed",
+            "11",
+            "--emulator-params",
+            str(params),
+            "--out",
+            str(tmp_path / name),
+        )
+    out = tmp_path / "report"
+    run(
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "report",
+        str(tmp_path / "bench"),
+        "--against",
+        str(tmp_path / "fitted"),
+        "--out",
+        str(out),
+    )
+    html = (out / "report.html").read_text()
+    assert list(out.glob("*bode_difference.png"))
+    match = re.search(r"PID: at most ([0-9.]+) dB and ([0-9.]+) deg over 29 frequencies", html)
+    assert match, html[:2000]
+    assert float(match.group(1)) <= 0.05 and float(match.group(2)) <= 0.5
