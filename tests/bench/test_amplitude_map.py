@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -161,3 +162,38 @@ def test_amplitude_map_end_to_end(mapped_run, tmp_path) -> None:
     assert "Over the amplitude map" in html
     for stem in ("pid_magnitude_map", "mpid_phase_map", "bandwidth", "at_10_deg_bode"):
         assert list(tmp_path.glob(f"*{stem}.png")), stem
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ({"method": "swept"}, "method: must be one of stepped, chirp, multisine; got 'swept'"),
+        ({"amplitudes_deg": "1,2"}, "amplitudes_deg: must be a list of amplitudes in deg"),
+        ({"amplitudes_deg": [1, 0]}, "finite and > 0 deg"),
+        ({"method": "chirp", "freqs": "0.2,0.2001"}, "common spacing"),
+        ({"method": "chirp", "amplitudes_deg": [5, 10], "freqs": "0.2:6.0:0.2"}, "(at 10 deg)"),
+    ],
+)
+def test_sweep_keys_are_checked_when_the_test_is_read(raw, message) -> None:
+    from bench.campaign import parse_test
+
+    with pytest.raises(UsageError, match=re.escape(message)):
+        parse_test({"name": "s", "kind": "sweep", **raw})
+
+
+def test_a_sweep_spec_keeps_its_method_and_amplitudes() -> None:
+    from bench.campaign import Campaign, campaign_duration_s, parse_test
+
+    spec = parse_test(
+        {
+            "name": "s",
+            "kind": "sweep",
+            "method": "chirp",
+            "amplitudes_deg": [10, 1],
+            "freqs": "0.2:3.0:0.1",
+            "controllers": ["pid", "mpid"],
+        }
+    )
+    assert spec.sweep["method"] == "chirp" and spec.sweep["amplitudes_deg"] == (1.0, 10.0)
+    # 2 controllers x 2 amplitudes x (2 s + 1.5 x 10 s)
+    assert campaign_duration_s(Campaign("c", "", Path("c.toml"), (spec,))) == pytest.approx(68.0)
