@@ -39,7 +39,7 @@ from bench.campaign import (
     validate_gains,
 )
 from bench.errors import BenchError, ExitCode, LinkError, RecordingError
-from bench.experiments import write_frequency_response_csv
+from bench.experiments import parse_amplitudes, write_frequency_response_csv
 from bench.junit import write_junit
 from bench.link import DEFAULT_BAUD
 from bench.results import ResultsDocument, TestResult
@@ -213,12 +213,27 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--freqs", default="0.1:3.0:0.1", help="START:STOP:STEP or a comma list, Hz")
     sweep.add_argument("--amplitude-deg", type=float, default=10.0)
     sweep.add_argument(
+        "--amplitudes",
+        metavar="DEG,DEG,...",
+        help="an amplitude map: the sweep at each amplitude (deg, e.g. 1,2,5,10), instead of "
+        "--amplitude-deg; the report draws the response against frequency and amplitude",
+    )
+    sweep.add_argument(
         "--cycles", type=_non_negative_int, default=2, help="measured cycles per frequency"
     )
     sweep.add_argument(
         "--settle-cycles", type=_non_negative_int, default=1, help="cycles discarded per frequency"
     )
     sweep.add_argument("--compare", action="store_true", help="run both pid and mpid")
+    sweep.add_argument(
+        "--method",
+        choices=("stepped", "chirp", "multisine"),
+        default="stepped",
+        help="stepped: one sine per frequency (the paper's, default); chirp (periodic, "
+        "logarithmic) or multisine (Schroeder phases): one broadband record, H1 = Sxy/Sxx "
+        "with the coherence of every line (--cycles and --settle-cycles are the stepped "
+        "sine's)",
+    )
     for test_parser in (*tests, sweep):
         _add_junit_option(test_parser)
 
@@ -230,6 +245,13 @@ def build_parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="figures and an HTML report from a results directory")
     report.add_argument("source", type=Path, help="results directory or session .mcap")
     report.add_argument("--out", type=Path, dest="report_out", help="default: SOURCE/report")
+    report.add_argument(
+        "--against",
+        type=Path,
+        metavar="DIR",
+        help="a second results directory (e.g. the same sweep of the emulator fitted to this "
+        "bench, sim-obc fit): the Bode difference of the sweeps they share",
+    )
     return parser
 
 
@@ -446,7 +468,10 @@ def _cli_test_spec(args: argparse.Namespace) -> TestSpec:
             amplitude_deg=args.amplitude_deg,
             cycles=args.cycles,
             settle_cycles=args.settle_cycles,
+            method=args.method,
         )
+        if args.amplitudes is not None:
+            raw["amplitudes_deg"] = parse_amplitudes(args.amplitudes)
         raw["controllers"] = ["pid", "mpid"] if args.compare else [args.controller]
     else:
         waveform = waveform_from_args(args)
@@ -539,7 +564,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     source: Path = args.source
     default_out = (source if source.is_dir() else source.parent) / "report"
-    result = build_report(source, args.report_out or default_out)
+    result = build_report(source, args.report_out or default_out, against=args.against)
     out.print(f"wrote {result.html}", markup=False)
     return EXIT_OK
 

@@ -13,6 +13,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +23,15 @@ import protocol as p
 from bench import analysis
 from bench.analysis import SIGNALS, AnalysisSettings
 from bench.errors import SetpointLimitError, UsageError
-from bench.results import SquareResult, SweepComparisonResult, SweepResult
+from bench.results import (
+    AmplitudeMap,
+    AmplitudeSweep,
+    SquareResult,
+    SweepComparisonResult,
+    SweepResult,
+)
 from bench.runner import BenchSession, WaveformRun, gains_of, run_waveform
-from bench.setpoints import Sine, Waveform, check_limits
+from bench.setpoints import Multisine, PeriodicChirp, Sine, Waveform, check_limits
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 MAX_SWEEP_POINTS = 1000  # frequencies in one sweep (the paper's has 30)
@@ -42,7 +49,25 @@ FREQUENCY_RESPONSE_COLUMNS = (
     "cycles_used",
     "motor_side_mag_db",
     "motor_side_phase_deg",
+    "coherence",
+    "low_coherence",
+    "method",
+    "amplitude_deg",
 )
+#: How a sweep measures: one sine per frequency (the paper's), or one broadband record.
+SWEEP_METHODS = ("stepped", "chirp", "multisine")
+#: Broadband sweeps: the transient discarded before the first segment, s; the segments (one
+#: period each, half overlapping, so the record is settle + (segments + 1) / 2 periods); the
+#: bins summed either side of a line (frequency smoothing, see analysis.broadband_response).
+BROADBAND_SETTLE_S = 2.0
+BROADBAND_SEGMENTS = 2
+BROADBAND_SMOOTHING_BINS = 2
+#: The longest period a broadband sweep may need (its frequencies' common spacing), s.
+MAX_BROADBAND_PERIOD_S = 100.0
+#: The periodic chirp's band around the sweep's: from CHIRP_LOW_FRAC of the lowest frequency
+#: to at least CHIRP_HIGH_FRAC of the highest (so the smoothing has excitation at the edges).
+CHIRP_LOW_FRAC = 0.75
+CHIRP_HIGH_FRAC = 1.2
 
 
 def analyse_square(run: WaveformRun, settings: AnalysisSettings) -> dict[str, SquareResult]:
@@ -150,13 +175,151 @@ def parse_freqs(text: str) -> list[float]:
 
 @dataclass(frozen=True)
 class SweepRun:
+    """One controller's sweep: a stepped sine (a run and a SineResponse per frequency) or a
+    broadband one (one run, a BroadbandResponse per signal)."""
+
     controller: str
     config: p.ConfigReport
     runs: tuple[WaveformRun, ...]
     responses: tuple[dict[str, analysis.SineResponse], ...]
+    method: str = "stepped"
+    broadband: dict[str, analysis.BroadbandResponse] | None = None
+    broadband_points: dict[str, tuple[analysis.SweepPoint, ...]] | None = None
+    obc_time_s: float = math.nan
+    """OBC time the sweep took, from the first run's start to the last one's end (the fin's
+    returns to rest and the arming between runs included), s."""
+    amplitude_deg: float = math.nan
 
     def summary(self, signal: str = "fin") -> analysis.SweepSummary:
+        if self.broadband_points is not None:
+            return analysis.summarise_points(self.broadband_points[signal])
         return analysis.summarise_sweep([r[signal] for r in self.responses])
+
+    def fin_peak_rate_deg_s(self) -> float:
+        """The fin's fastest (potentiometer, 11-sample smoothed derivative) over the analysed
+        windows, deg/s."""
+        if self.broadband is not None:
+            window = self.broadband["fin"]
+            tel = _bridged(self.runs[0].telemetry, self.method)
+            inside = (tel.t_s >= window.t_start_s) & (tel.t_s < window.t_stop_s)
+            return analysis.peak_rate_deg_s(tel.t_s[inside], tel.pot_deg[inside])
+        rates = [r["fin"].peak_rate_deg_s for r in self.responses]
+        finite = [v for v in rates if math.isfinite(v)]
+        return max(finite) if finite else math.nan
+
+    def cycles_used(self) -> list[int]:
+        """Per frequency (increasing): the cycles analysed."""
+        if self.broadband is not None:
+            fin = self.broadband["fin"]
+            record_s = fin.t_stop_s - fin.t_start_s
+            return [round(f * record_s) for f in sorted(fin.freq_hz)]
+        ordered = sorted(self.responses, key=lambda r: r["fin"].freq_hz)
+        return [r["fin"].cycles_used for r in ordered]
+
+
+def broadband_points(
+    response: analysis.BroadbandResponse,
+    *,
+    saturated_pct: float = math.nan,
+    rate_limited: Sequence[bool] | None = None,
+) -> tuple[analysis.SweepPoint, ...]:
+    """The lines of a broadband estimate as sweep points (no THD: the lines share the record)."""
+    limited = list(rate_limited) if rate_limited is not None else [False] * len(response.freq_hz)
+    return tuple(
+        analysis.SweepPoint(
+            freq_hz=f,
+            mag_ratio=response.mag_ratio[i],
+            mag_db=response.mag_db[i],
+            phase_deg=response.phase_deg[i],
+            mag_db_uncertainty=response.mag_db_uncertainty[i],
+            phase_deg_uncertainty=response.phase_deg_uncertainty[i],
+            thd_pct=math.nan,
+            saturated_pct=saturated_pct,
+            rate_limited=bool(limited[i]),
+            coherence=response.coherence[i],
+            low_coherence=response.low_coherence[i],
+        )
+        for i, f in enumerate(response.freq_hz)
+    )
+
+
+def broadband_period_s(freqs_hz: Sequence[float]) -> float:
+    """The period whose harmonics hold every frequency: 1 / their common spacing (the largest
+    frequency of which each is a whole multiple, to 1e-6 Hz). UsageError if it is longer
+    than MAX_BROADBAND_PERIOD_S."""
+    fractions = [Fraction(f).limit_denominator(1_000_000) for f in freqs_hz]
+    spacing = fractions[0]
+    for value in fractions[1:]:
+        spacing = Fraction(
+            math.gcd(spacing.numerator * value.denominator, value.numerator * spacing.denominator),
+            spacing.denominator * value.denominator,
+        )
+    period = float(1 / spacing)
+    if period > MAX_BROADBAND_PERIOD_S:
+        raise UsageError(
+            f"the frequencies' common spacing is {float(spacing):.6g} Hz, which needs a "
+            f"{period:.6g} s period, more than the {MAX_BROADBAND_PERIOD_S:g} s a broadband "
+            "sweep may use; put the frequencies on a coarser grid (e.g. multiples of 0.1 Hz)"
+        )
+    return period
+
+
+def broadband_waveform(
+    method: str,
+    freqs_hz: Sequence[float],
+    *,
+    amplitude_deg: float,
+    offset_deg: float = 0.0,
+    settle_s: float = BROADBAND_SETTLE_S,
+    segments: int = BROADBAND_SEGMENTS,
+) -> tuple[Waveform, float]:
+    """The excitation of a broadband sweep and its period: a periodic log chirp over the band
+    (CHIRP_LOW_FRAC, CHIRP_HIGH_FRAC) or a Schroeder multisine with a line at every frequency;
+    checked against the fin and setpoint-rate limits like every sweep."""
+    if method not in ("chirp", "multisine"):
+        raise UsageError(f"method: {method!r} is not a broadband method (chirp, multisine)")
+    freqs = sorted(float(f) for f in freqs_hz)
+    period = broadband_period_s(freqs)
+    duration = settle_s + 0.5 * (segments + 1) * period
+    waveform: Waveform
+    if method == "chirp":
+        waveform = PeriodicChirp.spanning(
+            amplitude_deg,
+            CHIRP_LOW_FRAC * freqs[0],
+            CHIRP_HIGH_FRAC * freqs[-1],
+            period,
+            duration,
+            offset_deg,
+        )
+    else:
+        waveform = Multisine(amplitude_deg, tuple(freqs), period, duration, offset_deg)
+    try:
+        check_limits(
+            waveform, fin_limit_deg=p.FIN_LIMIT_DEG, rate_limit_deg_s=MAX_SETPOINT_RATE_DEG_S
+        )
+    except SetpointLimitError as error:
+        raise SetpointLimitError(
+            f"the {method} of the sweep: {error}",
+            limit=error.limit,
+            value=error.value,
+            limit_value=error.limit_value,
+            excess=error.excess,
+        ) from None
+    return waveform, period
+
+
+def sweep_duration_s(
+    method: str,
+    freqs_hz: Sequence[float],
+    *,
+    cycles_per_point: int,
+    settle_s: float = BROADBAND_SETTLE_S,
+) -> float:
+    """The OBC time a sweep streams (without the returns to rest), s."""
+    if method == "stepped":
+        return sum(cycles_per_point / f for f in freqs_hz)
+    period = broadband_period_s(freqs_hz)
+    return settle_s + 0.5 * (BROADBAND_SEGMENTS + 1) * period
 
 
 def sweep_waveforms(
@@ -196,8 +359,23 @@ def run_sweep(
     cycles: int,
     settings: AnalysisSettings,
     progress: Callable[[float, str], None] | None = None,
+    method: str = "stepped",
 ) -> SweepRun:
-    """One sine test per frequency (settle cycles + measured cycles), analysed as it goes."""
+    """One sine test per frequency (settle cycles + measured cycles), analysed as it goes;
+    or, for ``method`` chirp or multisine, one broadband run (:func:`run_broadband_sweep`)."""
+    if method != "stepped":
+        return run_broadband_sweep(
+            session,
+            config,
+            freqs_hz,
+            method=method,
+            amplitude_deg=amplitude_deg,
+            offset_deg=offset_deg,
+            progress=progress,
+        )
+    link = session.link
+    assert link is not None and link.ident is not None
+    ticks_before = link.obc_ticks_elapsed
     waveforms = sweep_waveforms(
         freqs_hz,
         amplitude_deg=amplitude_deg,
@@ -208,8 +386,6 @@ def run_sweep(
     done_s = 0.0
     runs, responses = [], []
     controller = p.ControllerKind(config.controller).name.lower()
-    link = session.link
-    assert link is not None and link.ident is not None
     max_current_a = link.ident.max_current_a
     report = None
     for freq, waveform in zip(freqs_hz, waveforms, strict=True):
@@ -228,7 +404,128 @@ def run_sweep(
         responses.append(analyse_sine(run, freq, settings, max_current_a))
         done_s += waveform.duration_s
     assert report is not None
-    return SweepRun(controller, report, tuple(runs), tuple(responses))
+    obc_time_s = (link.obc_ticks_elapsed - ticks_before) / link.ident.tick_rate_hz
+    return SweepRun(
+        controller,
+        report,
+        tuple(runs),
+        tuple(responses),
+        obc_time_s=obc_time_s,
+        amplitude_deg=amplitude_deg,
+    )
+
+
+def run_broadband_sweep(
+    session: BenchSession,
+    config: p.Config,
+    freqs_hz: Sequence[float],
+    *,
+    method: str,
+    amplitude_deg: float,
+    offset_deg: float = 0.0,
+    progress: Callable[[float, str], None] | None = None,
+) -> SweepRun:
+    """One periodic chirp or multisine run over the band, analysed at ``freqs_hz`` for the fin
+    and the motor side (``analysis.broadband_response``)."""
+    waveform, period_s = broadband_waveform(
+        method, freqs_hz, amplitude_deg=amplitude_deg, offset_deg=offset_deg
+    )
+    link = session.link
+    assert link is not None and link.ident is not None
+    ticks_before = link.obc_ticks_elapsed
+    controller = p.ControllerKind(config.controller).name.lower()
+
+    def run_progress(fraction: float) -> None:
+        if progress is not None:
+            progress(fraction, method)
+
+    run = run_waveform(
+        session, f"sweep {controller} {method}", waveform, config, progress=run_progress
+    )
+    obc_time_s = (link.obc_ticks_elapsed - ticks_before) / link.ident.tick_rate_hz
+    tel = _bridged(run.telemetry, method)
+    freqs = sorted(float(f) for f in freqs_hz)
+    responses = {}
+    points = {}
+    for name, column in SIGNALS.items():
+        response = analysis.broadband_response(
+            tel.t_s,
+            tel.ref_deg,
+            getattr(tel, column),
+            freqs,
+            period_s=period_s,
+            settle_s=BROADBAND_SETTLE_S,
+            smoothing_bins=BROADBAND_SMOOTHING_BINS,
+        )
+        window = (tel.t_s >= response.t_start_s) & (tel.t_s < response.t_stop_s)
+        limit_a = link.ident.max_current_a
+        saturated = 100.0 * float(np.mean(np.abs(tel.current_a[window]) >= 0.99 * limit_a))
+        limited_at = tel.rate_limited[window]
+        if isinstance(waveform, PeriodicChirp):
+            # a line is rate-limited if the OBC said so while the chirp was within its band
+            t0 = float(tel.t_s[0])
+            inst = waveform.instantaneous_freq_hz(tel.t_s[window] - t0)
+            half_band = (BROADBAND_SMOOTHING_BINS + 0.5) / period_s
+            limited = [bool(np.any(limited_at & (np.abs(inst - f) <= half_band))) for f in freqs]
+        else:
+            limited = [bool(np.any(limited_at))] * len(freqs)
+        responses[name] = response
+        points[name] = broadband_points(response, saturated_pct=saturated, rate_limited=limited)
+    return SweepRun(
+        controller,
+        run.config,
+        (run,),
+        (),
+        method=method,
+        broadband=responses,
+        broadband_points=points,
+        obc_time_s=obc_time_s,
+        amplitude_deg=amplitude_deg,
+    )
+
+
+#: The longest telemetry gap a broadband run bridges (linear interpolation), s; the run's
+#: validity check still reports the missing frames.
+MAX_BRIDGED_GAP_S = 0.02
+
+
+@dataclass(frozen=True)
+class _EvenTelemetry:
+    t_s: np.ndarray
+    ref_deg: np.ndarray
+    pot_deg: np.ndarray
+    encoder_fin_deg: np.ndarray
+    current_a: np.ndarray
+    rate_limited: np.ndarray
+
+
+def _bridged(tel: Any, method: str) -> _EvenTelemetry:
+    """The run's telemetry on an even time base: a few lost frames (up to MAX_BRIDGED_GAP_S)
+    bridged by linear interpolation (the rate-limited flag held); a longer gap is refused."""
+    t = np.asarray(tel.t_s, dtype=np.float64)
+    columns = ("ref_deg", "pot_deg", "encoder_fin_deg", "current_a")
+    if t.size < 2:
+        raise UsageError(f"the {method} run recorded {t.size} telemetry samples")
+    steps = np.diff(t)
+    dt = float(np.median(steps))
+    if not np.any(steps > 1.5 * dt):
+        values = {c: np.asarray(getattr(tel, c), dtype=np.float64) for c in columns}
+        return _EvenTelemetry(
+            t_s=t, rate_limited=np.asarray(tel.rate_limited, dtype=bool), **values
+        )
+    worst = int(np.argmax(steps))
+    if steps[worst] > MAX_BRIDGED_GAP_S:
+        raise UsageError(
+            f"the telemetry of the {method} run has a gap of {steps[worst] * 1e3:.3g} ms at "
+            f"t = {t[worst]:.6g} s; a broadband estimate needs an unbroken record (gaps up to "
+            f"{MAX_BRIDGED_GAP_S * 1e3:g} ms are bridged)"
+        )
+    grid = t[0] + dt * np.arange(round((t[-1] - t[0]) / dt) + 1)
+    held = np.clip(np.searchsorted(t, grid + 1e-9 * dt, side="right") - 1, 0, t.size - 1)
+    values = {c: np.interp(grid, t, np.asarray(getattr(tel, c), dtype=np.float64)) for c in columns}
+    return _EvenTelemetry(
+        t_s=grid, rate_limited=np.asarray(tel.rate_limited, dtype=bool)[held], **values
+    )
 
 
 def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
@@ -236,11 +533,8 @@ def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
     for sweep in sweeps:
         summary = sweep.summary("fin")
         motor = sweep.summary("motor_side")
-        for point, motor_point, response in zip(
-            summary.points,
-            motor.points,
-            sorted(sweep.responses, key=lambda r: r["fin"].freq_hz),
-            strict=True,
+        for point, motor_point, cycles in zip(
+            summary.points, motor.points, sweep.cycles_used(), strict=True
         ):
             rows.append(
                 {
@@ -254,9 +548,13 @@ def frequency_response_rows(sweeps: Sequence[SweepRun]) -> list[dict[str, Any]]:
                     "mag_ratio": point.mag_ratio,
                     "mag_db_uncertainty": point.mag_db_uncertainty,
                     "phase_deg_uncertainty": point.phase_deg_uncertainty,
-                    "cycles_used": response["fin"].cycles_used,
+                    "cycles_used": cycles,
                     "motor_side_mag_db": motor_point.mag_db,
                     "motor_side_phase_deg": motor_point.phase_deg,
+                    "coherence": point.coherence,
+                    "low_coherence": point.low_coherence,
+                    "method": sweep.method,
+                    "amplitude_deg": sweep.amplitude_deg,
                 }
             )
     return rows
@@ -290,9 +588,168 @@ def sweep_results(sweep: SweepRun) -> SweepResult:
         fin=fin,
         motor_side=sweep.summary("motor_side"),
         runs=tuple(run.summary() for run in sweep.runs),
+        method=sweep.method,
+        obc_time_s=sweep.obc_time_s,
+        amplitude_deg=sweep.amplitude_deg,
+        fin_peak_rate_deg_s=sweep.fin_peak_rate_deg_s(),
     )
 
 
 def compare_results(a: SweepRun, b: SweepRun) -> SweepComparisonResult:
     comparison = analysis.compare_sweeps(a.summary("fin"), b.summary("fin"))
     return SweepComparisonResult.of(a.controller, b.controller, comparison)
+
+
+# ---------------------------------------------------------------------------- amplitude maps
+
+#: Bandwidths closer than this are the same for the amplitude map's statement, Hz.
+SAME_BANDWIDTH_TOL_HZ = 0.005
+
+
+def parse_amplitudes(text: str) -> list[float]:
+    """A comma list of amplitudes in deg (``1,2,5,10``): each finite and > 0, none twice."""
+    try:
+        values = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise UsageError(
+            f"amplitudes: expected a comma list of amplitudes in deg (e.g. 1,2,5,10); got {text!r}"
+        ) from None
+    return check_amplitudes(values, text)
+
+
+def check_amplitudes(values: Sequence[Any], shown: Any = None) -> list[float]:
+    shown = values if shown is None else shown
+    if not values:
+        raise UsageError(f"amplitudes: give at least one amplitude in deg; got {shown!r}")
+    out = []
+    for value in values:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise UsageError(f"amplitudes: {value!r} is not an amplitude in deg")
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(
+                f"amplitudes: every amplitude must be finite and > 0 deg; got {value!r}"
+            )
+        out.append(float(value))
+    if len(set(out)) != len(out):
+        raise UsageError(f"amplitudes: an amplitude is given twice in {shown!r}")
+    return sorted(out)
+
+
+def _bandwidth_interval(result: SweepResult) -> tuple[float, float] | None:
+    """Where the bandwidth lies, Hz: the value; above the sweep (a lower bound); below its
+    lowest frequency (already at -3 dB there); None when the sweep cannot place it."""
+    if math.isfinite(result.bandwidth_hz):
+        return result.bandwidth_hz, result.bandwidth_hz
+    if result.bandwidth_is_lower_bound:
+        return result.fin.freq_max_hz, math.inf
+    used = [pt for pt in result.fin.points if not pt.low_coherence]
+    if used and math.isfinite(used[0].mag_db) and used[0].mag_db <= result.fin.bandwidth_drop_db:
+        return 0.0, used[0].freq_hz
+    return None
+
+
+def _wider(pid: SweepResult, mpid: SweepResult) -> bool | None:
+    """Is the modified PID's bandwidth wider? None: the sweep cannot tell (both above it, or a
+    bandwidth it cannot place)."""
+    a, b = _bandwidth_interval(pid), _bandwidth_interval(mpid)
+    if a is None or b is None:
+        return None
+    if b[0] - a[1] >= SAME_BANDWIDTH_TOL_HZ:
+        return True
+    if math.isinf(a[1]) and math.isinf(b[1]):
+        return None
+    if b[1] - a[0] < SAME_BANDWIDTH_TOL_HZ or (a[0] == a[1] and b[0] == b[1]):
+        return False
+    return None
+
+
+def _bandwidth_words(result: SweepResult) -> str:
+    if result.bandwidth_is_lower_bound:
+        return f"above {result.fin.freq_max_hz:g} Hz"
+    if math.isfinite(result.bandwidth_hz):
+        return f"{result.bandwidth_hz:.2f} Hz"
+    place = _bandwidth_interval(result)
+    if place is not None:
+        return f"below {place[1]:g} Hz (already under -3 dB at the lowest frequency)"
+    return "undefined"
+
+
+def amplitude_map(sweeps: Sequence[AmplitudeSweep]) -> AmplitudeMap:
+    """The map of sweeps at several amplitudes: bandwidth per controller and amplitude, the
+    rate-limit boundary from the fin's fastest measured rate, and at which amplitudes the
+    modified PID's bandwidth is wider than the PID's (said in words too)."""
+    ordered = sorted(sweeps, key=lambda s: s.amplitude_deg)
+    amplitudes = tuple(s.amplitude_deg for s in ordered)
+    controllers = sorted({c for s in ordered for c in s.controllers})
+    bandwidth = {c: tuple(s.controllers[c].bandwidth_hz for s in ordered) for c in controllers}
+    bound = {
+        c: tuple(s.controllers[c].bandwidth_is_lower_bound for s in ordered) for c in controllers
+    }
+    rates = [
+        r.fin_peak_rate_deg_s
+        for s in ordered
+        for r in s.controllers.values()
+        if math.isfinite(r.fin_peak_rate_deg_s)
+    ]
+    peak_rate = max(rates) if rates else math.nan
+    boundary = tuple(peak_rate / (2.0 * math.pi * a) for a in amplitudes)
+    wider: list[float] = []
+    unknown: list[float] = []
+    if {"pid", "mpid"} <= set(controllers):
+        verdicts = [
+            (s.amplitude_deg, _wider(s.controllers["pid"], s.controllers["mpid"])) for s in ordered
+        ]
+        wider = [a for a, v in verdicts if v]
+        narrower = [a for a, v in verdicts if v is False]
+        unknown = [a for a, v in verdicts if v is None]
+        detail = "; ".join(
+            f"{s.amplitude_deg:g} deg: modified PID {_bandwidth_words(s.controllers['mpid'])}, "
+            f"PID {_bandwidth_words(s.controllers['pid'])}"
+            for s in ordered
+        )
+
+        def listed(values: list[float]) -> str:
+            return ", ".join(f"{v:g}" for v in values) + " deg"
+
+        if wider:
+            text = f"The modified PID's -3 dB bandwidth is wider at {listed(wider)}"
+        else:
+            text = "The modified PID's -3 dB bandwidth is wider at none of the amplitudes"
+        places = {
+            s.amplitude_deg: (
+                _bandwidth_interval(s.controllers["pid"]),
+                _bandwidth_interval(s.controllers["mpid"]),
+            )
+            for s in ordered
+        }
+        strictly = [
+            a
+            for a in narrower
+            if (pair := places[a])[0] is not None
+            and pair[1] is not None
+            and pair[0][0] - pair[1][1] >= SAME_BANDWIDTH_TOL_HZ
+        ]
+        same = [a for a in narrower if a not in strictly]
+        if strictly:
+            text += f"; narrower at {listed(strictly)}"
+        if same:
+            text += f"; the same (within {SAME_BANDWIDTH_TOL_HZ:g} Hz) at {listed(same)}"
+        if unknown:
+            text += f"; the sweep cannot tell at {listed(unknown)}"
+        statement = f"{text} ({detail})."
+    else:
+        statement = (
+            f"Only {', '.join(controllers)} swept: no comparison of the two controllers' "
+            "bandwidths."
+        )
+    return AmplitudeMap(
+        amplitudes_deg=amplitudes,
+        sweeps=tuple(ordered),
+        bandwidth_hz=bandwidth,
+        bandwidth_is_lower_bound=bound,
+        fin_peak_rate_deg_s=peak_rate,
+        rate_limit_boundary_hz=boundary,
+        mpid_wider_at_deg=tuple(wider),
+        undecided_at_deg=tuple(unknown),
+        bandwidth_statement=statement,
+    )

@@ -19,7 +19,15 @@ from matplotlib.figure import Figure
 from bench.errors import BenchError, UsageError
 from bench.report import figures as fig
 from bench.report import html
-from bench.report.contents import DIRECTIONS, emulated, label, square_groups, sweeps
+from bench.report.contents import (
+    DIRECTIONS,
+    amplitude_maps,
+    emulated,
+    label,
+    ordered,
+    square_groups,
+    sweeps,
+)
 from bench.report.paper import compare_with_paper
 from bench.results import ResultsDocument
 from bench.telemetry import TelemetryArrays
@@ -103,10 +111,14 @@ def render_report(
     notes: Sequence[str] = (),
     source: Path | None = None,
     motor_side: bool = True,
+    against: ResultsDocument | None = None,
+    against_source: Path | None = None,
 ) -> ReportResult:
     """Write the figures and ``report.html`` for ``document`` (read from ``source``) and the
     session's telemetry and metadata (None: no time-response figures). ``notes`` are shown at
-    the top of the page beside the report's own."""
+    the top of the page beside the report's own. With ``against`` (a second results document,
+    e.g. a sweep of the emulator fitted to this bench), the Bode difference of the sweeps the
+    two share (same title, same controller) is drawn and stated."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes_list = [*notes, *(session.notes if session is not None else ())]
@@ -175,8 +187,14 @@ def render_report(
         notes_list.append("No sweep: the magnitude and phase figures are omitted.")
     frequency_figures: list[html.FigureFile] = []
     for sweep in sweep_list:
-        amplitude = sweep.test.sweep.amplitude_deg if sweep.test.sweep is not None else math.nan
+        amplitude = sweep.amplitude_deg
         at = f" at {amplitude:g} deg amplitude" if math.isfinite(amplitude) else ""
+        method = sweep.method
+        if method != "stepped":
+            at += (
+                f", by {'periodic log chirp' if method == 'chirp' else 'Schroeder multisine'} "
+                "(H1 = Sxy/Sxx; lines with a coherence below 0.9 crossed and not used)"
+            )
         stem = _slug(sweep.title)
         magnitude, phase = fig.magnitude_phase_figures(sweep)
         add(
@@ -198,6 +216,52 @@ def render_report(
             f"Bode view: closed-loop magnitude over phase{at} on a logarithmic frequency "
             "axis; rate-limited points ringed.",
         )
+
+    for title, _test, amplitude_map in amplitude_maps(document.tests):
+        stem = _slug(title)
+        for controller in ordered(amplitude_map.sweeps[0].controllers):
+            for quantity in ("magnitude", "phase"):
+                add(
+                    frequency_figures,
+                    fig.amplitude_map_figure(amplitude_map, controller, quantity, title),
+                    f"{stem}_{controller}_{quantity}_map",
+                    f"{label(controller)}: closed-loop {quantity} against frequency and "
+                    "amplitude; the dashed curve is the fin's rate-limit boundary, amplitude x "
+                    f"2 pi f = {amplitude_map.fin_peak_rate_deg_s:.0f} deg/s (the fin's fastest "
+                    "measured): above and to the right of it the fin cannot follow.",
+                )
+        add(
+            frequency_figures,
+            fig.bandwidth_amplitude_figure(amplitude_map, title),
+            f"{stem}_bandwidth",
+            "The -3 dB bandwidth against amplitude, per controller (a bandwidth above the "
+            "sweep drawn as a triangle at its top). " + amplitude_map.bandwidth_statement,
+        )
+
+    if against is not None:
+        other = {sweep.title: sweep for sweep in sweeps(against.tests)}
+        pairs = [(sweep, other[sweep.title]) for sweep in sweep_list if sweep.title in other]
+        where = str(against_source) if against_source is not None else "the other results"
+        if not pairs:
+            notes_list.append(
+                f"No sweep of {where} has the title of one of these: no Bode difference."
+            )
+        for mine, theirs in pairs:
+            figure, worst = fig.bode_difference_figure(mine, theirs, f"{mine.title}: {where}")
+            words = "; ".join(
+                f"{label(c)}: at most {db:.2f} dB and {deg:.1f} deg over {n} frequencies"
+                for c, (db, deg, n) in worst.items()
+            )
+            if not worst:
+                notes_list.append(f"The sweep {mine.title!r} of {where} shares no controller.")
+                continue
+            add(
+                frequency_figures,
+                figure,
+                f"{_slug(mine.title)}_bode_difference",
+                f"Bode difference, this sweep minus the same sweep of {where} (fin, at the "
+                f"frequencies both measured): {words}.",
+            )
 
     metadata = session.metadata if session is not None else {}
     from_emulator = emulated(document, metadata.get("session", {}))
@@ -221,7 +285,7 @@ def render_report(
     return ReportResult(out_dir, html_path, tuple(written), tuple(notes_list))
 
 
-def build_report(source: Path, out_dir: Path) -> ReportResult:
+def build_report(source: Path, out_dir: Path, against: Path | None = None) -> ReportResult:
     """Report of a results directory (``results.json`` + ``session.mcap``) or of a session file
     ``X.mcap`` (with ``results.json`` beside it), written into ``out_dir`` (created).
 
@@ -242,4 +306,16 @@ def build_report(source: Path, out_dir: Path) -> ReportResult:
             notes.append(f"session {session_path} not read: {error}")
     else:
         notes.append(f"session file {session_path} not found: no telemetry or metadata")
-    return render_report(document, session, Path(out_dir), notes=notes, source=results_path)
+    other = None
+    if against is not None:
+        other_path, _ = _paths(Path(against))
+        other = ResultsDocument.load(other_path)
+    return render_report(
+        document,
+        session,
+        Path(out_dir),
+        notes=notes,
+        source=results_path,
+        against=other,
+        against_source=Path(against) if against is not None else None,
+    )
