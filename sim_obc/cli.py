@@ -1,9 +1,10 @@
 """``sim-obc``: the emulated OBC.
 
     sim-obc --pty [--link PATH] [--speed X | --lockstep] [--seed N] [--params FILE] ...
+    sim-obc --can-slcan-pty [--link PATH] [--can-bitrate BIT_S] ...   (the CAN mapping, slcan)
     sim-obc simulate --waveform square --amplitude-deg 10 --freq-hz 0.5 --duration-s 4 ...
 
-With ``--pty`` the first line on stdout is the device path to open.
+With ``--pty`` or ``--can-slcan-pty`` the first line on stdout is the device path to open.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import sys
 from pathlib import Path
 
 import protocol as p
+from protocol import can
 from sim_obc.firmware import Firmware, ObcConstants
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params, ParamsError, load_params
@@ -25,6 +27,7 @@ from sim_obc.serve import (
     serve,
 )
 from sim_obc.simulate import add_simulate_parser, run_simulate
+from sim_obc.slcan import SlcanPtyTransport
 
 EXIT_USAGE = 2
 
@@ -98,12 +101,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="serve on a TCP port (raw: bench --port socket://HOST:PORT); port 0 picks a free "
         "one; the URL goes to stdout",
     )
+    where.add_argument(
+        "--can-slcan-pty",
+        action="store_true",
+        help="serve the CAN mapping (SPEC 11) behind an emulated slcan USB-CAN adapter on a new "
+        "pseudo-terminal (path on stdout): bench --can slcan:PATH@BITRATE",
+    )
+    serve_opts.add_argument(
+        "--can-bitrate",
+        type=int,
+        default=None,
+        metavar="BIT_S",
+        help="with --can-slcan-pty: the bus's bit rate (default 1000000); a client that opens "
+        "the adapter at another rate reaches nothing",
+    )
     serve_opts.add_argument(
         "--rfc2217",
         action="store_true",
         help="with --tcp: speak RFC 2217 (bench --port rfc2217://HOST:PORT)",
     )
-    serve_opts.add_argument("--link", type=Path, help="also make a symlink PATH to the pty")
+    serve_opts.add_argument(
+        "--link", type=Path, help="also make a symlink PATH to the pty (--pty, --can-slcan-pty)"
+    )
     clock = serve_opts.add_mutually_exclusive_group()
     clock.add_argument(
         "--speed", type=_positive_float, default=1.0, help="run X times real time (default 1)"
@@ -196,8 +215,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "simulate":
         return run_simulate(args)
-    if not (args.pty or args.tcp):
-        parser.error("nothing to do: give --pty or --tcp to serve, or a COMMAND (simulate)")
+    if not (args.pty or args.tcp or args.can_slcan_pty):
+        parser.error(
+            "nothing to do: give --pty, --tcp or --can-slcan-pty to serve, or a COMMAND (simulate)"
+        )
+    if args.can_bitrate is not None and not args.can_slcan_pty:
+        parser.error("--can-bitrate goes with --can-slcan-pty")
+    if args.can_slcan_pty and (args.bit_error_rate or args.rx_bit_error_rate):
+        parser.error(
+            "--bit-error-rate and --rx-bit-error-rate corrupt bytes of the serial framing; on CAN "
+            "a frame hit by a bit error fails its CRC-15 and the controller sends it again, so "
+            "none reaches the link: use --drop-rate (whole messages lost) with --can-slcan-pty"
+        )
     if args.rfc2217 and not args.tcp:
         parser.error("--rfc2217 goes with --tcp HOST:PORT")
     if args.tcp and args.link:
@@ -236,15 +265,22 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     firmware = boot()
-    transport: PtyTransport | TcpTransport
+    transport: PtyTransport | TcpTransport | SlcanPtyTransport
     try:
-        if args.tcp:
+        if args.can_slcan_pty:
+            transport = SlcanPtyTransport(
+                args.link, bus_bitrate=args.can_bitrate or can.NOMINAL_BITRATE
+            )
+        elif args.tcp:
             host, _, port = args.tcp.rpartition(":")
             transport = TcpTransport(host or "127.0.0.1", int(port), rfc2217=args.rfc2217)
         else:
             transport = PtyTransport(args.link)
-    except ValueError:
-        print(f"sim-obc: error: --tcp {args.tcp!r}: expected HOST:PORT", file=sys.stderr)
+    except ValueError as error:
+        if args.can_slcan_pty:
+            print(f"sim-obc: error: {error}", file=sys.stderr)
+        else:
+            print(f"sim-obc: error: --tcp {args.tcp!r}: expected HOST:PORT", file=sys.stderr)
         return EXIT_USAGE
     except OSError as error:
         where = f"TCP port {args.tcp}" if args.tcp else "the pty or link"

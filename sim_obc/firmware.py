@@ -99,6 +99,8 @@ class Firmware:
         self._late_since_frame = False
         self._waveform: p.Waveform | None = None
         self._out: list[bytes] = []
+        # a transport below the framing (CAN, SPEC 11.3) adds what its receiver dropped
+        self.lower_link_counters: Callable[[], dict[str, int]] | None = None
         self._last_sample: TickSample | None = None
         self._counters_period_ticks = int(LINK_COUNTERS_PERIOD_S * constants.tick_rate_hz)
         self._handlers: dict[type, Callable[[Any, int], None]] = {
@@ -393,20 +395,21 @@ class Firmware:
 
     def link_counters(self) -> p.LinkCounters:
         c = self.decoder.counters
+        lower = self.lower_link_counters() if self.lower_link_counters is not None else {}
         return p.LinkCounters(
             self.tick,
             c.frames_accepted,
-            c.crc_failures,
-            c.header_failures + c.oversize_frames,
-            c.bytes_discarded,
+            c.crc_failures + lower.get("crc_failures", 0),
+            c.header_failures + c.oversize_frames + lower.get("header_failures", 0),
+            c.bytes_discarded + lower.get("bytes_discarded", 0),
             c.seq_gaps,
             c.frames_lost,
-            c.unknown_types,
+            c.unknown_types + lower.get("unknown_types", 0),
             c.malformed,
             self.late_setpoints,
             self.encoder.frames_encoded,
             self.overruns,
-            c.frame_timeouts,
+            c.frame_timeouts + lower.get("frame_timeouts", 0),
         )
 
     # ---------------------------------------------------------------- the control loop

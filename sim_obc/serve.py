@@ -385,7 +385,7 @@ class _FaultyInput:
 
 def serve(
     firmware: Firmware,
-    transport: PtyTransport | TcpTransport,
+    transport: Any,  # PtyTransport, TcpTransport, sim_obc.slcan.SlcanPtyTransport
     *,
     speed: float = 1.0,
     lockstep: bool = False,
@@ -421,6 +421,10 @@ def serve(
         if faults is not None and faults.reset_after_s is not None and rebuild is not None
         else None
     )
+    # a transport below the framing (CAN) counts into LINK_COUNTERS and times on the OBC clock
+    attach = getattr(transport, "attach", None)
+    if attach is not None:
+        attach(firmware)
     t0 = time.monotonic()
     tick0 = firmware.tick
     try:
@@ -470,6 +474,8 @@ def serve(
                 reset_tick = None
                 log.obc_faults += [[f.tick, f.code, f.detail] for f in firmware.faults]
                 firmware = rebuild()  # tick 0, disarmed, the default configuration
+                if attach is not None:
+                    attach(firmware)
                 announce("reset")
                 t0, tick0 = time.monotonic(), firmware.tick
             if disconnect_tick is not None and firmware.tick >= disconnect_tick:

@@ -25,7 +25,7 @@ class SimObc:
     """A running ``sim-obc --pty`` process."""
 
     def __init__(self, args: list[str], link: Path | None = None) -> None:
-        serving = [] if "--tcp" in args else ["--pty"]
+        serving = [] if "--tcp" in args or "--can-slcan-pty" in args else ["--pty"]
         cmd = [sys.executable, "-m", "sim_obc.cli", *serving, *args]
         if link is not None:
             cmd += ["--link", str(link)]
