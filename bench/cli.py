@@ -38,6 +38,7 @@ from bench.campaign import (
     run_campaign,
     validate_gains,
 )
+from bench.canport import CanSpec, CanSpecError, parse_can_spec
 from bench.errors import BenchError, ExitCode, LinkError
 from bench.experiments import write_frequency_response_csv
 from bench.junit import write_junit
@@ -88,12 +89,28 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _can_spec(text: str) -> CanSpec:
+    try:
+        return parse_can_spec(text)
+    except CanSpecError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _add_link_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("link")
-    group.add_argument(
+    where = group.add_mutually_exclusive_group()
+    where.add_argument(
         "--port",
         help="serial device or pyserial URL (socket://host:port, rfc2217://...); "
         "default: start the embedded emulated OBC",
+    )
+    where.add_argument(
+        "--can",
+        type=_can_spec,
+        metavar="INTERFACE:CHANNEL[@BITRATE]",
+        help="the OBC on a CAN bus through any python-can interface (SPEC 11), e.g. "
+        "socketcan:can0, slcan:/dev/ttyACM0@1000000, pcan:PCAN_USBBUS1@500k; without "
+        "@BITRATE the interface keeps its own and the budget assumes 1 Mbit/s",
     )
     group.add_argument(
         "--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate (default {DEFAULT_BAUD})"
@@ -238,8 +255,9 @@ def open_session(args: argparse.Namespace, *, record: bool = True) -> BenchSessi
 
 
 def session_options(args: argparse.Namespace, *, record: bool = True) -> SessionOptions:
+    can: CanSpec | None = getattr(args, "can", None)
     return SessionOptions(
-        port=args.port,
+        port=can.port if can is not None else args.port,
         baud=args.baud,
         speed=args.speed,
         lockstep=args.lockstep,

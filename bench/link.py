@@ -30,6 +30,7 @@ from bench.errors import (
 )
 from bench.health import ClockEstimator, LinkHealth
 from bench.telemetry import RawRows, frame_rows
+from protocol import can as pcan
 
 _P = ParamSpec("_P")
 
@@ -88,6 +89,10 @@ class Sink(Protocol):
 
     def write_raw(self, direction: str, data: bytes, log_time_ns: int, host_time_ns: int) -> None:
         """Bytes written to the port (``"tx"``), one call per write but SETPOINT frames."""
+
+    def write_can(self, frames: Sequence[tuple[bool, Any]], log_time_ns: int) -> None:
+        """CAN frames sent and received (a CAN link only): ``(received, can.Message)`` in
+        order of their timestamps (host time, s)."""
 
     def write_reply(self, msg: Any, log_time_ns: int, host_time_ns: int) -> None: ...  # ACK..
     def write_status(self, msg: Any, host_time_ns: int) -> None: ...
@@ -160,6 +165,11 @@ class Transport(Protocol):
     def close(self) -> None: ...
 
 
+def is_can_port(port: str) -> bool:
+    """Whether ``port`` names a CAN bus (``can:INTERFACE:CHANNEL[@BITRATE]``, bench.canport)."""
+    return port.startswith("can:")
+
+
 # opens a port for ``Link(port, baud)``: the first open and every reconnect attempt; raises
 # LinkError (PortBusyError) when it cannot, as :func:`open_port` does
 PortOpener = Callable[[str, int], Transport]
@@ -176,10 +186,16 @@ class Capture:
 def open_port(port: str, baud: int) -> Transport:
     """Open a device path or pyserial URL exclusively, with clear errors. ``socket://HOST:PORT``
     opens a raw TCP connection (``bench.transport.TcpPort``: pyserial's own handler cannot
-    say how many bytes wait); ``rfc2217://`` and the rest go to pyserial."""
+    say how many bytes wait); ``can:INTERFACE:CHANNEL[@BITRATE]`` a python-can bus with the
+    CAN mapping (``bench.canport.CanPort``; ``baud`` is not used); ``rfc2217://`` and the rest
+    go to pyserial."""
     handle: Any
     try:
-        if port.startswith("socket://"):
+        if is_can_port(port):
+            from bench.canport import CanPort, spec_of_port
+
+            handle = CanPort(spec_of_port(port))
+        elif port.startswith("socket://"):
             from bench.transport import TcpPort
 
             handle = TcpPort(port)
@@ -195,7 +211,8 @@ def open_port(port: str, baud: int) -> Transport:
             raise PortBusyError(
                 f"port {port} is in use by another program (another bench?): {text}"
             ) from error
-        raise LinkError(f"cannot open port {port}: {text}") from error
+        where = f"CAN bus {port.removeprefix('can:')}" if is_can_port(port) else f"port {port}"
+        raise LinkError(f"cannot open {where}: {text}") from error
     except (ValueError, NotImplementedError) as error:
         raise LinkError(f"bad port or baud rate {port!r} @ {baud}: {error}") from error
     try:
@@ -226,7 +243,7 @@ class Link:
         self.port = port
         self.port_opener = port_opener
         self.baud = baud
-        p.check_profile_fits(profile, baud)  # LinkBudgetError before the port is touched
+        self.check_budget(profile)  # LinkBudgetError before the port is touched
         self.profile = profile
         self.sink = sink
         self.reconnect_enabled = reconnect
@@ -270,6 +287,7 @@ class Link:
         self.command_repeats = 0  # requests sent again for want of an answer (lossy line)
         self.lockstep_regrants = 0  # lockstep grants sent again for want of telemetry
         self._serial: Transport | None = None
+        self._lower_totals: dict[str, int] = {}  # counters of CAN ports closed (reconnects)
         self._write_lock = threading.Lock()
         self._health_lock = threading.Lock()
         self._state_lock = threading.Lock()
@@ -320,10 +338,15 @@ class Link:
 
     def _drop_port(self) -> None:
         """Forget the port and close it (it may be gone already), never in the middle of a
-        write: a writer sees either the open port or None (send)."""
+        write: a writer sees either the open port or None (send). A lower transport's frames
+        go to the recording and its counters into the link's totals first."""
         with self._write_lock:
             handle, self._serial = self._serial, None
             if handle is not None:
+                self._record_lower_frames(handle)
+                health = getattr(handle, "health", None)
+                for name, value in (health() if health is not None else {}).items():
+                    self._lower_totals[name] = self._lower_totals.get(name, 0) + value
                 try:
                     handle.close()
                 except (serial.SerialException, OSError):
@@ -360,12 +383,25 @@ class Link:
             self.ident = reply
             self.get_config()
             return reply
+        line = (
+            "on the bus, at its bit rate" if is_can_port(self.port) else f"and at {self.baud} baud"
+        )
         raise LinkTimeoutError(
             f"no IDENT from {self.port} within {HANDSHAKE_ATTEMPTS} x {HANDSHAKE_TIMEOUT_S:.1f} s: "
-            f"is an OBC connected, powered, and at {self.baud} baud? "
+            f"is an OBC connected, powered, {line}? "
             f"({self.decoder.counters.frames_accepted} valid frames, "
             f"{self.decoder.counters.bytes_discarded} bytes of noise received)"
         )
+
+    def check_budget(self, profile: p.TelemetryProfile | int) -> None:
+        """LinkBudgetError (CanBusLoadError on CAN) if ``profile`` does not fit the line: the
+        serial port's baud rate, or the CAN bus's bit rate (SPEC 7, 11.4)."""
+        if is_can_port(self.port):
+            from bench.canport import spec_of_port
+
+            pcan.check_can_profile_fits(profile, spec_of_port(self.port).budget_bitrate_bit_s)
+        else:
+            p.check_profile_fits(profile, self.baud)
 
     @property
     def lockstep(self) -> bool:
@@ -543,7 +579,7 @@ class Link:
     def configure(self, config: p.Config) -> p.ConfigReport:
         """Send CONFIG; returns the CONFIG_REPORT that follows its ACK."""
         if config.telemetry_profile != self.profile:
-            p.check_profile_fits(config.telemetry_profile, self.baud)
+            self.check_budget(config.telemetry_profile)
         self.command(config)
         report = self.get_config()
         if report.config().payload() != config.payload():  # compared as sent: float32
@@ -827,6 +863,8 @@ class Link:
                 continue
             host_ns = time.time_ns()
             now = time.monotonic()
+            if handle is not None:
+                self._record_lower_frames(handle)
             if data:
                 log_ns = self.obc_time_ns()
                 offset = self.decoder.bytes_fed
@@ -851,6 +889,25 @@ class Link:
             if now >= next_health:
                 next_health = now + HEALTH_PERIOD_S
                 self.publish_health(host_ns)
+
+    def _record_lower_frames(self, handle: Transport) -> None:
+        """The frames of a transport below the framing (CAN), to the recording."""
+        take = getattr(handle, "take_frames", None)
+        if take is None:
+            return
+        frames = take()
+        if frames and (sink := self.sink) is not None:
+            self._record(sink.write_can, frames, self.obc_time_ns())
+
+    def _lower_health(self) -> dict[str, Any]:
+        """A lower transport's counters (CAN), summed over the ports of every reconnection."""
+        handle = self._serial
+        health = getattr(handle, "health", None)
+        current = health() if health is not None else {}
+        totals = dict(self._lower_totals)
+        for name, value in current.items():
+            totals[name] = totals.get(name, 0) + value
+        return totals
 
     def _sink_failed(self, error: Exception) -> None:
         """Keep reading (the watchdog and the fin need the link) and stop recording; the next
@@ -887,6 +944,7 @@ class Link:
         stats["obc_restarts"] = self.epoch
         stats["command_repeats"] = self.command_repeats
         stats["lockstep_regrants"] = self.lockstep_regrants
+        stats.update(self._lower_health())
         for source in self.health_sources:
             try:
                 stats.update(source())

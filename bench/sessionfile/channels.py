@@ -16,6 +16,7 @@ from bench.sessionfile.format import (
     TELEMETRY_MESSAGE_DTYPE,
     TELEMETRY_MESSAGE_SIZE,
     decode_batches,
+    decode_can_batch,
     decode_raw_batch,
     decode_raw_rx_batch,
     decode_setpoint_batch,
@@ -163,6 +164,8 @@ def decoder_for(data: ChannelData) -> Callable[[bytes, int, int], Any]:
         return _tolerant(decode_raw_rx_batch)
     if data.key == "raw_tx":
         return _tolerant(decode_raw_batch)
+    if data.key == "can":
+        return _tolerant(decode_can_batch)
     if encoding == "json":
         return _tolerant(lambda payload, _log, _publish: json.loads(bytes(payload)))
     return lambda payload, _log, _publish: bytes(payload)

@@ -33,6 +33,7 @@ from bench.telemetry import Scaling, TelemetryArrays, raw_rows
 
 __all__ = [
     "ReadSplit",
+    "can_batches",
     "json_bytes",
     "raw_batches",
     "reply_payload",
@@ -141,6 +142,24 @@ def setpoint_batches(
             ]
         )
         yield int(log_ns[start]), int(host_ns[start]), data
+
+
+def can_batches(frames: list[tuple[int, int, int, int, bytes]]) -> Iterator[tuple[int, int, bytes]]:
+    """``(log_time_ns, host_time_ns, payload)`` of the ``/link/can`` messages (CAN_BATCH_SCHEMA)
+    of one chunk's frames ``(log ns, host ns, arbitration id, flags, data)``."""
+    log_ns = np.array([f[0] for f in frames], dtype=np.int64)
+    host_ns = np.array([f[1] for f in frames], dtype=np.int64)
+    for start, stop in _time_runs(log_ns, host_ns):
+        run = frames[start:stop]
+        arrays = [
+            np.array([f[2] for f in run], dtype="<u4"),
+            np.array([f[3] for f in run], dtype="u1"),
+            np.array([len(f[4]) for f in run], dtype="u1"),
+            _time_deltas(log_ns[start:stop]),
+            _time_deltas(host_ns[start:stop]),
+            np.frombuffer(b"".join(f[4] for f in run), dtype="u1"),
+        ]
+        yield int(log_ns[start]), int(host_ns[start]), encode_sequences(arrays)
 
 
 def raw_batches(segments: list[tuple[Any, ...]], rx: bool) -> Iterator[tuple[int, int, bytes]]:

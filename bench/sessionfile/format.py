@@ -23,6 +23,7 @@ import protocol as p
 from bench.telemetry import Scaling
 
 __all__ = [
+    "CAN_BATCH_SCHEMA",
     "CDR_HEADER",
     "ENCODER_FIN_DEG_GRID",
     "FORMAT_NAME",
@@ -42,6 +43,7 @@ __all__ = [
     "Topic",
     "check_scaling",
     "decode_batches",
+    "decode_can_batch",
     "decode_raw_batch",
     "decode_raw_rx_batch",
     "decode_setpoint_batch",
@@ -226,6 +228,35 @@ _RAW_RX_FIELDS: Final = (
 )
 MAX_RAW_ITEM: Final = 0xFFFF  # bytes of one raw item (the lengths are uint16)
 
+CAN_BATCH_SCHEMA: Final = f"""\
+# CAN frames sent and received on a CAN link (/link/can; protocol/SPEC.md section 11), in order
+# of their host times: one message per recorder chunk, one array element per frame. These are
+# the frames on the bus; the messages they carry are in the other topics too (/link/raw_rx and
+# /link/raw_tx hold them as the serial frames with the same type, seq and payload).
+{_TIMES_DOC}
+# The host times are the interface's timestamps of the frames.
+uint32[] arbitration_id  # identifier: 11 bits, or 29 with flag bit 1
+uint8[] flags            # bit0 received (else sent), bit1 extended identifier, bit2 remote
+                         # frame, bit3 error frame, bit4 CAN FD
+uint8[] length           # data bytes of each frame (0..8; CAN FD up to 64)
+{_TIME_FIELDS_DOC}
+uint8[] data             # the data bytes, concatenated
+"""
+_CAN_FIELDS: Final = (
+    ("arbitration_id", np.dtype("<u4")),
+    ("flags", np.dtype("u1")),
+    ("length", np.dtype("u1")),
+    ("log_time_delta_us", np.dtype("<i4")),
+    ("host_time_delta_us", np.dtype("<i4")),
+    ("data", np.dtype("u1")),
+)
+#: CAN_BATCH_SCHEMA's flag bits
+CAN_FLAG_RX: Final = 0x01
+CAN_FLAG_EXTENDED: Final = 0x02
+CAN_FLAG_REMOTE: Final = 0x04
+CAN_FLAG_ERROR: Final = 0x08
+CAN_FLAG_FD: Final = 0x10
+
 
 def _cdr_topic(key: str, topic: str, schema_name: str, definition: str) -> Topic:
     return Topic(key, topic, "cdr", schema_name, "ros2msg", definition.encode())
@@ -259,6 +290,7 @@ TOPICS: Final[dict[str, Topic]] = {
         ),
         _cdr_topic("raw_rx", "/link/raw_rx", "afc_bench/msg/RawRxBytes", RAW_RX_BATCH_SCHEMA),
         _cdr_topic("raw_tx", "/link/raw_tx", "afc_bench/msg/RawBytes", RAW_BATCH_SCHEMA),
+        _cdr_topic("can", "/link/can", "afc_bench/msg/CanFrames", CAN_BATCH_SCHEMA),
         _json_topic(
             "commands",
             "/bench/commands",
@@ -379,11 +411,13 @@ BATCH_FIELDS: Final[dict[str, tuple[tuple[str, np.dtype], ...]]] = {
     "setpoints": _SETPOINT_FIELDS,
     "raw_rx": _RAW_RX_FIELDS,
     "raw_tx": _RAW_FIELDS,
+    "can": _CAN_FIELDS,
 }
 _BATCH_NAMES: Final = {
     "setpoints": "setpoint batch",
     "raw_rx": "raw rx batch",
     "raw_tx": "raw batch",
+    "can": "CAN frame batch",
 }
 
 
@@ -474,6 +508,20 @@ def decode_raw_batch(
     the message's log and publish times, also the absolute ``log_time_ns`` and ``host_time_ns``
     of each read/write. Raises ValueError on a malformed message."""
     out = _decode_batch("raw_tx", data)
+    if log_time_ns is not None:
+        out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
+    if host_time_ns is not None:
+        out["host_time_ns"] = _item_times(out["host_time_delta_us"], host_time_ns)
+    return out
+
+
+def decode_can_batch(
+    data: bytes, log_time_ns: int | None = None, host_time_ns: int | None = None
+) -> dict[str, Any]:
+    """Arrays of a ``/link/can`` message (``CAN_BATCH_SCHEMA``), ``data`` as bytes; given the
+    message's times, the absolute ``log_time_ns`` and ``host_time_ns`` of each frame. Raises
+    ValueError on a malformed message."""
+    out = _decode_batch("can", data)
     if log_time_ns is not None:
         out["log_time_ns"] = _item_times(out["log_time_delta_us"], log_time_ns)
     if host_time_ns is not None:

@@ -142,6 +142,34 @@ class Gap:
 
 
 @dataclass(frozen=True)
+class CanFrames:
+    """The CAN frames of a CAN link (``/link/can``), in order: frame ``i`` has the identifier
+    ``arbitration_id[i]``, the ``flags[i]`` of CAN_BATCH_SCHEMA and the data
+    ``data[start[i]:start[i] + length[i]]``, at ``log_time_ns[i]`` and ``host_time_ns[i]``
+    (int64 arrays, times to 1 us)."""
+
+    log_time_ns: np.ndarray
+    host_time_ns: np.ndarray
+    arbitration_id: np.ndarray
+    flags: np.ndarray
+    start: np.ndarray
+    length: np.ndarray
+    data: bytes
+
+    def __len__(self) -> int:
+        return len(self.length)
+
+    def frame_data(self, i: int) -> bytes:
+        start = int(self.start[i])
+        return self.data[start : start + int(self.length[i])]
+
+    @classmethod
+    def empty(cls) -> CanFrames:
+        none = np.zeros(0, dtype=np.int64)
+        return cls(none, none, none, none, none, none, b"")
+
+
+@dataclass(frozen=True)
 class RawSegment:
     """One read (rx) or write (tx) of the serial port (times in ns, to 1 us)."""
 

@@ -48,6 +48,7 @@ from bench.sessionfile.frames import (
 from bench.sessionfile.metadata import scaling_from_metadata
 from bench.sessionfile.model import (
     TELEMETRY_TABLE_DTYPE,
+    CanFrames,
     Event,
     FaultEvent,
     Gap,
@@ -158,7 +159,7 @@ class Session:
                 items = len(batch_items["log_time_ns"])
                 if data.key == "raw_rx":
                     byte_count = int(batch_items.get("length", np.zeros(0)).sum(dtype=np.int64))
-                elif data.key == "raw_tx":
+                elif data.key in ("raw_tx", "can"):
                     byte_count = len(batch_items.get("data", b""))
                 item_times = batch_items["log_time_ns"]
             spans = len(item_times) > 0
@@ -439,6 +440,25 @@ class Session:
                 strict=True,
             )
         ]
+
+    @cached_property
+    def can_frames(self) -> CanFrames:
+        """The CAN frames sent and received (``/link/can``; empty for a serial link)."""
+        data = self._by_key("can")
+        if data is None or data.items is None or not len(data.batch_messages):
+            return CanFrames.empty()
+        items = data.items
+        length = items["length"].astype(np.int64)
+        start = np.concatenate(([0], np.cumsum(length)[:-1])).astype(np.int64)
+        return CanFrames(
+            items["log_time_ns"],
+            items["host_time_ns"],
+            items["arbitration_id"].astype(np.int64),
+            items["flags"].astype(np.int64),
+            start,
+            length,
+            items["data"],
+        )
 
     def raw_stream(self, direction: str) -> RawStream:
         """:meth:`raw` as arrays over the whole byte stream of the direction."""

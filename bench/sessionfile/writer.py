@@ -50,6 +50,7 @@ from bench.errors import RecordingError
 from bench.sessionfile.encode import (
     DecodedFrame,
     ReadSplit,
+    can_batches,
     json_bytes,
     raw_batches,
     reply_payload,
@@ -59,6 +60,11 @@ from bench.sessionfile.encode import (
     telemetry_messages,
 )
 from bench.sessionfile.format import (
+    CAN_FLAG_ERROR,
+    CAN_FLAG_EXTENDED,
+    CAN_FLAG_FD,
+    CAN_FLAG_REMOTE,
+    CAN_FLAG_RX,
     FORMAT_NAME,
     FORMAT_VERSION,
     MAX_RAW_ITEM,
@@ -91,7 +97,7 @@ def _close_open_recorders() -> None:
 
 
 # queue item kinds
-_TEL, _SP, _RAW, _JSON, _END_META, _STOP = range(6)
+_TEL, _SP, _RAW, _JSON, _END_META, _STOP, _CAN = range(7)
 # chunk age at which it is written: what a kill -9 loses, plus the writer's poll (50 ms) and the
 # time to compress and write it
 CHUNK_INTERVAL_S: Final = 0.75
@@ -176,7 +182,7 @@ class Recorder:
         self._closed = False
         self._close_lock = threading.Lock()
         self._counts: dict[str, int] = {key: 0 for key in TOPICS}
-        self._items: dict[str, int] = {"setpoints": 0, "raw_rx": 0, "raw_tx": 0}
+        self._items: dict[str, int] = {"setpoints": 0, "raw_rx": 0, "raw_tx": 0, "can": 0}
         self._end_metadata: dict[str, dict[str, str]] = {}
 
         # writer-thread state
@@ -185,6 +191,7 @@ class Recorder:
         self._pending_sp: list[tuple[int, int, int, int, int]] = []
         # tx: (bytes, log, host); rx: (residue, log, host, stream offset, length)
         self._pending_raw: tuple[list[tuple[Any, ...]], ...] = ([], [])
+        self._pending_can: list[tuple[int, int, int, int, bytes]] = []
         self._rx_end = 0  # stream offset after the latest read (caller's thread)
         self._tel_end = 0  # stream offset after the latest re-created telemetry frame (same)
         self._pending_json: list[tuple[int, str, int, int, bytes, int]] = []
@@ -362,6 +369,30 @@ class Recorder:
         offset = self._rx_end
         self._rx_end = offset + len(data)
         self._put_read(data, log_time_ns, host_time_ns, offset, len(data))
+
+    def write_can(self, frames: Sequence[tuple[bool, Any]], log_time_ns: int) -> None:
+        """CAN frames sent and received, ``(received, message)`` with ``message`` a
+        ``can.Message`` (or anything with its attributes: timestamp in host seconds,
+        arbitration_id, data, is_extended_id, is_remote_frame, is_error_frame, is_fd).
+        ``log_time_ns``: the estimated OBC time when the last of them was taken; each frame's
+        log time is that less how much earlier its timestamp is."""
+        if not frames:
+            return
+        host_now_ns = max(int(message.timestamp * 1e9) for _rx, message in frames)
+        _check_times(log_time_ns, host_now_ns)
+        rows = []
+        for received, message in frames:
+            flags = (
+                (CAN_FLAG_RX if received else 0)
+                | (CAN_FLAG_EXTENDED if message.is_extended_id else 0)
+                | (CAN_FLAG_REMOTE if message.is_remote_frame else 0)
+                | (CAN_FLAG_ERROR if message.is_error_frame else 0)
+                | (CAN_FLAG_FD if message.is_fd else 0)
+            )
+            host_ns = int(message.timestamp * 1e9)
+            log_ns = max(0, log_time_ns - (host_now_ns - host_ns))
+            rows.append((log_ns, host_ns, int(message.arbitration_id), flags, bytes(message.data)))
+        self._put((_CAN, rows))
 
     def _put_read(
         self, residue: bytes, log_time_ns: int, host_time_ns: int, offset: int, length: int
@@ -565,6 +596,8 @@ class Recorder:
             self._pending_sp.append(item[1:])
         elif kind == _RAW:
             self._pending_raw[item[1]].append(item[2:])
+        elif kind == _CAN:
+            self._pending_can.extend(item[1])
         elif kind == _JSON:
             _, channel, key, log_time_ns, tick, host, data, seq = item
             if log_time_ns is None:
@@ -621,6 +654,13 @@ class Recorder:
                 self._counts[key] += 1
             self._items[key] += len(segments)
             segments.clear()
+        if self._pending_can:
+            channel = self._channels["can"]
+            for log_time, host, data in can_batches(self._pending_can):
+                writer.add_message(channel, log_time, data, host)
+                self._counts["can"] += 1
+            self._items["can"] += len(self._pending_can)
+            self._pending_can = []
         for channel, key, log_time, host, data, seq in self._pending_json:
             writer.add_message(channel, log_time, data, host, seq & 0xFFFFFFFF)
             self._counts[key] += 1
