@@ -41,6 +41,7 @@ from bench.campaign import (
 from bench.canport import CanSpec, CanSpecError, parse_can_spec
 from bench.errors import BenchError, ExitCode, LinkError
 from bench.experiments import write_frequency_response_csv
+from bench.export import EXPORT_FORMATS
 from bench.junit import write_junit
 from bench.link import DEFAULT_BAUD
 from bench.results import ResultsDocument, TestResult
@@ -175,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_link_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    sub.add_parser("ports", help="list serial ports")
+    sub.add_parser("ports", help="list serial ports and CAN interfaces")
     monitor = sub.add_parser("monitor", help="plain live view of the telemetry (no UI)")
     _add_link_options(monitor)
     info = sub.add_parser("info", help="summarise a session file (truncated ones too)")
@@ -184,11 +185,17 @@ def build_parser() -> argparse.ArgumentParser:
     recover = sub.add_parser("recover", help="rewrite a truncated session into a complete one")
     recover.add_argument("session", type=Path)
     recover.add_argument("--output", type=Path, help="default: SESSION.recovered.mcap")
-    export = sub.add_parser("export", help="export a session to CSV or MATLAB .mat")
+    export = sub.add_parser(
+        "export", help="export a session to CSV, MATLAB .mat, or its CAN frames to ASC or BLF"
+    )
     export.add_argument("session", type=Path)
-    export.add_argument("--format", choices=("csv", "mat"), required=True)
+    export.add_argument("--format", choices=EXPORT_FORMATS, required=True)
     export.add_argument(
-        "--out", type=Path, required=True, dest="export_out", help="directory (csv) or .mat file"
+        "--out",
+        type=Path,
+        required=True,
+        dest="export_out",
+        help="directory (csv), .mat file, or .asc/.blf file (the CAN frames of a --can session)",
     )
 
     config = sub.add_parser("config", help="read or set the OBC configuration")
@@ -349,16 +356,38 @@ def waveform_from_args(args: argparse.Namespace) -> Waveform:
 
 
 def cmd_ports(args: argparse.Namespace) -> int:
+    """The serial ports (``--port``) and the CAN interfaces python-can detects (``--can``)."""
     from serial.tools import list_ports
 
+    from bench.canport import detect_can_interfaces
+
     ports = sorted(list_ports.comports(), key=lambda port: port.device)
-    if not ports:
+    if ports:
+        table = Table("device (--port)", "description", "hardware id", title="serial ports")
+        for port in ports:
+            table.add_row(escape(port.device), escape(port.description), escape(port.hwid))
+        out.print(table)
+    else:
         out.print("no serial ports found (the embedded emulator needs none: run `bench`)")
-        return EXIT_OK
-    table = Table("device", "description", "hardware id")
-    for port in ports:
-        table.add_row(escape(port.device), escape(port.description), escape(port.hwid))
-    out.print(table)
+    configs = detect_can_interfaces()
+    if configs:
+        table = Table("--can", "details", title="CAN interfaces (python-can)")
+        for config in configs:
+            spec = f"{config.get('interface')}:{config.get('channel')}"
+            details = ", ".join(
+                f"{key}={value}"
+                for key, value in config.items()
+                if key not in ("interface", "channel")
+            )
+            if config.get("interface") == "virtual":
+                details = (details + ", " if details else "") + "in-process only"
+            table.add_row(escape(spec), escape(details))
+        out.print(table)
+    else:
+        out.print(
+            "no CAN interfaces detected by python-can (an slcan adapter is a serial port "
+            "above: --can slcan:DEVICE@BITRATE)"
+        )
     return EXIT_OK
 
 

@@ -37,7 +37,17 @@ from bench.errors import UsageError
 from bench.sessionfile.format import TOPICS
 from bench.sessionfile.reader import Session, read_session
 
-__all__ = ["TELEMETRY_COLUMNS", "ExportError", "export_session", "session_tables", "unit_of"]
+__all__ = [
+    "EXPORT_FORMATS",
+    "TELEMETRY_COLUMNS",
+    "ExportError",
+    "export_session",
+    "session_tables",
+    "unit_of",
+]
+
+CAN_TRACE_FORMATS = ("asc", "blf")
+EXPORT_FORMATS = ("csv", "mat", *CAN_TRACE_FORMATS)
 
 TELEMETRY_COLUMNS = (
     "t_s",
@@ -84,6 +94,7 @@ _EXACT_UNITS = {
     "kd_v_s_per_deg": "V s/deg",
     "output_limit_v": "V",
     "length": "byte",
+    "arbitration_id": "",
     "data_hex": "hex",
 }
 
@@ -135,6 +146,8 @@ def session_tables(session: Session) -> dict[str, dict[str, np.ndarray]]:
             tables[name] = _setpoint_table(session)
         elif key in ("raw_rx", "raw_tx"):
             tables[name] = _raw_table(session, key[4:])
+        elif key == "can":
+            tables[name] = _can_table(session)
         elif topic != telemetry_topic:
             table = _json_table(session, topic)
             if table:
@@ -182,6 +195,18 @@ def _raw_table(session: Session, direction: str) -> dict[str, Any]:
         "host_time_s": stream.host_time_ns / 1e9,
         "length": stream.length.astype(np.int64),
         "data_hex": HexColumn(stream.data, stream.start, stream.length),
+    }
+
+
+def _can_table(session: Session) -> dict[str, Any]:
+    frames = session.can_frames
+    return {
+        "t_s": frames.log_time_ns / 1e9,
+        "host_time_s": frames.host_time_ns / 1e9,
+        "arbitration_id": frames.arbitration_id,
+        "flags": frames.flags,
+        "length": frames.length,
+        "data_hex": HexColumn(frames.data, frames.start, frames.length),
     }
 
 
@@ -249,13 +274,18 @@ def export_session(
     path: str | os.PathLike[str], fmt: str, out: str | os.PathLike[str]
 ) -> list[Path]:
     """Export the session at ``path`` as ``fmt`` (``"csv"``: into directory ``out``; ``"mat"``:
-    to the file ``out``); returns the files written. Raises :class:`ExportError` for an unknown
-    format or a destination that cannot be written, :class:`SessionFileError` for a file that
-    is not a session."""
+    to the file ``out``; ``"asc"``, ``"blf"``: its CAN frames as a CAN trace, to the file
+    ``out``, :mod:`bench.cantrace`); returns the files written. Raises :class:`ExportError`
+    for an unknown format, a destination that cannot be written or a CAN trace of a session
+    without CAN frames, :class:`SessionFileError` for a file that is not a session."""
     fmt = str(fmt).lower()
-    if fmt not in ("csv", "mat"):
-        raise ExportError(f"unknown export format {fmt!r}: use 'csv' or 'mat'")
+    if fmt not in EXPORT_FORMATS:
+        raise ExportError(f"unknown export format {fmt!r}: use one of {', '.join(EXPORT_FORMATS)}")
     out = Path(out)
+    if fmt in CAN_TRACE_FORMATS:
+        from bench.cantrace import export_can_trace
+
+        return [export_can_trace(read_session(path), fmt, out)]
     if fmt == "mat":
         if out.suffix.lower() != ".mat":
             raise ExportError(f"MAT export needs a .mat file path, not {out}", out)

@@ -120,3 +120,15 @@ def test_a_bus_that_goes_away_is_a_lost_port(bus_pair):
         for _ in range(3):
             port.read(10)
             port.write(p.encode_frame(p.MsgType.HEARTBEAT, 0, bytes(8)))
+
+
+def test_bench_ports_lists_the_can_interfaces_python_can_detects(monkeypatch, capsys):
+    from bench import cli
+
+    detected = [{"interface": "socketcan", "channel": "can0"},
+                {"interface": "pcan", "channel": "PCAN_USBBUS1", "supports_fd": True}]  # fmt: skip
+    monkeypatch.setattr(can, "detect_available_configs", lambda *a, **k: detected)
+    monkeypatch.setattr(cli.out, "width", 200)
+    assert cli.main(["ports"]) == 0
+    text = capsys.readouterr().out
+    assert "socketcan:can0" in text and "pcan:PCAN_USBBUS1" in text and "supports_fd=True" in text
