@@ -46,7 +46,7 @@ from bench.errors import (
     UsageError,
 )
 from bench.health import HostStallMonitor
-from bench.link import DEFAULT_BAUD, Link
+from bench.link import DEFAULT_BAUD, Link, is_can_port
 from bench.setpoints import Waveform
 from bench.streaming import (
     LeadPolicy,
@@ -582,7 +582,7 @@ class Engine:
                 "operator_note": "",
                 **o.session_metadata,
                 "port": o.port or "embedded emulator",
-                "baud": str(o.baud),
+                **self._line_metadata(),
                 "emulated": "true" if ident.emulated else "false",
                 "lockstep": "true" if link.lockstep else "false",
                 "speed": str(o.speed),
@@ -595,6 +595,16 @@ class Engine:
             | {"firmware_name": ident.firmware_name},
             "config_start": config_metadata(link.config_report),
         }
+
+    def _line_metadata(self) -> dict[str, str]:
+        """The serial line's baud rate, or the CAN bus's bit rate (as given to --can)."""
+        port = self.options.port
+        if port is not None and is_can_port(port):
+            from bench.canport import spec_of_port
+
+            rate = spec_of_port(port).bitrate_bit_s
+            return {"can_bitrate": str(rate) if rate is not None else "interface setting"}
+        return {"baud": str(self.options.baud)}
 
     def _end_metadata(self) -> None:
         link, recorder = self.link, self.recorder

@@ -53,6 +53,7 @@ def test_handshake_over_slcan(sim_obc, tmp_path):
         assert health["can_transfers_accepted"] > 0 and health["can_segment_errors"] == 0
     recorded = read_session(tmp_path / "session.mcap")
     assert recorded.metadata["session"]["port"] == f"can:{spec}"
+    assert recorded.metadata["session"]["can_bitrate"] == "1000000"
     frames = recorded.can_frames
     ids = set(frames.arbitration_id[(frames.flags & 1) == 0].tolist())
     # what the bench sent while it recorded, on the bus: heartbeats (2 segments), GET_CONFIG
