@@ -118,10 +118,19 @@ def spec_of_port(port: str) -> CanSpec:
     return parse_can_spec(port[len(PORT_PREFIX) :])
 
 
+SLCAN_READAHEAD = "readahead://"
+
+
+def _register_serial_handlers() -> None:
+    """Let pyserial open ``readahead://`` devices (bench.serialurl.protocol_readahead)."""
+    if "bench.serialurl" not in serial.protocol_handler_packages:
+        serial.protocol_handler_packages.append("bench.serialurl")
+
+
 def _is_pty(channel: str) -> bool:
     """A pseudo-terminal (an emulated adapter): no USB device to wait for after opening."""
     try:
-        return os.path.realpath(channel).startswith("/dev/pts/")
+        return os.path.realpath(channel.split("@")[0]).startswith("/dev/pts/")
     except OSError:
         return False
 
@@ -135,10 +144,15 @@ class CanPort:
         options: dict[str, Any] = {}
         if spec.bitrate_bit_s is not None:
             options["bitrate"] = spec.bitrate_bit_s
-        if spec.interface == "slcan" and _is_pty(spec.channel):
-            options["sleep_after_open"] = 0  # python-can waits 2 s for a USB adapter's reset
+        channel = spec.channel
+        if spec.interface == "slcan":
+            if _is_pty(channel):
+                options["sleep_after_open"] = 0  # python-can waits 2 s for a USB adapter's reset
+            if "://" not in channel:  # a device path: read it in bulk (bench.serialurl)
+                _register_serial_handlers()
+                channel = SLCAN_READAHEAD + channel
         try:
-            self.bus = can.ThreadSafeBus(interface=spec.interface, channel=spec.channel, **options)
+            self.bus = can.ThreadSafeBus(interface=spec.interface, channel=channel, **options)
         except (can.CanError, OSError, ValueError, NotImplementedError, ImportError) as error:
             raise serial.SerialException(
                 f"python-can {spec.interface} interface, channel {spec.channel}: {error}"
@@ -204,12 +218,16 @@ class CanPort:
         return len(data)
 
     def reset_input_buffer(self) -> None:
-        """Drop what the interface holds now (as a serial port's flush when it is opened)."""
+        """Drop the frames the interface holds now (as a serial port's flush when it is
+        opened: what an OBC sent before the link was there)."""
         self._rx.clear()
         try:
-            self.bus.flush_tx_buffer()
-        except (can.CanError, NotImplementedError):
-            pass
+            for _ in range(MAX_FRAMES_PER_READ * 8):
+                if self.bus.recv(0.0) is None:
+                    break
+        except can.CanError as error:
+            raise serial.SerialException(f"CAN {self.spec}: {error}") from error
+        self.reassembler.reset()
 
     def close(self) -> None:
         if self._closed:

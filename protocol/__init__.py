@@ -1,4 +1,5 @@
-"""The afc-bench wire protocol for the PC <-> OBC serial link (see ``protocol/SPEC.md``).
+"""The afc-bench wire protocol for the PC <-> OBC serial link (see ``protocol/SPEC.md``), and
+its CAN mapping (``protocol.can``, SPEC section 11; ``protocol/afc.dbc`` for CAN tools).
 
 Pure: struct, binascii, enum. Imports nothing from ``bench`` or ``sim_obc`` and no I/O library,
 so the same module can serve both ends of the link and a firmware engineer's test harness.

@@ -132,3 +132,39 @@ def test_bench_ports_lists_the_can_interfaces_python_can_detects(monkeypatch, ca
     assert cli.main(["ports"]) == 0
     text = capsys.readouterr().out
     assert "socketcan:can0" in text and "pcan:PCAN_USBBUS1" in text and "supports_fd=True" in text
+
+
+def test_reset_input_buffer_drops_what_the_interface_holds(bus_pair):
+    port, obc = bus_pair
+    (ack,) = pcan.encode_transfer(p.MsgType.ACK, 3, p.Ack(p.MsgType.ARM, 0, 1).payload())
+    obc.send(can.Message(arbitration_id=ack.arbitration_id, data=ack.data, is_extended_id=False))
+    port.reset_input_buffer()
+    assert port.read(4096) == b""
+    obc.send(can.Message(arbitration_id=ack.arbitration_id, data=ack.data, is_extended_id=False))
+    assert _read_all(port, 13) == p.encode_frame(p.MsgType.ACK, 3, ack.data[2:])
+
+
+def test_the_readahead_port_serves_small_reads_from_one_bulk_read():
+    import os
+    import tty
+
+    from bench.canport import SLCAN_READAHEAD, _register_serial_handlers
+    from bench.serialurl.protocol_readahead import Serial as ReadaheadSerial
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        _register_serial_handlers()
+        port = serial.serial_for_url(SLCAN_READAHEAD + os.ttyname(slave), timeout=0.05)
+        assert isinstance(port, ReadaheadSerial)
+        os.write(master, b"t0502ABCD\rz\r")
+        time.sleep(0.05)
+        assert port.in_waiting == 12
+        assert port.read(1) == b"t"
+        assert port.in_waiting == 11  # the rest is in the buffer now
+        assert b"".join(port.read(1) for _ in range(11)) == b"0502ABCD\rz\r"
+        assert port.read(1) == b""  # nothing more: the port's timeout
+        port.close()
+    finally:
+        os.close(master)
+        os.close(slave)
