@@ -390,7 +390,7 @@ class _FaultyInput:
 
 def serve(
     firmware: Firmware,
-    transport: PtyTransport | TcpTransport,
+    transport: Any,  # PtyTransport, TcpTransport, sim_obc.slcan.SlcanPtyTransport
     *,
     speed: float = 1.0,
     lockstep: bool = False,
@@ -430,6 +430,10 @@ def serve(
 
     if faults is None or not faults.from_first_arm:
         schedule(0)
+    # a transport below the framing (CAN) counts into LINK_COUNTERS and times on the OBC clock
+    attach = getattr(transport, "attach", None)
+    if attach is not None:
+        attach(firmware)
     t0 = time.monotonic()
     tick0 = firmware.tick
     try:
@@ -481,6 +485,8 @@ def serve(
                 reset_tick = None
                 log.obc_faults += [[f.tick, f.code, f.detail] for f in firmware.faults]
                 firmware = rebuild()  # tick 0, disarmed, the default configuration
+                if attach is not None:
+                    attach(firmware)
                 announce("reset")
                 t0, tick0 = time.monotonic(), firmware.tick
             if disconnect_tick is not None and firmware.tick >= disconnect_tick:
