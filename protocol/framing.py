@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import struct
 from binascii import crc_hqx
+from bisect import bisect_right
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -129,9 +130,14 @@ class StreamDecoder:
         self._max_payload = max_payload
         self._expected_seq: int | None = None
         self._base = 0  # stream offset of self._buf[0]: bytes fed before it
-        # (stream offset, time) of a valid header whose frame is incomplete, when the feeder
-        # gives times: the frame timeout runs from there
+        # (stream offset, arrival time) of a valid header whose frame is incomplete, when the
+        # feeder gave a time for the read that brought its last byte: the timeout runs from then
         self._partial: tuple[int, float] | None = None
+        # the reads still buffered: the stream offset of each one's first byte and its time
+        # (None: untimed), so that a header seen late (behind another incomplete frame, or
+        # after a timeout) still times out from when it arrived (SPEC 3, rule 4)
+        self._read_offsets: list[int] = []
+        self._read_times: list[float | None] = []
         self.counters = DecoderCounters()
         self.last_seq: int | None = None
 
@@ -177,7 +183,7 @@ class StreamDecoder:
         data; it does nothing unless the feeder gave times."""
         out: list[Any] = []
         while self._partial is not None and now_s - self._partial[1] > FRAME_TIMEOUT_S:
-            offset, since = self._partial
+            offset = self._partial[0]
             self._partial = None
             start = offset - self._base
             if not 0 <= start < len(self._buf):  # completed or dropped meanwhile
@@ -186,13 +192,22 @@ class StreamDecoder:
             self.counters.bytes_discarded += start + 1
             del self._buf[: start + 1]
             self._base += start + 1
-            out.extend(self._feed(b"", detailed, since))
+            out.extend(self._feed(b"", detailed))
         return out
+
+    def _header_time(self, offset: int) -> float | None:
+        """When the header at stream ``offset`` arrived: the time of the read that brought its
+        last byte."""
+        k = bisect_right(self._read_offsets, offset + HEADER_SIZE - 1) - 1
+        return self._read_times[k] if k >= 0 else None
 
     def _feed(
         self, data: bytes | bytearray | memoryview, detailed: int = 0, now_s: float | None = None
     ) -> list[Any]:
         buf = self._buf
+        if data:
+            self._read_offsets.append(self._base + len(buf))
+            self._read_times.append(now_s)
         buf += data
         n = len(buf)
         if n < HEADER_SIZE:
@@ -235,12 +250,11 @@ class StreamDecoder:
                 pos = i + 1
                 continue
             end = i + HEADER_SIZE + length + CRC_SIZE
-            if end > n:  # a valid header, its frame incomplete: the timeout runs from now
+            if end > n:  # a valid header, its frame incomplete: its timeout runs
                 offset = self._base + i
-                if now_s is not None and (self._partial is None or self._partial[0] != offset):
-                    self._partial = (offset, now_s)
-                elif now_s is None:
-                    self._partial = None
+                if self._partial is None or self._partial[0] != offset:
+                    header_s = self._header_time(offset)
+                    self._partial = None if header_s is None else (offset, header_s)
                 break
             if crc_hqx(view[i + 2 : end - 2], 0xFFFF) != view[end - 2] | (view[end - 1] << 8):
                 c.crc_failures += 1
@@ -275,6 +289,11 @@ class StreamDecoder:
         if pos:
             del buf[:pos]
             self._base += pos
+            # forget the reads wholly consumed (the one holding the buffer's first byte stays)
+            k = bisect_right(self._read_offsets, self._base) - 1
+            if k > 0:
+                del self._read_offsets[:k]
+                del self._read_times[:k]
         c.frames_accepted += accepted
         c.bytes_discarded += discarded
         self._expected_seq = expected

@@ -151,3 +151,38 @@ def test_frame_ending_in_first_sync_byte_is_not_counted_as_discarded():
     assert len(decoder.feed(frame)) == 1
     assert decoder.counters.bytes_discarded == 0
     assert decoder.buffered == 0
+
+
+def false_header(length: int, msg_type: int = 0x85, seq: int = 0) -> bytes:
+    """A header whose check byte passes, for a frame that never comes."""
+    head = bytes([length, msg_type, seq & 0xFF, seq >> 8])
+    return p.SYNC + head + bytes([p.crc16(head) & 0xFF])
+
+
+def test_frame_behind_a_timed_out_header_times_out_from_its_own_arrival():
+    """Regression (found by fuzz/fuzz_decoder.py): after a false header timed out, the frame
+    found behind it was timed out from the false header's arrival, not its own, and lost."""
+    frame = telemetry_frames(1)[0]
+    decoder = p.StreamDecoder()
+    assert decoder.feed(false_header(p.MAX_PAYLOAD), 0.0) == []
+    assert decoder.feed(frame[:10], 0.04) == []  # its header arrives 40 ms after the false one
+    assert decoder.expire(0.06, detailed=0) == []  # the false header's 50 ms are over, not its
+    assert decoder.counters.frame_timeouts == 1
+    assert [m.tick for m in decoder.feed(frame[10:], 0.07)] == [0]
+    assert decoder.counters.bytes_discarded == 7 and decoder.buffered == 0
+
+
+def test_header_seen_late_times_out_from_its_arrival():
+    """Regression (found by fuzz/fuzz_decoder.py): a header that arrived while the decoder was
+    waiting for an earlier (false) frame around it had its timeout start only when that frame
+    was rejected, and held up the frames behind it for longer than FRAME_TIMEOUT_S."""
+    frame = telemetry_frames(1)[0]
+    first = false_header(20) + b"\x11" * 5 + false_header(p.MAX_PAYLOAD)  # 19 of its 29 bytes
+    decoder = p.StreamDecoder()
+    assert decoder.feed(first, 0.0) == []
+    # the first false frame is complete and fails its CRC; the second header, inside it, has
+    # waited since 0.0
+    assert decoder.feed(b"\x22" * 10 + frame, 0.03) == []
+    assert decoder.counters.crc_failures == 1
+    assert [m.tick for m in decoder.expire(0.051, detailed=0)] == [0]
+    assert decoder.counters.frame_timeouts == 1
