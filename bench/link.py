@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ParamSpec, Protocol
 
 import serial
 
@@ -29,11 +29,17 @@ from bench.errors import (
     UsageError,
 )
 from bench.health import ClockEstimator, LinkHealth
+from bench.telemetry import RawRows, frame_rows
+
+_P = ParamSpec("_P")
 
 DEFAULT_BAUD = 921_600
 HANDSHAKE_TIMEOUT_S = 1.0
 HANDSHAKE_ATTEMPTS = 3
-COMMAND_TIMEOUT_S = 1.0
+COMMAND_TIMEOUT_S = 1.0  # the whole wait for a reply, its repeats included
+# A request whose frame or reply was lost on the line is sent again (a new seq) after each
+# 1/COMMAND_ATTEMPTS of the timeout, if repeating it changes nothing (SPEC 8, "PC")
+COMMAND_ATTEMPTS = 4
 HEARTBEAT_PERIOD_S = 0.05
 HEALTH_PERIOD_S = 1.0
 RECONNECT_PERIOD_S = 0.25
@@ -49,24 +55,40 @@ FREE_RUN_MODES = (None, "paced", "fast")  # off; about real time; as fast as the
 # A tick that goes back, or after a reconnect falls short of where the outage should have
 # brought a real-time OBC by more than this, means the OBC restarted
 RESTART_SLACK_S = 1.0
+# Lockstep: a wait for telemetry that has seen none for this long grants the ticks again (the
+# SETPOINT or HEARTBEAT that allowed them may have been lost on the line)
+LOCKSTEP_REGRANT_S = 0.1
+
+
+# one frame decoded from a read, as protocol.StreamDecoder.feed_frames_at gives it: (seq,
+# msg_type, message or None if malformed, stream offset of its first byte, payload length)
+DecodedFrame = tuple[int, int, Any, int, int]
 
 
 class Sink(Protocol):
-    """What the reader thread feeds (the recorder implements it). Must not block."""
+    """What the link feeds (the recorder, ``bench.sessionfile.writer.Recorder``, implements it).
+    Called from the reader thread and the sending threads; must not block. A call that raises
+    stops the recording (``Link.sink_error``), never the link."""
 
-    def write_telemetry(
-        self, msg: Any, host_time_ns: int, *, seq: int = 0, stream_offset: int | None = None
-    ) -> None: ...
-    def write_raw(
+    def write_rx(
         self,
-        direction: str,
         data: bytes,
         log_time_ns: int,
         host_time_ns: int,
         *,
-        stream_offset: int | None = None,
-        length: int | None = None,
-    ) -> None: ...
+        stream_offset: int,
+        frames: Sequence[DecodedFrame],
+    ) -> None:
+        """One read of the port: its bytes, where they start in the received stream, and the
+        frames decoded from it (telemetry included: the link records it no other way)."""
+
+    def write_telemetry(self, msg: Any, host_time_ns: int, *, seq: int = 0) -> None:
+        """A telemetry frame whose bytes went to :meth:`write_rx` in reads that did not decode
+        it (a frame released by the decoder's frame timeout)."""
+
+    def write_raw(self, direction: str, data: bytes, log_time_ns: int, host_time_ns: int) -> None:
+        """Bytes written to the port (``"tx"``), one call per write but SETPOINT frames."""
+
     def write_reply(self, msg: Any, log_time_ns: int, host_time_ns: int) -> None: ...  # ACK..
     def write_status(self, msg: Any, host_time_ns: int) -> None: ...
     def write_health(self, stats: dict[str, Any], log_time_ns: int, host_time_ns: int) -> None: ...
@@ -82,72 +104,38 @@ class Sink(Protocol):
     def mark_gap(self, start_log_time_ns: int, end_log_time_ns: int, reason: str) -> None: ...
 
 
-# telemetry frames that a session file re-creates exactly from their telemetry record: their
-# bytes are left out of the recorded reads (SPEC section 5 layouts; a longer payload, from a
-# newer minor version, is kept raw)
-_REBUILT_PAYLOAD_SIZES: dict[int, int] = {
-    int(p.MsgType.TELEMETRY): p.Telemetry.LAYOUT.size,
-    int(p.MsgType.TELEMETRY_FULL): p.TelemetryFull.LAYOUT.size,
-}
-
-
-@dataclass(slots=True)
-class ReadSplit:
-    """One read, fed to the decoder and split for the recorder (:func:`split_read`)."""
-
-    stream_offset: int  # offset of the read's first byte in the received stream
-    length: int  # bytes read
-    residue: bytes  # the read's bytes minus those of the frames in ``frames`` with an offset
-    # (seq, msg_type, message or None if malformed, stream offset if re-created from the
-    # telemetry record, else None), for every accepted frame that ended in this read
-    frames: list[tuple[int, int, Any, int | None]]
-
-
-def split_read(decoder: p.StreamDecoder, data: bytes, now_s: float | None = None) -> ReadSplit:
-    """Feed one read to ``decoder`` and split it for the recorder: the frames that end in it,
-    and the residue, i.e. the read without the bytes of every TELEMETRY/TELEMETRY_FULL frame of
-    the layout's exact size that ends in it (also the part of such a frame that is in this read
-    when it began in an earlier one; the earlier read keeps its part). The session file
-    rebuilds the read from the residue and those frames (``Session.raw("rx")``)."""
-    start = decoder.bytes_fed
-    frames: list[tuple[int, int, Any, int | None]] = []
-    pieces: list[bytes] = []
-    pos = start  # stream offset up to which ``data`` has been split
-    sizes = _REBUILT_PAYLOAD_SIZES
-    for seq, msg_type, msg, offset, length in decoder.feed_frames_at(data, now_s):
-        if msg is not None and sizes.get(msg_type) == length:
-            cut = offset if offset > start else start
-            if cut > pos:
-                pieces.append(data[pos - start : cut - start])
-            pos = offset + length + p.FRAME_OVERHEAD
-            frames.append((seq, msg_type, msg, offset))
-        else:
-            frames.append((seq, msg_type, msg, None))
-    if pos == start:
-        residue = bytes(data)
-    else:
-        pieces.append(data[pos - start :])
-        residue = b"".join(pieces)
-    return ReadSplit(start, len(data), residue, frames)
-
-
 @dataclass(eq=False)
 class PendingReply:
     """A request sent, its reply to come (matched by the reader thread)."""
 
     matches: Callable[[Any, int], bool]  # (received message, seq of the request frame)
     request: Any = None
-    seq: int = -1
+    seqs: list[int] = field(default_factory=list)  # every frame sent for it (repeats too)
     done: threading.Event = field(default_factory=threading.Event)
     reply: Any = None
     reply_monotonic_ns: int = 0  # when the reader thread matched the reply
+    description: str = ""  # what is awaited, for the timeout error (default: the request)
+
+    def answered_by(self, msg: Any) -> bool:
+        return any(self.matches(msg, seq) for seq in self.seqs) or (
+            not self.seqs and self.matches(msg, -1)
+        )
 
     def wait(self, timeout_s: float = COMMAND_TIMEOUT_S, *, check_nak: bool = True) -> Any:
         """The reply; LinkTimeoutError if none within ``timeout_s``, CommandRefusedError for a
         NAK (with ``check_nak``)."""
-        name = type(self.request).__name__
         if not self.done.wait(timeout_s):
-            raise LinkTimeoutError(f"no answer from the OBC to {name} within {timeout_s:.1f} s")
+            raise self.timeout_error(timeout_s)
+        return self.result(check_nak=check_nak)
+
+    def timeout_error(self, waited_s: float) -> LinkTimeoutError:
+        name = self.description or type(self.request).__name__
+        sent = f", sent {len(self.seqs)} times" if len(self.seqs) > 1 else ""
+        return LinkTimeoutError(f"no answer from the OBC to {name} within {waited_s:.1f} s{sent}")
+
+    def result(self, *, check_nak: bool = True) -> Any:
+        """The reply received (``done`` is set); CommandRefusedError for a NAK."""
+        name = type(self.request).__name__
         reply = self.reply
         if check_nak and isinstance(reply, p.Nak):
             raise CommandRefusedError(
@@ -178,11 +166,11 @@ PortOpener = Callable[[str, int], Transport]
 
 
 class Capture:
-    """Telemetry collected by the reader thread between ``start`` and ``stop``."""
+    """Telemetry collected by the reader thread between ``start`` and ``stop``: its samples
+    as compact rows (``rows.columns()``, ``rows.table(start)`` while it runs)."""
 
     def __init__(self) -> None:
-        self.messages: list[Any] = []
-        self.host_time_ns: list[int] = []
+        self.rows = RawRows()
 
 
 def open_port(port: str, baud: int) -> Transport:
@@ -279,6 +267,8 @@ class Link:
         self.disconnects = 0
         self._outage: tuple[int, float] | None = None  # (tick, monotonic s) when the link went
         self.tx_commands = 0  # frames sent other than HEARTBEAT and SETPOINT
+        self.command_repeats = 0  # requests sent again for want of an answer (lossy line)
+        self.lockstep_regrants = 0  # lockstep grants sent again for want of telemetry
         self._serial: Transport | None = None
         self._write_lock = threading.Lock()
         self._health_lock = threading.Lock()
@@ -434,9 +424,10 @@ class Link:
             if _waiter is not None:
                 # registered before the frame leaves, with the frame's own seq: no other
                 # thread's frame can take that number, and no reply can arrive first
-                _waiter.seq = seq
                 with self._state_lock:
-                    self._waiters.append(_waiter)
+                    _waiter.seqs.append(seq)
+                    if len(_waiter.seqs) == 1:
+                        self._waiters.append(_waiter)
             host_ns = time.time_ns()
             try:
                 handle.write(frame)
@@ -446,18 +437,16 @@ class Link:
             if not isinstance(msg, (p.Heartbeat, p.Setpoint)):
                 self.tx_commands += 1
         sink = self.sink
-        if sink is not None:
+        if sink is not None:  # sent, but not recorded: the test stops at the next send
             log_ns = self.obc_time_ns()
-            try:
-                if isinstance(msg, p.Setpoint):
-                    # the frame's bytes are re-created from the setpoint record (format 3)
-                    sink.write_setpoint(msg, seq, log_ns, host_ns)
-                else:
-                    sink.write_raw("tx", frame, log_ns, host_ns)
-                    if not isinstance(msg, p.Heartbeat):
-                        sink.write_command(type(msg).__name__, _fields(msg), seq, log_ns, host_ns)
-            except Exception as error:  # sent, but not recorded: stop the test at the next send
-                self._sink_failed(error)
+            if isinstance(msg, p.Setpoint):
+                # the frame's bytes are re-created from the setpoint record
+                self._record(sink.write_setpoint, msg, seq, log_ns, host_ns)
+            elif self._record(sink.write_raw, "tx", frame, log_ns, host_ns) and not isinstance(
+                msg, p.Heartbeat
+            ):
+                name = type(msg).__name__
+                self._record(sink.write_command, name, _fields(msg), seq, log_ns, host_ns)
         return seq
 
     def send_request(self, msg: Any, matches: Callable[[Any, int], bool]) -> PendingReply:
@@ -486,12 +475,61 @@ class Link:
         check_nak: bool = True,
     ) -> Any:
         """Send ``msg`` and wait for the first received message that ``matches(message,
-        seq_of_msg)``."""
+        seq_of_msg)``, sending it again meanwhile where that is safe (:meth:`repeatable`)."""
         pending = self.send_request(msg, matches)
         try:
-            return pending.wait(timeout_s, check_nak=check_nak)
+            return self.await_reply(pending, timeout_s=timeout_s, check_nak=check_nak)
         finally:
             self.forget(pending)
+
+    def repeatable(self, msg: Any) -> bool:
+        """Whether sending ``msg`` twice has the effect of sending it once (SPEC 8): CONFIG
+        (the same configuration), DISARM, ESTOP and the queries; ARM only to an OBC of 1.1 or
+        later (a 1.0 OBC may re-arm: a new reference). Never a SETPOINT or WAVEFORM (a repeat
+        restarts the generator)."""
+        if isinstance(msg, (p.Config, p.GetConfig, p.GetCounters, p.Disarm, p.EStop)):
+            return True
+        return isinstance(msg, p.Arm) and self.ident is not None and self.ident.proto_minor >= 1
+
+    def await_reply(
+        self,
+        pending: PendingReply,
+        *,
+        timeout_s: float = COMMAND_TIMEOUT_S,
+        check_nak: bool = True,
+        attempts: int = COMMAND_ATTEMPTS,
+        resend: Callable[[], bool] | None = None,
+    ) -> Any:
+        """Wait for ``pending``'s reply for ``timeout_s`` in all. A repeatable request goes out
+        again after each 1/``attempts`` of it, through ``resend`` if given (it sends the
+        frame with ``send(msg, _waiter=pending)``, or returns False to stop the repeats); a
+        reply to any of its frames answers it."""
+        repeat = resend is not None or self.repeatable(pending.request)
+        attempts = attempts if repeat else 1
+        deadline = time.monotonic() + timeout_s
+        for attempt in range(attempts):
+            if attempt and repeat:
+                try:
+                    if resend is None:
+                        self.resend(pending)
+                    else:
+                        repeat = resend()
+                except LinkError:
+                    pass  # the link is down: it may be back before the deadline
+                if repeat:
+                    self.command_repeats += 1
+                    self._notify(
+                        "repeat", f"{type(pending.request).__name__} sent again: no answer yet"
+                    )
+            share_s = (deadline - time.monotonic()) / (attempts - attempt)
+            if pending.done.wait(max(share_s, 0.0)):
+                return pending.result(check_nak=check_nak)
+        raise pending.timeout_error(timeout_s)
+
+    def resend(self, pending: PendingReply) -> bool:
+        """Send ``pending``'s request again, a reply to either frame answering it."""
+        self.send(pending.request, _waiter=pending)
+        return True
 
     def command(self, msg: Any, *, timeout_s: float = COMMAND_TIMEOUT_S) -> p.Ack:
         """Send a command and wait for its ACK; NAK raises CommandRefusedError."""
@@ -528,9 +566,20 @@ class Link:
         status = self.expect(
             lambda m, _seq: isinstance(m, p.Status) and m.state == p.ObcState.ARMED
         )
+        status.description = "ARM (its STATUS)"
+        repeats = COMMAND_ATTEMPTS - 1 if self.repeatable(p.Arm()) else 0
+        share_s = COMMAND_TIMEOUT_S / (repeats + 1)
         try:
             self.command(p.Arm())
-            status.wait()
+            for _repeat in range(repeats):
+                if status.done.is_set() or status.done.wait(share_s):
+                    break
+                # the STATUS was lost on the line: a 1.1 OBC answers a repeat ARM with ACK and
+                # STATUS and changes nothing else
+                self.command_repeats += 1
+                self.command(p.Arm())
+            if not status.done.wait(share_s):
+                raise status.timeout_error(COMMAND_TIMEOUT_S)
         finally:
             self.forget(status)
 
@@ -552,31 +601,63 @@ class Link:
 
     # ------------------------------------------------------------------ receiving
 
-    def wait_for_tick(self, tick: int, timeout_s: float, *, epoch: int | None = None) -> int:
+    def wait_for_tick(
+        self,
+        tick: int,
+        timeout_s: float,
+        *,
+        epoch: int | None = None,
+        grant_tick: int | None = None,
+    ) -> int:
         """Block until telemetry reaches ``tick``; returns the latest tick. ``epoch``: the
         OBC epoch ``tick`` belongs to (default: the current one); if the OBC restarts
-        meanwhile, ObcRestartedError."""
+        meanwhile, ObcRestartedError. ``grant_tick``: what the frames sent let a lockstep OBC
+        run to (ticks below it); the frame that allowed it may be lost on the line, so while
+        the wait lasts it is granted again (a HEARTBEAT) every LOCKSTEP_REGRANT_S."""
         epoch = self.epoch if epoch is None else epoch
         deadline = time.monotonic() + timeout_s
-        with self._telemetry_cond:
-            while self.last_tick < tick or self.epoch != epoch:
+        regrant_at = time.monotonic() + LOCKSTEP_REGRANT_S
+        while True:
+            with self._telemetry_cond:
                 if self.epoch != epoch:
                     raise ObcRestartedError(
                         f"the OBC restarted (its clock began again at tick {self.last_tick}) "
                         f"while the bench waited for tick {tick}"
                     )
+                if self.last_tick >= tick:
+                    return self.last_tick
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise LinkTimeoutError(
                         f"telemetry stopped at tick {self.last_tick} (waiting for {tick})"
                     )
                 self._telemetry_cond.wait(min(remaining, 0.1))
-        return self.last_tick
+            if grant_tick is not None and self.lockstep and time.monotonic() >= regrant_at:
+                regrant_at = time.monotonic() + LOCKSTEP_REGRANT_S
+                try:
+                    self.send(p.Heartbeat(0, grant_tick))
+                    self.lockstep_regrants += 1
+                except LinkError:
+                    pass  # the link is down: the wait runs on to its deadline
+
+    def wait_connected(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a lost link to come back (True if it is up)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.connected and self.reconnect_enabled and not self._stop.is_set():
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.02)
+        return self.connected
 
     def wait_for_telemetry(
-        self, after_tick: int, timeout_s: float, *, epoch: int | None = None
+        self,
+        after_tick: int,
+        timeout_s: float,
+        *,
+        epoch: int | None = None,
+        grant_tick: int | None = None,
     ) -> int:
-        return self.wait_for_tick(after_tick + 1, timeout_s, epoch=epoch)
+        return self.wait_for_tick(after_tick + 1, timeout_s, epoch=epoch, grant_tick=grant_tick)
 
     def start_capture(self) -> Capture:
         capture = Capture()
@@ -590,9 +671,7 @@ class Link:
                 self._captures.remove(capture)
         return capture
 
-    def _dispatch(
-        self, msg: Any, host_ns: int, seq: int = 0, stream_offset: int | None = None
-    ) -> None:
+    def _dispatch(self, msg: Any, host_ns: int) -> None:
         if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
             tick = msg.tick
             previous = self.last_tick
@@ -609,9 +688,10 @@ class Link:
                 self.state = state
                 self._notify("state", p.enum_name(p.ObcState, state))
             with self._state_lock:
-                for capture in self._captures:
-                    capture.messages.append(msg)
-                    capture.host_time_ns.append(host_ns)
+                if self._captures:
+                    rows = frame_rows(msg, host_ns)
+                    for capture in self._captures:
+                        capture.rows.add(rows)
             with self._telemetry_cond:
                 if restarted:
                     self.obc_ticks_elapsed += max(tick, 0)
@@ -621,7 +701,6 @@ class Link:
                 if tick > self.latest_obc_tick:
                     self.latest_obc_tick = tick
                 self._telemetry_cond.notify_all()
-            self._record("write_telemetry", msg, host_ns, seq=seq, stream_offset=stream_offset)
             for listener in self.telemetry_listeners:
                 try:
                     listener(msg, host_ns)
@@ -649,10 +728,12 @@ class Link:
             else:
                 self.state = p.enum_or_int(p.ObcState, msg.state)
                 self._notify("state", p.enum_name(p.ObcState, msg.state))
-            self._record("write_status", msg, host_ns)
+            if (sink := self.sink) is not None:
+                self._record(sink.write_status, msg, host_ns)
         elif isinstance(msg, p.LinkCounters):
             self.obc_counters = msg
-            self._record("write_status", msg, host_ns)
+            if (sink := self.sink) is not None:
+                self._record(sink.write_status, msg, host_ns)
         else:
             if isinstance(msg, p.Nak):
                 self.nak_log.append(msg)
@@ -667,10 +748,11 @@ class Link:
             elif isinstance(msg, p.ConfigReport):
                 self.config_report = msg
                 self._notify("config", f"configuration {msg.config_hash:08x}")
-            self._record("write_reply", msg, log_ns, host_ns)
+            if (sink := self.sink) is not None:
+                self._record(sink.write_reply, msg, log_ns, host_ns)
         with self._state_lock:
             for waiter in self._waiters:
-                if not waiter.done.is_set() and waiter.matches(msg, waiter.seq):
+                if not waiter.done.is_set() and waiter.answered_by(msg):
                     waiter.reply = msg
                     waiter.reply_monotonic_ns = time.monotonic_ns()
                     waiter.done.set()
@@ -697,8 +779,10 @@ class Link:
         text = f"the OBC restarted: its clock went from tick {previous} back to {tick}"
         self._notify("restart", text)
         at_ns = max(previous, 0) * self.tick_ns
-        self._record("write_event", "obc_restart", text, at_ns, host_ns, from_tick=previous)
-        self._record("mark_gap", at_ns, at_ns, text)
+        if (sink := self.sink) is not None:
+            self._record(sink.write_event, "obc_restart", text, at_ns, host_ns, from_tick=previous)
+        if (sink := self.sink) is not None:
+            self._record(sink.mark_gap, at_ns, at_ns, text)
 
         def reread() -> None:
             try:
@@ -745,24 +829,25 @@ class Link:
             now = time.monotonic()
             if data:
                 log_ns = self.obc_time_ns()
-                split = split_read(self.decoder, data, now)
-                self._record(
-                    "write_raw",
-                    "rx",
-                    split.residue,
-                    log_ns,
-                    host_ns,
-                    stream_offset=split.stream_offset,
-                    length=split.length,
-                )
-                for seq, _msg_type, msg, offset in split.frames:
+                offset = self.decoder.bytes_fed
+                frames = self.decoder.feed_frames_at(data, now)
+                if (sink := self.sink) is not None:
+                    self._record(
+                        sink.write_rx, data, log_ns, host_ns, stream_offset=offset, frames=frames
+                    )
+                for _seq, _msg_type, msg, _offset, _length in frames:
                     if msg is not None:  # malformed frames are counted by the decoder
-                        self._dispatch(msg, host_ns, seq, offset)
+                        self._dispatch(msg, host_ns)
             # a false header that passed its check holds no frame up for long (SPEC 3): the
-            # frames behind it are in reads recorded whole already (no stream offset)
+            # frames behind it are in reads recorded whole already, so their telemetry goes to
+            # the file without a place in the received stream
             for seq, _msg_type, msg, _offset, _length in self.decoder.expire(now, 2):
-                if msg is not None:
-                    self._dispatch(msg, host_ns, seq, None)
+                if msg is None:
+                    continue
+                if isinstance(msg, (p.Telemetry, p.TelemetryFull)):
+                    if (sink := self.sink) is not None:
+                        self._record(sink.write_telemetry, msg, host_ns, seq=seq)
+                self._dispatch(msg, host_ns)
             if now >= next_health:
                 next_health = now + HEALTH_PERIOD_S
                 self.publish_health(host_ns)
@@ -775,15 +860,16 @@ class Link:
             self._notify("recording", f"recording failed: {error}")
         self.sink = None
 
-    def _record(self, method: str, *args: Any, **kwargs: Any) -> None:
-        """Call a sink method from the reader thread; a failing sink never stops the reader."""
-        sink = self.sink  # one read: the session may detach it meanwhile
-        if sink is None:
-            return
+    def _record(self, write: Callable[_P, None], /, *args: _P.args, **kwargs: _P.kwargs) -> bool:
+        """``write(*args, **kwargs)``, a method of the sink the caller read (once: the session
+        may detach it meanwhile); a failing sink stops the recording, never the caller (the
+        reader thread, a sending thread). True if it was written."""
         try:
-            getattr(sink, method)(*args, **kwargs)
+            write(*args, **kwargs)
         except Exception as error:
             self._sink_failed(error)
+            return False
+        return True
 
     def publish_health(self, host_ns: int | None = None) -> dict[str, Any]:
         """Link health now (the reader publishes it once a second; the session's end takes
@@ -799,13 +885,17 @@ class Link:
         stats["connected"] = self.connected
         stats["disconnects"] = self.disconnects
         stats["obc_restarts"] = self.epoch
+        stats["command_repeats"] = self.command_repeats
+        stats["lockstep_regrants"] = self.lockstep_regrants
         for source in self.health_sources:
             try:
                 stats.update(source())
             except Exception as error:  # a health source must never stop the reader
                 self._notify("reader", f"health source failed: {error!r}")
         self.health.last = stats
-        self._record("write_health", stats, self.obc_time_ns(), host_ns)
+        log_ns = self.obc_time_ns()
+        if (sink := self.sink) is not None:
+            self._record(sink.write_health, stats, log_ns, host_ns)
         return stats
 
     def _on_disconnect(self, reason: str) -> None:
@@ -817,9 +907,11 @@ class Link:
         gap_start_ns = self.obc_time_ns()
         gap_host_start_ns = time.time_ns()
         self._notify("disconnected", f"link to {self.port} lost: {reason}")
-        self._record(
-            "write_event", "link_lost", reason, gap_start_ns, time.time_ns(), port=self.port
-        )
+        lost_ns = time.time_ns()
+        if (sink := self.sink) is not None:
+            self._record(
+                sink.write_event, "link_lost", reason, gap_start_ns, lost_ns, port=self.port
+            )
         self._drop_port()
         if not self.reconnect_enabled:
             return
@@ -844,17 +936,15 @@ class Link:
             # the OBC clock of the new connection is not known yet (a restarted OBC starts
             # again from tick 0): the gap is marked at its start, with its host-time length
             lost_s = (time.time_ns() - gap_host_start_ns) / 1e9
-            self._record(
-                "write_event",
-                "link_back",
-                f"reconnected after {lost_s:.2f} s",
-                gap_start_ns,
-                time.time_ns(),
-                outage_s=lost_s,
-            )
-            self._record(
-                "mark_gap", gap_start_ns, gap_start_ns, f"link lost for {lost_s:.2f} s: {reason}"
-            )
+            back_ns = time.time_ns()
+            text = f"reconnected after {lost_s:.2f} s"
+            if (sink := self.sink) is not None:
+                self._record(
+                    sink.write_event, "link_back", text, gap_start_ns, back_ns, outage_s=lost_s
+                )
+            gap = f"link lost for {lost_s:.2f} s: {reason}"
+            if (sink := self.sink) is not None:
+                self._record(sink.mark_gap, gap_start_ns, gap_start_ns, gap)
             return
 
     def _heartbeat(self) -> None:

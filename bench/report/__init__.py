@@ -2,7 +2,7 @@
 
 ``build_report(source, out_dir)`` reads ``results.json`` (as written by ``bench run``,
 ``bench sweep`` or ``bench square``) through the results model (:mod:`bench.results`) and the
-session's telemetry and metadata (MCAP, through :mod:`bench.session`), and writes into
+session's telemetry and metadata (MCAP, through :mod:`bench.sessionfile.reader`), and writes into
 ``out_dir``:
 
 * the square-wave responses on the rising and falling edges with the PID and the modified PID

@@ -65,13 +65,14 @@ def _paths(source: Path) -> tuple[Path, Path]:
 
 
 def load_session(path: Path) -> SessionData:
-    """Telemetry and metadata of a session file, through :func:`bench.session.read_session`.
+    """Telemetry and metadata of a session file
+    (:func:`bench.sessionfile.reader.read_session`).
 
     A truncated file is read up to its damage and a session without usable telemetry keeps
-    its metadata; both are noted. Raises ``bench.session.SessionFileError`` (a ValueError)
+    its metadata; both are noted. Raises ``bench.errors.SessionFileError`` (a ValueError)
     for a file that is no session at all.
     """
-    from bench.session import read_session
+    from bench.sessionfile.reader import read_session
 
     session = read_session(path)
     notes: list[str] = []

@@ -18,14 +18,20 @@ class Call(NamedTuple):
 class RecordingSink:
     """Keeps ``(method, args, kwargs)`` of every sink call, from any thread. Any ``write_*``
     method and ``mark_gap`` are accepted, whatever their signature: the link calls its sink by
-    method name, and this double need not follow every change of the Sink protocol.
+    attribute, and this double need not follow every change of the Sink protocol.
 
     ``fail_on``: the name of a method that raises ``error`` (once it raised, the link must call
-    the sink no more)."""
+    the sink no more); ``fail_if``: raise only on the calls of it that this says yes to."""
 
-    def __init__(self, fail_on: str | None = None, error: Exception | None = None) -> None:
+    def __init__(
+        self,
+        fail_on: str | None = None,
+        error: Exception | None = None,
+        fail_if: Callable[[Call], bool] | None = None,
+    ) -> None:
         self.calls: list[Call] = []
         self.fail_on = fail_on
+        self.fail_if = fail_if
         self.error = error or OSError(28, "No space left on device")
         self._cond = threading.Condition()
 
@@ -34,10 +40,11 @@ class RecordingSink:
             raise AttributeError(name)
 
         def method(*args: Any, **kwargs: Any) -> None:
+            call = Call(name, args, kwargs)
             with self._cond:
-                self.calls.append(Call(name, args, kwargs))
+                self.calls.append(call)
                 self._cond.notify_all()
-            if name == self.fail_on:
+            if name == self.fail_on and (self.fail_if is None or self.fail_if(call)):
                 raise self.error
 
         return method
@@ -63,3 +70,11 @@ class RecordingSink:
             if not self._cond.wait_for(seen, timeout_s):
                 raise AssertionError(f"no such sink call within {timeout_s} s")
             return found[0]
+
+
+def carries_telemetry(call: Call) -> bool:
+    """Whether a ``write_rx`` call hands over a TELEMETRY or TELEMETRY_FULL frame."""
+    import protocol as p
+
+    frames = call.kwargs.get("frames", ())
+    return any(isinstance(frame[2], (p.Telemetry, p.TelemetryFull)) for frame in frames)
