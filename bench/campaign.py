@@ -191,13 +191,22 @@ def _key_line(text: str, test_index: int | None, key: str) -> int:
 def load_campaign(path: Path) -> Campaign:
     """Parse and validate a campaign file; CampaignError names the file, line and key."""
     try:
-        text = Path(path).read_text()
+        raw = Path(path).read_bytes()
     except OSError as error:
         raise CampaignError(f"{path}: cannot read campaign file: {error}") from error
+    try:  # TOML is UTF-8 whatever the locale says
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        line = raw.count(b"\n", 0, error.start) + 1
+        raise CampaignError(
+            f"{path}:{line}: not valid TOML: not UTF-8 (byte 0x{raw[error.start]:02x})"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise CampaignError(f"{path}: not valid TOML: {error}") from error
+    except RecursionError:  # tomllib recurses once per nested array or inline table
+        raise CampaignError(f"{path}: not valid TOML: values nested too deeply") from None
 
     def fail(test_index: int | None, key: str, message: str) -> CampaignError:
         line = _key_line(text, test_index, key)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import sys
 import tempfile
 from dataclasses import fields
 from pathlib import Path
@@ -314,6 +315,14 @@ def check(data: bytes) -> None:
     check_campaign(campaign)
 
 
+def _absolute(arg: str) -> str:
+    """A corpus or input path of the command line, made absolute before the chdir."""
+    if arg.startswith("--minimize="):
+        return "--minimize=" + os.path.abspath(arg.partition("=")[2])
+    return arg if arg.startswith("-") else os.path.abspath(arg)
+
+
 if __name__ == "__main__":
+    sys.argv[1:] = [_absolute(arg) for arg in sys.argv[1:]]
     os.chdir(WORK)  # a relative profile path resolves here
     run("campaign", check, artifacts=lambda: dict(written), cleanup=lambda: shutil.rmtree(WORK))
