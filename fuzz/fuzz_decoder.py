@@ -11,8 +11,13 @@ far in the future.
 Oracles, each checked after every call:
 
 * nothing escapes ``feed``/``feed_frames``/``feed_frames_at``/``expire`` (they never raise);
-* every frame yielded is, byte for byte, ``encode_frame(type, seq, payload)`` at the offset it
-  names in the stream fed (so sync, header check and CRC hold): no wrongly accepted frame;
+* no wrongly accepted frame: every frame yielded is one that ``SpecDecoder`` accepts (same
+  count, order, type and sequence; with ``feed_frames_at``, same offset and length), and its
+  message is what its payload bytes in the stream decode to. ``SpecDecoder`` checks the header
+  byte and the CRC with this file's own table-driven CRC-16/CCITT-FALSE (``oracle_crc16``,
+  checked against the standard's check value), not ``protocol.crc16``, so a CRC bug cannot hide
+  in both. A failure here is a ``WronglyAccepted``, counted as ``wrongly_accepted`` (and as an
+  escape);
 * the frames yielded and every ``DecoderCounters`` field equal those of ``SpecDecoder`` below,
   the rules of SPEC section 3 written out plainly over the whole stream with each byte's arrival
   time; ``bytes_discarded + buffered`` is exact (the decoder may leave a buffer shorter than a
@@ -36,7 +41,7 @@ from operator import attrgetter
 from typing import Any
 
 import atheris
-from harness import OracleFailure, run
+from harness import OracleFailure, WronglyAccepted, run
 
 with atheris.instrument_imports(include=["protocol"]):
     import protocol as p
@@ -53,6 +58,31 @@ MIN_SIZE = {t: getattr(cls, "FIRST_LAYOUT", cls.LAYOUT).size for t, cls in MESSA
 # steps of the arrival clock, s: around the frame timeout, where the rules change
 TIME_STEPS_S = [0.0, 0.001, 0.01, 0.02, 0.045, 0.049, 0.05, 0.051, 0.06, 0.1, 1.0]
 FLUSH_AFTER_S = 10.0  # the last expire: every incomplete frame's timeout has run out
+
+
+def _crc_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+        table.append(crc)
+    return table
+
+
+CRC_TABLE = _crc_table()
+
+
+def oracle_crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR), as SPEC
+    section 3 names it: written here, not taken from ``protocol``."""
+    crc = 0xFFFF
+    for byte in data:
+        crc = ((crc << 8) & 0xFFFF) ^ CRC_TABLE[(crc >> 8) ^ byte]
+    return crc
+
+
+assert oracle_crc16(b"123456789") == 0x29B1  # the standard's check value
 
 
 def _accessors(cls: type) -> list[str]:
@@ -120,7 +150,7 @@ class SpecDecoder:
                 return out
             length, msg_type = s[i + 2], s[i + 3]
             seq = s[i + 4] | s[i + 5] << 8
-            if crc16(s[i + 2 : i + 6]) & 0xFF != s[i + 6]:
+            if oracle_crc16(s[i + 2 : i + 6]) & 0xFF != s[i + 6]:
                 c["header_failures"] += 1
                 self._discard(1)
                 continue
@@ -140,7 +170,7 @@ class SpecDecoder:
                     self._discard(1)
                     continue
                 return out
-            if crc16(s[i + 2 : end - 2]) != s[end - 2] | s[end - 1] << 8:  # rule 5
+            if oracle_crc16(s[i + 2 : end - 2]) != s[end - 2] | s[end - 1] << 8:  # rule 5
                 c["crc_failures"] += 1
                 self._discard(1)
                 continue
@@ -174,7 +204,7 @@ def check_message(msg_type: int, payload: bytes, msg: Any) -> None:
     """A known type's message as the decoder gave it, against ``decode_payload``."""
     if len(payload) < MIN_SIZE[msg_type]:
         if msg is not None:
-            raise OracleFailure(f"type 0x{msg_type:02X}: {len(payload)} bytes decoded to {msg!r}")
+            raise WronglyAccepted(f"type 0x{msg_type:02X}: {len(payload)} bytes decoded to {msg!r}")
         try:
             decode_payload(msg_type, payload)
         except ValueError:
@@ -182,9 +212,11 @@ def check_message(msg_type: int, payload: bytes, msg: Any) -> None:
         raise OracleFailure(f"decode_payload accepted a short 0x{msg_type:02X} payload")
     cls = MESSAGE_CLASSES[msg_type]
     if type(msg) is not cls:
-        raise OracleFailure(f"type 0x{msg_type:02X} gave {type(msg).__name__}, not {cls.__name__}")
+        raise WronglyAccepted(
+            f"type 0x{msg_type:02X} gave {type(msg).__name__}, not {cls.__name__}"
+        )
     if not _nan_equal(decode_payload(msg_type, payload), msg):
-        raise OracleFailure(f"decode_payload disagrees with the stream decoder: {msg!r}")
+        raise WronglyAccepted(f"decode_payload disagrees with the stream decoder: {msg!r}")
     encoded = msg.payload()
     common = min(len(encoded), len(payload))
     # a float32 signalling NaN comes back quiet through a Python float: equal as a value
@@ -294,7 +326,9 @@ def _compare(
     known = [f for f in want if f[1] in MESSAGE_CLASSES]
     if prog.detail == 0:  # messages only, malformed ones left out
         known = [f for f in known if f[3] >= MIN_SIZE[f[1]]]
-    if len(got) != len(known):
+    if len(got) > len(known):
+        raise WronglyAccepted(f"{len(got)} frames yielded, SPEC gives {len(known)}: {want}")
+    if len(got) < len(known):
         raise OracleFailure(f"{len(got)} frames yielded, SPEC gives {len(known)}: {want}")
     for item, (offset, msg_type, seq, length) in zip(got, known, strict=True):
         payload = stream[offset + HEADER_SIZE : offset + HEADER_SIZE + length]
@@ -302,12 +336,10 @@ def _compare(
             msg = item
         else:
             if item[:2] != (seq, msg_type) or (prog.detail == 2 and item[3:] != (offset, length)):
-                raise OracleFailure(f"yielded {item[:2]}{item[3:]}, SPEC: {offset, msg_type, seq}")
+                raise WronglyAccepted(
+                    f"yielded {item[:2]}{item[3:]}, SPEC: {offset, msg_type, seq, length}"
+                )
             msg = item[2]
-        if prog.detail == 2:
-            frame = stream[offset : offset + HEADER_SIZE + length + 2]
-            if frame != p.encode_frame(msg_type, seq, payload):
-                raise OracleFailure(f"accepted frame at {offset} is not in the stream")
         check_message(msg_type, payload, msg)
 
 
@@ -386,4 +418,4 @@ def _check_totals(
 
 
 if __name__ == "__main__":
-    run("decoder", check)
+    run("decoder", check, keys=("wrongly_accepted",))

@@ -1,11 +1,16 @@
 """The runner shared by the fuzz targets: counts inputs and escapes, keeps each escape's input,
-and prints ``fuzz_inputs=<n> fuzz_escapes=<n>`` as the last line of stdout when libFuzzer ends.
+and prints ``fuzz_inputs=<n> fuzz_escapes=<n>`` as the last line of stdout when libFuzzer ends
+(a target may put counters of its own before them on that line: the decoder's
+``wrongly_accepted=<n>``).
 
-An *escape* is an exception that came out of a target's ``check`` (one the code under test must
-never raise) or an oracle's failure (:class:`OracleFailure`). It does not stop the run: it is
+An *escape* is an input on which a target's ``check`` failed: an exception the code under test
+must never raise (anything but the documented error types, which each target catches), or an
+oracle's failure (:class:`OracleFailure`; a frame accepted that the input did not hold is a
+:class:`WronglyAccepted`, counted on its own as well). An escape does not stop the run: it is
 counted, its traceback printed once per distinct signature (type and innermost frame of ours),
-and its input kept under ``fuzz/crashes/<target>/`` (a few per signature). The process then exits
-1 if there was any escape, else with libFuzzer's status (0 after a clean run).
+and its input kept under ``fuzz/crashes/<target>/`` (a few per signature). Before the last line
+stderr has the breakdown: ``exceptions=<n> oracle_failures=<n>``. The process then exits 1 if
+there was any escape, else with libFuzzer's status (0 after a clean run).
 
 libFuzzer ends the process with C ``exit()`` (``-runs``, ``-max_total_time``), which runs no
 Python ``atexit`` handler; the summary is therefore registered with the C library's
@@ -42,6 +47,10 @@ class OracleFailure(AssertionError):
     """A target's oracle found wrong output (no exception from the code under test)."""
 
 
+class WronglyAccepted(OracleFailure):
+    """The stream decoder accepted a frame that the input did not contain as a valid frame."""
+
+
 def signature(error: BaseException) -> str:
     """``Type at file:line (function)`` of the innermost frame in this repository outside
     fuzz/ (else the innermost frame): the same bug reached by different inputs shares it."""
@@ -75,6 +84,9 @@ class Runner:
         self.crash_dir = Path(os.environ.get("FUZZ_CRASH_DIR", FUZZ_DIR / "crashes")) / target
         self.inputs = 0
         self.escapes = 0
+        self.exceptions = 0  # escapes that are exceptions from the code under test
+        self.oracle_failures = 0  # escapes that are OracleFailure (wrongly accepted among them)
+        self.wrongly_accepted = 0
         self.by_signature: dict[str, int] = {}
         self.started_s = time.monotonic()
 
@@ -84,6 +96,11 @@ class Runner:
             self.check(data)
         except Exception as error:  # an escape: counted and kept, the run goes on
             self.escapes += 1
+            if isinstance(error, OracleFailure):
+                self.oracle_failures += 1
+                self.wrongly_accepted += isinstance(error, WronglyAccepted)
+            else:
+                self.exceptions += 1
             self._record(data, error)
 
     def _record(self, data: bytes, error: BaseException) -> None:
@@ -104,18 +121,21 @@ class Runner:
             for suffix, content in self.artifacts().items():
                 (self.crash_dir / f"{name}{suffix}").write_bytes(content)
 
-    def summary(self) -> None:
+    def summary(self, keys: tuple[str, ...] = ()) -> None:
+        """The closing lines; ``keys``: the counters of ours put first on the last line."""
         elapsed_s = time.monotonic() - self.started_s
         rate = self.inputs / elapsed_s if elapsed_s > 0 else 0.0
         for sig, count in sorted(self.by_signature.items()):
             print(f"fuzz escape x{count}: {sig}", file=sys.stderr)
         print(
             f"fuzz {self.target}: {self.inputs} inputs in {elapsed_s:.1f} s "
-            f"({rate:.0f}/s), {len(self.by_signature)} distinct escapes",
+            f"({rate:.0f}/s), {len(self.by_signature)} distinct escapes: "
+            f"exceptions={self.exceptions} oracle_failures={self.oracle_failures}",
             file=sys.stderr,
             flush=True,
         )
-        print(f"fuzz_inputs={self.inputs} fuzz_escapes={self.escapes}", flush=True)
+        first = "".join(f"{key}={getattr(self, key)} " for key in keys)
+        print(f"{first}fuzz_inputs={self.inputs} fuzz_escapes={self.escapes}", flush=True)
 
 
 def _error_of(check: Callable[[bytes], None], data: bytes) -> BaseException | None:
@@ -161,9 +181,11 @@ def run(
     check: Callable[[bytes], None],
     artifacts: Callable[[], dict[str, bytes]] | None = None,
     cleanup: Callable[[], None] | None = None,
+    keys: tuple[str, ...] = (),
 ) -> None:
     """The script's main: ``--minimize=FILE``, or libFuzzer with the other arguments.
-    ``cleanup`` runs at the end (temporary files): Python's own ``atexit`` does not."""
+    ``cleanup`` runs at the end (temporary files): Python's own ``atexit`` does not. ``keys``:
+    the runner's counters printed before ``fuzz_inputs`` on the last line."""
     ours = [a for a in sys.argv[1:] if a.startswith("--minimize=")]
     if ours:
         status = minimize(check, Path(ours[-1].partition("=")[2]))
@@ -176,7 +198,7 @@ def run(
     def at_exit(_arg: object) -> None:
         if cleanup is not None:
             cleanup()
-        runner.summary()
+        runner.summary(keys)
         sys.stderr.flush()
         if runner.escapes:
             os._exit(1)  # libFuzzer's status is 0 after a clean run: an escape must fail it
