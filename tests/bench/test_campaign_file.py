@@ -20,9 +20,8 @@ def test_a_file_that_is_not_utf8_is_a_campaign_error_naming_file_and_line(tmp_pa
 
 def test_utf8_text_is_read_as_utf8(tmp_path):
     path = tmp_path / "c.toml"
-    path.write_bytes(
-        'name = "b\u00e9ta \u4e2d"\n[[test]]\nkind = "sine"\namplitude_deg = 2\nfreq_hz = 1\n'.encode()
-    )
+    text = 'name = "b\u00e9ta \u4e2d"\n[[test]]\nkind = "sine"\namplitude_deg = 2\nfreq_hz = 1\n'
+    path.write_bytes(text.encode())
     assert load_campaign(path).name == "b\u00e9ta \u4e2d"
 
 

@@ -810,7 +810,8 @@ def record_session(path: Path, telemetry: TelemetryArrays) -> None:
 
 
 def test_report_from_a_recorded_session(tmp_path, faster_case):
-    """No fake: bench.sessionfile.writer writes the session, bench.sessionfile.reader reads it for the report."""
+    """No fake: bench.sessionfile.writer writes the session, bench.sessionfile.reader reads it
+    for the report."""
     results, telemetry = faster_case
     source = tmp_path / "run"
     source.mkdir()
