@@ -18,7 +18,7 @@ message is a non-empty string (a ``CampaignError``'s names the file); nothing el
 builds and samples to finite values, the controller configuration packs into a CONFIG payload,
 and the campaign's duration is a finite number.
 
-Run: ``python fuzz/fuzz_campaign.py -runs=100000 fuzz/corpus/campaign`` (see fuzz/README.md).
+Run: ``python fuzz/fuzz_campaign.py -runs=20000`` (see fuzz/README.md).
 """
 
 from __future__ import annotations

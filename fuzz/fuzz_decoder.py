@@ -30,7 +30,7 @@ Oracles, each checked after every call:
 * untimed streams: a valid frame generated and still intact in the stream is accepted, lies
   inside an accepted frame, or is still buffered (no real frame lost, SPEC section 3).
 
-Run: ``python fuzz/fuzz_decoder.py -runs=1000000 fuzz/corpus/decoder`` (see fuzz/README.md).
+Run: ``python fuzz/fuzz_decoder.py -runs=1000000`` (see fuzz/README.md).
 """
 
 from __future__ import annotations
