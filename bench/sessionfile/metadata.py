@@ -4,6 +4,7 @@ the writer, the readers and the tools that write session files of their own."""
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -68,7 +69,37 @@ def scaling_metadata(scaling: Scaling) -> dict[str, str]:
 
 
 def scaling_from_metadata(metadata: Mapping[str, Mapping[str, str]]) -> Scaling | None:
-    """The Scaling of a session from its ``scaling`` record, else from ``obc_ident``."""
+    """The Scaling of a session from its ``scaling`` record, else from ``obc_ident``; None if
+    it has neither. ValueError if the record is incomplete, or holds a value the conversions
+    cannot use (a tick rate or encoder resolution that is not a positive whole number, a gear
+    ratio of zero, anything not finite)."""
+    scaling = _scaling_from_metadata(metadata)
+    if scaling is not None:
+        _check_usable(scaling)
+    return scaling
+
+
+# the OBC clock's ticks become ns by integer division: at most one tick per ns
+_MAX_TICK_RATE_HZ = 1_000_000_000
+
+
+def _check_usable(scaling: Scaling) -> None:
+    problems = []
+    if not 0 < scaling.tick_rate_hz <= _MAX_TICK_RATE_HZ:
+        problems.append(f"tick_rate_hz = {scaling.tick_rate_hz} (must be 1 to 1e9)")
+    if not scaling.encoder_counts_per_rev > 0:
+        problems.append(f"encoder_counts_per_rev = {scaling.encoder_counts_per_rev} (must be > 0)")
+    if not (math.isfinite(scaling.gear_ratio) and scaling.gear_ratio != 0):
+        problems.append(f"gear_ratio = {scaling.gear_ratio!r} (must be finite, not 0)")
+    for name in ("pot_deg_per_lsb", "load_nm_per_lsb", "max_current_a"):
+        value = getattr(scaling, name)
+        if not math.isfinite(value):
+            problems.append(f"{name} = {value!r} (must be finite)")
+    if problems:
+        raise ValueError(f"scaling metadata unusable: {', '.join(problems)}")
+
+
+def _scaling_from_metadata(metadata: Mapping[str, Mapping[str, str]]) -> Scaling | None:
     record = metadata.get("scaling")
     try:
         if record is not None:

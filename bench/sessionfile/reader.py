@@ -20,7 +20,6 @@ Times are on the OBC clock: ``log_time_ns`` in ns since the OBC booted, ``t_s`` 
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Iterator
 from functools import cached_property
@@ -118,8 +117,11 @@ class Session:
         self.orphan_messages = orphans
         self.raw_incomplete = 0  # reads left out of raw("rx"), once it has been asked for
         self.scaling: Scaling | None = None
-        with contextlib.suppress(ValueError):
+        self.scaling_problem: str | None = None  # why the scaling metadata cannot be used
+        try:
             self.scaling = scaling_from_metadata(self.metadata)
+        except ValueError as error:
+            self.scaling_problem = str(error)
         recording = self.metadata.get("recording", {})
         version = recording.get("format_version")
         if recording.get("format") == FORMAT_NAME and version != FORMAT_VERSION:
@@ -227,7 +229,10 @@ class Session:
             raise SessionFileError(self.path, "no /obc/telemetry topic in this session")
         if self.scaling is None:
             raise SessionFileError(
-                self.path, "no 'scaling' or 'obc_ident' metadata: cannot convert telemetry"
+                self.path,
+                f"{self.scaling_problem}: cannot convert telemetry"
+                if self.scaling_problem
+                else "no 'scaling' or 'obc_ident' metadata: cannot convert telemetry",
             )
         return data, self.scaling
 
