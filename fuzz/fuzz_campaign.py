@@ -325,4 +325,11 @@ def _absolute(arg: str) -> str:
 if __name__ == "__main__":
     sys.argv[1:] = [_absolute(arg) for arg in sys.argv[1:]]
     os.chdir(WORK)  # a relative profile path resolves here
-    run("campaign", check, artifacts=lambda: dict(written), cleanup=lambda: shutil.rmtree(WORK))
+    run(
+        "campaign",
+        check,
+        artifacts=lambda: dict(written),
+        cleanup=lambda: shutil.rmtree(WORK),
+        # inputs of any length from the start (libFuzzer's default grows them from 4 bytes)
+        defaults=("-len_control=0", "-max_len=512"),
+    )

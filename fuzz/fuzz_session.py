@@ -489,7 +489,15 @@ def check(data: bytes) -> None:
 
 
 if __name__ == "__main__":
-    run("session", check, artifacts=lambda: dict(written), cleanup=lambda: shutil.rmtree(WORK))
+    run(
+        "session",
+        check,
+        artifacts=lambda: dict(written),
+        cleanup=lambda: shutil.rmtree(WORK),
+        # inputs of any length from the start: libFuzzer's default grows them from 4 bytes, a
+        # few choices, too slowly for the few thousand inputs this target runs
+        defaults=("-len_control=0", "-max_len=256"),
+    )
 else:  # imported by the tests: the temporary directory goes at exit
     import atexit
 

@@ -182,16 +182,20 @@ def run(
     artifacts: Callable[[], dict[str, bytes]] | None = None,
     cleanup: Callable[[], None] | None = None,
     keys: tuple[str, ...] = (),
+    defaults: tuple[str, ...] = (),
 ) -> None:
     """The script's main: ``--minimize=FILE``, or libFuzzer with the other arguments.
     ``cleanup`` runs at the end (temporary files): Python's own ``atexit`` does not. ``keys``:
-    the runner's counters printed before ``fuzz_inputs`` on the last line."""
+    the runner's counters printed before ``fuzz_inputs`` on the last line. ``defaults``:
+    libFuzzer flags (``-name=value``) used unless the command line gives the same flag."""
     ours = [a for a in sys.argv[1:] if a.startswith("--minimize=")]
     if ours:
         status = minimize(check, Path(ours[-1].partition("=")[2]))
         if cleanup is not None:
             cleanup()
         sys.exit(status)
+    given = {arg.partition("=")[0] for arg in sys.argv[1:]}
+    argv = [sys.argv[0], *(d for d in defaults if d.partition("=")[0] not in given), *sys.argv[1:]]
     runner = Runner(target, check, artifacts)
 
     @ctypes.CFUNCTYPE(None, ctypes.c_void_p)
@@ -206,5 +210,5 @@ def run(
 
     run.at_exit = at_exit  # type: ignore[attr-defined]  # the callback must outlive Fuzz()
     ctypes.CDLL(None).__cxa_atexit(at_exit, None, None)
-    atheris.Setup(sys.argv, runner.one_input)
+    atheris.Setup(argv, runner.one_input)
     atheris.Fuzz()
