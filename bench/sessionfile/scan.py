@@ -350,11 +350,14 @@ def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:
     one of them does not decompress, one at a time up to it."""
     zstd = [chunk for chunk in chunks if chunk.compression == "zstd"]
     together: Any = None
-    if len(zstd) > 1:
+    # all at once only when each chunk's size agrees with the one its zstd frame carries: the
+    # sizes are allocated before anything is decompressed, and a chunk header has no CRC (one
+    # damaged to claim 2**62 bytes was a MemoryError); else one at a time, up to the damage
+    if len(zstd) > 1 and all(_frame_size(chunk) == chunk.uncompressed_size for chunk in zstd):
         import zstandard
 
         sizes = np.array([chunk.uncompressed_size for chunk in zstd], dtype="<u8")
-        with contextlib.suppress(zstandard.ZstdError):
+        with contextlib.suppress(zstandard.ZstdError, MemoryError):
             together = zstandard.ZstdDecompressor().multi_decompress_to_buffer(
                 [chunk.data for chunk in zstd], decompressed_sizes=sizes.tobytes(), threads=-1
             )
@@ -370,6 +373,16 @@ def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:
         except _Damage as damage:
             yield damage
             return
+
+
+def _frame_size(chunk: _ChunkRecord) -> int:
+    """The content size a zstd chunk's frame header gives (-1: none, or no frame header)."""
+    import zstandard
+
+    try:
+        return int(zstandard.frame_content_size(chunk.data))
+    except zstandard.ZstdError:
+        return -1
 
 
 def _record_name(opcode: int) -> str:
