@@ -70,6 +70,8 @@ __all__ = [  # the result types too, where they were before
 ]
 
 _TOPIC_KEYS: Final = {t.topic: key for key, t in TOPICS.items()}
+# the telemetry profiles a session's samples were recorded in -> its summary's word
+_PROFILE_NAMES: Final[dict[tuple[int, ...], str]] = {(0,): "standard", (1,): "full-rate"}
 
 # --------------------------------------------------------------------------------------------
 # Session
@@ -190,8 +192,11 @@ class Session:
     @property
     def time_range(self) -> tuple[int, int] | None:
         """(first, last) log time over all messages, ns on the OBC clock; None if empty."""
-        starts = [i.first_log_time_ns for i in self.topics.values() if i.first_log_time_ns]
-        ends = [i.last_log_time_ns for i in self.topics.values() if i.last_log_time_ns]
+        # a log time of 0 is a time (the OBC's first tick), not "no time"
+        starts = [
+            i.first_log_time_ns for i in self.topics.values() if i.first_log_time_ns is not None
+        ]
+        ends = [i.last_log_time_ns for i in self.topics.values() if i.last_log_time_ns is not None]
         if not starts or not ends:
             return None
         return min(starts), max(ends)
@@ -282,7 +287,7 @@ class Session:
         for i in full.tolist():  # the frame's last row
             first = i - SAMPLES_PER_FULL_FRAME + 1
             samples = tuple(
-                p.TelemetrySample(*(c[j] for c in columns[1:7]), columns[8][j])
+                p.TelemetrySample._make([*(c[j] for c in columns[1:7]), columns[8][j]])
                 for j in range(first, i + 1)
             )
             msg = p.TelemetryFull(columns[0][i], columns[7][i], samples)
@@ -534,7 +539,7 @@ def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         profiles = sorted({int(x) for x in np.unique(profile)})
         telemetry = {
             "samples": len(ticks),
-            "profile": {(0,): "standard", (1,): "full-rate"}.get(tuple(profiles), "mixed"),
+            "profile": _PROFILE_NAMES.get(tuple(profiles), "mixed"),
         }
         if len(ticks):
             telemetry["first_tick"] = int(ticks[0])
