@@ -12,6 +12,7 @@ as a zlib stream of independent blocks compressed side by side, as ``pigz`` does
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import os
 from collections.abc import Iterator, Mapping
@@ -24,9 +25,10 @@ from scipy.io.matlab._mio5 import MatFile5Writer
 from bench.csvtext import HexColumn
 
 try:  # ISA-L's deflate: four times as fast as zlib's fastest level, at about its ratio
-    from isal import isal_zlib as _zlib
+    # (imported by name: mypy then takes either module alike, with isal installed or not)
+    _zlib = importlib.import_module("isal.isal_zlib")
 except ImportError:  # pragma: no cover - an install without it: zlib itself
-    import zlib as _zlib
+    _zlib = importlib.import_module("zlib")
 
 __all__ = ["ZLIB_LEVEL", "write_mat"]
 
