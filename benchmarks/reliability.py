@@ -11,7 +11,8 @@
   ``fuzz_session.py``: inputs run and exceptions escaped;
 * soak: an hour of OBC time recorded (``benchmarks/soak.py``): resident memory growth.
 
-    python benchmarks/reliability.py               # everything (about 25 min here)
+    python benchmarks/reliability.py               # everything (about 45 min here: the decoder
+                                                   # fuzz alone is 16 min of CPU; needs .[fuzz])
     python benchmarks/reliability.py --quick       # fewer trials, a short soak and fuzz
 
 Last line: ``corrupted_accepted=<n> sweep_max_delta_db=<x> sweep_max_delta_deg=<x>
