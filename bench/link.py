@@ -649,7 +649,10 @@ class Link:
         OBC epoch ``tick`` belongs to (default: the current one); if the OBC restarts
         meanwhile, ObcRestartedError. ``grant_tick``: what the frames sent let a lockstep OBC
         run to (ticks below it); the frame that allowed it may be lost on the line, so while
-        the wait lasts it is granted again (a HEARTBEAT) every LOCKSTEP_REGRANT_S."""
+        the wait lasts it is granted again (a HEARTBEAT) every LOCKSTEP_REGRANT_S, with a
+        GET_COUNTERS: the telemetry frame that showed the OBC at the grant may be the one lost,
+        and a lockstep OBC sends no other until granted more, so its LINK_COUNTERS tell that it
+        got there (:meth:`reached_tick`)."""
         epoch = self.epoch if epoch is None else epoch
         deadline = time.monotonic() + timeout_s
         regrant_at = time.monotonic() + LOCKSTEP_REGRANT_S
@@ -660,8 +663,9 @@ class Link:
                         f"the OBC restarted (its clock began again at tick {self.last_tick}) "
                         f"while the bench waited for tick {tick}"
                     )
-                if self.last_tick >= tick:
-                    return self.last_tick
+                reached = self.reached_tick() if grant_tick is not None else self.last_tick
+                if reached >= tick:
+                    return reached
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise LinkTimeoutError(
@@ -672,9 +676,18 @@ class Link:
                 regrant_at = time.monotonic() + LOCKSTEP_REGRANT_S
                 try:
                     self.send(p.Heartbeat(0, grant_tick))
+                    self.send(p.GetCounters())
                     self.lockstep_regrants += 1
                 except LinkError:
                     pass  # the link is down: the wait runs on to its deadline
+
+    def reached_tick(self) -> int:
+        """The OBC tick the bench knows was reached: the last telemetry's; in lockstep, also
+        any other message's (a LINK_COUNTERS), since a telemetry frame lost on the line is not
+        followed by another until the OBC is granted more."""
+        if self.lockstep:
+            return max(self.last_tick, self.latest_obc_tick)
+        return self.last_tick
 
     def wait_connected(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` for a lost link to come back (True if it is up)."""

@@ -221,7 +221,7 @@ class SetpointStream:
             self._check_stop(stoppable)
             if until is not None and until():
                 return
-            seen_tick = link.last_tick  # read once: the reader thread moves it on meanwhile
+            seen_tick = link.reached_tick()  # read once: the reader thread moves it on meanwhile
             lead = self.lead.ticks()
             self.max_lead_ticks = max(self.max_lead_ticks, lead)
             horizon = max(seen_tick + lead, ticks[0])
@@ -250,10 +250,10 @@ class SetpointStream:
         link = self.link
         if link.lockstep:
             link.send(p.Heartbeat(0, end_tick + 1))
-        while link.last_tick < end_tick:
+        while link.reached_tick() < end_tick:
             self._check_stop(stoppable)
             link.wait_for_telemetry(
-                link.last_tick, TELEMETRY_TIMEOUT_S, epoch=self.epoch, grant_tick=end_tick + 1
+                link.reached_tick(), TELEMETRY_TIMEOUT_S, epoch=self.epoch, grant_tick=end_tick + 1
             )
             self.check_run()
 

@@ -749,3 +749,19 @@ def test_a_lockstep_obc_that_restarts_during_fast_free_run_is_granted_again(conn
     obc.emit_telemetry(1)  # its first frame, tick 0
     events(link).wait("restart")
     assert link.wait_for_tick(1000, WAIT_S, epoch=1) >= 1000
+
+
+def test_a_lockstep_wait_ends_when_the_telemetry_at_the_grant_is_lost(connect):
+    """Line faults, issue 10: the telemetry frame that showed a lockstep OBC at its grant was
+    lost; the OBC sends no other until granted more, and the stream waited for it forever
+    ("telemetry stopped at tick 24556 (waiting for 24557)"). The regrant asks for the OBC's
+    counters too: their tick says it got there."""
+    obc = FakeObc(lockstep=True, auto_run=False)
+    link = connect(obc)
+    obc.run_to(101)  # telemetry at 0, 4, ..., 100
+    link.wait_for_tick(100, WAIT_S)
+    obc.advance(4)  # ... and on to 105, its frame at 104 lost on the line
+    assert link.last_tick == 100
+    assert link.wait_for_tick(104, WAIT_S, grant_tick=105) == 105
+    assert obc.received_of(p.GetCounters) and link.lockstep_regrants >= 1
+    assert link.last_tick == 100  # no telemetry is made up: the frame stays lost
