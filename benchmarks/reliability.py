@@ -4,8 +4,8 @@
 * line faults: a lockstep sweep with bit errors both ways (BER 1e-4) against the fault-free
   sweep, for several seeds: corrupted frames accepted, the largest magnitude and phase change;
 * link loss: the link engine frozen (SIGSTOP) mid-run and a cable pull mid-run: the time from
-  the OBC's last valid frame to zero current (its watchdog), and from the port's return to
-  the bench's reconnection;
+  the OBC's last valid frame to the watchdog's disarm (its own record) and to zero current, and
+  from the port's return to the bench's reconnection;
 * kill -9 of the link engine at ten random moments, then ``bench recover``: the data lost;
 * fuzzing: ``fuzz/fuzz_decoder.py`` (1,000,000 inputs), ``fuzz_campaign.py``,
   ``fuzz_session.py``: inputs run and exceptions escaped;
@@ -127,9 +127,9 @@ def main() -> int:
             f"{soaked.run_frames_missing}; RSS growth client {soaked.client_rss_growth_mb:.1f} MB,"
             f" engine {soaked.engine_rss_growth_mb:.1f} MB"
         )
-    watchdog_ms = max(
-        max(t.zero_current_ms for t in frozen), max(pull.watchdog_ms for pull in pulls)
-    )
+    # the watchdog's figure: its last valid frame to the disarm (the OBC's own record); the
+    # current's decay to zero after it is in the lines above
+    watchdog_ms = max(max(t.watchdog_ms for t in frozen), max(pull.watchdog_ms for pull in pulls))
     print(f"({time.monotonic() - started:.0f} s)")
     print(
         f"corrupted_accepted={sum(s.corrupted_accepted for s in sweeps)} "
