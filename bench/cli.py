@@ -38,8 +38,10 @@ from bench.campaign import (
     run_campaign,
     validate_gains,
 )
-from bench.errors import BenchError, ExitCode, LinkError
-from bench.experiments import write_frequency_response_csv
+from bench.canport import CanSpec, CanSpecError, parse_can_spec
+from bench.errors import BenchError, ExitCode, LinkError, RecordingError
+from bench.experiments import parse_amplitudes, write_frequency_response_csv
+from bench.export import EXPORT_FORMATS
 from bench.junit import write_junit
 from bench.link import DEFAULT_BAUD
 from bench.results import ResultsDocument, TestResult
@@ -48,7 +50,7 @@ from bench.setpoints import Waveform, parse_waveform
 from bench.telemetry import TelemetryArrays
 
 EXIT_OK, EXIT_TEST_FAILED = ExitCode.OK, ExitCode.TEST_FAILED  # the commands' normal ends
-RECORD_SILENCE_LIMIT_S = 30.0  # `bench record` gives up on an OBC silent this long
+RECORD_SILENCE_LIMIT_S = 30.0  # `bench record` gives up on an OBC silent this long (default)
 INTERRUPT_OUTCOME: dict[str, str] = {}  # filled by the session as it closes (see _on_close)
 
 console = Console(stderr=True, soft_wrap=True)  # never break an error message mid-path
@@ -88,12 +90,28 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _can_spec(text: str) -> CanSpec:
+    try:
+        return parse_can_spec(text)
+    except CanSpecError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _add_link_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("link")
-    group.add_argument(
+    where = group.add_mutually_exclusive_group()
+    where.add_argument(
         "--port",
         help="serial device or pyserial URL (socket://host:port, rfc2217://...); "
         "default: start the embedded emulated OBC",
+    )
+    where.add_argument(
+        "--can",
+        type=_can_spec,
+        metavar="INTERFACE:CHANNEL[@BITRATE]",
+        help="the OBC on a CAN bus through any python-can interface (SPEC 11), e.g. "
+        "socketcan:can0, slcan:/dev/ttyACM0@1000000, pcan:PCAN_USBBUS1@500k; without "
+        "@BITRATE the interface keeps its own and the budget assumes 1 Mbit/s",
     )
     group.add_argument(
         "--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate (default {DEFAULT_BAUD})"
@@ -158,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_link_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    sub.add_parser("ports", help="list serial ports")
+    sub.add_parser("ports", help="list serial ports and CAN interfaces")
     monitor = sub.add_parser("monitor", help="plain live view of the telemetry (no UI)")
     _add_link_options(monitor)
     info = sub.add_parser("info", help="summarise a session file (truncated ones too)")
@@ -167,11 +185,17 @@ def build_parser() -> argparse.ArgumentParser:
     recover = sub.add_parser("recover", help="rewrite a truncated session into a complete one")
     recover.add_argument("session", type=Path)
     recover.add_argument("--output", type=Path, help="default: SESSION.recovered.mcap")
-    export = sub.add_parser("export", help="export a session to CSV or MATLAB .mat")
+    export = sub.add_parser(
+        "export", help="export a session to CSV, MATLAB .mat, or its CAN frames to ASC or BLF"
+    )
     export.add_argument("session", type=Path)
-    export.add_argument("--format", choices=("csv", "mat"), required=True)
+    export.add_argument("--format", choices=EXPORT_FORMATS, required=True)
     export.add_argument(
-        "--out", type=Path, required=True, dest="export_out", help="directory (csv) or .mat file"
+        "--out",
+        type=Path,
+        required=True,
+        dest="export_out",
+        help="directory (csv), .mat file, or .asc/.blf file (the CAN frames of a --can session)",
     )
 
     config = sub.add_parser("config", help="read or set the OBC configuration")
@@ -181,6 +205,13 @@ def build_parser() -> argparse.ArgumentParser:
     record = sub.add_parser("record", help="free-running recording")
     _add_link_options(record)
     record.add_argument("--duration-s", type=_positive, required=True)
+    record.add_argument(
+        "--give-up-after-s",
+        type=_positive,
+        default=RECORD_SILENCE_LIMIT_S,
+        help="stop (exit 3, the recording kept) when the OBC has sent nothing for this long "
+        f"(default {RECORD_SILENCE_LIMIT_S:g})",
+    )
 
     tests = []
     for name, help_text in (
@@ -206,12 +237,27 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--freqs", default="0.1:3.0:0.1", help="START:STOP:STEP or a comma list, Hz")
     sweep.add_argument("--amplitude-deg", type=float, default=10.0)
     sweep.add_argument(
+        "--amplitudes",
+        metavar="DEG,DEG,...",
+        help="an amplitude map: the sweep at each amplitude (deg, e.g. 1,2,5,10), instead of "
+        "--amplitude-deg; the report draws the response against frequency and amplitude",
+    )
+    sweep.add_argument(
         "--cycles", type=_non_negative_int, default=2, help="measured cycles per frequency"
     )
     sweep.add_argument(
         "--settle-cycles", type=_non_negative_int, default=1, help="cycles discarded per frequency"
     )
     sweep.add_argument("--compare", action="store_true", help="run both pid and mpid")
+    sweep.add_argument(
+        "--method",
+        choices=("stepped", "chirp", "multisine"),
+        default="stepped",
+        help="stepped: one sine per frequency (the paper's, default); chirp (periodic, "
+        "logarithmic) or multisine (Schroeder phases): one broadband record, H1 = Sxy/Sxx "
+        "with the coherence of every line (--cycles and --settle-cycles are the stepped "
+        "sine's)",
+    )
     for test_parser in (*tests, sweep):
         _add_junit_option(test_parser)
 
@@ -223,6 +269,13 @@ def build_parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="figures and an HTML report from a results directory")
     report.add_argument("source", type=Path, help="results directory or session .mcap")
     report.add_argument("--out", type=Path, dest="report_out", help="default: SOURCE/report")
+    report.add_argument(
+        "--against",
+        type=Path,
+        metavar="DIR",
+        help="a second results directory (e.g. the same sweep of the emulator fitted to this "
+        "bench, sim-obc fit): the Bode difference of the sweeps they share",
+    )
     return parser
 
 
@@ -238,8 +291,9 @@ def open_session(args: argparse.Namespace, *, record: bool = True) -> BenchSessi
 
 
 def session_options(args: argparse.Namespace, *, record: bool = True) -> SessionOptions:
+    can: CanSpec | None = getattr(args, "can", None)
     return SessionOptions(
-        port=args.port,
+        port=can.port if can is not None else args.port,
         baud=args.baud,
         speed=args.speed,
         lockstep=args.lockstep,
@@ -331,16 +385,38 @@ def waveform_from_args(args: argparse.Namespace) -> Waveform:
 
 
 def cmd_ports(args: argparse.Namespace) -> int:
+    """The serial ports (``--port``) and the CAN interfaces python-can detects (``--can``)."""
     from serial.tools import list_ports
 
+    from bench.canport import detect_can_interfaces
+
     ports = sorted(list_ports.comports(), key=lambda port: port.device)
-    if not ports:
+    if ports:
+        table = Table("device (--port)", "description", "hardware id", title="serial ports")
+        for port in ports:
+            table.add_row(escape(port.device), escape(port.description), escape(port.hwid))
+        out.print(table)
+    else:
         out.print("no serial ports found (the embedded emulator needs none: run `bench`)")
-        return EXIT_OK
-    table = Table("device", "description", "hardware id")
-    for port in ports:
-        table.add_row(escape(port.device), escape(port.description), escape(port.hwid))
-    out.print(table)
+    configs = detect_can_interfaces()
+    if configs:
+        table = Table("--can", "details", title="CAN interfaces (python-can)")
+        for config in configs:
+            spec = f"{config.get('interface')}:{config.get('channel')}"
+            details = ", ".join(
+                f"{key}={value}"
+                for key, value in config.items()
+                if key not in ("interface", "channel")
+            )
+            if config.get("interface") == "virtual":
+                details = (details + ", " if details else "") + "in-process only"
+            table.add_row(escape(spec), escape(details))
+        out.print(table)
+    else:
+        out.print(
+            "no CAN interfaces detected by python-can (an slcan adapter is a serial port "
+            "above: --can slcan:DEVICE@BITRATE)"
+        )
     return EXIT_OK
 
 
@@ -359,7 +435,15 @@ def cmd_recover(args: argparse.Namespace) -> int:
     from bench.sessionfile.recover import recover_session
 
     report = recover_session(args.session, args.output)
-    out.print(report, markup=False)
+    state = "complete" if report.source_complete else f"damaged: {report.damage}"
+    out.print(f"{report.source}: {state}", markup=False)
+    out.print(
+        f"recovered {report.messages} messages ({report.span_s:.1f} s of OBC time, "
+        f"{report.bytes_out} bytes) into {report.output}",
+        markup=False,
+    )
+    for topic, count in sorted(report.topic_counts.items()):
+        out.print(f"  {topic}: {count}", markup=False)
     return EXIT_OK
 
 
@@ -386,9 +470,8 @@ def cmd_config(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     """Free-running recording of ``--duration-s`` of OBC time (summed across OBC restarts); a
     lockstep emulator runs as fast as it can. Gives up when the OBC has been silent (link down
-    or no telemetry) for RECORD_SILENCE_LIMIT_S."""
-    from bench.errors import RecordingError
-
+    or no telemetry) for ``--give-up-after-s``."""
+    silence_limit_s = args.give_up_after_s
     with open_session(args) as session:
         link = session.link
         assert link is not None
@@ -408,10 +491,10 @@ def cmd_record(args: argparse.Namespace) -> int:
                 now = time.monotonic()
                 if recorded != last_progress:
                     last_progress, silent_since = recorded, now
-                elif now - silent_since > RECORD_SILENCE_LIMIT_S:
+                elif now - silent_since > silence_limit_s:
                     state = "the link is down" if not link.connected else "no telemetry"
                     raise LinkError(
-                        f"{state} for {RECORD_SILENCE_LIMIT_S:g} s: the OBC is gone; "
+                        f"{state} for {silence_limit_s:g} s: the OBC is gone; "
                         f"{recorded / link.ident.tick_rate_hz:.1f} s of OBC time recorded to "
                         f"{session.session_path}"
                     )
@@ -432,7 +515,10 @@ def _cli_test_spec(args: argparse.Namespace) -> TestSpec:
             amplitude_deg=args.amplitude_deg,
             cycles=args.cycles,
             settle_cycles=args.settle_cycles,
+            method=args.method,
         )
+        if args.amplitudes is not None:
+            raw["amplitudes_deg"] = parse_amplitudes(args.amplitudes)
         raw["controllers"] = ["pid", "mpid"] if args.compare else [args.controller]
     else:
         waveform = waveform_from_args(args)
@@ -525,7 +611,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     source: Path = args.source
     default_out = (source if source.is_dir() else source.parent) / "report"
-    result = build_report(source, args.report_out or default_out)
+    result = build_report(source, args.report_out or default_out, against=args.against)
     out.print(f"wrote {result.html}", markup=False)
     return EXIT_OK
 

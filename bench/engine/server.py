@@ -46,7 +46,8 @@ from bench.errors import (
     UsageError,
 )
 from bench.health import HostStallMonitor
-from bench.link import DEFAULT_BAUD, Link
+from bench.link import DEFAULT_BAUD, Link, is_can_port
+from bench.sessionfile.metadata import config_metadata, ident_metadata
 from bench.setpoints import Waveform
 from bench.streaming import (
     LeadPolicy,
@@ -582,19 +583,25 @@ class Engine:
                 "operator_note": "",
                 **o.session_metadata,
                 "port": o.port or "embedded emulator",
-                "baud": str(o.baud),
+                **self._line_metadata(),
                 "emulated": "true" if ident.emulated else "false",
                 "lockstep": "true" if link.lockstep else "false",
                 "speed": str(o.speed),
                 "start_time_unix_ns": str(time.time_ns()),
             },
-            "obc_ident": {
-                name: (value.hex() if isinstance(value, bytes) else str(value))
-                for name, value in zip(ident._fields, ident, strict=True)
-            }
-            | {"firmware_name": ident.firmware_name},
+            "obc_ident": ident_metadata(ident),
             "config_start": config_metadata(link.config_report),
         }
+
+    def _line_metadata(self) -> dict[str, str]:
+        """The serial line's baud rate, or the CAN bus's bit rate (as given to --can)."""
+        port = self.options.port
+        if port is not None and is_can_port(port):
+            from bench.canport import spec_of_port
+
+            rate = spec_of_port(port).bitrate_bit_s
+            return {"can_bitrate": str(rate) if rate is not None else "interface setting"}
+        return {"baud": str(self.options.baud)}
 
     def _end_metadata(self) -> None:
         link, recorder = self.link, self.recorder
@@ -720,16 +727,6 @@ class Engine:
         )
         self._health_sent, self._config_sent, self._ident_sent = health, config, ident
         return status
-
-
-def config_metadata(report: p.ConfigReport | None) -> dict[str, str]:
-    if report is None:
-        return {"config_hash": "unknown"}
-    out = {name: str(value) for name, value in zip(report._fields, report, strict=True)}
-    out["config_hash"] = f"{report.config_hash:08x}"
-    out["controller_name"] = p.ControllerKind(report.controller).name.lower()
-    out["feedback_name"] = p.FeedbackSource(report.feedback).name.lower()
-    return out
 
 
 def _answers(msg: Any, seq: int) -> bool:

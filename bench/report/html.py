@@ -412,16 +412,17 @@ def _sweep_section(sweeps: Sequence[Sweep]) -> str:
     comparisons = []
     for sweep in sweeps:
         for controller, result in sweep.ordered():
+            method = sweep.method
             rows.append(
                 [
-                    sweep.title,
+                    sweep.title if method == "stepped" else f"{sweep.title} ({method})",
                     label(controller),
                     result.config_hash,
                     _bandwidth_text(result),
                     *(format_value(getattr(result, key)) for key, _, _ in SWEEP_METRICS[1:]),
                 ]
             )
-        comparison = sweep.test.comparison
+        comparison = sweep.comparison
         if comparison is not None:
             deltas = [abs(v) for v in comparison.delta_mag_db if math.isfinite(v)]
             comparisons.append(
@@ -477,7 +478,7 @@ def _session_section(page: Page) -> str:
     else:
         end_text = end or "not recorded (session not closed cleanly, or no session)"
     obc = document.obc
-    firmware = ident.get("firmware_name") or ident.get("firmware_id") or obc.firmware
+    firmware = ident.get("firmware_name") or obc.firmware
     version = ident.get("firmware_version") or obc.firmware_version
     if not version and all(k in ident for k in ("fw_major", "fw_minor", "fw_patch")):
         version = f"{ident['fw_major']}.{ident['fw_minor']}.{ident['fw_patch']}"

@@ -20,7 +20,6 @@ Times are on the OBC clock: ``log_time_ns`` in ns since the OBC booted, ``t_s`` 
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Iterator
 from functools import cached_property
@@ -48,6 +47,7 @@ from bench.sessionfile.frames import (
 from bench.sessionfile.metadata import scaling_from_metadata
 from bench.sessionfile.model import (
     TELEMETRY_TABLE_DTYPE,
+    CanFrames,
     Event,
     FaultEvent,
     Gap,
@@ -71,6 +71,8 @@ __all__ = [  # the result types too, where they were before
 ]
 
 _TOPIC_KEYS: Final = {t.topic: key for key, t in TOPICS.items()}
+# the telemetry profiles a session's samples were recorded in -> its summary's word
+_PROFILE_NAMES: Final[dict[tuple[int, ...], str]] = {(0,): "standard", (1,): "full-rate"}
 
 # --------------------------------------------------------------------------------------------
 # Session
@@ -118,8 +120,11 @@ class Session:
         self.orphan_messages = orphans
         self.raw_incomplete = 0  # reads left out of raw("rx"), once it has been asked for
         self.scaling: Scaling | None = None
-        with contextlib.suppress(ValueError):
+        self.scaling_problem: str | None = None  # why the scaling metadata cannot be used
+        try:
             self.scaling = scaling_from_metadata(self.metadata)
+        except ValueError as error:
+            self.scaling_problem = str(error)
         recording = self.metadata.get("recording", {})
         version = recording.get("format_version")
         if recording.get("format") == FORMAT_NAME and version != FORMAT_VERSION:
@@ -158,7 +163,7 @@ class Session:
                 items = len(batch_items["log_time_ns"])
                 if data.key == "raw_rx":
                     byte_count = int(batch_items.get("length", np.zeros(0)).sum(dtype=np.int64))
-                elif data.key == "raw_tx":
+                elif data.key in ("raw_tx", "can"):
                     byte_count = len(batch_items.get("data", b""))
                 item_times = batch_items["log_time_ns"]
             spans = len(item_times) > 0
@@ -188,8 +193,11 @@ class Session:
     @property
     def time_range(self) -> tuple[int, int] | None:
         """(first, last) log time over all messages, ns on the OBC clock; None if empty."""
-        starts = [i.first_log_time_ns for i in self.topics.values() if i.first_log_time_ns]
-        ends = [i.last_log_time_ns for i in self.topics.values() if i.last_log_time_ns]
+        # a log time of 0 is a time (the OBC's first tick), not "no time"
+        starts = [
+            i.first_log_time_ns for i in self.topics.values() if i.first_log_time_ns is not None
+        ]
+        ends = [i.last_log_time_ns for i in self.topics.values() if i.last_log_time_ns is not None]
         if not starts or not ends:
             return None
         return min(starts), max(ends)
@@ -227,7 +235,10 @@ class Session:
             raise SessionFileError(self.path, "no /obc/telemetry topic in this session")
         if self.scaling is None:
             raise SessionFileError(
-                self.path, "no 'scaling' or 'obc_ident' metadata: cannot convert telemetry"
+                self.path,
+                f"{self.scaling_problem}: cannot convert telemetry"
+                if self.scaling_problem
+                else "no 'scaling' or 'obc_ident' metadata: cannot convert telemetry",
             )
         return data, self.scaling
 
@@ -277,7 +288,7 @@ class Session:
         for i in full.tolist():  # the frame's last row
             first = i - SAMPLES_PER_FULL_FRAME + 1
             samples = tuple(
-                p.TelemetrySample(*(c[j] for c in columns[1:7]), columns[8][j])
+                p.TelemetrySample._make([*(c[j] for c in columns[1:7]), columns[8][j]])
                 for j in range(first, i + 1)
             )
             msg = p.TelemetryFull(columns[0][i], columns[7][i], samples)
@@ -440,6 +451,25 @@ class Session:
             )
         ]
 
+    @cached_property
+    def can_frames(self) -> CanFrames:
+        """The CAN frames sent and received (``/link/can``; empty for a serial link)."""
+        data = self._by_key("can")
+        if data is None or data.items is None or not len(data.batch_messages):
+            return CanFrames.empty()
+        items = data.items
+        length = items["length"].astype(np.int64)
+        start = np.concatenate(([0], np.cumsum(length)[:-1])).astype(np.int64)
+        return CanFrames(
+            items["log_time_ns"],
+            items["host_time_ns"],
+            items["arbitration_id"].astype(np.int64),
+            items["flags"].astype(np.int64),
+            start,
+            length,
+            items["data"],
+        )
+
     def raw_stream(self, direction: str) -> RawStream:
         """:meth:`raw` as arrays over the whole byte stream of the direction."""
         if direction not in ("rx", "tx"):
@@ -529,7 +559,7 @@ def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         profiles = sorted({int(x) for x in np.unique(profile)})
         telemetry = {
             "samples": len(ticks),
-            "profile": {(0,): "standard", (1,): "full-rate"}.get(tuple(profiles), "mixed"),
+            "profile": _PROFILE_NAMES.get(tuple(profiles), "mixed"),
         }
         if len(ticks):
             telemetry["first_tick"] = int(ticks[0])

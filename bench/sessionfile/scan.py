@@ -35,6 +35,9 @@ __all__ = ["MCAP_MAGIC", "MessageRun", "Scanner", "run_dtype"]
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 _RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
+# the opcodes MCAP defines; 0x80 and above are private records, which a reader skips; anything
+# else (0x00 above all: a zero-filled region, as a crash or a disk leaves) is no record
+_MCAP_OPCODES: Final = frozenset(int(opcode) for opcode in Opcode)
 _CHUNK_HEAD: Final = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, name length
 _MESSAGE_HEAD: Final = 22  # channel id u16, sequence u32, log time u64, publish time u64
 # a message record from its opcode to its payload (31 bytes)
@@ -48,7 +51,11 @@ _MESSAGE_RECORD: Final = np.dtype(
         ("publish_time", "<u8"),
     ]
 )
-_PARSED: Final = {int(Opcode.SCHEMA): Schema, int(Opcode.CHANNEL): Channel}
+# the records parsed with mcap's own classes (each has a classmethod ``read``)
+_PARSED: Final[dict[int, type[Schema] | type[Channel]]] = {
+    int(Opcode.SCHEMA): Schema,
+    int(Opcode.CHANNEL): Channel,
+}
 
 
 class _Damage(Exception):
@@ -64,7 +71,7 @@ def run_dtype(payload_size: int, payload: Any = None) -> np.dtype:
     """The dtype of a message record (header included) whose payload is ``payload_size`` bytes:
     its fields ``channel``, ``sequence``, ``log_time``, ``publish_time`` and ``payload`` (raw
     bytes, or of the dtype ``payload``)."""
-    fields = _MESSAGE_RECORD.fields or {}
+    fields: dict[str, Any] = dict(_MESSAGE_RECORD.fields or {})
     names = [*fields, "payload"]
     formats = [fields[name][0] for name in fields]
     offsets = [fields[name][1] for name in fields]
@@ -239,6 +246,12 @@ class Scanner:
             if pos + 9 > size:
                 raise EOFError("the file ends inside a record" if pos < size else "")
             opcode, length = head(data, pos)
+            if opcode not in _MCAP_OPCODES and opcode < 0x80:
+                zeros = opcode == 0 and length == 0
+                raise _Damage(
+                    f"no MCAP record at byte {pos}"
+                    + (" (zero-filled)" if zeros else f" (opcode 0x{opcode:02x})")
+                )
             if length > size:
                 raise _Damage(f"record of {length} bytes in a file of {size}")
             body, stop = pos + 9, pos + 9 + length
@@ -260,8 +273,11 @@ class Scanner:
                     raise _Damage(f"message record of {length} bytes")
                 yield _run(data, pos, length - _MESSAGE_HEAD, 1), stop
             elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
-                kind = Metadata if opcode == Opcode.METADATA else _PARSED[opcode]
-                yield kind.read(_stream(data, body, stop)), stop
+                stream = _stream(data, body, stop)
+                if opcode == Opcode.METADATA:
+                    yield Metadata.read(stream), stop
+                else:
+                    yield _PARSED[opcode].read(stream), stop
             elif opcode == Opcode.FOOTER:
                 if data[stop : stop + len(MCAP_MAGIC)] != MCAP_MAGIC:
                     raise EOFError("the file ends inside its closing magic")
@@ -350,11 +366,14 @@ def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:
     one of them does not decompress, one at a time up to it."""
     zstd = [chunk for chunk in chunks if chunk.compression == "zstd"]
     together: Any = None
-    if len(zstd) > 1:
+    # all at once only when each chunk's size agrees with the one its zstd frame carries: the
+    # sizes are allocated before anything is decompressed, and a chunk header has no CRC (one
+    # damaged to claim 2**62 bytes was a MemoryError); else one at a time, up to the damage
+    if len(zstd) > 1 and all(_frame_size(chunk) == chunk.uncompressed_size for chunk in zstd):
         import zstandard
 
         sizes = np.array([chunk.uncompressed_size for chunk in zstd], dtype="<u8")
-        with contextlib.suppress(zstandard.ZstdError):
+        with contextlib.suppress(zstandard.ZstdError, MemoryError):
             together = zstandard.ZstdDecompressor().multi_decompress_to_buffer(
                 [chunk.data for chunk in zstd], decompressed_sizes=sizes.tobytes(), threads=-1
             )
@@ -370,6 +389,16 @@ def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:
         except _Damage as damage:
             yield damage
             return
+
+
+def _frame_size(chunk: _ChunkRecord) -> int:
+    """The content size a zstd chunk's frame header gives (-1: none, or no frame header)."""
+    import zstandard
+
+    try:
+        return int(zstandard.frame_content_size(chunk.data))
+    except zstandard.ZstdError:
+        return -1
 
 
 def _record_name(opcode: int) -> str:

@@ -190,6 +190,27 @@ def test_reconnect_after_the_emulator_restarts_mid_recording(sim_obc, tmp_path):
     assert second.process.poll() is None
 
 
+def test_a_recording_whose_obc_is_gone_for_good_gives_up_and_keeps_the_file(sim_obc, tmp_path):
+    """Issue 10, cause 6: the emulator killed for good during a `--port` recording; `bench
+    record` once waited forever. It gives up after --give-up-after-s, naming why, exit 3, and
+    the file holds what came before."""
+    link = tmp_path / "obc"
+    obc = sim_obc(link=link)
+    out = tmp_path / "gone"
+    recording = start_bench(
+        "record", "--duration-s", "600", "--give-up-after-s", "2", "--port", str(link),
+        "--out", str(out),
+    )  # fmt: skip
+    wait_for_session_bytes(out / "session.mcap", 20_000)
+    obc.stop()
+    _stdout, stderr = recording.communicate(timeout=60)
+    assert recording.returncode == 3, stderr
+    assert "the link is down for 2 s: the OBC is gone" in stderr
+    assert str(out / "session.mcap") in stderr
+    session = read_session(out / "session.mcap")
+    assert not session.truncated and len(session.telemetry()) > 500
+
+
 def children_of(pid: int) -> list[int]:
     found = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
     return [int(child) for child in found.stdout.split()]
@@ -246,6 +267,7 @@ def test_kill_9_of_the_engine_then_recover_loses_at_most_one_second(tmp_path):
 
     done = bench("recover", str(path))
     assert done.returncode == 0, done.stderr
+    assert f"{path}: damaged: " in done.stdout and "recovered " in done.stdout  # said plainly
     recovered = out / "session.recovered.mcap"
     assert recovered.exists() and path.exists()  # the original is never overwritten
     session = read_session(recovered)
@@ -303,7 +325,7 @@ def test_an_obc_reset_mid_test_stops_the_test_with_that_reason(sim_obc, tmp_path
     """A brown-out behind a USB adapter that stays: the port stays open, the OBC's clock
     starts again at 0, disarmed. The running test stops naming the restart, the results and
     the recording keep everything, and the recording goes on after the restart."""
-    obc = sim_obc("--reset-after", "3")
+    obc = sim_obc("--reset-after", "3", "--faults-after-arm")  # 3 s into the test
     out = tmp_path / "reset"
     done = bench(
         "sine",
