@@ -112,6 +112,30 @@ def test_connect_screen_failure_stays_with_the_reason_then_the_emulator_connects
     assert read_session(tmp_path / "session.mcap").truncated is False
 
 
+def test_the_connect_screen_reaches_an_obc_on_a_can_bus(sim_obc, tmp_path):
+    """Issue 12: the CAN bus as a source beside the emulator, serial ports and URLs (what
+    ``bench --can`` gives), its spec checked as typed in."""
+    obc = sim_obc("--can-slcan-pty", "--seed", "2")
+
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        await pilot.click("#source-can")
+        assert not app.screen.query_one("#baud-row").display  # the bit rate is in the spec
+        await type_into(pilot, app, "#can", "nonsense")
+        await pilot.press("enter")
+        await wait_until(
+            pilot, lambda: "expected INTERFACE:CHANNEL" in text_of(app, "#connect-status"), ""
+        )
+        await type_into(pilot, app, "#can", f"slcan:{obc.port}@1000000")
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: app.screen is app.view, "the console", 60.0)
+        await wait_until(pilot, lambda: "SIM-OBC" in text_of(app, "#ident"), "the identity")
+
+    run(tmp_path, scenario, NARROW, connect=True)
+    session = read_session(tmp_path / "session.mcap")
+    assert session.metadata["session"]["port"] == f"can:slcan:{obc.port}@1000000"
+    assert len(session.can_frames.arbitration_id) > 0  # the bus's frames recorded
+
+
 def test_apply_gains_shows_the_ack_and_the_new_hash_and_a_bad_gain_is_refused(tmp_path):
     async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
         await pilot.press("f6")

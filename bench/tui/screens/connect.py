@@ -1,7 +1,8 @@
 """The connect screen: the embedded emulated OBC (speed, lockstep, parameter file), a serial
 port (listed with its description), or a pyserial URL (``socket://``, ``rfc2217://``), at a baud
-rate. A failed connection stays here with the reason; the OBC's identity shows once the
-handshake is done."""
+rate, or a CAN bus through any python-can interface (``INTERFACE:CHANNEL[@BITRATE]``, as
+``bench --can``). A failed connection stays here with the reason; the OBC's identity shows once
+the handshake is done."""
 
 from __future__ import annotations
 
@@ -18,13 +19,28 @@ from textual.screen import Screen
 from textual.widgets import Button, Footer, Input, Label, OptionList, RadioSet, Static
 from textual.widgets.option_list import Option
 
+from bench.canport import PORT_PREFIX, parse_can_spec
 from bench.runner import SessionOptions
 from bench.tui.messages import ConnectRequested
 from bench.tui.widgets.choice import Choice, Tick
 
-SOURCES = ("emulator", "serial", "url")
-SOURCE_LABELS = {"emulator": "emulated OBC", "serial": "serial port", "url": "URL"}
+SOURCES = ("emulator", "serial", "url", "can")
+SOURCE_LABELS = {
+    "emulator": "emulated OBC",
+    "serial": "serial port",
+    "url": "URL",
+    "can": "CAN bus",
+}
 URL_SCHEMES = ("socket://", "rfc2217://", "loop://", "spy://", "hwgrep://", "alt://")
+
+
+def _source_of(port: str | None) -> str:
+    """Which source a port given on the command line is (``bench --port/--can``)."""
+    if port is None:
+        return "emulator"
+    if port.startswith(PORT_PREFIX):
+        return "can"
+    return "url" if "://" in port else "serial"
 
 
 def list_serial_ports() -> list[tuple[str, str]]:
@@ -49,7 +65,7 @@ class ConnectScreen(Screen[None]):
 
     def compose(self) -> ComposeResult:
         d = self.defaults
-        source = "emulator" if d.port is None else ("url" if "://" in d.port else "serial")
+        source = _source_of(d.port)
         with Vertical(id="connect-box"):
             yield Static(Text("afc-bench: connect to the OBC", "bold"), id="connect-title")
             with RadioSet(id="source", compact=True):
@@ -76,6 +92,11 @@ class ConnectScreen(Screen[None]):
                     yield Label("URL", classes="form-label wide-label")
                     url = d.port if d.port and "://" in d.port else ""
                     yield Input(url, id="url", compact=True, placeholder="socket://host:port")
+            with Vertical(id="can-options", classes="source-options"):
+                with Horizontal(classes="form-row"):
+                    yield Label("CAN bus", classes="form-label wide-label")
+                    bus = d.port.removeprefix(PORT_PREFIX) if source == "can" and d.port else ""
+                    yield Input(bus, id="can", compact=True, placeholder="slcan:/dev/ttyACM0@1M")
             with Horizontal(classes="form-row", id="baud-row"):
                 yield Label("baud", classes="form-label wide-label")
                 yield Input(str(d.baud), id="baud", compact=True)
@@ -111,7 +132,7 @@ class ConnectScreen(Screen[None]):
         source = self.source
         for name in SOURCES:
             self.query_one(f"#{name}-options").display = name == source
-        self.query_one("#baud-row").display = source != "emulator"
+        self.query_one("#baud-row").display = source in ("serial", "url")  # CAN: in its spec
 
     def on_radio_set_changed(self, event: RadioSet.Changed) -> None:
         if event.radio_set.id == "source":
@@ -170,6 +191,9 @@ class ConnectScreen(Screen[None]):
             if params is not None and not params.is_file():
                 raise ValueError(f"parameter file: {params_text} is not a file")
             return replace(d, port=None, speed=speed, lockstep=lockstep, emulator_params=params)
+        if source == "can":  # INTERFACE:CHANNEL[@BITRATE]; CanSpecError is a ValueError
+            spec = parse_can_spec(self.query_one("#can", Input).value.strip())
+            return replace(d, port=spec.port, speed=1.0, lockstep=False)
         baud_text = self.query_one("#baud", Input).value.strip()
         try:
             baud = int(baud_text)
