@@ -67,9 +67,9 @@ def client(condition: str, runs: int, duration_s: float, estops: int, out_dir: P
                 results["errors"].append(str(error))
                 link.reset(operator="benchmark reset after a fault")
                 continue
-            summary = run.summary()
-            results["late_setpoints"] += summary["late_setpoints"]
-            results["frames_missing"] += summary["telemetry_frames_missing"]
+            summary = run.summary()  # a bench.results.RunRecord
+            results["late_setpoints"] += summary.late_setpoints
+            results["frames_missing"] += summary.telemetry_frames_missing
             results["runs"] += 1
         results["runs_end_ns"] = time.time_ns()
         long_sine = Sine(amplitude_deg=5.0, freq_hz=0.5, cycles=20)
