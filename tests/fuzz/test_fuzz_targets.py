@@ -13,12 +13,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import atheris  # noqa: F401  (the test extra installs the fuzz extra: never skipped)
 import pytest
-
-if os.environ.get("CI"):  # CI installs the fuzz extra: a missing atheris must fail, not skip
-    import atheris  # noqa: F401
-else:
-    pytest.importorskip("atheris", reason="the fuzz extra: pip install -e '.[fuzz]'")
 
 REPO = Path(__file__).resolve().parents[2]
 FUZZ = REPO / "fuzz"
