@@ -6,7 +6,7 @@ import json
 import os
 import subprocess
 import sys
-import time
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -283,15 +283,29 @@ def test_an_unclosed_recorder_is_finished_at_exit(tmp_path) -> None:
     assert session.complete and len(session.telemetry()) == 250
 
 
-def test_writes_only_enqueue(tmp_path) -> None:
+def test_writes_only_enqueue(tmp_path, monkeypatch) -> None:
+    """The write_* calls never wait for the disk: with the writer thread held at its first chunk,
+    ten seconds of telemetry are still taken (queued), and all of it reaches the file once the
+    writer goes on. (Their speed is benchmarks/recorder.py's, not a timed test's.)"""
     synthetic = SyntheticSession(10.0)
     frames = list(synthetic.frames())
-    with Recorder(tmp_path / "fast.mcap", {}, ident=synthetic.ident) as rec:
-        start = time.perf_counter()
-        for frame in frames:
+    held, release = threading.Event(), threading.Event()
+    write_chunk = Recorder._write_chunk
+
+    def held_write_chunk(self: Recorder) -> None:
+        held.set()
+        release.wait(30)
+        write_chunk(self)
+
+    monkeypatch.setattr(Recorder, "_write_chunk", held_write_chunk)
+    with Recorder(tmp_path / "held.mcap", {}, ident=synthetic.ident) as rec:
+        rec.write_telemetry(frames[0].telemetry, frames[0].host_rx_ns)
+        assert held.wait(30), "the writer never wrote its first chunk"
+        for frame in frames[1:]:  # the writer thread is held: these can only be queued
             rec.write_telemetry(frame.telemetry, frame.host_rx_ns)
-        per_call_s = (time.perf_counter() - start) / len(frames)
-    assert per_call_s < 20e-6, f"{per_call_s * 1e6:.1f} us per write_telemetry"
+        assert rec.backlog == len(frames) - 1
+        release.set()
+    assert len(read_session(tmp_path / "held.mcap").telemetry()) == len(frames)
 
 
 def test_scaling_is_required(tmp_path) -> None:

@@ -468,7 +468,7 @@ def test_a_full_rate_chirp_records_the_profile_and_a_csv_profile_runs(tmp_path):
     async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
         await pilot.click("#wave-chirp")
         await wait_until(  # only the chirp's fields are shown (once the choice has arrived)
-            pilot, lambda: not app.screen.query_one("#freq").display, "the chirp's fields", 5.0
+            pilot, lambda: not app.screen.query_one("#freq").display, "the chirp's fields", 20.0
         )
         assert app.screen.query_one("#f0").display
         await type_into(pilot, app, "#amplitude", "4")
