@@ -293,19 +293,25 @@ def broadband_waveform(
         )
     else:
         waveform = Multisine(amplitude_deg, tuple(freqs), period, duration, offset_deg)
+    _check_sweep_limits(waveform, f"the {method} of the sweep")
+    return waveform, period
+
+
+def _check_sweep_limits(waveform: Waveform, what: str) -> None:
+    """``check_limits`` against the fin and setpoint-rate limits, the error saying which part of
+    the sweep (``what``) is beyond them."""
     try:
         check_limits(
             waveform, fin_limit_deg=p.FIN_LIMIT_DEG, rate_limit_deg_s=MAX_SETPOINT_RATE_DEG_S
         )
     except SetpointLimitError as error:
         raise SetpointLimitError(
-            f"the {method} of the sweep: {error}",
+            f"{what}: {error}",
             limit=error.limit,
             value=error.value,
             limit_value=error.limit_value,
             excess=error.excess,
         ) from None
-    return waveform, period
 
 
 def sweep_duration_s(
@@ -333,18 +339,7 @@ def sweep_waveforms(
         sine = Sine(
             amplitude_deg=amplitude_deg, freq_hz=freq_hz, offset_deg=offset_deg, cycles=cycles
         )
-        try:
-            check_limits(
-                sine, fin_limit_deg=p.FIN_LIMIT_DEG, rate_limit_deg_s=MAX_SETPOINT_RATE_DEG_S
-            )
-        except SetpointLimitError as error:
-            raise SetpointLimitError(
-                f"the {freq_hz:g} Hz point of the sweep: {error}",
-                limit=error.limit,
-                value=error.value,
-                limit_value=error.limit_value,
-                excess=error.excess,
-            ) from None
+        _check_sweep_limits(sine, f"the {freq_hz:g} Hz point of the sweep")
         waveforms.append(sine)
     return waveforms
 

@@ -10,18 +10,16 @@ import csv
 import json
 import subprocess
 import sys
-import threading
 import time
 
 import can
 import cantools
 import pytest
+from estop_run import estop_during_a_sine_is_acknowledged_and_latched
 
 import protocol as p
-from bench.errors import EStopError
-from bench.runner import BenchSession, SessionOptions, run_waveform
+from bench.runner import BenchSession, SessionOptions
 from bench.sessionfile.reader import read_session
-from bench.setpoints import Sine
 from protocol import can as pcan
 
 pytestmark = pytest.mark.e2e
@@ -128,29 +126,7 @@ def test_a_real_time_square_wave_over_can_has_no_late_setpoint(sim_obc, tmp_path
 def test_an_estop_over_can_is_acknowledged_and_latched(sim_obc, tmp_path):
     obc = sim_obc("--can-slcan-pty")
     with BenchSession(SessionOptions(port=f"can:{can_spec(obc)}", out_dir=tmp_path)) as session:
-        link = session.link
-        config = link.config_report.config()
-        outcome: list[BaseException] = []
-
-        def stream() -> None:
-            try:
-                run_waveform(session, "sine", Sine(5.0, 0.5, cycles=20), config)
-            except BaseException as error:
-                outcome.append(error)
-
-        runner = threading.Thread(target=stream)
-        runner.start()
-        deadline = time.monotonic() + 10
-        while link.state != p.ObcState.ARMED and time.monotonic() < deadline:
-            time.sleep(0.01)
-        ack = link.estop(operator="test").result(2.0, "E-STOP")
-        runner.join(10)
-        assert ack.latency_ms < 100
-        assert outcome and isinstance(outcome[0], EStopError)
-        session.client.wait_for_status(lambda s: s.state == p.ObcState.ESTOP, 5)
-        assert link.estop_latched
-        link.reset()
-        session.client.wait_for_status(lambda s: s.state == p.ObcState.DISARMED, 5)
+        estop_during_a_sine_is_acknowledged_and_latched(session)
     frames = read_session(tmp_path / "session.mcap").can_frames
     estop_id = pcan.single_frame_id(p.MsgType.ESTOP)
     assert estop_id in frames.arbitration_id[(frames.flags & 1) == 0].tolist()

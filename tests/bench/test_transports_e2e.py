@@ -7,16 +7,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
-import time
 
 import pytest
+from estop_run import estop_during_a_sine_is_acknowledged_and_latched
 
-import protocol as p
-from bench.errors import EStopError
-from bench.runner import BenchSession, SessionOptions, run_waveform
+from bench.runner import BenchSession, SessionOptions
 from bench.sessionfile.reader import read_session
-from bench.setpoints import Sine
 
 pytestmark = pytest.mark.e2e
 
@@ -58,28 +54,7 @@ def test_an_estop_over_tcp_is_acknowledged_and_latched(served, tmp_path):
     with BenchSession(SessionOptions(port=obc.port, out_dir=tmp_path)) as session:
         link = session.link
         assert link.ident.firmware_name == "SIM-OBC"
-        config = link.config_report.config()
-        outcome: list[BaseException] = []
-
-        def stream() -> None:
-            try:
-                run_waveform(session, "sine", Sine(5.0, 0.5, cycles=20), config)
-            except BaseException as error:
-                outcome.append(error)
-
-        runner = threading.Thread(target=stream)
-        runner.start()
-        deadline = time.monotonic() + 10
-        while link.state != p.ObcState.ARMED and time.monotonic() < deadline:
-            time.sleep(0.01)
-        ack = link.estop(operator="test").result(2.0, "E-STOP")
-        runner.join(10)
-        assert ack.latency_ms < 100
-        assert outcome and isinstance(outcome[0], EStopError)
-        session.client.wait_for_status(lambda s: s.state == p.ObcState.ESTOP, 5)
-        assert link.estop_latched
-        link.reset()
-        session.client.wait_for_status(lambda s: s.state == p.ObcState.DISARMED, 5)
+        estop_during_a_sine_is_acknowledged_and_latched(session)
 
 
 def test_the_link_reconnects_when_the_tcp_connection_drops(served, tmp_path):
