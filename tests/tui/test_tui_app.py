@@ -39,6 +39,17 @@ async def wait_until(
         await pilot.pause(0.05)
 
 
+async def click(pilot: Pilot[Any], selector: str, timeout_s: float = 20.0) -> None:
+    """Click ``selector`` as a person does: once it is on screen and under the pointer (not
+    covered by a toast, laid out where it will stay), so that a click on a busy machine, made
+    before the screen has settled, is retried rather than lost."""
+    deadline = time.monotonic() + timeout_s
+    while not await pilot.click(selector):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{selector} was never under the pointer in {timeout_s:g} s")
+        await pilot.pause(0.1)
+
+
 def _holds(condition: Callable[[], bool]) -> bool:
     try:
         return condition()
@@ -129,7 +140,7 @@ def test_out_of_range_and_non_numeric_inputs_are_refused_and_nothing_is_sent(tmp
         sent = commands_sent(app)
         amplitude = app.query_one("#amplitude", Input)
         amplitude.value = "12"
-        await pilot.click("#start")
+        await click(pilot, "#start")
         await wait_until(pilot, lambda: "refused" in text_of(app, "#form-message"), "refusal")
         message = text_of(app, "#form-message")
         assert "12 deg is beyond the fin limit +-10 deg" in message
@@ -153,7 +164,7 @@ def test_square_test_shows_metrics_writes_results_and_quit_completes_the_session
         app.query_one("#amplitude", Input).value = "10"
         app.query_one("#freq", Input).value = "1"
         app.query_one("#cycles", Input).value = "2"
-        await pilot.click("#start")
+        await click(pilot, "#start")
         await wait_until(
             pilot, lambda: bool(app.book.entries) and app.running is None, "the test", 40.0
         )
@@ -202,7 +213,7 @@ def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path)
         await wait_until(pilot, lambda: not app.estop_latched, "the latch released")
 
         # a long sine: E-STOP while it streams ends it at once
-        await pilot.click("#wave-sine")
+        await click(pilot, "#wave-sine")
         app.query_one("#freq", Input).value = "0.2"
         app.query_one("#cycles", Input).value = "40"  # 200 s of OBC time
         # what F5 does; pilot.press() would wait for the CPU to idle, i.e. for the test to end

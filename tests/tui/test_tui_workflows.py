@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 from textual.pilot import Pilot
 from textual.widgets import DataTable, Input
-from tui.test_tui_app import commands_sent, settled_status, text_of, wait_until
+from tui.test_tui_app import click, commands_sent, settled_status, text_of, wait_until
 
 import protocol as p
 from bench.runner import SessionOptions
@@ -87,7 +87,7 @@ def test_connect_screen_failure_stays_with_the_reason_then_the_emulator_connects
         assert isinstance(screen, ConnectScreen)
         assert screen.source == "emulator"  # preselected: one Enter from a running emulator
         assert shown(app, "#source").count("●") == 1  # the choice shows without colour
-        await pilot.click("#source-url")
+        await click(pilot, "#source-url")
         await type_into(pilot, app, "#url", "socket://127.0.0.1:9")  # nothing listens there
         await pilot.press("enter")
         await wait_until(
@@ -100,7 +100,7 @@ def test_connect_screen_failure_stays_with_the_reason_then_the_emulator_connects
         await type_into(pilot, app, "#url", "ftp://nowhere")
         await pilot.press("enter")
         await wait_until(pilot, lambda: "not a pyserial URL" in text_of(app, "#connect-status"), "")
-        await pilot.click("#source-emulator")
+        await click(pilot, "#source-emulator")
         app.screen.query_one("#connect").focus()
         await pilot.press("enter")
         await wait_until(pilot, lambda: app.screen is app.view, "the console", 60.0)
@@ -118,7 +118,7 @@ def test_the_connect_screen_reaches_an_obc_on_a_can_bus(sim_obc, tmp_path):
     obc = sim_obc("--can-slcan-pty", "--seed", "2")
 
     async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
-        await pilot.click("#source-can")
+        await click(pilot, "#source-can")
         assert not app.screen.query_one("#baud-row").display  # the bit rate is in the spec
         await type_into(pilot, app, "#can", "nonsense")
         await pilot.press("enter")
@@ -153,8 +153,8 @@ def test_apply_gains_shows_the_ack_and_the_new_hash_and_a_bad_gain_is_refused(tm
         assert sent() == 0
         await type_into(pilot, app, "#kp", "2.5")
         await type_into(pilot, app, "#kd", "0.05")
-        await pilot.click("#ctrl-kind-mpid")
-        await pilot.click("#apply")
+        await click(pilot, "#ctrl-kind-mpid")
+        await click(pilot, "#apply")
         await wait_until(pilot, lambda: "ACK" in text_of(app, "#ctrl-message"), "the ACK")
         report = link.config_report
         assert report.kp_v_per_deg == pytest.approx(2.5)
@@ -187,7 +187,7 @@ def test_a_sweep_fills_the_bode_view_point_by_point_for_both_controllers(tmp_pat
         await type_into(pilot, app, "#sweep-amplitude", "5")
         await type_into(pilot, app, "#sweep-cycles", "1")
         await type_into(pilot, app, "#sweep-settle", "0")
-        await pilot.click("#sweep-controllers-both")
+        await click(pilot, "#sweep-controllers-both")
         bode = app.screen.query_one("#bode", BodePlot)
         app.action_start()  # F5, without waiting for the CPU to idle
         seen: list[int] = []
@@ -434,10 +434,10 @@ def test_help_palette_pause_window_channels_note_and_resize(tmp_path):
         assert app.view.trace_view.window_s == 60.0
         await pilot.press("f8")
         assert app.view.trace_view.window_s == 2.0
-        await pilot.click("#chan-enc")
+        await click(pilot, "#chan-enc")
         assert "enc" not in app.view.trace_view.channels
         assert "[ ]" in text_of(app, "#chan-enc").replace("▐ ▌", "[ ]")  # no colour needed
-        await pilot.click("#chan-enc")
+        await click(pilot, "#chan-enc")
         assert "enc" in app.view.trace_view.channels
         # zoom: the trace over the whole body, then the tabs, then back
         await pilot.press("f10")
@@ -466,7 +466,7 @@ def test_a_full_rate_chirp_records_the_profile_and_a_csv_profile_runs(tmp_path):
     profile.write_text("t_s,ref_deg\n0,0\n0.5,4\n1.0,0\n")
 
     async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
-        await pilot.click("#wave-chirp")
+        await click(pilot, "#wave-chirp")
         await wait_until(  # only the chirp's fields are shown (once the choice has arrived)
             pilot, lambda: not app.screen.query_one("#freq").display, "the chirp's fields", 20.0
         )
@@ -475,11 +475,11 @@ def test_a_full_rate_chirp_records_the_profile_and_a_csv_profile_runs(tmp_path):
         await type_into(pilot, app, "#f0", "0.5")
         await type_into(pilot, app, "#f1", "2")
         await type_into(pilot, app, "#duration", "2")
-        await pilot.click("#profile-full-rate")
+        await click(pilot, "#profile-full-rate")
         app.action_start()
         await wait_until(pilot, lambda: len(app.book.entries) == 1 and not app.running, "", 60)
-        await pilot.click("#wave-csv")
-        await pilot.click("#profile-standard")
+        await click(pilot, "#wave-csv")
+        await click(pilot, "#profile-standard")
         await type_into(pilot, app, "#path", str(tmp_path / "nope.csv"))
         await pilot.press("enter")
         await wait_until(pilot, lambda: "refused" in text_of(app, "#form-message"), "refusal")

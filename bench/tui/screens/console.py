@@ -213,6 +213,8 @@ class ConsoleScreen(Screen[None]):
         )
         if link.config_report is not None:
             self.controller_form.load(link.config_report)
+            for form in (self.form, self.sweep_form):  # amplitudes checked as typed against it
+                form.set_fin_limit(link.config_report.fin_limit_deg)
         self.say("ready: set the test and press Start (F5 or Enter); F1 help, Ctrl+P commands")
 
     def show_live(self, link: Any, trace: TraceBuffer, *, new_frames: bool, latched: bool) -> None:

@@ -16,6 +16,7 @@ from textual.widget import Widget
 from textual.widgets import Button, DataTable, Input, Label, RadioSet, Static
 
 import protocol as p
+from bench.errors import FormError
 from bench.tui.messages import ApplyRequested, LoadCampaignRequested, StartRequested
 from bench.tui.operations import (
     CONTROLLERS,
@@ -25,6 +26,8 @@ from bench.tui.operations import (
     WAVEFORM_FIELDS,
     WAVEFORMS,
     field_problem,
+    parse_request,
+    parse_sweep,
 )
 from bench.tui.widgets.choice import Choice
 from bench.tui.widgets.plot import BodePlot
@@ -71,15 +74,33 @@ class FieldCheck(Widget):
 
     message_id = "form-message"
     _message_field = ""
+    #: the fin's travel limit the form checks amplitudes against: the OBC's (CONFIG_REPORT)
+    #: once connected (``set_fin_limit``)
+    fin_limit_deg: float = p.FIN_LIMIT_DEG
+
+    def set_fin_limit(self, fin_limit_deg: float) -> None:
+        self.fin_limit_deg = fin_limit_deg
+
+    def whole_problem(self) -> FormError | None:
+        """What the whole form, as it stands, would be refused for (the limits that depend on
+        several fields: the fin limit, the rate limit, the longest run); None: nothing."""
+        return None
 
     def on_input_changed(self, event: Input.Changed) -> None:
-        """A wrong value is named at once, a corrected one clears its error."""
+        """A wrong value is named at once, with the limit it breaks; a corrected one clears
+        its error (and so does a change elsewhere that makes the form whole again)."""
         name = event.input.id or ""
         problem = field_problem(name, event.value)
-        event.input.set_class(problem is not None, "error")
+        field = name
+        if problem is None:
+            whole = self.whole_problem()
+            if whole is not None:
+                problem, field = str(whole), whole.field
+        for widget in self.query(Input):
+            widget.set_class(problem is not None and widget.id == field, "error")
         if problem is not None:
-            self.show_message(problem, error=True, field=name)
-        elif self._message_field == name:
+            self.show_message(problem, error=True, field=field)
+        elif self._message_field:
             self.show_message("")
 
     def show_message(self, text: str | Text, *, error: bool = False, field: str = "") -> None:
@@ -136,6 +157,16 @@ class TestForm(FieldCheck):
             self.query_one(f"#{name}", Input).display = name in shown
             self.query_one(f"#label-{name}", Label).display = name in shown
 
+    def whole_problem(self) -> FormError | None:
+        values = self.values()
+        if values["waveform"] == "csv":  # the file is read (and checked) at Start
+            return None
+        try:
+            parse_request(values, fin_limit_deg=self.fin_limit_deg)
+        except FormError as error:
+            return error
+        return None
+
     def on_radio_set_changed(self, event: RadioSet.Changed) -> None:
         if event.radio_set.id == "waveform":
             self._show_fields(self.values()["waveform"])
@@ -176,6 +207,13 @@ class SweepForm(FieldCheck):
             yield Static("", id="sweep-point")
         yield Static("", id="sweep-message", classes="message")
         yield BodePlot(id="bode")
+
+    def whole_problem(self) -> FormError | None:
+        try:
+            parse_sweep(self.values(), self.fin_limit_deg)
+        except FormError as error:
+            return error
+        return None
 
     def values(self) -> dict[str, str]:
         names = ("sweep-freqs", "sweep-amplitude", "sweep-cycles", "sweep-settle")
