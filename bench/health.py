@@ -26,34 +26,42 @@ class ClockEstimator:
 
     def __init__(self, tick_rate_hz: int = 2000) -> None:
         self.tick_s = 1.0 / tick_rate_hz
-        self._ticks: collections.deque[int] = collections.deque(maxlen=CLOCK_WINDOW)
-        self._hosts: collections.deque[int] = collections.deque(maxlen=CLOCK_WINDOW)
+        # (tick, host receive time ns) pairs: one deque, so that a pair is added (by the link's
+        # reader) and copied (by whoever asks for an estimate) whole, never one half of it
+        self._pairs: collections.deque[tuple[int, int]] = collections.deque(maxlen=CLOCK_WINDOW)
+        self._lock = threading.Lock()
 
     def reset(self) -> None:
-        self._ticks.clear()
-        self._hosts.clear()
+        with self._lock:
+            self._pairs.clear()
 
     def add(self, tick: int, host_ns: int) -> None:
-        self._ticks.append(tick)
-        self._hosts.append(host_ns)
+        with self._lock:
+            self._pairs.append((tick, host_ns))
 
     def estimate(self) -> dict[str, float | None]:
-        if len(self._ticks) < 10:
+        with self._lock:
+            pairs = np.array(self._pairs, dtype=np.int64).reshape(-1, 2)
+        if len(pairs) < 10:
             return {
                 "clock_offset_s": None,
                 "clock_drift_ppm": None,
                 "rx_latency_p50_ms": None,
                 "rx_latency_p99_ms": None,
             }
-        obc_s = np.asarray(self._ticks, dtype=np.float64) * self.tick_s
-        host_s = np.asarray(self._hosts, dtype=np.float64) * 1e-9
+        # times from the first pair's, in integers first: an epoch time in ns as a float64 is
+        # good to 256 ns only, a drift of 13 ppm over the first 20 ms
+        first_tick, first_host_ns = (int(x) for x in pairs[0])
+        obc_s = (pairs[:, 0] - first_tick) * self.tick_s
+        host_s = (pairs[:, 1] - first_host_ns) * 1e-9
         diff = host_s - obc_s
-        slope, _intercept = np.polyfit(obc_s - obc_s[0], diff, 1)
-        detrended = diff - slope * (obc_s - obc_s[0])
+        slope, _intercept = np.polyfit(obc_s, diff, 1)
+        detrended = diff - slope * obc_s
         floor = float(detrended.min())
         latency_ms = (detrended - floor) * 1e3
+        offset_s = first_host_ns * 1e-9 - first_tick * self.tick_s
         return {
-            "clock_offset_s": float(diff[-1] - (detrended[-1] - floor)),
+            "clock_offset_s": offset_s + float(diff[-1] - (detrended[-1] - floor)),
             "clock_drift_ppm": float(slope * 1e6),
             "rx_latency_p50_ms": float(np.percentile(latency_ms, 50)),
             "rx_latency_p99_ms": float(np.percentile(latency_ms, 99)),

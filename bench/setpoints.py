@@ -27,7 +27,6 @@ from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
 import protocol as p
@@ -476,6 +475,8 @@ class Chirp(Waveform):
         _set(self, "offset_deg", _number(k, "offset_deg", self.offset_deg, "deg"))
 
     def _sample(self, t: FloatArray) -> FloatArray:
+        import scipy.signal  # here: it takes ~1 s to import, which every process would pay
+
         wave = scipy.signal.chirp(
             t, f0=self.f0_hz, t1=self.duration_s, f1=self.f1_hz, method=self.method, phi=-90.0
         )

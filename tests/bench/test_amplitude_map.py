@@ -156,7 +156,7 @@ def test_amplitude_map_end_to_end(mapped_run, tmp_path) -> None:
     assert len(rows) == 4 * 2 * 25
     assert {float(r["amplitude_deg"]) for r in rows} == {1.0, 2.0, 5.0, 10.0}
     done = bench("report", str(mapped_run), "--out", str(tmp_path))
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     html = (tmp_path / "report.html").read_text()
     assert "against frequency and amplitude" in html and "rate-limit boundary" in html
     assert "Over the amplitude map" in html

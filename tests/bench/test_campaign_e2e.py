@@ -100,7 +100,7 @@ def test_magnitude_rolls_off_where_the_fin_rate_saturates(paper_run):
 
 def test_report_from_the_campaign(paper_run, tmp_path):
     done = bench("report", str(paper_run), "--out", str(tmp_path / "report"))
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     html = (tmp_path / "report" / "report.html").read_text()
     assert "Comparison with the paper" in html
     assert len(list((tmp_path / "report").glob("*.png"))) >= 5
@@ -124,7 +124,7 @@ def test_sweep_command_compare(tmp_path):
         "--out",
         str(out),
     )
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     rows = rows_of(out / "frequency_response.csv")
     assert [(r["controller"], r["freq_hz"]) for r in rows] == [
         ("pid", "1"),

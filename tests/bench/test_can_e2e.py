@@ -65,7 +65,7 @@ def test_square_recorded_over_can_exported_as_csv_asc_and_blf(sim_obc, tmp_path)
         "square", "--amplitude-deg", "10", "--freq-hz", "1", "--cycles", "2",
         "--controller", "mpid", "--can", can_spec(obc), "--out", str(out),
     )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     (test,) = json.loads((out / "results.json").read_text())["tests"]
     run = test["run"]
     assert run["late_setpoints"] == 0 and run["telemetry_frames_missing"] == 0
@@ -94,7 +94,7 @@ def test_square_recorded_over_can_exported_as_csv_asc_and_blf(sim_obc, tmp_path)
     for fmt, reader in (("asc", can.ASCReader), ("blf", can.BLFReader)):
         trace = tmp_path / f"square.{fmt}"
         done = bench("export", str(out / "session.mcap"), "--format", fmt, "--out", str(trace))
-        assert done.returncode == 0, done.stderr
+        assert done.returncode == 0, done.stdout + done.stderr
         messages = list(reader(trace))
         assert [m.arbitration_id for m in messages] == frames.arbitration_id.tolist()
         assert [bytes(m.data) for m in messages] == [
@@ -116,7 +116,7 @@ def test_a_real_time_square_wave_over_can_has_no_late_setpoint(sim_obc, tmp_path
         "square", "--amplitude-deg", "10", "--freq-hz", "1", "--cycles", "2",
         "--can", can_spec(obc), "--out", str(out),
     )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     (test,) = json.loads((out / "results.json").read_text())["tests"]
     run = test["run"]
     assert run["late_setpoints"] == 0 and run["telemetry_frames_missing"] == 0
@@ -179,7 +179,7 @@ def test_a_short_lockstep_sweep_over_can_gives_what_the_serial_link_gives(sim_ob
             "--settle-cycles", "1", where, can_spec(obc) if name == "can" else obc.port,
             "--out", str(out), timeout=300,
         )  # fmt: skip
-        assert done.returncode == 0, done.stderr
+        assert done.returncode == 0, done.stdout + done.stderr
         with (out / "frequency_response.csv").open() as handle:
             results[name] = list(csv.DictReader(handle))
         obc.stop()

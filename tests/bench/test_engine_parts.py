@@ -26,7 +26,7 @@ from bench.errors import (
     ObcRestartedError,
     SetpointLimitError,
 )
-from bench.health import HostStallMonitor
+from bench.health import ClockEstimator, HostStallMonitor
 from bench.streaming import MAX_LEAD_TICKS, LeadPolicy, StopRequest
 
 
@@ -254,3 +254,30 @@ def test_no_disarm_is_ever_written_after_an_estop():
         assert "EStop" in wire.frames
         assert "Disarm" not in wire.frames[wire.frames.index("EStop") :], wire.frames
         assert engine.estop_latched
+
+
+def test_the_clock_estimate_is_taken_whole_while_the_reader_adds_frames():
+    """The link's reader adds (tick, host time) pairs while the health timer (or the final
+    summary at Ctrl-C) asks for an estimate: it was once a ValueError ("operands could not be
+    broadcast together") when a pair was half added between the two copies."""
+    clock = ClockEstimator(tick_rate_hz=2000)
+    stop = threading.Event()
+
+    def reader() -> None:
+        tick, host_ns = 0, 1_700_000_000_000_000_000
+        while not stop.is_set():
+            clock.add(tick, host_ns)
+            tick, host_ns = tick + 4, host_ns + 2_000_000
+
+    thread = threading.Thread(target=reader)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # the threads interleave as finely as CPython lets them
+    thread.start()
+    try:
+        estimates = [clock.estimate() for _ in range(100)]
+    finally:
+        stop.set()
+        thread.join()
+        sys.setswitchinterval(interval)
+    drifts = [e["clock_drift_ppm"] for e in estimates if e["clock_drift_ppm"] is not None]
+    assert drifts and all(abs(d) < 1.0 for d in drifts)  # host and OBC at the same rate

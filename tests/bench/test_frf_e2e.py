@@ -125,7 +125,7 @@ def test_broadband_results_and_report(sweeps, tmp_path):
         text=True,
         timeout=120,
     )
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     html = (tmp_path / "report.html").read_text()
     assert "chirp" in html
     assert len(list(tmp_path.glob("*.png"))) >= 3  # magnitude, phase, Bode

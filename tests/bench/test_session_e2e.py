@@ -66,7 +66,7 @@ def test_square_recorded_exported_reference_matches_what_was_streamed(tmp_path):
         "--out",
         str(out),
     )
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     results = json.loads((out / "results.json").read_text())
     (test,) = results["tests"]
     assert test["run"]["telemetry_frames_missing"] == 0
@@ -266,7 +266,7 @@ def test_kill_9_of_the_engine_then_recover_loses_at_most_one_second(tmp_path):
     assert json.loads(info.stdout)["truncated"] is True
 
     done = bench("recover", str(path))
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     assert f"{path}: damaged: " in done.stdout and "recovered " in done.stdout  # said plainly
     recovered = out / "session.recovered.mcap"
     assert recovered.exists() and path.exists()  # the original is never overwritten
@@ -363,7 +363,7 @@ def test_a_lockstep_recording_runs_fast_and_carries_on_across_an_obc_reset(sim_o
     started = time.monotonic()
     done = bench("record", "--duration-s", "20", "--port", obc.port, "--out", str(out))
     wall_s = time.monotonic() - started
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     assert "the OBC restarted" in done.stderr
     session = read_session(out / "session.mcap")
     telemetry = session.telemetry()
@@ -381,7 +381,7 @@ def test_a_full_rate_test_is_analysed_at_the_rate_recorded(tmp_path):
         "square", "--amplitude-deg", "5", "--freq-hz", "1", "--cycles", "2", "--profile",
         "full-rate", "--lockstep", "--out", str(out),
     )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     (test,) = json.loads((out / "results.json").read_text())["tests"]
     run = test["run"]
     assert run["telemetry_profile"] == "full-rate"

@@ -40,7 +40,7 @@ def test_a_real_time_square_wave_over_tcp_has_no_late_setpoint(served, tmp_path)
          "--port", obc.port, "--out", str(out)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     (test,) = json.loads((out / "results.json").read_text())["tests"]
     run = test["run"]
     assert run["late_setpoints"] == 0 and run["telemetry_frames_missing"] == 0
@@ -64,7 +64,7 @@ def test_the_link_reconnects_when_the_tcp_connection_drops(served, tmp_path):
         [*BENCH, "record", "--duration-s", "8", "--port", obc.port, "--out", str(out)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr
     assert "lost" in done.stderr and "back" in done.stderr
     session = read_session(out / "session.mcap")
     kinds = [event.kind for event in session.events()]

@@ -126,6 +126,8 @@ def test_shows_identity_state_and_live_telemetry(tmp_path):
         assert len(app.trace.t_s) > 100
         await wait_until(pilot, lambda: "frames/s" in text_of(app, "#health"), "link health")
         assert "controller   pid" in text_of(app, "#config")
+        # the footer recomposes its keys when the bindings change: read it once it has them
+        await wait_until(pilot, lambda: "E-STOP" in text_of(app, "Footer"), "the footer's keys")
         footer = text_of(app, "Footer")
         assert "E-STOP" in footer and "Start" in footer and "Quit" in footer
         assert "Reset" not in footer  # only while an e-stop or a fault is latched

@@ -217,11 +217,12 @@ class ConsoleScreen(Screen[None]):
                 form.set_fin_limit(link.config_report.fin_limit_deg)
         self.say("ready: set the test and press Start (F5 or Enter); F1 help, Ctrl+P commands")
 
-    def show_live(self, link: Any, trace: TraceBuffer, *, new_frames: bool, latched: bool) -> None:
-        """One refresh (at the poll rate) from the link and the trace buffer."""
+    def show_live(self, link: Any, trace: TraceBuffer, *, trace_due: bool, latched: bool) -> None:
+        """One refresh (at the poll rate) from the link and the trace buffer; the trace redrawn
+        if ``trace_due`` and it has new data."""
         compact = self.compact
         self._refreshes += 1
-        if new_frames or self._drawn[:1] != (trace.version,):
+        if trace_due and self._drawn[:1] != (trace.version,):
             self.draw_trace(trace)
         if self._refreshes % LIVE_NUMBERS_EVERY == 1:
             self.live_panel.show(trace.latest, compact=compact)
