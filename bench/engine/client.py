@@ -214,8 +214,15 @@ class EngineClient:
         return request_id, call
 
     def call(self, op: str, *, timeout_s: float | None = CALL_TIMEOUT_S, **args: Any) -> Any:
+        return self.send_now(op, timeout_s=timeout_s, **args)()
+
+    def send_now(
+        self, op: str, *, timeout_s: float | None = CALL_TIMEOUT_S, **args: Any
+    ) -> Callable[[], Any]:
+        """Send ``op`` now, without waiting (a key handler's command goes out, and is recorded,
+        as the key is pressed); the function returned waits for its reply (in a worker)."""
         _id, call = self.send(op, **args)
-        return call.result(timeout_s, op, None if op == "close" else self.interrupt)
+        return lambda: call.result(timeout_s, op, None if op == "close" else self.interrupt)
 
     def estop(self, operator: str = "") -> _Call:
         """Send E-STOP now and return at once; ``result()`` of the call is the EStopAck."""
@@ -477,11 +484,21 @@ class RemoteLink:
 
     def stop(self, reason: str = "stopped by the operator", operator: str = "") -> str:
         """Stop a running test: the fin returns to rest, then DISARM."""
-        return self.client.call("stop", reason=reason, operator=operator)
+        return self.send_stop(reason, operator)()
+
+    def send_stop(
+        self, reason: str = "stopped by the operator", operator: str = ""
+    ) -> Callable[[], str]:
+        """``stop``, sent now; the function returned waits for the reply."""
+        return self.client.send_now("stop", reason=reason, operator=operator)
 
     def reset(self, operator: str = "") -> str:
         """Release a latched e-stop or a fault (DISARM): the operator's decision."""
-        return self.client.call("reset", operator=operator)
+        return self.send_reset(operator)()
+
+    def send_reset(self, operator: str = "") -> Callable[[], str]:
+        """``reset``, sent now; the function returned waits for the reply."""
+        return self.client.send_now("reset", operator=operator)
 
     def set_free_run(self, mode: str | None) -> None:
         self.client.call("free_run", mode=mode)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import gc
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -514,7 +514,7 @@ class BenchApp(RunsMixin, App[int]):
             return
         self._stop.set()
         self.view.say("stopping: the fin returns to rest, then DISARM")
-        self._command("Stop", lambda: link.stop(operator="Stop pressed"))
+        self._command_now("Stop", lambda: link.send_stop(operator="Stop pressed"))
 
     def action_reset(self) -> None:
         """Release a latched e-stop or a fault (DISARM) once no test is running."""
@@ -527,7 +527,18 @@ class BenchApp(RunsMixin, App[int]):
         if not self.estop_latched and link.state not in (p.ObcState.ESTOP, p.ObcState.FAULT):
             self.view.say("no e-stop or fault to reset")
             return
-        self._command("Reset", lambda: link.reset(operator="Reset pressed"))
+        self._command_now("Reset", lambda: link.send_reset(operator="Reset pressed"))
+
+    def _command_now(self, name: str, send: Callable[[], Callable[[], Any]]) -> None:
+        """A command sent to the engine from the key handler, so that it goes out (and is
+        recorded) as the key is pressed whatever the load; its reply awaited in a worker."""
+        try:
+            wait = send()
+        except BenchError as error:
+            self.view.say(f"{name} failed: {error}", error=True)
+            self.view.log_event(f"{name}: {error}", "bold red")
+            return
+        self._command(name, wait)
 
     @work(thread=True, group="commands", exit_on_error=False)
     def _command(self, name: str, call: Any) -> None:
