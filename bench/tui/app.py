@@ -69,6 +69,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("tab('test')", "Test tab (F2)", "Square, sine, step, chirp, CSV"),
     ("tab('sweep')", "Sweep tab (F3)", "Frequency sweep and its Bode view"),
     ("tab('campaign')", "Campaign tab (F4)", "Run a campaign file"),
+    ("browse", "Pick a campaign file", "Choose a campaign file in a file tree and load it"),
     ("tab('controller')", "Controller tab (F6)", "PID or modified PID, gains, feedback"),
     ("tab('results')", "Results tab (Ctrl+R)", "Step, sweep and limit tables"),
     ("tab('log')", "Log tab (Ctrl+L)", "Events, faults, NAKs, notes"),
@@ -97,6 +98,7 @@ class BenchApp(RunsMixin, App[int]):
         HERE / "screens" / "console.tcss",
         HERE / "screens" / "connect.tcss",
         HERE / "screens" / "replay.tcss",
+        HERE / "screens" / "pick_file.tcss",
     ]
     TITLE = "afc-bench"
     ENABLE_COMMAND_PALETTE = True
@@ -350,7 +352,7 @@ class BenchApp(RunsMixin, App[int]):
             return link is not None and self.running is None and not self.estop_latched
         if action == "stop":
             return self.running is not None or (link is not None and link.state == p.ObcState.ARMED)
-        if action in ("tab", "pause", "zoom"):
+        if action in ("tab", "pause", "zoom", "browse"):
             return on_console
         if action == "window":
             return on_console or isinstance(self.screen, ReplayScreen)
@@ -362,7 +364,7 @@ class BenchApp(RunsMixin, App[int]):
         """A key whose action does not apply now: say why, and send nothing."""
         if action in ("stop", "reset", "start"):
             if action == "stop" and isinstance(self.screen, ModalScreen | ReplayScreen):
-                self.pop_screen()  # Esc with nothing to stop closes a dialog or the replay
+                self.screen.dismiss(None)  # Esc with nothing to stop closes a dialog or the replay
                 return
             {"start": self.action_start, "stop": self.action_stop}.get(action, self.action_reset)()
             return
@@ -382,6 +384,10 @@ class BenchApp(RunsMixin, App[int]):
 
     def action_tab(self, name: str) -> None:
         self.view.show_tab(name)
+
+    def action_browse(self) -> None:
+        self.view.show_tab("campaign")
+        self.view.campaign_panel.browse()
 
     def action_pause(self) -> None:
         paused = self.view.toggle_pause(self.trace)

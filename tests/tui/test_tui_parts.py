@@ -20,6 +20,7 @@ from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
 from bench.tui.operations import field_problem, parse_request
+from bench.tui.screens.pick_file import listed, picker_root
 from bench.tui.widgets import braille_cells, metrics_table, nice_limit
 
 SQUARE = {"waveform": "square", "controller": "pid", "amplitude": "10", "freq": "1", "cycles": "2"}
@@ -215,3 +216,25 @@ def test_the_ui_helpers_import_no_textual():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout) is False
+
+
+def test_the_file_picker_shows_folders_and_toml_files_only_and_no_hidden_ones(tmp_path):
+    for name in ("a.toml", "B.TOML", "notes.txt", ".hidden.toml", "session.mcap"):
+        (tmp_path / name).write_text("")
+    for name in ("sub", ".git"):
+        (tmp_path / name).mkdir()
+    assert sorted(path.name for path in tmp_path.iterdir() if listed(path)) == [
+        "B.TOML",
+        "a.toml",
+        "sub",
+    ]
+
+
+def test_the_file_picker_opens_at_the_fields_folder_else_campaigns_else_here(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert picker_root("") == tmp_path.resolve()
+    (tmp_path / "campaigns").mkdir()
+    assert picker_root("") == tmp_path.resolve() / "campaigns"
+    assert picker_root("nowhere/x.toml") == tmp_path.resolve() / "campaigns"
+    (tmp_path / "mine").mkdir()
+    assert picker_root(str(tmp_path / "mine" / "x.toml")) == tmp_path.resolve() / "mine"

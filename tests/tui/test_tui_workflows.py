@@ -23,6 +23,7 @@ from bench.sessionfile.reader import read_session
 from bench.tui.app import BenchApp
 from bench.tui.screens.connect import ConnectScreen
 from bench.tui.screens.help import HelpScreen
+from bench.tui.screens.pick_file import CampaignTree, PickFileScreen
 from bench.tui.screens.replay import ReplayScreen
 from bench.tui.widgets.plot import BodePlot
 
@@ -304,6 +305,73 @@ def test_a_campaign_runs_with_progress_per_test_and_its_limit_checks_pass_or_fai
     assert names == ["square_short", "step_short", "sine_long"]
     events = read_session(tmp_path / "session.mcap").events()
     assert [e.text for e in events if e.kind == "campaign"][-1].startswith("campaign long stopped")
+
+
+@pytest.mark.parametrize("size", [NARROW, BIG], ids=["80x24", "160x48"])
+def test_a_campaign_file_picked_in_the_file_picker_is_loaded_and_esc_changes_nothing(
+    tmp_path, size
+):
+    picked = tmp_path / "ui.toml"
+    picked.write_text(CAMPAIGN)
+    (tmp_path / "more").mkdir()
+    (tmp_path / ".hidden").mkdir()
+    (tmp_path / "notes.txt").write_text("not a campaign")
+
+    async def open_picker(app: BenchApp, pilot: Pilot[Any]) -> PickFileScreen:
+        await click(pilot, "#campaign-browse")
+        await wait_until(pilot, lambda: isinstance(app.screen, PickFileScreen), "the picker")
+        screen = app.screen
+        assert isinstance(screen, PickFileScreen)
+        tree = screen.query_one(CampaignTree)
+        await wait_until(pilot, lambda: len(tree.root.children) == 2, "the tree's entries")
+        return screen
+
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        await pilot.press("f4")
+        field = app.screen.query_one("#campaign-path", Input)
+        await type_into(pilot, app, "#campaign-path", str(tmp_path / "x.toml"))
+        screen = await open_picker(app, pilot)
+        tree = screen.query_one(CampaignTree)
+        assert [child.label.plain for child in tree.root.children] == ["more", "ui.toml"]
+        # the whole dialog on screen, above the footer, at 80x24 too
+        box = screen.query_one("#pick-box").region
+        assert screen.region.contains_region(box)
+        assert box.bottom <= screen.query_one("Footer").region.y
+        assert str(tmp_path) in shown(app, "#pick-root") or size == NARROW
+        assert "Backspace" in shown(app, "#pick-hint")
+        # the safety keys work with the picker open: E-STOP, then Reset
+        link = app.link
+        await pilot.press("f12")
+        assert app.estop_latched and app.screen is screen
+        await wait_until(pilot, lambda: link.state == p.ObcState.ESTOP, "ESTOP from the OBC")
+        await pilot.press("f9")
+        await wait_until(pilot, lambda: not app.estop_latched, "the latch released")
+        assert app.screen is screen
+        # Esc: nothing picked, nothing loaded
+        await pilot.press("escape")
+        await wait_until(pilot, lambda: app.screen is app.view, "the picker to close")
+        assert field.value == str(tmp_path / "x.toml")
+        assert app.campaign is None and "tests" not in flat(app, "#campaign-message")
+        # the file chosen with the keyboard: down to it, Enter
+        screen = await open_picker(app, pilot)
+        tree = screen.query_one(CampaignTree)
+        for _ in range(5):
+            node = tree.cursor_node
+            if node is not None and node.data is not None and node.data.path == picked:
+                break
+            await pilot.press("down")
+        assert "ui.toml" in shown(app, "#pick-file")
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: app.screen is app.view, "the picker to close")
+        assert field.value == str(picked)
+        await wait_until(pilot, lambda: "2 tests" in flat(app, "#campaign-message"), "load")
+        tests = app.screen.query_one("#campaign-tests", DataTable)
+        assert [str(tests.get_row_at(i)[0]) for i in range(tests.row_count)] == [
+            "square_short",
+            "step_short",
+        ]
+
+    run(tmp_path, scenario, size)
 
 
 def test_replay_of_the_session_this_test_recorded_and_analysis_of_a_span(tmp_path):

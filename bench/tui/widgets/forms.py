@@ -29,6 +29,7 @@ from bench.tui.operations import (
     parse_request,
     parse_sweep,
 )
+from bench.tui.screens.pick_file import PickFileScreen, picker_root
 from bench.tui.widgets.choice import Choice
 from bench.tui.widgets.plot import BodePlot
 from bench.tui.widgets.progress import ProgressLine
@@ -318,6 +319,7 @@ class CampaignPanel(FieldCheck):
             yield Label("file", classes="form-label")
             yield Input(default_campaign(), id="campaign-path", compact=True)
             yield Button("Load", id="campaign-load", compact=True)
+            yield Button("Browse…", id="campaign-browse", compact=True)
             yield Button("Run F5", id="campaign-start", variant="success", compact=True)
         with Horizontal(classes="form-row"):
             yield ProgressLine(id="campaign-progress", classes="progress")
@@ -343,6 +345,19 @@ class CampaignPanel(FieldCheck):
         if event.button.id == "campaign-load":
             event.stop()
             self.post_message(LoadCampaignRequested(self.path))
+        elif event.button.id == "campaign-browse":
+            event.stop()
+            self.browse()
+
+    def browse(self) -> None:
+        """Pick a campaign file in the file picker; a file picked is loaded as Load does."""
+        self.app.push_screen(PickFileScreen(picker_root(self.path)), self._picked)
+
+    def _picked(self, path: Path | None) -> None:
+        if path is None:
+            return
+        self.query_one("#campaign-path", Input).value = str(path)
+        self.post_message(LoadCampaignRequested(str(path)))
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
         event.stop()
