@@ -188,7 +188,7 @@ def open_port(port: str, baud: int) -> Transport:
     opens a raw TCP connection (``bench.transport.TcpPort``: pyserial's own handler cannot
     say how many bytes wait); ``can:INTERFACE:CHANNEL[@BITRATE]`` a python-can bus with the
     CAN mapping (``bench.canport.CanPort``; ``baud`` is not used); ``rfc2217://`` and the rest
-    go to pyserial."""
+    go to pyserial (``rfc2217://`` through ``bench.serialurl.rfc2217``)."""
     handle: Any
     try:
         if is_can_port(port):
@@ -200,7 +200,9 @@ def open_port(port: str, baud: int) -> Transport:
 
             handle = TcpPort(port)
         elif port.startswith("rfc2217://"):  # its client has no write timeout, no lock
-            handle = serial.serial_for_url(port, baudrate=baud, timeout=0.02)
+            from bench.serialurl.rfc2217 import Serial as Rfc2217Serial
+
+            handle = Rfc2217Serial(port, baudrate=baud, timeout=0.02)
         else:
             handle = serial.serial_for_url(
                 port, baudrate=baud, timeout=0.02, write_timeout=1.0, exclusive=True
