@@ -630,10 +630,12 @@ def test_health_carries_the_counters_of_both_ends_disconnects_and_restarts(conne
     obc.emit_telemetry(1)
     events(link).wait("restart")
     mark = len(sink.calls)
+    accepted_before = link.decoder.counters.frames_accepted  # the frames emitted above
     health = sink.wait_for(lambda call: call.method == "write_health", after=mark).args[0]
     assert (health["connected"], health["disconnects"], health["obc_restarts"]) == (True, 1, 1)
     assert health["obc_rx_frames"] == counters.frames_rx
-    assert health["rx_frames_accepted"] == link.decoder.counters.frames_accepted
+    # the decoder's count as of the health record (a reply may be accepted after it is taken)
+    assert accepted_before <= health["rx_frames_accepted"] <= link.decoder.counters.frames_accepted
     assert link.health.last["disconnects"] == 1
 
 

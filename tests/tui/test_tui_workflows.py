@@ -21,6 +21,7 @@ import protocol as p
 from bench.runner import SessionOptions
 from bench.sessionfile.reader import read_session
 from bench.tui.app import BenchApp
+from bench.tui.plotting import BodePoint
 from bench.tui.screens.connect import ConnectScreen
 from bench.tui.screens.help import HelpScreen
 from bench.tui.screens.pick_file import CampaignTree, PickFileScreen
@@ -190,17 +191,22 @@ def test_a_sweep_fills_the_bode_view_point_by_point_for_both_controllers(tmp_pat
         await type_into(pilot, app, "#sweep-settle", "0")
         await click(pilot, "#sweep-controllers-both")
         bode = app.screen.query_one("#bode", BodePlot)
+        # each point as it reaches the view: was the sweep still running? (seen from the view,
+        # not by polling, which a loaded machine can leave until every point is in)
+        running_at_point: list[bool] = []
+        add_point = bode.add_point
+
+        def add_point_seen(point: BodePoint) -> None:
+            running_at_point.append(app.running is not None)
+            add_point(point)
+
+        bode.add_point = add_point_seen  # type: ignore[method-assign]
         app.action_start()  # F5, without waiting for the CPU to idle
-        seen: list[int] = []
-
-        def progress() -> bool:
-            if not seen or seen[-1] != len(bode.points):
-                seen.append(len(bode.points))
-            return app.running is None and bool(app.book.entries)
-
-        await wait_until(pilot, progress, "the sweep", 120.0)
+        await wait_until(
+            pilot, lambda: app.running is None and bool(app.book.entries), "the sweep", 120.0
+        )
         assert len(bode.points) == 6
-        assert any(0 < n < 6 for n in seen), seen  # it filled in before the sweep ended
+        assert running_at_point[:5] == [True] * 5, running_at_point  # filled in as it ran
         assert {pt.controller for pt in bode.points} == {"pid", "mpid"}
         shown = text_of(app, "#bode")
         assert "●" in shown and "◆" in shown and "-3" in shown and "-90" in shown
