@@ -40,8 +40,9 @@ class ClockEstimator:
             self._pairs.append((tick, host_ns))
 
     def estimate(self) -> dict[str, float | None]:
-        with self._lock:
-            pairs = np.array(self._pairs, dtype=np.int64).reshape(-1, 2)
+        with self._lock:  # a copy only: the reader waits for no conversion
+            copied = list(self._pairs)
+        pairs = np.array(copied, dtype=np.int64).reshape(-1, 2)
         if len(pairs) < 10:
             return {
                 "clock_offset_s": None,

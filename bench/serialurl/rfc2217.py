@@ -70,16 +70,20 @@ class Serial(rfc2217.Serial):
         return bytes(out)
 
     def reset_input_buffer(self) -> None:
-        super().reset_input_buffer()  # the purge request, and the queue emptied
-        with self._count_lock:
+        if not self.is_open:
+            raise PortNotOpenError()
+        self.rfc2217_send_purge(rfc2217.PURGE_RECEIVE_BUFFER)
+        with self._count_lock:  # emptied and counted together: no run queued in between
+            while not self._read_buffer.empty():
+                self._read_buffer.get_nowait()
             self._queued_bytes = 0
         self._leftover.clear()
 
     def _queue(self, run: bytearray) -> None:
         if run:
-            with self._count_lock:
+            with self._count_lock:  # counted and queued together (the queue never blocks)
                 self._queued_bytes += len(run)
-            self._read_buffer.put(bytes(run))
+                self._read_buffer.put(bytes(run))
             run.clear()
 
     def _telnet_read_loop(self) -> None:

@@ -540,9 +540,8 @@ class BenchApp(RunsMixin, App[int]):
         recorded) as the key is pressed whatever the load; its reply awaited in a worker."""
         try:
             wait = send()
-        except BenchError as error:
-            self.view.say(f"{name} failed: {error}", error=True)
-            self.view.log_event(f"{name}: {error}", "bold red")
+        except BenchError as error:  # shown as any failed command is
+            self.post_message(CommandDone(name, f"{error}", failed=True))
             return
         self._command(name, wait)
 
