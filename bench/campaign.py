@@ -61,6 +61,7 @@ from bench.errors import (
 from bench.experiments import (
     SWEEP_METHODS,
     AnalysisSettings,
+    SweepRun,
     amplitude_map,
     analyse_sine,
     analyse_square,
@@ -75,6 +76,7 @@ from bench.experiments import (
     sweep_results,
     sweep_waveforms,
 )
+from bench.inputs import MAX_CAMPAIGN_BYTES, InputTooLarge, read_capped
 from bench.results import (
     AmplitudeSweep,
     CampaignInfo,
@@ -201,7 +203,9 @@ def _key_line(text: str, test_index: int | None, key: str) -> int:
 def load_campaign(path: Path) -> Campaign:
     """Parse and validate a campaign file; CampaignError names the file, line and key."""
     try:
-        raw = Path(path).read_bytes()
+        raw = read_capped(path, MAX_CAMPAIGN_BYTES, "campaign file")
+    except InputTooLarge as error:
+        raise CampaignError(f"{path}: {error}") from None
     except OSError as error:
         raise CampaignError(f"{path}: cannot read campaign file: {error}") from error
     try:  # TOML is UTF-8 whatever the locale says
@@ -588,13 +592,16 @@ def run_campaign(
     sweep_rows: list[dict[str, Any]] | None = None,
     on_entry: Callable[[list[TestResult]], None] | None = None,
     on_point: Callable[[str, float, dict[str, Any]], None] | None = None,
+    on_partial: Callable[[list[TestResult]], None] | None = None,
 ) -> list[TestResult]:
     """Run every test of ``campaign``; returns the results.json test entries.
 
     ``progress(test_label, fraction_of_that_test, detail)`` is called as each test streams;
     ``on_entry(entries_so_far)`` as each test ends (the CLI rewrites results.json then, so that
     a campaign cut short keeps what it measured); ``on_point(controller, freq_hz, responses)``
-    as each frequency of a sweep is analysed (``responses``: ``analyse_sine``'s, by signal).
+    as each frequency of a sweep is analysed (``responses``: ``analyse_sine``'s, by signal),
+    and ``on_partial(entries_so_far + [the sweep so far])`` then too: the sweep's entry with
+    the frequencies done, failed, its ``error`` saying how far it got.
     A test the OBC faults or refuses is recorded as failed (with the error) and the campaign
     goes on; a link failure stops it with CampaignAborted, which carries the entries so far.
     """
@@ -616,25 +623,47 @@ def run_campaign(
                     controller=controller,
                 )
                 text = label if controller is None else f"{label} {controller}"
+                partial = _PartialSweep(list(entries), on_partial)
                 try:
                     if spec.kind == "sweep":
                         entry = _run_sweep_test(
-                            session, spec, base, head, text, progress, sweep_rows, on_point
-                        )
+                            session, spec, base, head, text, progress, sweep_rows, on_point,
+                            partial,
+                        )  # fmt: skip
                     else:
                         assert controller is not None
                         entry = _run_waveform_test(
                             session, spec, base, head, controller, text, progress
                         )
                 except (ObcFaultError, CommandRefusedError) as error:
-                    entry = replace(head, error=str(error))
+                    # a sweep keeps the frequencies measured before the fault
+                    entry = replace(partial.last or head, passed=False, error=str(error))
                 except LinkError as error:
-                    entries.append(replace(head, error=str(error)))
+                    entries.append(replace(partial.last or head, passed=False, error=str(error)))
                     raise CampaignAborted(str(error), entries) from error
                 entries.append(entry)
                 if on_entry is not None:
                     on_entry(entries)
     return entries
+
+
+class _PartialSweep:
+    """A sweep's entry so far (``last``), after each frequency; handed on with the entries of
+    the tests before it to ``on_partial`` (the CLI's results.json), if any."""
+
+    def __init__(
+        self,
+        before: list[TestResult],
+        on_partial: Callable[[list[TestResult]], None] | None,
+    ) -> None:
+        self.before = before
+        self.on_partial = on_partial
+        self.last: TestResult | None = None
+
+    def __call__(self, entry: TestResult) -> None:
+        self.last = entry
+        if self.on_partial is not None:
+            self.on_partial([*self.before, entry])
 
 
 def _run_waveform_test(
@@ -684,14 +713,15 @@ def _run_sweep_test(
     progress: Callable[[str, float, str], None] | None,
     sweep_rows: list[dict[str, Any]] | None,
     on_point: Callable[[str, float, dict[str, Any]], None] | None = None,
+    on_partial: Callable[[TestResult], None] | None = None,
 ) -> TestResult:
-    """A sweep of every controller, or, for an amplitude map, one at each amplitude."""
+    """A sweep of every controller, or, for an amplitude map, one at each amplitude;
+    ``on_partial(entry)`` with the entry of what is done so far after each frequency."""
     sweep = spec.sweep
     levels = sweep["amplitudes_deg"] or (sweep["amplitude_deg"],)
-    per_amplitude: list[AmplitudeSweep] = []
-    checks: list[LimitCheck] = []
+    done: list[tuple[float, list[SweepRun]]] = []
     for level in levels:
-        sweeps = []
+        sweeps: list[SweepRun] = []
         for controller in spec.controllers:
             label = f"{text} {controller}"
             if sweep["amplitudes_deg"]:
@@ -702,6 +732,20 @@ def _run_sweep_test(
             point: Callable[[float, dict[str, Any]], None] | None = None
             if on_point is not None:
                 point = lambda f, r, _c=controller: on_point(_c, f, r)  # noqa: E731
+            partial: Callable[[SweepRun], None] | None = None
+            if on_partial is not None:
+
+                def partial(
+                    run: SweepRun, _level: float = level, _sweeps: list[SweepRun] = sweeps
+                ) -> None:
+                    entry = _sweep_entry(head, spec, [*done, (_level, [*_sweeps, run])])
+                    where = f" at {_level:g} deg" if sweep["amplitudes_deg"] else ""
+                    problem = (
+                        f"not finished: {len(run.responses)} of {len(sweep['freqs_hz'])} "
+                        f"frequencies of {run.controller}{where} measured"
+                    )
+                    on_partial(replace(entry, passed=False, error=problem))
+
             sweeps.append(
                 run_sweep(
                     session,
@@ -713,11 +757,25 @@ def _run_sweep_test(
                     settings=spec.settings,
                     progress=step_progress,
                     on_point=point,
+                    on_partial=partial,
                     method=sweep["method"],
                 )
             )
         if sweep_rows is not None:
             sweep_rows.extend(frequency_response_rows(sweeps))
+        done.append((level, sweeps))
+    return _sweep_entry(head, spec, done)
+
+
+def _sweep_entry(
+    head: TestResult, spec: TestSpec, levels: list[tuple[float, list[SweepRun]]]
+) -> TestResult:
+    """The entry of a sweep test from its sweeps at each amplitude (those done so far: a
+    sweep may have fewer frequencies than asked for, and the last level fewer controllers)."""
+    sweep = spec.sweep
+    per_amplitude: list[AmplitudeSweep] = []
+    checks: list[LimitCheck] = []
+    for level, sweeps in levels:
         results = {s.controller: sweep_results(s) for s in sweeps}
         at = f" at {level:g} deg" if sweep["amplitudes_deg"] else ""
         for controller, result in results.items():

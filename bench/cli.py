@@ -8,6 +8,7 @@ disarmed). Errors name what was wrong, without a traceback.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import signal
 import sys
@@ -548,9 +549,14 @@ def run_and_write(
             markup=False,
         )
 
-        def so_far(entries: list[TestResult]) -> None:
-            """After each test: what was measured, should the campaign not finish."""
-            unfinished = f"interrupted after {len(entries)} of the campaign's tests"
+        def so_far(entries: list[TestResult], *, sweep_running: bool = False) -> None:
+            """What was measured, should the campaign not finish: after each test, and (with
+            ``sweep_running``) after each frequency of a sweep, its entry so far the last."""
+            unfinished = (
+                f"interrupted during {entries[-1].name}: {entries[-1].error}"
+                if sweep_running
+                else f"interrupted after {len(entries)} of the campaign's tests"
+            )
             results_document(session, campaign, entries, aborted=unfinished).write(
                 args.out / "results.json"
             )
@@ -558,7 +564,12 @@ def run_and_write(
         with progress_per_test() as progress:
             try:
                 entries = run_campaign(
-                    session, campaign, progress=progress, sweep_rows=rows, on_entry=so_far
+                    session,
+                    campaign,
+                    progress=progress,
+                    sweep_rows=rows,
+                    on_entry=so_far,
+                    on_partial=functools.partial(so_far, sweep_running=True),
                 )
             except CampaignAborted as error:  # keep what was measured before the link failed
                 aborted, entries = error, error.entries

@@ -355,13 +355,16 @@ def run_sweep(
     settings: AnalysisSettings,
     progress: Callable[[float, str], None] | None = None,
     on_point: Callable[[float, dict[str, analysis.SineResponse]], None] | None = None,
+    on_partial: Callable[[SweepRun], None] | None = None,
     method: str = "stepped",
 ) -> SweepRun:
     """One sine test per frequency (settle cycles + measured cycles), analysed as it goes;
     or, for ``method`` chirp or multisine, one broadband run (:func:`run_broadband_sweep`).
     ``on_point(freq_hz, responses)`` is called as each stepped frequency's analysis is done
     (the terminal UI's Bode view fills in with it), ``responses`` as ``analyse_sine`` returns
-    them; a broadband run's points come with its result only."""
+    them; ``on_partial(sweep_so_far)`` then too, with the frequencies done (the CLI keeps them
+    in results.json, should the sweep not finish; a fault keeps them too); a broadband run's
+    points come with its result only."""
     if method != "stepped":
         return run_broadband_sweep(
             session,
@@ -405,16 +408,17 @@ def run_sweep(
         if on_point is not None:
             on_point(freq, response)
         done_s += waveform.duration_s
-    assert report is not None
-    obc_time_s = (link.obc_ticks_elapsed - ticks_before) / link.ident.tick_rate_hz
-    return SweepRun(
-        controller,
-        report,
-        tuple(runs),
-        tuple(responses),
-        obc_time_s=obc_time_s,
-        amplitude_deg=amplitude_deg,
-    )
+        sweep = SweepRun(
+            controller,
+            report,
+            tuple(runs),
+            tuple(responses),
+            obc_time_s=(link.obc_ticks_elapsed - ticks_before) / link.ident.tick_rate_hz,
+            amplitude_deg=amplitude_deg,
+        )
+        if on_partial is not None:
+            on_partial(sweep)
+    return sweep
 
 
 def run_broadband_sweep(
@@ -683,9 +687,17 @@ def amplitude_map(sweeps: Sequence[AmplitudeSweep]) -> AmplitudeMap:
     ordered = sorted(sweeps, key=lambda s: s.amplitude_deg)
     amplitudes = tuple(s.amplitude_deg for s in ordered)
     controllers = sorted({c for s in ordered for c in s.controllers})
-    bandwidth = {c: tuple(s.controllers[c].bandwidth_hz for s in ordered) for c in controllers}
+    # a controller not (yet) swept at an amplitude (a map in progress) has no bandwidth there
+    bandwidth = {
+        c: tuple(s.controllers[c].bandwidth_hz if c in s.controllers else math.nan for s in ordered)
+        for c in controllers
+    }
     bound = {
-        c: tuple(s.controllers[c].bandwidth_is_lower_bound for s in ordered) for c in controllers
+        c: tuple(
+            s.controllers[c].bandwidth_is_lower_bound if c in s.controllers else False
+            for s in ordered
+        )
+        for c in controllers
     }
     rates = [
         r.fin_peak_rate_deg_s
@@ -697,9 +709,10 @@ def amplitude_map(sweeps: Sequence[AmplitudeSweep]) -> AmplitudeMap:
     boundary = tuple(peak_rate / (2.0 * math.pi * a) for a in amplitudes)
     wider: list[float] = []
     unknown: list[float] = []
-    if {"pid", "mpid"} <= set(controllers):
+    both = [s for s in ordered if {"pid", "mpid"} <= set(s.controllers)]
+    if both:
         verdicts = [
-            (s.amplitude_deg, _wider(s.controllers["pid"], s.controllers["mpid"])) for s in ordered
+            (s.amplitude_deg, _wider(s.controllers["pid"], s.controllers["mpid"])) for s in both
         ]
         wider = [a for a, v in verdicts if v]
         narrower = [a for a, v in verdicts if v is False]
@@ -707,7 +720,7 @@ def amplitude_map(sweeps: Sequence[AmplitudeSweep]) -> AmplitudeMap:
         detail = "; ".join(
             f"{s.amplitude_deg:g} deg: modified PID {_bandwidth_words(s.controllers['mpid'])}, "
             f"PID {_bandwidth_words(s.controllers['pid'])}"
-            for s in ordered
+            for s in both
         )
 
         def listed(values: list[float]) -> str:
@@ -722,7 +735,7 @@ def amplitude_map(sweeps: Sequence[AmplitudeSweep]) -> AmplitudeMap:
                 _bandwidth_interval(s.controllers["pid"]),
                 _bandwidth_interval(s.controllers["mpid"]),
             )
-            for s in ordered
+            for s in both
         }
         strictly = [
             a

@@ -22,13 +22,15 @@ the same variables, compressed faster).
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -128,31 +130,36 @@ def unit_of(name: str) -> str:
 def session_tables(session: Session) -> dict[str, dict[str, np.ndarray]]:
     """Every recorded topic as columns (name -> array), keyed by a file/variable-safe name:
     ``telemetry`` (the wide engineering table), ``obc_telemetry``, ``bench_setpoints``,
-    ``link_raw_rx``, ``obc_status``, ... Topics without messages are left out. The ``data_hex``
-    column of the raw topics is a :class:`bench.csvtext.HexColumn` (``np.asarray`` of it is the
-    array of hex strings): the writers take the hex of the whole stream at once."""
-    tables: dict[str, dict[str, np.ndarray]] = {}
+    ``link_raw_rx``, ``obc_status``, ... Topics without messages (and JSON topics without an
+    object message) are left out. The ``data_hex`` column of the raw topics is a
+    :class:`bench.csvtext.HexColumn` (``np.asarray`` of it is the array of hex strings): the
+    writers take the hex of the whole stream at once."""
+    tables = {name: make() for name, make in _table_makers(session).items()}
+    return {name: table for name, table in tables.items() if table}
+
+
+def _table_makers(session: Session) -> dict[str, Callable[[], dict[str, Any]]]:
+    """What :func:`session_tables` gives, each table made when called (an empty one for a JSON
+    topic without an object message)."""
+    makers: dict[str, Callable[[], dict[str, Any]]] = {}
     counts = session.message_counts
-    telemetry_topic = TOPICS["telemetry"].topic
     for topic in sorted(counts):
         if not counts[topic]:
             continue
         name = _safe_name(topic)
         key = next((k for k, t in TOPICS.items() if t.topic == topic), None)
         if key == "telemetry":
-            tables["telemetry"] = _telemetry_table(session)
-            tables[name] = _raw_telemetry_table(session)
+            makers["telemetry"] = functools.partial(_telemetry_table, session)
+            makers[name] = functools.partial(_raw_telemetry_table, session)
         elif key == "setpoints":
-            tables[name] = _setpoint_table(session)
+            makers[name] = functools.partial(_setpoint_table, session)
         elif key in ("raw_rx", "raw_tx"):
-            tables[name] = _raw_table(session, key[4:])
+            makers[name] = functools.partial(_raw_table, session, key[4:])
         elif key == "can":
-            tables[name] = _can_table(session)
-        elif topic != telemetry_topic:
-            table = _json_table(session, topic)
-            if table:
-                tables[name] = table
-    return tables
+            makers[name] = functools.partial(_can_table, session)
+        else:
+            makers[name] = functools.partial(_json_table, session, topic)
+    return makers
 
 
 def _telemetry_table(session: Session) -> dict[str, np.ndarray]:
@@ -292,26 +299,44 @@ def export_session(
         if out.is_dir():
             raise ExportError(f"{out} is a directory: MAT export needs a .mat file path", out)
     session = read_session(path)
-    tables = session_tables(session)
     try:
         if fmt == "csv":
-            return _write_csv(session, tables, out)
-        return [_write_mat(session, tables, out)]
+            return _write_csv(session, out)
+        return [_write_mat(session, session_tables(session), out)]
     except OSError as error:
         raise ExportError(f"cannot write {out}: {error.strerror or error}", out) from error
 
 
-def _write_csv(session: Session, tables: dict[str, dict[str, np.ndarray]], out: Path) -> list[Path]:
+def _write_csv(session: Session, out: Path) -> list[Path]:
     if out.exists() and not out.is_dir():
         raise ExportError(
             f"{out} exists and is not a directory: CSV export writes a directory", out
         )
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, table in tables.items():
-        target = out / f"{name}.csv"
-        _write_csv_table(target, table)
-        written.append(target)
+    written: dict[str, Path] = {}
+    units: dict[str, dict[str, str]] = {}
+    makers = _table_makers(session)
+    # each table is made while the one before it is written (making one is mostly on one core,
+    # writing on all of them): the long-made ones (the raw bytes put back together) while a
+    # large one is written
+    order = sorted(makers, key=lambda name: _MAKE_ORDER.get(name, len(_MAKE_ORDER)))
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        pending: Future[None] | None = None
+        try:
+            for name in order:
+                table = makers[name]()
+                if not table:
+                    continue
+                if pending is not None:
+                    pending.result()  # a write error is raised here, before the next write
+                target = out / f"{name}.csv"
+                pending = writer.submit(_write_csv_table, target, table)
+                written[name] = target
+                units[name] = {column: unit_of(column) for column in table}
+        finally:
+            if pending is not None:  # the last write's error (or, after a failed table,
+                pending.result()  # its own, with that one as its context) is never lost
+    units = {name: units[name] for name in makers if name in units}
     meta = out / "metadata.json"
     meta.write_text(
         json.dumps(
@@ -320,14 +345,22 @@ def _write_csv(session: Session, tables: dict[str, dict[str, np.ndarray]], out: 
                 "truncated": session.truncated,
                 "damage": session.damage,
                 "metadata": session.metadata,
-                "units": _units(tables),
+                "units": units,
             },
             indent=2,
         )
         + "\n"
     )
-    written.append(meta)
-    return written
+    return [*(written[name] for name in makers if name in written), meta]
+
+
+# the order _write_csv makes the tables in (others after)
+_MAKE_ORDER: Final = {
+    name: k
+    for k, name in enumerate(
+        ("telemetry", "link_raw_rx", "obc_telemetry", "link_raw_tx", "bench_setpoints")
+    )
+}
 
 
 def _write_csv_table(target: Path, table: dict[str, Any]) -> None:

@@ -38,6 +38,7 @@ from bench.analysis import (
     SweepSummary,
 )
 from bench.errors import ResultsFormatError
+from bench.inputs import MAX_RESULTS_BYTES, InputTooLarge, read_capped
 
 RESULTS_VERSION = 2
 SCHEMA_PATH = Path(__file__).with_name("results.schema.json")
@@ -555,7 +556,9 @@ class ResultsDocument:
     def load(cls, path: Path) -> ResultsDocument:
         """Read results.json; UsageError naming the path and the problem."""
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            text = read_capped(path, MAX_RESULTS_BYTES, "results document").decode("utf-8")
+        except InputTooLarge as error:
+            raise ResultsFormatError(f"{path}: {error}") from None
         except FileNotFoundError:
             raise ResultsFormatError(
                 f"{path}: no results.json (a report needs the results of bench run, bench sweep "

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 import protocol as p
 from bench.errors import ProfileFormatError, SetpointLimitError, UsageError
+from bench.inputs import MAX_PROFILE_BYTES, too_large
 
 __all__ = [
     "Chirp",
@@ -864,6 +865,9 @@ class CustomProfile(Waveform):
         number, time not strictly increasing or not starting at 0, or fewer than two rows.
         """
         name = os.fspath(path)
+        problem = too_large(name, MAX_PROFILE_BYTES, "CSV profile")
+        if problem is not None:
+            raise ProfileFormatError(name, None, problem)
         times: list[float] = []
         refs: list[float] = []
         lines: list[int] = []

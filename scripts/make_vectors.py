@@ -9,6 +9,7 @@ corrupted streams against the exact decoder counters they list.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import protocol as p
@@ -370,6 +371,147 @@ def behaviour() -> list[dict]:
     ]
 
 
+def waveform_references() -> list[dict]:
+    """The on-OBC generator's reference at chosen ticks (SPEC 1.1, section 8, "Waveform
+    generator"), written from the SPEC's formula: integers for the phase, a double-precision
+    ``sin`` rounded half away from zero for a sine. ``null``: the generator is not running at
+    that tick (before ``start_tick``, or once its cycles are done: the setpoint in force
+    holds). The ticks include the half-period and cycle boundaries, a frequency whose period
+    is not a whole number of ticks, a negative amplitude, and a 7 mdeg sine sampled where its
+    rounded value steps (its products pass n + 0.5 between ticks 166 and 167)."""
+    period_q = 1000 * TICK_RATE_HZ  # P: mHz x ticks in one period
+
+    def reference(w: p.Waveform, tick: int) -> int | None:
+        n = tick - w.start_tick
+        if n < 0:
+            return None
+        q = n * w.freq_mhz
+        if w.cycles and q >= w.cycles * period_q:
+            return None
+        r = q % period_q
+        if w.kind == p.WaveformKind.SQUARE:
+            value = w.amplitude_mdeg if 2 * r < period_q else -w.amplitude_mdeg
+        else:
+            x = w.amplitude_mdeg * math.sin(2 * math.pi * r / period_q)
+            value = math.floor(abs(x) + 0.5) * (1 if x >= 0 else -1)  # C's lround
+        return w.offset_mdeg + value
+
+    S, Q = p.WaveformKind.SINE, p.WaveformKind.SQUARE
+    cases = [
+        # (name, waveform: kind, reserved, amplitude_mdeg, offset_mdeg, cycles, freq_mhz,
+        # start_tick; ticks)
+        ("square_1hz_two_cycles", p.Waveform(Q, 0, 5000, -1000, 2, 1000, 100),
+         [99, 100, 101, 1099, 1100, 2099, 2100, 3099, 3100, 4099, 4100, 4101]),
+        ("square_period_not_whole_ticks", p.Waveform(Q, 0, 2000, 0, 1, 3000, 0),
+         [0, 333, 334, 335, 666, 667, 668]),
+        ("sine_rising_from_offset", p.Waveform(S, 0, 3000, 500, 0, 500, 40),
+         [40, 41, 340, 540, 1040, 2040, 3040, 4040, 4041]),
+        ("sine_rounding_in_double_precision", p.Waveform(S, 0, 7, 0, 1, 1000, 0),
+         [*range(0, 12), 166, 167, 168, 333, 334, 1000, 1166, 1167, 1999, 2000]),
+        ("sine_negative_amplitude", p.Waveform(S, 0, -2500, 0, 3, 250, 10),
+         [10, 1010, 2010, 3010, 4010, 24009, 24010]),
+    ]  # fmt: skip
+    return [
+        {
+            "name": name,
+            "tick_rate_hz": TICK_RATE_HZ,
+            "waveform": fields_of(w),
+            "references": [[tick, reference(w, tick)] for tick in ticks],
+        }
+        for name, w, ticks in cases
+    ]
+
+
+TICK_RATE_HZ = 2000  # the emulated OBC's (IDENT tick_rate_hz)
+
+QUEUED_APPLY_TICK, QUEUED_REF_MDEG = 400, 3000
+WATCHDOG_TICKS = 100 * TICK_RATE_HZ // 1000  # the default watchdog_ms, in ticks
+
+
+def lockstep() -> list[dict]:
+    """A lockstep OBC (capability LOCKSTEP, SPEC 1.1, section 6) from boot, the frames of
+    ``send_hex`` received at once, the last a GET_COUNTERS: the FAULT and NAK frames it
+    answers with, in order (``answers``), and ``ticks_run``, the ``tick`` of the LINK_COUNTERS
+    that answers the GET_COUNTERS (the last one sent). GET_COUNTERS runs every tick allowed
+    before it, so that is the tick the OBC has run to: a HEARTBEAT allows the
+    ticks below its ``lockstep_until_tick``, an accepted SETPOINT those up to and including its
+    ``apply_tick`` (a refused one allows nothing), one frame at most 4000 beyond the OBC's
+    tick; the watchdog counts OBC ticks from the tick a frame was processed at and fires at
+    the first tick more than ``watchdog_ms`` of ticks after it."""
+    F, M, N, S = p.FaultCode, p.MsgType, p.NakCode, p.ObcState
+
+    watchdog = {
+        "message": "Fault",
+        "fields": {
+            "tick": WATCHDOG_TICKS + 1,
+            "code": F.WATCHDOG,
+            "state": S.FAULT,
+            "detail": (WATCHDOG_TICKS + 1) * 1000 // TICK_RATE_HZ,
+        },
+    }
+    cases = [
+        ("a_heartbeat_allows_the_ticks_below_its_own",
+         [p.Heartbeat(0, 400), p.GetCounters()], [], 400),
+        ("one_frame_allows_at_most_4000_ticks",
+         [p.Heartbeat(0, 10_000), p.GetCounters()], [], 4000),
+        ("an_accepted_setpoint_allows_its_apply_tick",
+         [p.Hello(), p.Arm(), p.Setpoint(150, 0), p.GetCounters()], [], 151),
+        ("a_refused_setpoint_allows_nothing",
+         [p.Setpoint(150, 0), p.GetCounters()],
+         [{"message": "Nak", "fields": {"cmd_type": M.SETPOINT, "code": N.NOT_ARMED}}], 0),
+        ("the_watchdog_counts_obc_ticks",
+         [p.Hello(), p.Arm(), p.Heartbeat(0, 1000), p.GetCounters()], [watchdog], 1000),
+    ]  # fmt: skip
+    return [
+        {
+            "name": name,
+            "send_hex": "".join(_frame(m, 50 + k) for k, m in enumerate(frames)),
+            "commands": [type(m).__name__ for m in frames],
+            "answers": answers,
+            "ticks_run": ticks_run,
+        }
+        for name, frames, answers, ticks_run in cases
+    ]
+
+
+def queued_setpoints() -> list[dict]:
+    """Whether a queued SETPOINT still applies after other commands (SPEC 1.1, section 8: the
+    queue is dropped by ARM from disarmed or fault, DISARM, ESTOP, a fault and a WAVEFORM start,
+    and by nothing else). ``given`` armed (as ``behaviour``); ``send_hex``: a SETPOINT applying
+    ``ref_mdeg`` at ``apply_tick``, then the commands listed; the OBC then runs past
+    ``apply_tick`` with a HEARTBEAT every 50 ticks; ``applied``: whether the reference is
+    ``ref_mdeg`` from ``apply_tick`` on."""
+    sine = p.Waveform(p.WaveformKind.SINE, 0, 1000, 0, 1, 1000, 50)
+    stop = p.Waveform(p.WaveformKind.STOP)
+    cases = [
+        ("nothing_else", [], True),
+        ("arm_while_armed_keeps_it", [p.Arm()], True),
+        ("heartbeat_and_queries_keep_it",
+         [p.Heartbeat(0, 0), p.GetConfig(), p.GetCounters()], True),
+        ("waveform_stop_alone_keeps_it", [stop], True),
+        ("config_refused_while_armed_keeps_it", [p.Config()], True),
+        ("disarm_drops_it", [p.Disarm()], False),
+        ("disarm_then_arm_drops_it", [p.Disarm(), p.Arm()], False),
+        ("estop_drops_it", [p.EStop()], False),
+        ("waveform_start_drops_it", [sine, stop], False),
+    ]  # fmt: skip
+    out = []
+    for name, commands, applied in cases:
+        frames = [p.Setpoint(QUEUED_APPLY_TICK, QUEUED_REF_MDEG), *commands]
+        out.append(
+            {
+                "name": name,
+                "given": "armed",
+                "apply_tick": QUEUED_APPLY_TICK,
+                "ref_mdeg": QUEUED_REF_MDEG,
+                "send_hex": "".join(_frame(m, 50 + k) for k, m in enumerate(frames)),
+                "commands": [type(m).__name__ for m in commands],
+                "applied": applied,
+            }
+        )
+    return out
+
+
 def main() -> None:
     vectors = []
     for msg, seq in SAMPLES:
@@ -416,6 +558,9 @@ def main() -> None:
         "corrupted_streams": corrupted_streams(),
         "timed_streams": timed_streams(),
         "behaviour": behaviour(),
+        "waveform_references": waveform_references(),
+        "queued_setpoints": queued_setpoints(),
+        "lockstep": lockstep(),
     }
     OUT.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {OUT} ({len(vectors)} frames, {len(doc['corrupted_streams'])} streams)")

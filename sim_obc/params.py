@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -43,6 +44,7 @@ __all__ = [
 
 #: Lowest integration rate accepted (control rate times substeps), Hz.
 MIN_SUBSTEP_RATE_HZ = 10_000.0
+MAX_PARAMS_BYTES = 1_000_000  # a parameter file is a few kB of TOML
 
 
 class ParamsError(ValueError):
@@ -555,10 +557,21 @@ def load_params(path: Path | None = None, overrides: Mapping[str, Any] | None = 
     flat: dict[str, Any] = {}
     if path is not None:
         try:
-            with Path(path).open("rb") as fh:
-                data = tomllib.load(fh)
+            size = os.stat(path).st_size
+            with Path(path).open("rb") as fh:  # a wrong path (a log, a device) not read whole
+                raw = fh.read(MAX_PARAMS_BYTES + 1)
         except OSError as error:
             raise ParamsError(str(path), f"cannot read parameter file: {error}") from error
+        if len(raw) > MAX_PARAMS_BYTES:
+            raise ParamsError(
+                str(path),
+                f"{max(size, len(raw)) / 1e6:.1f} MB, more than the "
+                f"{MAX_PARAMS_BYTES / 1e6:g} MB a parameter file may be",
+            )
+        try:
+            data = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as error:
+            raise ParamsError(str(path), f"not UTF-8 TOML: {error}") from error
         except tomllib.TOMLDecodeError as error:
             raise ParamsError(str(path), f"malformed TOML: {error}") from error
         _flatten(data, "", flat)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import protocol as p
+from bench.errors import EngineError
 from bench.telemetry import RAW_COLUMNS
 
 MAGIC = 0x31474E4952434641  # "AFCRING1"
@@ -47,12 +48,28 @@ def ring_size_bytes(capacity: int) -> int:
 def create_ring_file(capacity: int = DEFAULT_CAPACITY) -> Path:
     """A new, zeroed ring file in shared memory (``/dev/shm``) where there is one."""
     folder = "/dev/shm" if os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
-    fd, name = tempfile.mkstemp(prefix="afc-bench-ring-", dir=folder)
+    size = ring_size_bytes(capacity)
     try:
-        os.ftruncate(fd, ring_size_bytes(capacity))
+        fd, name = tempfile.mkstemp(prefix="afc-bench-ring-", dir=folder)
+    except OSError as error:
+        raise EngineError(f"cannot make the telemetry ring in {folder}: {error}") from error
+    try:
+        # the space taken now (on tmpfs a truncate takes none, and a full /dev/shm would be a
+        # SIGBUS at the first write into the mapping)
+        os.posix_fallocate(fd, 0, size)
+    except OSError as error:  # no room (or a file size limit): say what was wanted, and where
+        Path(name).unlink(missing_ok=True)
+        raise EngineError(
+            f"cannot make the link engine's telemetry ring ({size / 1e6:.1f} MB) in {folder}: "
+            f"{error.strerror or error}"
+        ) from error
     finally:
         os.close(fd)
-    ring = TelemetryRing(Path(name), capacity=capacity, create=True)
+    try:
+        ring = TelemetryRing(Path(name), capacity=capacity, create=True)
+    except BaseException:
+        Path(name).unlink(missing_ok=True)
+        raise
     ring.close()
     return Path(name)
 

@@ -1,7 +1,9 @@
 """The session file: one MCAP file per bench session, its format, writer and readers.
 
 - :mod:`bench.sessionfile.format`: topics, schemas, message layouts and their codecs, the
-  constants both sides share; :mod:`bench.sessionfile.metadata`: the metadata records.
+  constants both sides share; :mod:`bench.sessionfile.metadata`: the metadata records;
+  :mod:`bench.sessionfile.summary`: the writer's tally of what it wrote (``recording_end``),
+  from which ``bench info`` answers for a complete file without decoding it.
 - Writing: :mod:`bench.sessionfile.writer` (:class:`~bench.sessionfile.writer.Recorder`, the
   link's sink, and its writer thread), :mod:`bench.sessionfile.encode` (what it stores: the
   deduplicated raw bytes, batches, JSON payloads), :mod:`bench.sessionfile.mcapwriter` (mcap's

@@ -15,7 +15,7 @@ import itertools
 import json
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Any, Final, NamedTuple
 
 import numpy as np
 
@@ -29,10 +29,13 @@ from bench.sessionfile.format import (
     encode_sequences,
 )
 from bench.sessionfile.metadata import enum_name
+from bench.sessionfile.summary import encoded_item_times
 from bench.telemetry import Scaling, TelemetryArrays, raw_rows
 
 __all__ = [
+    "Batch",
     "ReadSplit",
+    "TelemetryMessages",
     "can_batches",
     "json_bytes",
     "raw_batches",
@@ -123,11 +126,14 @@ def _rx_host_deltas(times_ns: np.ndarray, rebuilt: np.ndarray) -> np.ndarray:
     return deltas.astype("<i4")
 
 
-def setpoint_batches(
-    rows: list[tuple[int, int, int, int, int]],
-) -> Iterator[tuple[int, int, bytes]]:
-    """``(log_time_ns, host_time_ns, payload)`` of the ``/bench/setpoints`` messages of the
-    setpoints ``(apply_tick, ref_mdeg, seq, log_ns, host_ns)`` of one chunk."""
+# one batch message: (log_time_ns, host_time_ns, payload, its items' log times as a reader
+# decodes them)
+Batch = tuple[int, int, bytes, np.ndarray]
+
+
+def setpoint_batches(rows: list[tuple[int, int, int, int, int]]) -> Iterator[Batch]:
+    """The ``/bench/setpoints`` messages (:data:`Batch`) of the setpoints ``(apply_tick,
+    ref_mdeg, seq, log_ns, host_ns)`` of one chunk."""
     apply_tick, ref_mdeg, seq, log_ns, host_ns = (
         np.array(c, dtype=np.int64) for c in zip(*rows, strict=True)
     )
@@ -141,12 +147,13 @@ def setpoint_batches(
                 _time_deltas(host_ns[start:stop]),
             ]
         )
-        yield int(log_ns[start]), int(host_ns[start]), data
+        items = encoded_item_times(log_ns[start:stop])
+        yield int(log_ns[start]), int(host_ns[start]), data, items
 
 
-def can_batches(frames: list[tuple[int, int, int, int, bytes]]) -> Iterator[tuple[int, int, bytes]]:
-    """``(log_time_ns, host_time_ns, payload)`` of the ``/link/can`` messages (CAN_BATCH_SCHEMA)
-    of one chunk's frames ``(log ns, host ns, arbitration id, flags, data)``."""
+def can_batches(frames: list[tuple[int, int, int, int, bytes]]) -> Iterator[Batch]:
+    """The ``/link/can`` messages (CAN_BATCH_SCHEMA, :data:`Batch`) of one chunk's frames
+    ``(log ns, host ns, arbitration id, flags, data)``."""
     log_ns = np.array([f[0] for f in frames], dtype=np.int64)
     host_ns = np.array([f[1] for f in frames], dtype=np.int64)
     for start, stop in _time_runs(log_ns, host_ns):
@@ -159,13 +166,14 @@ def can_batches(frames: list[tuple[int, int, int, int, bytes]]) -> Iterator[tupl
             _time_deltas(host_ns[start:stop]),
             np.frombuffer(b"".join(f[4] for f in run), dtype="u1"),
         ]
-        yield int(log_ns[start]), int(host_ns[start]), encode_sequences(arrays)
+        items = encoded_item_times(log_ns[start:stop])
+        yield int(log_ns[start]), int(host_ns[start]), encode_sequences(arrays), items
 
 
-def raw_batches(segments: list[tuple[Any, ...]], rx: bool) -> Iterator[tuple[int, int, bytes]]:
-    """``(log_time_ns, host_time_ns, payload)`` of the ``/link/raw_rx`` (``rx``: segments
-    ``(residue, log, host, stream offset, length)``) or ``/link/raw_tx`` messages (segments
-    ``(bytes, log, host)``) of one chunk."""
+def raw_batches(segments: list[tuple[Any, ...]], rx: bool) -> Iterator[Batch]:
+    """The ``/link/raw_rx`` (``rx``: segments ``(residue, log, host, stream offset, length)``)
+    or ``/link/raw_tx`` messages (segments ``(bytes, log, host)``) of one chunk
+    (:data:`Batch`)."""
     log_ns = np.array([s[1] for s in segments], dtype=np.int64)
     host_ns = np.array([s[2] for s in segments], dtype=np.int64)
     for start, stop in _time_runs(log_ns, host_ns):
@@ -181,7 +189,8 @@ def raw_batches(segments: list[tuple[Any, ...]], rx: bool) -> Iterator[tuple[int
             arrays = [skip.astype("<u8"), lengths.astype("<u2"), stored.astype("<u2")]
         else:
             arrays = [np.array([len(s[0]) for s in run], dtype="<u2")]
-        yield run[0][1], run[0][2], encode_sequences([*arrays, *times, residues])
+        items = encoded_item_times(log_ns[start:stop])
+        yield run[0][1], run[0][2], encode_sequences([*arrays, *times, residues]), items
 
 
 # --------------------------------------------------------------------------------------------
@@ -190,13 +199,22 @@ def raw_batches(segments: list[tuple[Any, ...]], rx: bool) -> Iterator[tuple[int
 _CDR_HEADER_U32: Final = int.from_bytes(CDR_HEADER, "little")
 
 
+class TelemetryMessages(NamedTuple):
+    """The ``/obc/telemetry`` messages of some frames (a full-rate frame gives four)."""
+
+    log_times: list[int]  # ns: the ticks (at least 0)
+    payloads: list[bytes]  # CDR, engineering units from bench.telemetry
+    hosts: list[int]  # publish times: host receive times
+    seqs: list[int]  # MCAP sequences: the frames' sequence numbers
+    ticks: np.ndarray  # each row's tick (a full-rate frame at boot has some below 0)
+    profile: np.ndarray  # each row's profile (0 standard, 1 full-rate)
+
+
 def telemetry_messages(
     pending: list[tuple[Any, int, int, int]], scaling: Scaling, ns_per_tick: int
-) -> tuple[list[int], list[bytes], list[int], list[int]]:
+) -> TelemetryMessages:
     """The ``/obc/telemetry`` messages of frames ``(message with its tick unwrapped, host time,
-    seq, stream_skip)``: their log times (the ticks), CDR payloads (engineering units from
-    bench.telemetry), publish times (host receive times) and MCAP sequences (the frames'
-    sequence numbers); a full-rate frame gives four messages."""
+    seq, stream_skip)``."""
     frames = []
     hosts: list[int] = []
     seqs: list[int] = []
@@ -235,7 +253,7 @@ def telemetry_messages(
     # a full-rate frame at tick 0 (boot) starts at tick -3: MCAP times are unsigned (the
     # reader takes those samples' ticks from the frame's last one)
     log_times = (np.maximum(eng.tick, 0) * ns_per_tick).tolist()
-    return log_times, payloads, hosts, seqs
+    return TelemetryMessages(log_times, payloads, hosts, seqs, eng.tick, rec["profile"])
 
 
 # --------------------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ Times are on the OBC clock: ``log_time_ns`` in ns since the OBC booted, ``t_s`` 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Collection, Iterator
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Final
@@ -34,6 +34,7 @@ from bench.errors import SessionFileError
 from bench.sessionfile import model
 from bench.sessionfile.channels import ChannelData, decoder_for
 from bench.sessionfile.format import (
+    BATCH_FIELDS,
     FORMAT_NAME,
     FORMAT_VERSION,
     TOPICS,
@@ -58,6 +59,14 @@ from bench.sessionfile.model import (
 )
 from bench.sessionfile.rawstream import RawStream, merge_tx, rebuild_rx
 from bench.sessionfile.scan import MessageRun, Scanner
+from bench.sessionfile.summary import (
+    TALLY_RECORD,
+    Hole,
+    RecordedTally,
+    TopicTally,
+    recorded_tally,
+    telemetry_holes,
+)
 from bench.telemetry import RAW_COLUMNS, Scaling, TelemetryArrays, unwrap_ticks
 from protocol.messages import SAMPLES_PER_FULL_FRAME
 
@@ -81,8 +90,16 @@ _PROFILE_NAMES: Final[dict[tuple[int, ...], str]] = {(0,): "standard", (1,): "fu
 class Session:
     """A recorded session, read by :func:`read_session` (complete or truncated)."""
 
-    def __init__(self, path: Path) -> None:
-        scanner = Scanner(path)
+    def __init__(
+        self,
+        path: Path,
+        *,
+        only_topics: Collection[str] | None = None,
+        only_if: Callable[[dict[str, dict[str, str]]], bool] | None = None,
+    ) -> None:
+        # only_topics, only_if: read only the messages of these topics where the file's summary
+        # allows (``filtered`` then says so; Scanner): for session_info, nothing else
+        scanner = Scanner(path, only_topics=only_topics, only_if=only_if)
         self.path = Path(path)
         self.metadata: dict[str, dict[str, str]] = {}
         self._channels: dict[int, ChannelData] = {}
@@ -111,6 +128,8 @@ class Session:
                 self.metadata[record.name] = dict(record.metadata)
         for data in channels.values():
             data.finish()
+        self.filtered = scanner.filtered
+        self.statistics = scanner.statistics
         self.file_size = scanner.size
         self.complete = scanner.complete
         self.truncated = not scanner.complete
@@ -193,14 +212,7 @@ class Session:
     @property
     def time_range(self) -> tuple[int, int] | None:
         """(first, last) log time over all messages, ns on the OBC clock; None if empty."""
-        # a log time of 0 is a time (the OBC's first tick), not "no time"
-        starts = [
-            i.first_log_time_ns for i in self.topics.values() if i.first_log_time_ns is not None
-        ]
-        ends = [i.last_log_time_ns for i in self.topics.values() if i.last_log_time_ns is not None]
-        if not starts or not ends:
-            return None
-        return min(starts), max(ends)
+        return _time_range(list(self.topics.values()))
 
     @property
     def start_log_time_ns(self) -> int | None:
@@ -385,50 +397,15 @@ class Session:
         """Link gaps, sorted by start: the recorded ones (``mark_gap``), widened to the run of
         missing telemetry ticks they overlap, and the runs of missing ticks no recorded gap
         covers. A tick that goes back (the OBC restarted) is a zero-length gap at the new tick."""
-        recorded = []
-        for event in self.events():
-            if event.kind == "gap":
-                start = int(event.fields.get("start_log_time_ns", event.log_time_ns))
-                end = int(event.fields.get("end_log_time_ns", start))
-                recorded.append(Gap(start, end, event.text, "recorded"))
-        found = []
-        for start, end, reason in self._telemetry_holes():
-            hit = [
-                i
-                for i, g in enumerate(recorded)
-                if g.start_log_time_ns <= end and start <= g.end_log_time_ns
-            ]
-            if not hit:
-                found.append(Gap(start, end, reason, "telemetry"))
-            for i in hit:
-                g = recorded[i]
-                recorded[i] = Gap(
-                    min(g.start_log_time_ns, start), max(g.end_log_time_ns, end), g.reason, g.source
-                )
-        return sorted(recorded + found, key=lambda g: g.start_log_time_ns)
+        return _gaps(self.events(), self._telemetry_holes())
 
-    def _telemetry_holes(self) -> list[tuple[int, int, str]]:
+    def _telemetry_holes(self) -> list[Hole]:
         """(start, end, reason) of every jump of the telemetry tick other than one sample."""
         if self._by_key("telemetry") is None or self.scaling is None:
             return []
         tick, profile = self._ticks_and_profile
-        if len(tick) < 2:
-            return []
         ticks = unwrap_ticks(tick.astype(np.int64))
-        step = np.where(profile[1:] == 1, 1, 4)
-        diff = np.diff(ticks)
-        ns_per_tick = 1_000_000_000 // self.scaling.tick_rate_hz
-        holes = []
-        for i in np.flatnonzero((diff > step) | (diff <= 0)):
-            before, after = int(ticks[i]), int(ticks[i + 1])
-            if after <= before:
-                reason = f"OBC tick went back from {before} to {after} (restart?)"
-                holes.append((after * ns_per_tick, after * ns_per_tick, reason))
-            else:
-                missing = (after - before) // int(step[i]) - 1
-                reason = f"{missing} telemetry sample(s) missing"
-                holes.append((before * ns_per_tick, after * ns_per_tick, reason))
-        return holes
+        return telemetry_holes(ticks, profile, 1_000_000_000 // self.scaling.tick_rate_hz)
 
     def raw(self, direction: str) -> list[RawSegment]:
         """The reads (``"rx"``) or writes (``"tx"``) of the port, in order, each with its exact
@@ -526,6 +503,31 @@ class Session:
         )
 
 
+def _gaps(events: list[Event], holes: list[Hole]) -> list[Gap]:
+    """``Session.gaps`` from the events and the telemetry holes."""
+    recorded = []
+    for event in events:
+        if event.kind == "gap":
+            start = int(event.fields.get("start_log_time_ns", event.log_time_ns))
+            end = int(event.fields.get("end_log_time_ns", start))
+            recorded.append(Gap(start, end, event.text, "recorded"))
+    found = []
+    for start, end, reason in holes:
+        hit = [
+            i
+            for i, g in enumerate(recorded)
+            if g.start_log_time_ns <= end and start <= g.end_log_time_ns
+        ]
+        if not hit:
+            found.append(Gap(start, end, reason, "telemetry"))
+        for i in hit:
+            g = recorded[i]
+            recorded[i] = Gap(
+                min(g.start_log_time_ns, start), max(g.end_log_time_ns, end), g.reason, g.source
+            )
+    return sorted(recorded + found, key=lambda g: g.start_log_time_ns)
+
+
 def read_session(path: str | os.PathLike[str]) -> Session:
     """Read a session file, complete or cut short (see :class:`Session`). Raises
     :class:`SessionFileError` for a file that is not MCAP, empty, unreadable or cut inside its
@@ -537,33 +539,45 @@ def read_session(path: str | os.PathLike[str]) -> Session:
 # bench info
 
 
-def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+def session_info(path: str | os.PathLike[str], *, from_summary: bool = True) -> dict[str, Any]:
     """What ``bench info`` prints, JSON-serialisable: file state, metadata, topics with counts and
-    rates, duration, gaps and faults (times in s on the OBC clock)."""
-    session = read_session(path)
-    topics = {}
-    for name, info in sorted(session.topics.items()):
-        entry: dict[str, Any] = {
-            "schema": info.schema_name,
-            "encoding": info.message_encoding,
-            "messages": info.message_count,
-            "items": info.item_count,
-            "rate_hz": None if np.isnan(info.rate_hz) else round(info.rate_hz, 3),
-        }
-        if info.byte_count:
-            entry["bytes"] = info.byte_count
-        topics[name] = entry
-    telemetry: dict[str, Any] | None = None
+    rates, duration, gaps and faults (times in s on the OBC clock).
+
+    A complete file whose ``recording_tally`` record carries the writer's tally (``summary``), with
+    counts that agree with MCAP's statistics, is read without decoding its telemetry, setpoints
+    or raw bytes: every chunk is still decompressed and its CRC checked, but only those with
+    events or faults are parsed. Any other file, or any with ``from_summary=False`` (what the
+    tests compare the summary with), is read whole."""
+    path = Path(path)
+    wanted = (TOPICS["events"].topic, TOPICS["faults"].topic)
+    session = Session(
+        path,
+        only_topics=wanted if from_summary else None,
+        only_if=lambda metadata: recorded_tally(metadata) is not None,
+    )
+    tally = _whole_tally(session) if session.filtered else None
+    if session.filtered and tally is None:
+        session = Session(path)
     if session._by_key("telemetry") is not None:
-        ticks, profile = session._ticks_and_profile  # not the whole table: no conversion
-        profiles = sorted({int(x) for x in np.unique(profile)})
-        telemetry = {
-            "samples": len(ticks),
-            "profile": _PROFILE_NAMES.get(tuple(profiles), "mixed"),
-        }
-        if len(ticks):
-            telemetry["first_tick"] = int(ticks[0])
-            telemetry["last_tick"] = int(ticks[-1])
+        session._telemetry_data()  # raises if the telemetry cannot be converted
+    telemetry: dict[str, Any] | None = None
+    if tally is not None:
+        topics = _tallied_topics(session, tally)
+        holes = tally.telemetry.holes
+        if session._by_key("telemetry") is not None:
+            seen = tally.telemetry
+            telemetry = _telemetry_info(
+                seen.samples, seen.profiles, seen.first_tick, seen.last_tick
+            )
+    else:
+        topics = session.topics
+        holes = session._telemetry_holes()
+        if session._by_key("telemetry") is not None:
+            ticks, profile = session._ticks_and_profile  # not the whole table: no conversion
+            first, last = (int(ticks[0]), int(ticks[-1])) if len(ticks) else (None, None)
+            telemetry = _telemetry_info(len(ticks), np.unique(profile).tolist(), first, last)
+    span = _time_range(topics.values())
+    events = session.events()
     return {
         "path": str(session.path),
         "size_bytes": session.file_size,
@@ -571,12 +585,13 @@ def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         "truncated": session.truncated,
         "damage": session.damage,
         "library": session.library,
-        "metadata": session.metadata,
-        "start_s": None if session.start_log_time_ns is None else session.start_log_time_ns / 1e9,
-        "end_s": None if session.end_log_time_ns is None else session.end_log_time_ns / 1e9,
-        "duration_s": session.duration_s,
-        "messages": session.message_count,
-        "topics": topics,
+        # the tally is what topics, telemetry and gaps say: not again, whole, as metadata
+        "metadata": {k: v for k, v in session.metadata.items() if k != TALLY_RECORD},
+        "start_s": None if span is None else span[0] / 1e9,
+        "end_s": None if span is None else span[1] / 1e9,
+        "duration_s": 0.0 if span is None else (span[1] - span[0]) / 1e9,
+        "messages": sum(info.message_count for info in topics.values()),
+        "topics": {name: _topic_entry(info) for name, info in sorted(topics.items())},
         "telemetry": telemetry,
         "gaps": [
             {
@@ -586,7 +601,7 @@ def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
                 "reason": g.reason,
                 "source": g.source,
             }
-            for g in session.gaps()
+            for g in _gaps(events, holes)
         ],
         "faults": [
             {
@@ -598,5 +613,83 @@ def session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
             }
             for f in session.faults()
         ],
-        "events": len(session.events()),
+        "events": len(events),
     }
+
+
+def _whole_tally(session: Session) -> RecordedTally | None:
+    """The writer's tally of a complete session, if it agrees with MCAP's statistics message
+    for message (a file rewritten by another tool keeps the metadata but not the counts)."""
+    tally = recorded_tally(session.metadata)
+    statistics = session.statistics
+    if tally is None or statistics is None or not session.complete:
+        return None
+    counts = statistics.channel_message_counts
+    topics = {data.channel.topic: data for data in session._channels.values()}
+    if set(tally.topics) - set(topics) or len(topics) != len(session._channels):
+        return None  # a topic the file has no channel of, or two channels of one topic
+    for topic, data in topics.items():
+        tallied = tally.topics.get(topic)
+        if counts.get(data.channel.id, 0) != (0 if tallied is None else tallied.messages):
+            return None
+        if data.key is None and counts.get(data.channel.id, 0):
+            return None  # messages of a channel not ours: only a full read describes them
+    return tally
+
+
+def _tallied_topics(session: Session, tally: RecordedTally) -> dict[str, TopicInfo]:
+    """``Session.topics`` from the writer's tally (a topic it has no entry for: no messages)."""
+    out = {}
+    for data in session._channels.values():
+        topic = data.channel.topic
+        seen = tally.topics.get(topic) or TopicTally()
+        batch = data.key in BATCH_FIELDS
+        out[topic] = TopicInfo(
+            topic=topic,
+            schema_name=data.schema_name,
+            message_encoding=data.channel.message_encoding,
+            message_count=seen.messages,
+            first_log_time_ns=seen.first_log_time_ns,
+            last_log_time_ns=seen.last_log_time_ns,
+            item_count=seen.items if batch else seen.messages,
+            byte_count=seen.bytes if batch else 0,
+            first_item_log_time_ns=seen.first_item_log_time_ns if batch else None,
+            last_item_log_time_ns=seen.last_item_log_time_ns if batch else None,
+        )
+    return out
+
+
+def _time_range(topics: Collection[TopicInfo]) -> tuple[int, int] | None:
+    """(first, last) log time over all messages, ns on the OBC clock; None if empty."""
+    # a log time of 0 is a time (the OBC's first tick), not "no time"
+    starts = [i.first_log_time_ns for i in topics if i.first_log_time_ns is not None]
+    ends = [i.last_log_time_ns for i in topics if i.last_log_time_ns is not None]
+    if not starts or not ends:
+        return None
+    return min(starts), max(ends)
+
+
+def _topic_entry(info: TopicInfo) -> dict[str, Any]:
+    entry: dict[str, Any] = {
+        "schema": info.schema_name,
+        "encoding": info.message_encoding,
+        "messages": info.message_count,
+        "items": info.item_count,
+        "rate_hz": None if np.isnan(info.rate_hz) else round(info.rate_hz, 3),
+    }
+    if info.byte_count:
+        entry["bytes"] = info.byte_count
+    return entry
+
+
+def _telemetry_info(
+    samples: int, profiles: list[int], first_tick: int | None, last_tick: int | None
+) -> dict[str, Any]:
+    telemetry: dict[str, Any] = {
+        "samples": samples,
+        "profile": _PROFILE_NAMES.get(tuple(sorted(int(x) for x in profiles)), "mixed"),
+    }
+    if samples and first_tick is not None and last_tick is not None:
+        telemetry["first_tick"] = first_tick
+        telemetry["last_tick"] = last_tick
+    return telemetry

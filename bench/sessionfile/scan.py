@@ -18,7 +18,7 @@ import io
 import os
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -27,7 +27,7 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Header, Metadata, Schema
+from mcap.records import Channel, Header, Metadata, Schema, Statistics
 
 from bench.errors import SessionFileError
 
@@ -177,8 +177,21 @@ class Scanner:
     first damage; afterwards ``complete``, ``damage`` and ``damage_offset`` say how the file
     ended."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        only_topics: Collection[str] | None = None,
+        only_if: Callable[[dict[str, dict[str, str]]], bool] | None = None,
+    ) -> None:
         self.path = Path(path)
+        # only the messages of these topics, when the file's summary indexes its chunks (and
+        # ``only_if`` of its metadata records, by name, is true): the other chunks are still
+        # decompressed and their CRCs checked, but not parsed
+        self.only_topics = None if only_topics is None else frozenset(only_topics)
+        self.only_if = only_if
+        self.filtered = False  # True once chunks were left unparsed (only_topics applied)
+        self.statistics: Statistics | None = None  # the summary's, when the file has one
         self.complete = False
         self.damage: str | None = None
         self.damage_offset: int | None = None
@@ -206,16 +219,21 @@ class Scanner:
                 raise
             except _DAMAGE as error:  # after what came before it
                 failure = error
-            contents = _contents([item for item, _ in items if isinstance(item, _ChunkRecord)])
+            chunks = [item for item, _ in items if isinstance(item, _ChunkRecord)]
+            parse = self._chunks_to_parse(chunks, items) if failure is None else None
+            if parse is not None:  # the chunks that define them may not be parsed
+                yield from (item for item, _ in items if isinstance(item, (Schema, Channel)))
+            contents = _contents(chunks)
             for item, end in items:
                 if isinstance(item, _ChunkRecord):
                     content = next(contents)
                     if isinstance(content, _Damage):
                         raise content
-                    yield from _chunk_records(content, item.offset)
+                    if parse is None or item.offset in parse:
+                        yield from _chunk_records(content, item.offset)
                 elif isinstance(item, list):
                     yield from item
-                elif item is not None:
+                elif item is not None and not isinstance(item, _ChunkIndexed):
                     yield item
                 good = end
             if failure is not None:
@@ -278,6 +296,13 @@ class Scanner:
                     yield Metadata.read(stream), stop
                 else:
                     yield _PARSED[opcode].read(stream), stop
+            elif opcode == Opcode.CHUNK_INDEX and self.only_topics is not None:
+                # a malformed index is no damage to the data: the filter is then not used
+                yield _ChunkIndexed.at(data, body, stop), stop
+            elif opcode == Opcode.STATISTICS:
+                with contextlib.suppress(*_DAMAGE):  # likewise: no statistics then
+                    self.statistics = Statistics.read(_stream(data, body, stop))
+                yield None, stop
             elif opcode == Opcode.FOOTER:
                 if data[stop : stop + len(MCAP_MAGIC)] != MCAP_MAGIC:
                     raise EOFError("the file ends inside its closing magic")
@@ -285,6 +310,32 @@ class Scanner:
             else:  # indexes, statistics, attachments, ...: not needed to read the session
                 yield None, stop
             pos = stop
+
+    def _chunks_to_parse(
+        self, chunks: list[_ChunkRecord], items: list[tuple[Any, int]]
+    ) -> frozenset[int] | None:
+        """The offsets of the chunks that hold messages of ``only_topics``, by the summary's
+        chunk indexes; None (parse them all) without ``only_topics`` or an index of every
+        chunk."""
+        if self.only_topics is None:
+            return None
+        indexes = [item for item, _ in items if isinstance(item, _ChunkIndexed)]
+        if {i.chunk_start_offset for i in indexes} != {chunk.offset for chunk in chunks}:
+            return None
+        if any(not i.channels for i in indexes):  # indexed without message indexes
+            return None
+        metadata = {
+            item.name: dict(item.metadata) for item, _ in items if isinstance(item, Metadata)
+        }
+        if self.only_if is not None and not self.only_if(metadata):
+            return None
+        wanted = {
+            item.id
+            for item, _ in items
+            if isinstance(item, Channel) and item.topic in self.only_topics
+        }
+        self.filtered = True
+        return frozenset(i.chunk_start_offset for i in indexes if wanted.intersection(i.channels))
 
     def _check_magic(self, data: bytes) -> None:
         head = data[: len(MCAP_MAGIC)]
@@ -358,6 +409,34 @@ class _ChunkRecord:
         if self.crc and zlib.crc32(content) != self.crc:
             raise _Damage(f"chunk at byte {self.offset}: CRC mismatch")
         return memoryview(content)
+
+
+@dataclass(frozen=True)
+class _ChunkIndexed:
+    """What a ChunkIndex record says that the filtered scan needs: where the chunk is, and the
+    channels it has messages of (the keys of its message index offsets). mcap's
+    ``ChunkIndex.read`` builds a dict per record, a sixth of ``bench info``'s time."""
+
+    chunk_start_offset: int
+    channels: frozenset[int]
+
+    @classmethod
+    def at(cls, data: bytes, body: int, stop: int) -> _ChunkIndexed | None:
+        """The index at ``body``; None if it is malformed (cut, or its offsets overrun it)."""
+        # message start and end time, chunk start offset, chunk length (u64 each), then the
+        # message index offsets: a u32 byte length and entries of (channel u16, offset u64)
+        first = body + _CHUNK_INDEX_HEAD.size
+        if first > stop:
+            return None
+        start, map_bytes = _CHUNK_INDEX_HEAD.unpack_from(data, body)
+        if map_bytes % 10 or first + map_bytes > stop:
+            return None
+        keys = np.ndarray((map_bytes // 10,), dtype=_INDEX_ENTRY, buffer=data, offset=first)
+        return cls(start, frozenset(keys["channel"].tolist()))
+
+
+_CHUNK_INDEX_HEAD: Final = struct.Struct("<16xQ8xI")
+_INDEX_ENTRY: Final = np.dtype({"names": ["channel"], "formats": ["<u2"], "itemsize": 10})
 
 
 def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:

@@ -39,15 +39,17 @@ import queue
 import threading
 import time
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Final, Literal
 
+import numpy as np
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 
 import protocol as p
 from bench.errors import RecordingError
 from bench.sessionfile.encode import (
+    Batch,
     DecodedFrame,
     ReadSplit,
     can_batches,
@@ -60,6 +62,7 @@ from bench.sessionfile.encode import (
     telemetry_messages,
 )
 from bench.sessionfile.format import (
+    BATCH_FIELDS,
     CAN_FLAG_ERROR,
     CAN_FLAG_EXTENDED,
     CAN_FLAG_FD,
@@ -80,6 +83,7 @@ from bench.sessionfile.metadata import (
     scaling_from_metadata,
     scaling_metadata,
 )
+from bench.sessionfile.summary import TALLY_RECORD, SessionTally, TopicTally
 from bench.telemetry import Scaling
 
 __all__ = ["CHUNK_INTERVAL_S", "Recorder", "close_chunk"]
@@ -95,6 +99,8 @@ def _close_open_recorders() -> None:
         with contextlib.suppress(Exception):
             recorder.close()
 
+
+_BATCH_KEYS: Final = tuple(BATCH_FIELDS)  # the topics of batch messages
 
 # queue item kinds
 _TEL, _SP, _RAW, _JSON, _END_META, _STOP, _CAN = range(7)
@@ -181,8 +187,8 @@ class Recorder:
         self._failure: BaseException | None = None
         self._closed = False
         self._close_lock = threading.Lock()
-        self._counts: dict[str, int] = {key: 0 for key in TOPICS}
-        self._items: dict[str, int] = {"setpoints": 0, "raw_rx": 0, "raw_tx": 0, "can": 0}
+        # what has been written, by topic key (read by other threads: messages_written)
+        self._tally = SessionTally({key: TopicTally() for key in TOPICS})
         self._end_metadata: dict[str, dict[str, str]] = {}
 
         # writer-thread state
@@ -513,12 +519,13 @@ class Recorder:
     @property
     def messages_written(self) -> dict[str, int]:
         """MCAP messages written so far per topic key (batches count once)."""
-        return dict(self._counts)
+        return {key: topic.messages for key, topic in self._tally.topics.items()}
 
     @property
     def items_written(self) -> dict[str, int]:
         """Setpoints and raw reads/writes written so far (the elements of the batches)."""
-        return dict(self._items)
+        topics = self._tally.topics
+        return {key: topics[key].items for key in _BATCH_KEYS}
 
     def _fail(self, error: BaseException) -> None:
         if self._failure is None:
@@ -623,47 +630,52 @@ class Recorder:
 
     def _write_chunk(self) -> None:
         writer = self._writer
+        tally = self._tally
         if self._pending_tel:
             channel = self._channels["telemetry"]
             pending = [
                 (msg._replace(tick=self._unwrap(msg.tick)), *rest)
                 for msg, *rest in self._pending_tel
             ]
-            log_times, payloads, hosts, seqs = telemetry_messages(
-                pending, self.scaling, self._ns_per_tick
-            )
+            rows = telemetry_messages(pending, self.scaling, self._ns_per_tick)
             add = writer.add_message
-            for log_time, data, host, seq in zip(log_times, payloads, hosts, seqs, strict=True):
+            for log_time, data, host, seq in zip(
+                rows.log_times, rows.payloads, rows.hosts, rows.seqs, strict=True
+            ):
                 add(channel, log_time, data, host, seq)
-            self._counts["telemetry"] += len(payloads)
+            tally.topics["telemetry"].add_messages(rows.log_times)
+            tally.telemetry.add(rows.ticks, rows.profile, self._ns_per_tick)
             self._pending_tel = []
+        batches: list[tuple[str, Iterator[Batch], int]] = []
         if self._pending_sp:
-            channel = self._channels["setpoints"]
-            for log_time, host, data in setpoint_batches(self._pending_sp):
-                writer.add_message(channel, log_time, data, host)
-                self._counts["setpoints"] += 1
-            self._items["setpoints"] += len(self._pending_sp)
+            batches.append(("setpoints", setpoint_batches(self._pending_sp), 0))
             self._pending_sp = []
-        for index, key in enumerate(("raw_rx", "raw_tx")):
-            segments = self._pending_raw[index]
-            if not segments:
-                continue
-            channel = self._channels[key]
-            for log_time, host, data in raw_batches(segments, rx=index == 0):
-                writer.add_message(channel, log_time, data, host)
-                self._counts[key] += 1
-            self._items[key] += len(segments)
-            segments.clear()
+        rx, tx = self._pending_raw
+        if rx:
+            batches.append(("raw_rx", raw_batches(rx, rx=True), sum(s[4] for s in rx)))
+        if tx:
+            batches.append(("raw_tx", raw_batches(tx, rx=False), sum(len(s[0]) for s in tx)))
         if self._pending_can:
-            channel = self._channels["can"]
-            for log_time, host, data in can_batches(self._pending_can):
-                writer.add_message(channel, log_time, data, host)
-                self._counts["can"] += 1
-            self._items["can"] += len(self._pending_can)
+            frames = self._pending_can
+            batches.append(("can", can_batches(frames), sum(len(f[4]) for f in frames)))
             self._pending_can = []
+        for key, messages, byte_count in batches:
+            channel, topic = self._channels[key], tally.topics[key]
+            log_times, item_times = [], []
+            for log_time, host, data, items in messages:
+                writer.add_message(channel, log_time, data, host)
+                log_times.append(log_time)
+                item_times.append(items)
+            topic.add_messages(log_times)
+            topic.add_items(np.concatenate(item_times), byte_count)
+        rx.clear()
+        tx.clear()
+        json_times: dict[str, list[int]] = {}
         for channel, key, log_time, host, data, seq in self._pending_json:
             writer.add_message(channel, log_time, data, host, seq & 0xFFFFFFFF)
-            self._counts[key] += 1
+            json_times.setdefault(key, []).append(log_time)
+        for key, times in json_times.items():
+            tally.topics[key].add_messages(times)
         self._pending_json = []
         close_chunk(writer)
         self._chunk_started = None
@@ -685,12 +697,14 @@ class Recorder:
                 {
                     "end_host_time_ns": end_ns,
                     "duration_host_s": (end_ns - self.start_host_time_ns) / 1e9,
-                    "messages": self._counts,
-                    "items": self._items,
+                    "messages": self.messages_written,
+                    "items": self.items_written,
                     "complete": True,
                 }
             ),
         )
+        tally = self._tally.metadata({key: t.topic for key, t in TOPICS.items()})
+        self._writer.add_metadata(TALLY_RECORD, metadata_strings(tally))
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())

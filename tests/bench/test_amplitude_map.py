@@ -76,6 +76,24 @@ def test_where_the_modified_pid_is_wider_said_per_amplitude() -> None:
     assert "PID below 0.5 Hz (already under -3 dB at the lowest frequency)" in text
 
 
+def test_a_map_in_progress_has_no_bandwidth_where_a_controller_is_not_swept_yet() -> None:
+    """The partial map written to results.json after each frequency: at the second
+    amplitude only the PID has been swept so far (this was a KeyError that ended the run)."""
+    falling, early = (0, -1, -4, -8), (-1, -2, -5, -9)
+    mapped = amplitude_map(
+        [
+            AmplitudeSweep(2.0, {"pid": result("pid", early), "mpid": result("mpid", falling)}),
+            AmplitudeSweep(5.0, {"pid": result("pid", early)}),
+        ]
+    )
+    assert mapped.amplitudes_deg == (2.0, 5.0)
+    assert math.isnan(mapped.bandwidth_hz["mpid"][1]) and math.isfinite(
+        mapped.bandwidth_hz["pid"][1]
+    )
+    assert mapped.mpid_wider_at_deg == (2.0,)  # said only where both were swept
+    assert "5 deg" not in mapped.bandwidth_statement
+
+
 def test_one_controller_gives_no_comparison() -> None:
     mapped = amplitude_map([AmplitudeSweep(5.0, {"pid": result("pid", (0, -1, -4, -8))})])
     assert mapped.mpid_wider_at_deg == () and "no comparison" in mapped.bandwidth_statement

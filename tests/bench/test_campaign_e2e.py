@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -232,3 +234,82 @@ def test_junit_has_one_case_per_limit_check(paper_run):
     assert {"paper.square_10deg_0_5hz.pid", "paper.square_10deg_0_5hz.mpid"} <= classnames
     props = {p.get("name"): p.get("value") for p in suite.find("properties")}
     assert props["emulated"] == "true" and props["obc"].startswith("SIM-OBC")
+
+
+def kill_9_when(args: list[str], ready, timeout_s: float) -> None:
+    """Start the CLI with ``args``, and `kill -9` it once ``ready()`` (it must still be
+    running then)."""
+    running = subprocess.Popen(
+        [*BENCH, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not ready():
+            assert running.poll() is None, running.communicate()
+            assert time.monotonic() < deadline, f"not ready after {timeout_s} s"
+            time.sleep(0.05)
+        running.send_signal(signal.SIGKILL)
+        running.communicate(timeout=30)
+    finally:
+        if running.poll() is None:
+            running.kill()
+            running.communicate(timeout=10)
+
+
+def test_a_campaign_killed_after_its_first_test_keeps_that_test_in_results_json(tmp_path):
+    """Results are written as each test ends: `kill -9` of the CLI during the second test
+    leaves a results.json with the first, saying the campaign was interrupted."""
+    campaign = tmp_path / "two.toml"
+    campaign.write_text(
+        'name = "two"\n'
+        '[[test]]\nname = "first"\nkind = "square"\ncontrollers = "pid"\namplitude_deg = 5\n'
+        "freq_hz = 1\ncycles = 2\n"
+        '[[test]]\nname = "long"\nkind = "sine"\ncontrollers = "pid"\namplitude_deg = 5\n'
+        "freq_hz = 0.1\ncycles = 300\n"
+    )
+    out = tmp_path / "out"
+    results = out / "results.json"
+    kill_9_when(["run", str(campaign), "--lockstep", "--out", str(out)], results.exists, 120)
+    document = json.loads(results.read_text())
+    (first,) = document["tests"]
+    assert first["name"] == "first" and "error" not in first, first.get("error")
+    assert first["run"]["samples"] > 0 and first["fin"]["rising"]["edges"]  # measured
+    assert document["aborted"] == "interrupted after 1 of the campaign's tests"
+
+
+def test_a_sweep_killed_mid_run_keeps_the_frequencies_it_measured(tmp_path):
+    """Issue 10, cause 9: a sweep killed mid-run left no results. results.json is rewritten
+    after every frequency: `kill -9` during the second controller's sweep leaves the first
+    controller's points and the second's so far, failed, saying how far it got; the file is
+    valid against the published schema and `bench report` reads it."""
+    import jsonschema
+
+    from bench.results import SCHEMA_PATH
+
+    out = tmp_path / "sweep"
+    results = out / "results.json"
+
+    def points() -> dict[str, int]:
+        try:
+            (test,) = json.loads(results.read_text())["tests"]
+        except (OSError, ValueError):
+            return {}
+        return {name: len(c["fin"]["points"]) for name, c in (test["controllers"] or {}).items()}
+
+    kill_9_when(
+        ["sweep", "--freqs", "0.1:1.0:0.1", "--amplitude-deg", "5", "--cycles", "2", "--compare",
+         "--lockstep", "--out", str(out)],
+        lambda: points().get("mpid", 0) >= 2,
+        240,
+    )  # fmt: skip
+    document = json.loads(results.read_text())
+    jsonschema.Draft202012Validator(json.loads(SCHEMA_PATH.read_text())).validate(document)
+    (test,) = document["tests"]
+    measured = points()
+    assert measured["pid"] == 10 and 2 <= measured["mpid"] < 10, measured
+    assert not test["passed"] and "frequencies of mpid measured" in test["error"], test["error"]
+    assert "interrupted during" in document["aborted"]
+    report = subprocess.run(
+        [*BENCH, "report", str(out)], capture_output=True, text=True, timeout=300
+    )
+    assert report.returncode == 0, report.stdout + report.stderr

@@ -228,6 +228,37 @@ def test_campaign_settings_of_the_wrong_type_are_named_with_their_line(body, mes
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ('kind = "sine"\namplitude_deg = 5\nfreq_hz = 1e-9', "more than the 3600 s"),
+        ('kind = "sine"\namplitude_deg = 5\nfreq_hz = 1\ncycles = 99999999', "3600 s"),
+        ('kind = "step"\namplitude_deg = 5\nhold_s = 1e9', "more than the 3600 s"),
+        ('kind = "sweep"\nfreqs = "1e-9"', "the 1e-09 Hz point lasts"),
+        ('kind = "sweep"\nfreqs = "1:3:1e-9"', "gives 2e+09 frequencies, more than the 1000"),
+        ('kind = "sweep"\nfreqs = "1:inf:1"', "expected START:STOP:STEP"),
+    ],
+)
+def test_a_campaign_test_too_large_to_measure_is_refused_with_its_line(body, message, tmp_path):
+    """The caps of the CLI's test commands hold in a campaign file too, named with file:line."""
+    campaign = tmp_path / "big.toml"
+    campaign.write_text(f'name = "big"\n[[test]]\nname = "big"\n{body}\n')
+    done = bench("run", str(campaign), "--lockstep", "--out", str(tmp_path / "out"))
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and f"{campaign}:" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "out" / "session.mcap").exists()  # refused before the link opened
+
+
+@pytest.mark.parametrize("command", [("record", "--duration-s", "1"), ("square",), ("run", "x")])
+def test_an_empty_output_directory_is_refused(command, tmp_path):
+    """Before: `--out ''` wrote into the current directory."""
+    done = bench(*command, "--out", "", cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    assert "--out" in done.stderr and "an empty path would write here" in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_every_test_of_a_campaign_is_checked_before_the_first_runs(tmp_path):
     """Before: the first test ran, then the second's bad setting ended the campaign with exit
     2 and no results.json: what was measured was lost."""
@@ -251,3 +282,48 @@ def test_paths_and_values_are_printed_literally_not_as_markup(tmp_path):
         done = bench("info", str(path))
         assert done.returncode == 2, done.stderr
         assert str(path) in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("command", "name", "cap", "message"),
+    [
+        (("run", "{path}"), "huge.toml", 1_000_000, "more than the 1 MB a campaign file may be"),
+        (("report", "{dir}"), "results.json", 200_000_000,
+         "more than the 200 MB a results document may be"),
+    ],
+)  # fmt: skip
+def test_an_input_file_too_large_to_be_one_is_refused_with_its_size(
+    command, name, cap, message, tmp_path
+):
+    """Before: any file was read whole, whatever its size (issue 10: caps on file sizes)."""
+    path = tmp_path / name
+    with open(path, "wb") as handle:  # sparse: its size without the disk space
+        handle.truncate(cap + 1_000_000)
+    args = [a.format(path=path, dir=tmp_path) for a in command]
+    done = bench(*args)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and str(path) in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and "MemoryError" not in done.stderr
+
+
+def test_a_csv_profile_or_a_parameter_file_too_large_is_refused_with_its_size(tmp_path):
+    from bench.errors import ProfileFormatError
+    from bench.setpoints import CustomProfile
+    from sim_obc.params import ParamsError, load_params
+
+    profile, params = tmp_path / "p.csv", tmp_path / "params.toml"
+    for path, size in ((profile, 201_000_000), (params, 2_000_000)):
+        with open(path, "wb") as handle:
+            handle.truncate(size)
+    with pytest.raises(ProfileFormatError, match=r"p\.csv: 201\.0 MB, more than the 200 MB"):
+        CustomProfile.from_csv(profile)
+    with pytest.raises(ParamsError, match=r"2\.0 MB, more than the 1 MB a parameter file"):
+        load_params(params)
+
+
+def test_a_campaign_from_a_device_or_a_pipe_is_read_up_to_its_cap():
+    """A size of 0 (a device, a pipe) is no promise: /dev/zero as a campaign file is refused
+    at the cap, not read for ever."""
+    done = bench("run", "/dev/zero")
+    assert done.returncode == 2, done.stderr
+    assert "/dev/zero: more than the 1 MB a campaign file may be" in done.stderr, done.stderr

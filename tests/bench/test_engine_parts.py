@@ -262,18 +262,22 @@ def test_the_clock_estimate_is_taken_whole_while_the_reader_adds_frames():
     broadcast together") when a pair was half added between the two copies."""
     clock = ClockEstimator(tick_rate_hz=2000)
     stop = threading.Event()
+    added = threading.Event()  # enough pairs for an estimate (a starved reader may be slow)
 
     def reader() -> None:
         tick, host_ns = 0, 1_700_000_000_000_000_000
         while not stop.is_set():
             clock.add(tick, host_ns)
             tick, host_ns = tick + 4, host_ns + 2_000_000
+            if tick == 4 * 100:
+                added.set()
 
     thread = threading.Thread(target=reader)
     interval = sys.getswitchinterval()
     sys.setswitchinterval(1e-6)  # the threads interleave as finely as CPython lets them
     thread.start()
     try:
+        assert added.wait(30.0), "the reader added no pairs"
         estimates = [clock.estimate() for _ in range(100)]
     finally:
         stop.set()
@@ -281,3 +285,24 @@ def test_the_clock_estimate_is_taken_whole_while_the_reader_adds_frames():
         sys.setswitchinterval(interval)
     drifts = [e["clock_drift_ppm"] for e in estimates if e["clock_drift_ppm"] is not None]
     assert drifts and all(abs(d) < 1.0 for d in drifts)  # host and OBC at the same rate
+
+
+def test_no_room_for_the_telemetry_ring_is_named_and_leaves_no_file(monkeypatch, tmp_path):
+    """A full /dev/shm (or a file size limit) was `error: [Errno 27] File too large`, exit 2,
+    with the ring file left behind."""
+    import errno
+    import os
+
+    from bench.engine import ring
+    from bench.errors import EngineError
+
+    monkeypatch.setattr(ring.os, "access", lambda *_: False)  # the ring in the temp folder
+    monkeypatch.setattr(ring.tempfile, "gettempdir", lambda: str(tmp_path))
+
+    def no_space(fd: int, offset: int, size: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(ring.os, "posix_fallocate", no_space)
+    with pytest.raises(EngineError, match=r"telemetry ring \(9\.6 MB\) in .*No space left"):
+        ring.create_ring_file()
+    assert list(tmp_path.iterdir()) == []

@@ -17,7 +17,8 @@ import pytest
 import scipy.io
 
 import protocol as p
-from bench.sessionfile.reader import read_session
+from bench.sessionfile.reader import read_session, session_info
+from bench.sessionfile.summary import recorded_tally
 
 pytestmark = pytest.mark.e2e
 
@@ -188,6 +189,11 @@ def test_reconnect_after_the_emulator_restarts_mid_recording(sim_obc, tmp_path):
     assert np.diff(host_s).max() >= 0.4  # the outage is in the data, not papered over
     assert host_s[-1] - host_s[0] >= 4.0
     assert second.process.poll() is None
+    # bench info from the writer's tally says what a full read says, the restart included
+    assert recorded_tally(session.metadata) is not None
+    info = session_info(out / "session.mcap")
+    assert info == session_info(out / "session.mcap", from_summary=False)
+    assert any("went back" in gap["reason"] for gap in info["gaps"]), info["gaps"]
 
 
 def test_a_recording_whose_obc_is_gone_for_good_gives_up_and_keeps_the_file(sim_obc, tmp_path):
@@ -390,3 +396,37 @@ def test_a_full_rate_test_is_analysed_at_the_rate_recorded(tmp_path):
     telemetry = read_session(out / "session.mcap").telemetry()
     during = telemetry.between_ticks(run["start_tick"], run["end_tick"])
     assert (np.diff(during.tick) == 1).all()
+
+
+def test_a_full_disk_stops_bench_record_and_keeps_what_reached_the_disk(tmp_path):
+    """Issue 10, cause 9: a full disk was reported but the run went on and printed "recorded
+    30 s". Once recording, the link engine (which writes the session) may write its file only
+    300 kB further (RLIMIT_FSIZE set on it with prlimit; its writes then fail with EFBIG, as on
+    a full disk): `bench record` stops, says how far it got and why, and the session holds
+    what was written."""
+    import resource
+
+    out = tmp_path / "full"
+    recording = subprocess.Popen(
+        [*BENCH, "record", "--duration-s", "3600", "--lockstep", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGXFSZ, signal.SIG_IGN),  # inherited
+    )  # fmt: skip
+    path = out / "session.mcap"
+    try:
+        wait_for_session_bytes(path, 20_000)
+        (engine,) = children_of(recording.pid)
+        limit = path.stat().st_size + 300_000
+        resource.prlimit(engine, resource.RLIMIT_FSIZE, (limit, limit))
+        stdout, stderr = recording.communicate(timeout=120)
+    finally:
+        if recording.poll() is None:
+            recording.kill()
+            recording.communicate(timeout=10)
+    assert recording.returncode == 2, stdout + stderr  # a RecordingError, as for --out
+    assert "the recording stopped after" in stderr and "of OBC time" in stderr, stderr
+    assert "File too large" in stderr and str(path) in stderr, stderr
+    assert "recorded 3600 s" not in stdout + stderr
+    assert path.stat().st_size <= limit
+    session = read_session(path)  # what reached the disk is still readable
+    assert len(session.telemetry()) > 500

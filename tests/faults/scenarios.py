@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import protocol as p
-from bench.sessionfile.reader import read_session
+from bench.sessionfile.reader import read_session, session_info
 
 BENCH = [sys.executable, "-m", "bench.cli"]
 SIM_OBC = [sys.executable, "-m", "sim_obc.cli", "--pty"]
@@ -240,6 +240,7 @@ class CablePull:
     outage_s: float  # how long the port was gone (the emulator's reopen pause)
     reconnect_s: float  # from the port's return to the bench's link_back
     gap_marked_s: float  # the longest gap the session shows (OBC clock)
+    info_agrees: bool  # bench info from the writer's tally equals a full read
 
 
 def cable_pull_mid_run(workdir: Path, *, pull_at_s: float = 5.0) -> CablePull:
@@ -269,7 +270,9 @@ def cable_pull_mid_run(workdir: Path, *, pull_at_s: float = 5.0) -> CablePull:
     assert telemetry.host_time_ns is not None
     after = np.flatnonzero(telemetry.host_time_ns > back.host_time_ns)
     passed, stopped_by = _test_outcome(out / "results.json")
+    path = out / "session.mcap"
     return CablePull(
+        info_agrees=session_info(path) == session_info(path, from_summary=False),
         exit_code=done.returncode,
         stderr=done.stderr,
         test_passed=passed,

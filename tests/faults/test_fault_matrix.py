@@ -49,14 +49,15 @@ def test_a_frozen_bench_is_disarmed_by_the_watchdog_and_the_test_stopped(tmp_pat
 
 def test_a_cable_pull_mid_run_trips_the_watchdog_stops_the_test_and_reconnects(tmp_path):
     pull = cable_pull_mid_run(tmp_path)
-    assert pull.watchdog_ms <= WATCHDOG_MS
-    assert pull.state_on_return == p.ObcState.FAULT and pull.current_on_return_a == 0.0
+    assert pull.watchdog_ms <= WATCHDOG_MS, pull
+    assert pull.state_on_return == p.ObcState.FAULT and pull.current_on_return_a == 0.0, pull
     # stopped by the FAULT state or by the NAK of the next setpoint, whichever came first
     assert not pull.test_passed and "FAULT" in pull.stopped_by, pull.stopped_by
     assert pull.exit_code == 1, pull.stderr
     assert "lost" in pull.stderr and "back" in pull.stderr
     assert pull.reconnect_s <= 2.0, pull
     assert pull.outage_s >= 0.4 and pull.gap_marked_s >= 0.4, pull  # the OBC time it lasted
+    assert pull.info_agrees
 
 
 def test_kill_9_of_the_link_engine_at_random_moments_loses_at_most_a_second(tmp_path):

@@ -70,8 +70,10 @@ def test_lockstep_telemetry_is_the_same_whatever_the_host_pacing(sim_obc, obc_cl
     assert len(reference) > 600
     assert {m.tick for m in reference} >= set(range(480, 2480, TICKS_PER_SAMPLE))
     assert all(m.state == p.ObcState.ARMED for m in reference if m.tick >= 480)
-    for trial, lead_ticks in enumerate((150, 80, 190, 40)):
+    reference_bytes = b"".join(m.payload() for m in reference)  # the wire payloads
+    for trial, lead_ticks in enumerate((150, 80, 190, 40, 120, 60, 170)):
         other = run_once(sim_obc, obc_client, random.Random(trial + 1), lead_ticks)
         assert len(other) == len(reference), (trial, lead_ticks)
         different = [(a, b) for a, b in zip(reference, other, strict=True) if a != b]
         assert not different, (lead_ticks, different[:3])
+        assert b"".join(m.payload() for m in other) == reference_bytes  # byte for byte

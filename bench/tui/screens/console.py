@@ -10,7 +10,6 @@ from typing import Any, ClassVar
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal
 from textual.screen import Screen
 from textual.widgets import Footer, RadioSet, Static, TabbedContent, TabPane
 
@@ -161,7 +160,7 @@ class ConsoleScreen(Screen[None]):
                 with Row(id="lower"):
                     with TabbedContent(id="tabs", initial="tab-test"):
                         with TabPane("Test F2", id="tab-test"):
-                            with Horizontal(id="test-pane"):
+                            with Row(id="test-pane"):
                                 yield self.form
                                 yield self.metrics_panel
                         with TabPane("Sweep F3", id="tab-sweep"):
@@ -169,7 +168,7 @@ class ConsoleScreen(Screen[None]):
                         with TabPane("Campaign F4", id="tab-campaign"):
                             yield self.campaign_panel
                         with TabPane("Controller F6", id="tab-controller"):
-                            with Horizontal(id="ctrl-pane"):
+                            with Row(id="ctrl-pane"):
                                 yield self.controller_form
                                 yield self.controller_config
                         with TabPane("Results", id="tab-results"):

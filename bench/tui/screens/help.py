@@ -19,6 +19,7 @@ KEYS: tuple[tuple[str, str], ...] = (
     ("F9", "Reset a latched E-STOP or fault (DISARM); shown only while one is latched"),
     ("F5, Enter", "Start the test / sweep / campaign of the tab shown"),
     ("F2 F3 F4 F6", "the Test, Sweep, Campaign and Controller tabs"),
+    ("Browse…", "on the Campaign tab: pick a campaign file in a file tree (Esc closes it)"),
     ("F7", "pause / resume the trace (nothing is lost: the recording never pauses)"),
     ("← →", "move a paused trace back and forth (when no field has the focus)"),
     ("F8", "the trace's window: 2, 10, 60 s"),
@@ -57,7 +58,7 @@ class HelpScreen(ModalScreen[None]):
         for keys, text in KEYS:
             table.add_row(keys, text)
         with VerticalScroll(id="help"):
-            yield Static(Text("afc-bench: keys", "bold underline"))
+            yield Static(Text("afc-bench help: the keys", "bold underline"))
             yield Static(table)
             yield Static(
                 "No printable key is a global key: typing into a field never triggers one, and "

@@ -11,7 +11,6 @@ from typing import Any
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.containers import Horizontal, Vertical
 from textual.widget import Widget
 from textual.widgets import Button, DataTable, Input, Label, RadioSet, Static
 
@@ -31,6 +30,7 @@ from bench.tui.operations import (
 )
 from bench.tui.screens.pick_file import PickFileScreen, picker_root
 from bench.tui.widgets.choice import Choice
+from bench.tui.widgets.layout import Column, Row
 from bench.tui.widgets.plot import BodePlot
 from bench.tui.widgets.progress import ProgressLine
 
@@ -121,20 +121,20 @@ class TestForm(FieldCheck):
     __test__ = False  # not a pytest test class
 
     def compose(self) -> ComposeResult:
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield Label("wave", classes="form-label")
             yield radio_set("waveform", WAVEFORMS, prefix="wave")
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield Label("ctrl", classes="form-label")
             yield radio_set("controller", CONTROLLERS, prefix="ctrl")
             yield Label("rate", classes="form-label")
             yield radio_set("profile", PROFILE_NAMES, PROFILE_LABELS)
-        with Horizontal(classes="form-row", id="test-fields"):
+        with Row(classes="form-row", id="test-fields"):
             for name in TEST_FIELDS:
                 label, value = TEST_DEFAULTS[name]
                 yield Label(label, classes="form-label", id=f"label-{name}")
                 yield Input(value, id=name, compact=True, classes=f"field-{name}")
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield Button("Start F5", id="start", variant="success", compact=True)
             yield Button("Stop Esc", id="stop", variant="warning", compact=True)
             yield Button("E-STOP F12", id="estop", variant="error", compact=True)
@@ -188,7 +188,7 @@ class SweepForm(FieldCheck):
     message_id = "sweep-message"
 
     def compose(self) -> ComposeResult:
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield Label("freqs Hz", classes="form-label")
             yield Input("0.1:3.0:0.1", id="sweep-freqs", compact=True)
             yield Label("amp deg", classes="form-label")
@@ -197,12 +197,12 @@ class SweepForm(FieldCheck):
             yield Input("2", id="sweep-cycles", compact=True)
             yield Label("settle", classes="form-label")
             yield Input("1", id="sweep-settle", compact=True)
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield Label("ctrl", classes="form-label")
             yield radio_set("sweep-controllers", SWEEP_CONTROLLERS, CONTROLLER_LABELS)
             yield Label("rate", classes="form-label")
             yield radio_set("sweep-profile", PROFILE_NAMES, PROFILE_LABELS)
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield Button("Start F5", id="sweep-start", variant="success", compact=True)
             yield ProgressLine(id="sweep-progress", classes="progress")
             yield Static("", id="sweep-point")
@@ -239,11 +239,11 @@ class ControllerForm(FieldCheck):
     message_id = "ctrl-message"
 
     def compose(self) -> ComposeResult:
-        with Vertical(id="ctrl-fields"):
-            with Horizontal(classes="form-row"):
+        with Column(id="ctrl-fields"):
+            with Row(classes="form-row"):
                 yield Label("controller", classes="form-label wide-label")
                 yield radio_set("ctrl-kind", CONTROLLERS, CONTROLLER_LABELS)
-            with Horizontal(classes="form-row"):
+            with Row(classes="form-row"):
                 yield Label("feedback", classes="form-label wide-label")
                 yield radio_set("feedback", FEEDBACKS)
             for name, label, unit in (
@@ -252,7 +252,7 @@ class ControllerForm(FieldCheck):
                 ("kd", "Kd", "V s/deg"),
                 ("output-limit", "output limit", "V"),
             ):
-                with Horizontal(classes="form-row"):
+                with Row(classes="form-row"):
                     yield Label(label, classes="form-label wide-label")
                     yield Input("", id=name, compact=True)
                     yield Label(unit, classes="form-unit")
@@ -315,17 +315,17 @@ class CampaignPanel(FieldCheck):
     message_id = "campaign-message"
 
     def compose(self) -> ComposeResult:
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield Label("file", classes="form-label")
             yield Input(default_campaign(), id="campaign-path", compact=True)
             yield Button("Load", id="campaign-load", compact=True)
             yield Button("Browse…", id="campaign-browse", compact=True)
             yield Button("Run F5", id="campaign-start", variant="success", compact=True)
-        with Horizontal(classes="form-row"):
+        with Row(classes="form-row"):
             yield ProgressLine(id="campaign-progress", classes="progress")
             yield Static("", id="campaign-now")
         yield Static("", id="campaign-message", classes="message")
-        with Horizontal(id="campaign-tables"):
+        with Row(id="campaign-tables"):
             yield DataTable(id="campaign-tests", cursor_type="row", zebra_stripes=True)
             yield DataTable(id="campaign-limits", cursor_type="row", zebra_stripes=True)
 
