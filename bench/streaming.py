@@ -16,6 +16,7 @@ from __future__ import annotations
 import gc
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -26,6 +27,7 @@ from bench.errors import (
     BenchError,
     CommandRefusedError,
     EStopError,
+    LinkError,
     LinkTimeoutError,
     ObcFaultError,
     ObcRestartedError,
@@ -51,6 +53,13 @@ STALL_LEAD_MARGIN_S = 0.01  # ... when that exceeds the base lead
 # steps by design and are not rate-checked. The fin itself follows at most ~144 deg/s.
 MAX_SETPOINT_RATE_DEG_S = 500.0
 TELEMETRY_TIMEOUT_S = 2.0
+# A link lost meanwhile (a cable pulled and plugged back in; the OBC's own watchdog has disarmed
+# the fin by then) is waited for this long from when the loss is seen, so that the run ends on
+# what the OBC's telemetry says once it is back (a FAULT), not on a timeout of its own; a link
+# that stays down ends the run as a link error after that. The wait is sliced so that a Stop or
+# an E-STOP is seen meanwhile.
+LINK_OUTAGE_WAIT_S = 10.0
+WAIT_SLICE_S = 0.5
 # The end of every run: the fin is ramped back to its rest angle (the torsion bar unloaded) at a
 # rate far below its own limit (~144 deg/s) and the current limit, held there until it settles
 # within the band (or for at most the timeout), and only then disarmed.
@@ -222,23 +231,42 @@ class SetpointStream:
             if until is not None and until():
                 return
             seen_tick = link.reached_tick()  # read once: the reader thread moves it on meanwhile
+            disconnects = link.disconnects
             lead = self.lead.ticks()
             self.max_lead_ticks = max(self.max_lead_ticks, lead)
             horizon = max(seen_tick + lead, ticks[0])
-            while sent < total and ticks[sent] <= horizon:
-                link.send(p.Setpoint(ticks[sent], refs[sent]))
-                self.last_apply_tick, self.last_ref_mdeg = ticks[sent], refs[sent]
-                sent += 1
+            try:
+                while sent < total and ticks[sent] <= horizon:
+                    link.send(p.Setpoint(ticks[sent], refs[sent]))
+                    self.last_apply_tick, self.last_ref_mdeg = ticks[sent], refs[sent]
+                    sent += 1
+            except LinkError as error:
+                # the link went down between the telemetry and this setpoint (a cable pulled):
+                # as in a wait, what the OBC says once it is back ends the run (its watchdog
+                # FAULT); after a blip it was too short to notice, the stream goes on
+                granted = max(seen_tick + 2, (self.last_apply_tick or 0) + 1)  # as already sent
+                try:
+                    self._wait_for_telemetry(
+                        seen_tick, grant_tick=granted, stoppable=stoppable, disconnects=disconnects
+                    )
+                except LinkTimeoutError as timeout:
+                    raise LinkTimeoutError(
+                        f"{error}, and {timeout} after {sent} of {total} setpoints"
+                    ) from error
+                self.check_run()
+                if link.disconnects == disconnects:  # a write that failed on a link still up
+                    raise
+                continue
             self.check_run()
             if progress is not None:
                 progress(sent / total)
             if sent < total:
                 try:
-                    link.wait_for_telemetry(
+                    self._wait_for_telemetry(
                         seen_tick,
-                        TELEMETRY_TIMEOUT_S,
-                        epoch=self.epoch,
                         grant_tick=ticks[sent - 1] + 1,  # what the setpoints sent allow
+                        stoppable=stoppable,
+                        disconnects=disconnects,
                     )
                 except LinkTimeoutError as error:
                     raise LinkTimeoutError(
@@ -252,10 +280,45 @@ class SetpointStream:
             link.send(p.Heartbeat(0, end_tick + 1))
         while link.reached_tick() < end_tick:
             self._check_stop(stoppable)
-            link.wait_for_telemetry(
-                link.reached_tick(), TELEMETRY_TIMEOUT_S, epoch=self.epoch, grant_tick=end_tick + 1
+            self._wait_for_telemetry(
+                link.reached_tick(), grant_tick=end_tick + 1, stoppable=stoppable
             )
             self.check_run()
+
+    def _wait_for_telemetry(
+        self, after_tick: int, *, grant_tick: int, stoppable: bool, disconnects: int | None = None
+    ) -> None:
+        """Wait for telemetry past ``after_tick``: TELEMETRY_TIMEOUT_S, or LINK_OUTAGE_WAIT_S
+        from when the link was seen lost (since ``disconnects`` was the link's count, default
+        now: it is being reconnected, or is back and handshaking). LinkTimeoutError when
+        neither comes."""
+        link = self.link
+        if disconnects is None:
+            disconnects = link.disconnects
+        deadline = time.monotonic() + TELEMETRY_TIMEOUT_S
+        outage_deadline: float | None = None
+        while True:
+            slice_s = max(0.0, min(WAIT_SLICE_S, deadline - time.monotonic()))
+            try:
+                link.wait_for_telemetry(
+                    after_tick, slice_s, epoch=self.epoch, grant_tick=grant_tick
+                )
+                return
+            except LinkTimeoutError as error:
+                now = time.monotonic()
+                if outage_deadline is None and (
+                    not link.connected or link.disconnects != disconnects
+                ):
+                    outage_deadline = now + LINK_OUTAGE_WAIT_S
+                    deadline = max(deadline, outage_deadline)
+                if now >= deadline:
+                    if outage_deadline is not None:
+                        raise LinkTimeoutError(
+                            f"{error}; the link was lost and its telemetry not back within "
+                            f"{LINK_OUTAGE_WAIT_S:g} s"
+                        ) from error
+                    raise
+            self._check_stop(stoppable)
 
     def stream_waveform(
         self,

@@ -23,6 +23,7 @@ from sim_obc.fit import add_fit_parser, run_fit
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params, ParamsError, load_params
 from sim_obc.serve import (
+    RECONNECT_PAUSE_S,
     FaultInjection,
     LineFaults,
     PtyTransport,
@@ -215,6 +216,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="close the pty after S s of OBC time and reopen it (new path; --link follows)",
     )
     faults.add_argument(
+        "--outage-s",
+        type=float,
+        default=RECONNECT_PAUSE_S,
+        metavar="S",
+        help=f"with --disconnect-after: reopen it S s later (default {RECONNECT_PAUSE_S:g})",
+    )
+    faults.add_argument(
         "--reset-after",
         type=float,
         default=None,
@@ -279,6 +287,7 @@ def main(argv: list[str] | None = None) -> int:
             stall_ms=args.stall_ms,
             stall_at_s=args.stall_at_s,
             disconnect_after_s=args.disconnect_after,
+            outage_s=args.outage_s,
             reset_after_s=args.reset_after,
             from_first_arm=args.faults_after_arm,
             seed=params.seed + 1,

@@ -34,6 +34,7 @@ LOCKSTEP_CHUNK_TICKS = 200  # ticks run between two looks at the input, in locks
 OVERRUN_LAG_TICKS = 20  # real time: a catch-up larger than this (10 ms) counts as an overrun
 IDLE_POLL_S = 0.05
 RECONNECT_PAUSE_S = 0.5
+MAX_OUTAGE_S = 3600.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +48,7 @@ class FaultInjection:
     stall_ms: int = 0  # the OBC goes silent once for this long (frames discarded) ...
     stall_at_s: float = 1.0  # ... starting at this OBC time
     disconnect_after_s: float | None = None  # close the pty at this OBC time, then reopen it
+    outage_s: float = RECONNECT_PAUSE_S  # ... this long (host time) after closing it
     reset_after_s: float | None = None  # the OBC resets at this OBC time (the pty stays open)
     # the two above count from the first ARM instead of boot: a fault at a known moment of the
     # first test, however long the host takes to start it
@@ -62,6 +64,10 @@ class FaultInjection:
             raise ValueError(f"--stall-ms must be >= 0, got {self.stall_ms}")
         if self.disconnect_after_s is not None and self.disconnect_after_s <= 0:
             raise ValueError(f"--disconnect-after must be > 0 s, got {self.disconnect_after_s}")
+        if not 0 < self.outage_s <= MAX_OUTAGE_S:
+            raise ValueError(
+                f"--outage-s must be within (0, {MAX_OUTAGE_S:g}] s, got {self.outage_s}"
+            )
         if self.reset_after_s is not None and self.reset_after_s <= 0:
             raise ValueError(f"--reset-after must be > 0 s, got {self.reset_after_s}")
 
@@ -136,11 +142,11 @@ class PtyTransport:
             except OSError:
                 pass
 
-    def reopen(self) -> None:
+    def reopen(self, pause_s: float = RECONNECT_PAUSE_S) -> None:
         """Simulate a cable pull and re-plug: the old device disappears, a new one (and the
-        link, if any) appears."""
+        link, if any) appears ``pause_s`` later."""
         self.close()
-        time.sleep(RECONNECT_PAUSE_S)
+        time.sleep(pause_s)
         self._open()
 
 
@@ -276,10 +282,10 @@ class TcpTransport:
         except OSError:
             pass
 
-    def reopen(self) -> None:
+    def reopen(self, pause_s: float = RECONNECT_PAUSE_S) -> None:
         """A cable pull: the client's connection is closed; the next one is served."""
         self._drop_client()
-        time.sleep(RECONNECT_PAUSE_S)
+        time.sleep(pause_s)
 
 
 @dataclass
@@ -491,7 +497,7 @@ def serve(
                 t0, tick0 = time.monotonic(), firmware.tick
             if disconnect_tick is not None and firmware.tick >= disconnect_tick:
                 disconnect_tick = None
-                transport.reopen()
+                transport.reopen(faults.outage_s if faults is not None else RECONNECT_PAUSE_S)
                 if not lockstep:
                     # the OBC's clock ran on while the port was gone (its watchdog fires), and
                     # what it sent meanwhile went nowhere

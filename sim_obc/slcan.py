@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from protocol import can
-from sim_obc.serve import PtyTransport
+from sim_obc.serve import RECONNECT_PAUSE_S, PtyTransport
 
 #: Lawicel ``Sn`` -> bit/s (``S9``: 83.3 kbit/s, as CANable firmwares)
 SLCAN_BITRATES = {
@@ -154,9 +154,9 @@ class SlcanPtyTransport:
     def close(self) -> None:
         self._pty.close()
 
-    def reopen(self) -> None:
+    def reopen(self, pause_s: float = RECONNECT_PAUSE_S) -> None:
         """The adapter unplugged and plugged in again: a new pty, the adapter powered up."""
-        self._pty.reopen()
+        self._pty.reopen(pause_s)
         self._reset_adapter()
 
     # ---------------------------------------------------------------- Lawicel commands

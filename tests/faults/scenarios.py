@@ -243,15 +243,18 @@ class CablePull:
     info_agrees: bool  # bench info from the writer's tally equals a full read
 
 
-def cable_pull_mid_run(workdir: Path, *, pull_at_s: float = 5.0) -> CablePull:
-    """The emulator's pty closed and reopened (a USB cable pulled and plugged in) while a
-    real-time sine test runs: its clock runs on, its watchdog trips, and what it sent while
-    the port was gone is lost (the FAULT frame too: the emulator's fault log says when)."""
+def cable_pull_mid_run(
+    workdir: Path, *, pull_at_s: float = 5.0, outage_s: float = 0.5
+) -> CablePull:
+    """The emulator's pty closed and reopened ``outage_s`` later (a USB cable pulled and
+    plugged in) while a real-time sine test runs: its clock runs on, its watchdog trips, and
+    what it sent while the port was gone is lost (the FAULT frame too: the emulator's fault
+    log says when)."""
     fault_log = workdir / "pulled-faults.json"
     obc = Emulator(
         workdir / "pulled-obc",
         *("--disconnect-after", str(pull_at_s), "--faults-after-arm"),  # into the test
-        *("--fault-log", str(fault_log)),
+        *("--outage-s", str(outage_s), "--fault-log", str(fault_log)),
     )
     out = workdir / "pulled"
     try:
@@ -264,7 +267,10 @@ def cable_pull_mid_run(workdir: Path, *, pull_at_s: float = 5.0) -> CablePull:
     lost, back = events.get("link_lost"), events.get("link_back")
     returned = [t for t, line in obc.announced if line.startswith("reconnected")]
     if lost is None or back is None or not returned:
-        raise AssertionError(f"no outage seen: events {sorted(events)}, announced {obc.announced}")
+        raise AssertionError(
+            f"no outage seen: events {sorted(events)}, announced {obc.announced}, "
+            f"bench exit {done.returncode}: {done.stderr}"
+        )
     watchdog = [f for f in json.loads(fault_log.read_text())["obc_faults"] if f[1] == 1]
     telemetry = session.telemetry()
     assert telemetry.host_time_ns is not None
@@ -397,7 +403,7 @@ class Soak:
     client_rss_growth_mb: float  # the bench command (client) process
     engine_rss_growth_mb: float  # the link engine (port, recorder)
     rss_samples: int
-    engine_rss_mb: tuple[tuple[float, float], ...] = ()  # (wall s, MB) every half second
+    engine_rss_mb: tuple[tuple[float, float], ...] = ()  # (wall s, MB), RSS_SAMPLE_PERIOD_S apart
 
     @property
     def rss_growth_mb(self) -> float:
@@ -413,6 +419,11 @@ def rss_bytes(pid: int) -> int | None:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) * 1024
     return None
+
+
+# 10 a second: a fast machine runs CI's 120 s lockstep soak in 5 s of wall time, and the growth
+# figure needs samples in its first and last fifths
+RSS_SAMPLE_PERIOD_S = 0.1
 
 
 def _growth_mb(samples: list[tuple[float, int]], warm_s: float, wall_s: float) -> float:
@@ -437,7 +448,7 @@ def _tests_written(results: Path) -> int:
 def soak(workdir: Path, *, duration_s: float = 3600.0, test_s: int = 60) -> Soak:
     """``duration_s`` of OBC time in lockstep: sine tests of ``test_s`` back to back in one
     session (a campaign's repetitions), setpoints streamed and everything recorded; the
-    resident memory of the bench and of its link engine sampled twice a second."""
+    resident memory of the bench and of its link engine sampled every RSS_SAMPLE_PERIOD_S."""
     tests = max(1, round(duration_s / test_s))
     campaign = workdir / "soak.toml"
     campaign.write_text(
@@ -467,7 +478,7 @@ def soak(workdir: Path, *, duration_s: float = 3600.0, test_s: int = 60) -> Soak
                     samples[name].append((time.monotonic() - started, rss))
             if warm_s == float("inf") and _tests_written(out / "results.json") >= warm_tests:
                 warm_s = time.monotonic() - started
-            time.sleep(0.5)
+            time.sleep(RSS_SAMPLE_PERIOD_S)
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()

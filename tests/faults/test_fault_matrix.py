@@ -47,8 +47,12 @@ def test_a_frozen_bench_is_disarmed_by_the_watchdog_and_the_test_stopped(tmp_pat
     assert trip.state_after == p.ObcState.DISARMED  # the bench disarmed after the fault
 
 
-def test_a_cable_pull_mid_run_trips_the_watchdog_stops_the_test_and_reconnects(tmp_path):
-    pull = cable_pull_mid_run(tmp_path)
+@pytest.mark.parametrize("outage_s", [0.5, 3.0])
+def test_a_cable_pull_mid_run_trips_the_watchdog_stops_the_test_and_reconnects(tmp_path, outage_s):
+    """Plugged back in at once, or after longer than the 2 s the stream waits for telemetry
+    (as on a loaded machine, where the emulator's reopen was seen to take that long): the run
+    waits for the link and ends on what the OBC says once back, its FAULT, not on a timeout."""
+    pull = cable_pull_mid_run(tmp_path, outage_s=outage_s)
     assert pull.watchdog_ms <= WATCHDOG_MS, pull
     assert pull.state_on_return == p.ObcState.FAULT and pull.current_on_return_a == 0.0, pull
     # stopped by the FAULT state or by the NAK of the next setpoint, whichever came first
@@ -56,7 +60,8 @@ def test_a_cable_pull_mid_run_trips_the_watchdog_stops_the_test_and_reconnects(t
     assert pull.exit_code == 1, pull.stderr
     assert "lost" in pull.stderr and "back" in pull.stderr
     assert pull.reconnect_s <= 2.0, pull
-    assert pull.outage_s >= 0.4 and pull.gap_marked_s >= 0.4, pull  # the OBC time it lasted
+    # the OBC time it lasted
+    assert pull.outage_s >= outage_s - 0.1 and pull.gap_marked_s >= outage_s - 0.1, pull
     assert pull.info_agrees
 
 

@@ -4,6 +4,8 @@ log does not name."""
 
 from __future__ import annotations
 
+import pytest
+
 import protocol as p
 from sim_obc.serve import FaultInjection, LineFaults, _FaultyInput, _FaultyOutput
 
@@ -62,3 +64,19 @@ def test_a_stall_and_dropped_frames_are_logged_as_dropped():
 
 def _seq(frame: bytes) -> int:
     return int.from_bytes(frame[4:6], "little")
+
+
+@pytest.mark.parametrize(
+    ("settings", "named"),
+    [
+        ({"drop_rate": 1.5}, "--drop-rate"),
+        ({"stall_ms": -1}, "--stall-ms"),
+        ({"disconnect_after_s": 0.0}, "--disconnect-after"),
+        ({"disconnect_after_s": 5.0, "outage_s": 0.0}, "--outage-s"),
+        ({"disconnect_after_s": 5.0, "outage_s": 1e9}, "--outage-s"),
+        ({"reset_after_s": -2.0}, "--reset-after"),
+    ],
+)
+def test_a_fault_setting_out_of_range_is_refused_naming_its_option(settings, named):
+    with pytest.raises(ValueError, match=named):
+        FaultInjection(**settings)

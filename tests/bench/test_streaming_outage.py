@@ -1,0 +1,134 @@
+"""A setpoint stream whose link is lost mid-run (a cable pulled): it waits for the link to come
+back and ends on what the OBC says then (the watchdog's FAULT), whether the loss is seen in a
+wait for telemetry or by a setpoint that cannot be written; it never ends on a timeout of its
+own while the link is being reconnected, and a Stop is still seen meanwhile.
+
+The link is scripted (the calls ``SetpointStream`` makes, with the reader's bookkeeping), so the
+moment of the loss is exact; the end-to-end case is ``tests/faults`` (the emulator's cable pull).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+import protocol as p
+from bench.errors import LinkError, LinkTimeoutError, ObcFaultError, TestStopped
+from bench.streaming import LeadPolicy, SetpointStream, StopRequest
+
+TICKS_PER_SAMPLE = 4
+
+
+class ScriptedLink:
+    """A real-time OBC at 2 kHz whose telemetry advances ``step`` ticks per wait; after
+    ``lose_after_sends`` setpoints the link goes down (the next send raises, as Link.send does)
+    and comes back ``outage_s`` later with the OBC in ``state_after``."""
+
+    lockstep = False
+
+    def __init__(self, *, lose_after_sends: int, outage_s: float, state_after: int) -> None:
+        self.ident = p.Ident(*[0] * len(p.Ident._fields))._replace(
+            tick_rate_hz=2000, telemetry_rate_hz=500
+        )
+        self.epoch = 0
+        self.nak_log: list = []
+        self.faults: list = []
+        self.state = p.ObcState.ARMED
+        self.config_report = None
+        self.connected = True
+        self.disconnects = 0
+        self.last_tick = 0
+        self.latest_obc_tick = 0
+        self.sent: list[p.Setpoint] = []
+        self._cond = threading.Condition()
+        self._lose_after = lose_after_sends
+        self._outage_s = outage_s
+        self._state_after = state_after
+
+    def reached_tick(self) -> int:
+        return self.last_tick
+
+    def send(self, msg) -> int:
+        if not self.connected:
+            raise LinkError("link to /dev/fake is down")
+        if len(self.sent) == self._lose_after and not self.disconnects:  # lost once
+            self._lose()
+            raise LinkError("write to /dev/fake failed: [Errno 5] Input/output error")
+        self.sent.append(msg)
+        return len(self.sent)
+
+    def _lose(self) -> None:
+        self.connected = False
+        self.disconnects += 1
+
+        def back() -> None:
+            time.sleep(self._outage_s)
+            with self._cond:
+                self.connected = True
+                self.state = self._state_after
+                self.last_tick += int(self._outage_s * 2000)
+                self._cond.notify_all()
+
+        threading.Thread(target=back, daemon=True).start()
+
+    def wait_for_telemetry(self, after_tick, timeout_s, *, epoch=None, grant_tick=None) -> int:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                if self.connected:  # telemetry flows while the link is up
+                    self.last_tick = max(self.last_tick, after_tick + TICKS_PER_SAMPLE)
+                if self.last_tick > after_tick:
+                    return self.last_tick
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise LinkTimeoutError(
+                        f"telemetry stopped at tick {self.last_tick} (waiting for {after_tick + 1})"
+                    )
+                self._cond.wait(min(remaining, 0.05))
+
+
+def stream_of(link: ScriptedLink, stop: StopRequest | None = None) -> SetpointStream:
+    return SetpointStream(link, LeadPolicy(200), stop)  # type: ignore[arg-type]
+
+
+def setpoints(count: int) -> tuple[list[int], list[int]]:
+    return [200 + TICKS_PER_SAMPLE * i for i in range(count)], [1000] * count
+
+
+def test_a_setpoint_that_cannot_be_written_waits_for_the_link_and_ends_on_the_obc_fault():
+    """Longer than the 2 s telemetry timeout: the run ends on the FAULT seen once the link is
+    back, not as a link error."""
+    link = ScriptedLink(lose_after_sends=120, outage_s=2.6, state_after=p.ObcState.FAULT)
+    started = time.monotonic()
+    with pytest.raises(ObcFaultError, match="FAULT"):
+        stream_of(link).send(*setpoints(500))
+    assert time.monotonic() - started >= 2.5
+    assert len(link.sent) == 120
+
+
+def test_after_a_blip_too_short_for_the_watchdog_the_stream_goes_on_and_sends_every_setpoint():
+    link = ScriptedLink(lose_after_sends=120, outage_s=0.05, state_after=p.ObcState.ARMED)
+    ticks, refs = setpoints(300)
+    stream_of(link).send(ticks, refs)
+    assert [s.apply_tick for s in link.sent] == ticks  # the one that failed sent again, in order
+
+
+def test_a_link_that_stays_down_ends_the_run_as_a_link_error_after_the_outage_wait(monkeypatch):
+    monkeypatch.setattr("bench.streaming.LINK_OUTAGE_WAIT_S", 1.0)
+    link = ScriptedLink(lose_after_sends=120, outage_s=3600.0, state_after=p.ObcState.FAULT)
+    started = time.monotonic()
+    with pytest.raises(LinkTimeoutError, match="not back within 1 s"):
+        stream_of(link).send(*setpoints(500))
+    assert 0.9 <= time.monotonic() - started < 3.0
+
+
+def test_a_stop_is_seen_while_the_stream_waits_for_a_lost_link():
+    stop = StopRequest()
+    link = ScriptedLink(lose_after_sends=120, outage_s=3600.0, state_after=p.ObcState.FAULT)
+    threading.Timer(0.3, stop.stop, args=("Stop pressed",)).start()
+    started = time.monotonic()
+    with pytest.raises(TestStopped, match="Stop pressed"):
+        stream_of(link, stop).send(*setpoints(500))
+    assert time.monotonic() - started < 1.5  # within a wait slice of the Stop
