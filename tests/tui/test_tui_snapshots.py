@@ -260,7 +260,10 @@ def test_the_start_up_heap_is_out_of_the_collectors_sight_while_the_console_runs
     async def scenario() -> None:
         app = SnapshotApp()
         async with app.run_test(size=(80, 24)) as pilot:
-            await pilot.pause(0.3)
+            for _ in range(100):  # frozen after the first refresh once connected (later when busy)
+                if app._frozen:
+                    break
+                await pilot.pause(0.1)
             assert gc.get_freeze_count() > 10_000  # the widget tree, styles, modules
             await app.action_quit()
         assert gc.get_freeze_count() == 0  # collectable again once the app has ended
