@@ -238,36 +238,3 @@ def test_the_file_picker_opens_at_the_fields_folder_else_campaigns_else_here(tmp
     assert picker_root("nowhere/x.toml") == tmp_path.resolve() / "campaigns"
     (tmp_path / "mine").mkdir()
     assert picker_root(str(tmp_path / "mine" / "x.toml")) == tmp_path.resolve() / "mine"
-
-
-def test_the_live_numbers_change_at_most_five_times_a_second_but_a_new_flag_shows_at_once(
-    monkeypatch,
-):
-    from bench.tui.live import LiveSample
-    from bench.tui.widgets.panels import LivePanel
-
-    clock = [100.0]
-    monkeypatch.setattr("bench.tui.widgets.panels.time.monotonic", lambda: clock[0])
-
-    def sample(tick: int, pot_deg: float, flags: int = 0) -> LiveSample:
-        return LiveSample(tick, tick / 2000, p.ObcState.ARMED, 1.0, pot_deg, pot_deg, 0, 0.1,
-                          0.5, 0.2, flags)  # fmt: skip
-
-    panel = LivePanel()
-    shown = lambda: panel._text.plain  # noqa: E731
-    panel.show(sample(4, 1.234), compact=False)
-    assert "+1.234 deg" in shown()
-    clock[0] += 0.05  # the next poll: a new sample, not shown yet
-    panel.show(sample(104, 2.345), compact=False)
-    assert "+1.234 deg" in shown()
-    clock[0] += 0.05  # a flag raised: shown at once, with the newest numbers
-    panel.show(sample(204, 3.456, flags=0x01), compact=False)
-    assert "+3.456 deg" in shown() and "+2.345" not in shown()
-    clock[0] += 0.05
-    panel.show(sample(304, 4.567, flags=0x01), compact=False)
-    assert "+3.456 deg" in shown()
-    clock[0] += 0.2  # the period is over: the next poll shows the newest sample
-    panel.show(sample(704, 5.678, flags=0x01), compact=False)
-    assert "+5.678 deg" in shown()
-    panel.show(sample(704, 5.678, flags=0x01), compact=True)  # a new layout: at once
-    assert "pot +5.68" in shown()

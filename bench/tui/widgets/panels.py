@@ -115,30 +115,15 @@ class TextPanel(KeepsLines, Widget):
 
 
 class LivePanel(TextPanel):
-    """The latest sample: reference, fin angle (pot and encoder side), load, output, current.
+    """The latest sample: reference, fin angle (pot and encoder side), load, output, current."""
 
-    Numbers change at most every NUMBERS_PERIOD_S (a figure that changes 20 times a second
-    cannot be read, and redrawing the panel at the poll rate cost about a tenth of the UI's
-    CPU during a run); a change of the flags or of the layout is shown at once."""
-
-    NUMBERS_PERIOD_S = 0.2
     _shown: tuple[Any, ...] = ()
-    _shown_at = 0.0
 
     def show(self, sample: LiveSample | None, *, compact: bool) -> None:
         key = (sample, compact)
         if key == self._shown:
             return
-        now = time.monotonic()
-        shown = self._shown[0] if self._shown else None
-        if (
-            sample is not None
-            and shown is not None
-            and (sample.flags, compact) == (shown.flags, self._shown[1])
-            and now - self._shown_at < self.NUMBERS_PERIOD_S
-        ):
-            return  # the next poll shows the newest sample
-        self._shown, self._shown_at = key, now
+        self._shown = key
         if sample is None:
             self.update("waiting for telemetry…", layout=False)
             return
