@@ -174,6 +174,7 @@ class SetpointStream:
         self.tick_rate_hz = ident.tick_rate_hz
         self.ticks_per_sample = ident.tick_rate_hz // ident.telemetry_rate_hz
         self.epoch = link.epoch
+        self.disconnects_seen = link.disconnects  # link losses this stream has dealt with
         self.naks_before = len(link.nak_log)
         self.faults_before = len(link.faults)
         self.last_apply_tick: int | None = None
@@ -231,7 +232,6 @@ class SetpointStream:
             if until is not None and until():
                 return
             seen_tick = link.reached_tick()  # read once: the reader thread moves it on meanwhile
-            disconnects = link.disconnects
             lead = self.lead.ticks()
             self.max_lead_ticks = max(self.max_lead_ticks, lead)
             horizon = max(seen_tick + lead, ticks[0])
@@ -242,21 +242,18 @@ class SetpointStream:
                     sent += 1
             except LinkError as error:
                 # the link went down between the telemetry and this setpoint (a cable pulled):
-                # as in a wait, what the OBC says once it is back ends the run (its watchdog
-                # FAULT); after a blip it was too short to notice, the stream goes on
+                # as in a wait, what the OBC says once it is back decides (_wait_for_telemetry)
+                losses_before = self.disconnects_seen
                 granted = max(seen_tick + 2, (self.last_apply_tick or 0) + 1)  # as already sent
                 try:
-                    self._wait_for_telemetry(
-                        seen_tick, grant_tick=granted, stoppable=stoppable, disconnects=disconnects
-                    )
+                    self._wait_for_telemetry(seen_tick, grant_tick=granted, stoppable=stoppable)
                 except LinkTimeoutError as timeout:
                     raise LinkTimeoutError(
                         f"{error}, and {timeout} after {sent} of {total} setpoints"
                     ) from error
-                self.check_run()
-                if link.disconnects == disconnects:  # a write that failed on a link still up
-                    raise
-                continue
+                if self.disconnects_seen == losses_before:
+                    raise  # a write that failed on a link that stayed up
+                continue  # lockstep: the OBC waited (in real time _after_outage raised)
             self.check_run()
             if progress is not None:
                 progress(sent / total)
@@ -266,7 +263,6 @@ class SetpointStream:
                         seen_tick,
                         grant_tick=ticks[sent - 1] + 1,  # what the setpoints sent allow
                         stoppable=stoppable,
-                        disconnects=disconnects,
                     )
                 except LinkTimeoutError as error:
                     raise LinkTimeoutError(
@@ -285,16 +281,17 @@ class SetpointStream:
             )
             self.check_run()
 
-    def _wait_for_telemetry(
-        self, after_tick: int, *, grant_tick: int, stoppable: bool, disconnects: int | None = None
-    ) -> None:
-        """Wait for telemetry past ``after_tick``: TELEMETRY_TIMEOUT_S, or LINK_OUTAGE_WAIT_S
-        from when the link was seen lost (since ``disconnects`` was the link's count, default
-        now: it is being reconnected, or is back and handshaking). LinkTimeoutError when
-        neither comes."""
+    def _link_lost(self) -> bool:
+        """Whether the link is down or was lost since this stream last dealt with a loss."""
         link = self.link
-        if disconnects is None:
-            disconnects = link.disconnects
+        return not link.connected or link.disconnects != self.disconnects_seen
+
+    def _wait_for_telemetry(self, after_tick: int, *, grant_tick: int, stoppable: bool) -> None:
+        """Wait for telemetry past ``after_tick``: TELEMETRY_TIMEOUT_S, or LINK_OUTAGE_WAIT_S
+        from when the link is seen lost (it is being reconnected, or is back and handshaking).
+        LinkTimeoutError when neither comes. Telemetry after a loss is checked before anything
+        more is sent (``_after_outage``)."""
+        link = self.link
         deadline = time.monotonic() + TELEMETRY_TIMEOUT_S
         outage_deadline: float | None = None
         while True:
@@ -303,12 +300,10 @@ class SetpointStream:
                 link.wait_for_telemetry(
                     after_tick, slice_s, epoch=self.epoch, grant_tick=grant_tick
                 )
-                return
+                break
             except LinkTimeoutError as error:
                 now = time.monotonic()
-                if outage_deadline is None and (
-                    not link.connected or link.disconnects != disconnects
-                ):
+                if outage_deadline is None and link.reconnect_enabled and self._link_lost():
                     outage_deadline = now + LINK_OUTAGE_WAIT_S
                     deadline = max(deadline, outage_deadline)
                 if now >= deadline:
@@ -319,6 +314,23 @@ class SetpointStream:
                         ) from error
                     raise
             self._check_stop(stoppable)
+        if link.disconnects != self.disconnects_seen:
+            self._after_outage()
+
+    def _after_outage(self) -> None:
+        """The link is back after a loss: the OBC's state decides (its watchdog FAULT, a
+        restart: ``check_run`` raises). A lockstep OBC did not run meanwhile, so the stream goes
+        on; one in real time that is still armed ran on without setpoints, and those it missed
+        are never replayed (they would reach it as a burst of steps): the run is stopped, the
+        fin then returned to rest as after any run."""
+        link = self.link
+        self.disconnects_seen = link.disconnects
+        self.check_run()
+        if not link.lockstep:
+            raise LinkError(
+                f"the link to {link.port} was lost during the test and the OBC stayed armed; "
+                "the setpoints it missed are not replayed: the test is stopped"
+            )
 
     def stream_waveform(
         self,

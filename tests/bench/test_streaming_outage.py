@@ -22,13 +22,18 @@ TICKS_PER_SAMPLE = 4
 
 
 class ScriptedLink:
-    """A real-time OBC at 2 kHz whose telemetry advances ``step`` ticks per wait; after
-    ``lose_after_sends`` setpoints the link goes down (the next send raises, as Link.send does)
-    and comes back ``outage_s`` later with the OBC in ``state_after``."""
+    """An OBC at 2 kHz whose telemetry moves on a sample per wait; after ``lose_after_sends``
+    setpoints the link goes down (the next send raises, as Link.send does) and comes back
+    ``outage_s`` later with the OBC in ``state_after``; in real time its clock ran on meanwhile,
+    in lockstep it did not."""
 
-    lockstep = False
+    port = "/dev/fake"
+    reconnect_enabled = True
 
-    def __init__(self, *, lose_after_sends: int, outage_s: float, state_after: int) -> None:
+    def __init__(
+        self, *, lose_after_sends: int, outage_s: float, state_after: int, lockstep: bool = False
+    ) -> None:
+        self.lockstep = lockstep
         self.ident = p.Ident(*[0] * len(p.Ident._fields))._replace(
             tick_rate_hz=2000, telemetry_rate_hz=500
         )
@@ -68,7 +73,8 @@ class ScriptedLink:
             with self._cond:
                 self.connected = True
                 self.state = self._state_after
-                self.last_tick += int(self._outage_s * 2000)
+                if not self.lockstep:
+                    self.last_tick += int(self._outage_s * 2000)
                 self._cond.notify_all()
 
         threading.Thread(target=back, daemon=True).start()
@@ -108,8 +114,21 @@ def test_a_setpoint_that_cannot_be_written_waits_for_the_link_and_ends_on_the_ob
     assert len(link.sent) == 120
 
 
-def test_after_a_blip_too_short_for_the_watchdog_the_stream_goes_on_and_sends_every_setpoint():
+def test_after_a_blip_too_short_for_the_watchdog_the_missed_setpoints_are_not_replayed():
+    """Real time, the OBC still armed when the link is back: it ran on without setpoints, and
+    those it missed would reach it as a burst of steps; the run stops instead (the fin is then
+    returned to rest as after any run), and nothing is sent after the loss."""
     link = ScriptedLink(lose_after_sends=120, outage_s=0.05, state_after=p.ObcState.ARMED)
+    with pytest.raises(LinkError, match="stayed armed; the setpoints it missed are not replayed"):
+        stream_of(link).send(*setpoints(300))
+    assert len(link.sent) == 120
+
+
+def test_in_lockstep_the_stream_goes_on_after_a_blip_and_sends_every_setpoint():
+    """A lockstep OBC does not run while the link is down: nothing was missed."""
+    link = ScriptedLink(
+        lose_after_sends=120, outage_s=0.05, state_after=p.ObcState.ARMED, lockstep=True
+    )
     ticks, refs = setpoints(300)
     stream_of(link).send(ticks, refs)
     assert [s.apply_tick for s in link.sent] == ticks  # the one that failed sent again, in order
