@@ -321,8 +321,8 @@ class SetpointStream:
         """The link is back after a loss: the OBC's state decides (its watchdog FAULT, a
         restart: ``check_run`` raises). A lockstep OBC did not run meanwhile, so the stream goes
         on; one in real time that is still armed ran on without setpoints, and those it missed
-        are never replayed (they would reach it as a burst of steps): the run is stopped, the
-        fin then returned to rest as after any run."""
+        are never replayed (they would reach it as a burst of steps): the run ends as a link
+        error, and the engine's end of run disarms the OBC where the fin stands."""
         link = self.link
         self.disconnects_seen = link.disconnects
         self.check_run()

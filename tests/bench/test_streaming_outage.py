@@ -116,8 +116,8 @@ def test_a_setpoint_that_cannot_be_written_waits_for_the_link_and_ends_on_the_ob
 
 def test_after_a_blip_too_short_for_the_watchdog_the_missed_setpoints_are_not_replayed():
     """Real time, the OBC still armed when the link is back: it ran on without setpoints, and
-    those it missed would reach it as a burst of steps; the run stops instead (the fin is then
-    returned to rest as after any run), and nothing is sent after the loss."""
+    those it missed would reach it as a burst of steps; the run stops instead (as a link error:
+    the engine's end of run disarms the OBC), and nothing is sent after the loss."""
     link = ScriptedLink(lose_after_sends=120, outage_s=0.05, state_after=p.ObcState.ARMED)
     with pytest.raises(LinkError, match="stayed armed; the setpoints it missed are not replayed"):
         stream_of(link).send(*setpoints(300))
