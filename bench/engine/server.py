@@ -338,6 +338,11 @@ class Engine:
                 sent_ns = time.monotonic_ns()
                 pending = link.send_request(p.EStop(), _answers)
         except BenchError as error:
+            # the latch stands: _on_link_event sends ESTOP again the moment the link is back
+            self._event(
+                "estop_unsent",
+                f"E-STOP not sent ({error}): it goes out as soon as the link is back",
+            )
             self._post(Reply(request.id, error=RemoteError.of(error)))
             self._status_due = True
             return
@@ -354,6 +359,32 @@ class Engine:
                 self._post(Reply(request.id, error=RemoteError.of(error)))
 
         threading.Thread(target=await_ack, name="engine-estop-ack", daemon=True).start()
+
+    def _estop_again(self) -> None:
+        """ESTOP to an OBC whose link came back while the e-stop is latched here: the one
+        pressed during the outage never reached it, and one that did may have reached an OBC
+        that restarted since. Called on the link's reader thread, so the ACK is awaited on a
+        thread of its own (SPEC 8: ESTOP is repeatable, a second one changes nothing)."""
+        link = self.link
+        assert link is not None
+
+        def send_and_await() -> None:
+            try:
+                with self._disarm_lock:
+                    pending = link.send_request(p.EStop(), _answers)
+                try:
+                    link.await_reply(
+                        pending, timeout_s=ESTOP_ACK_TIMEOUT_S, attempts=ESTOP_ATTEMPTS
+                    )
+                finally:
+                    link.forget(pending)
+            except BenchError as error:
+                self._event("estop_unsent", f"E-STOP after the reconnect not acknowledged: {error}")
+            else:
+                self._event("estop_resent", "E-STOP sent again after the reconnect: acknowledged")
+            self._status_due = True
+
+        threading.Thread(target=send_and_await, name="engine-estop-again", daemon=True).start()
 
     def _stop_test(self, request: Request) -> None:
         reason = str(request.args.get("reason") or "stopped by the operator")
@@ -649,6 +680,8 @@ class Engine:
     def _on_link_event(self, kind: str, text: str) -> None:
         if kind in OPERATOR_EVENTS:
             self._event(kind, text)
+        if kind == "reconnected" and self.estop_latched:
+            self._estop_again()
         self._status_due = True
         with self._out_cond:
             self._out_cond.notify_all()

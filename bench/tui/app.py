@@ -305,7 +305,12 @@ class BenchApp(RunsMixin, App[int]):
         self.exit(0, 0, Text(message.error, "red") if message.error else None)
 
     def on_link_event(self, message: LinkEvent) -> None:
-        style = "bold red" if message.kind in ("disconnected", "recording", "restart") else "green"
+        if message.kind == "estop_unsent":
+            style = "bold red reverse"
+        elif message.kind in ("disconnected", "recording", "restart"):
+            style = "bold red"
+        else:
+            style = "green"
         if message.kind != "fault":  # faults are logged from link.faults by the poll
             self.view.log_event(f"{message.kind}: {message.text}", style)
 
