@@ -14,6 +14,14 @@ import numpy as np
 
 # braille dot bits by (row in the cell 0..3, column in the cell 0..1)
 BRAILLE_BITS = np.array([[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]])
+# (column side, first sub-row, end sub-row): the bits of that run of dots in a cell (0 if empty)
+_RUN_BITS = np.array(
+    [
+        [[int(BRAILLE_BITS[a:b, side].sum()) for b in range(5)] for a in range(5)]
+        for side in range(2)
+    ],
+    dtype=np.int64,
+)
 _NICE_LIMITS = (1.0, 2.0, 5.0, 10.0, 12.0, 15.0, 20.0, 30.0, 45.0, 90.0)
 
 
@@ -62,10 +70,14 @@ def braille_cells(
     present = col[starts]
     low[present] = np.minimum.reduceat(np.minimum(row, prev), starts)
     high[present] = np.maximum.reduceat(np.maximum(row, prev), starts)
-    index = np.arange(dot_rows)[:, None]
-    dots = (index >= low[None, :]) & (index <= high[None, :])
-    cells = dots.reshape(rows, 4, cols, 2).astype(np.int64)
-    return np.einsum("rasb,ab->rs", cells, BRAILLE_BITS)
+    # each dot column lights the dots low..high: in cell row r, its sub-rows from
+    # clip(low - 4r) to clip(high - 4r + 1) (exclusive), one look-up per cell and column side
+    top = 4 * np.arange(rows)[:, None]
+    first_dot = np.clip(low[None, :] - top, 0, 4)
+    end_dot = np.clip(high[None, :] - top + 1, 0, 4)
+    left = _RUN_BITS[0][first_dot[:, 0::2], end_dot[:, 0::2]]
+    right = _RUN_BITS[1][first_dot[:, 1::2], end_dot[:, 1::2]]
+    return left | right
 
 
 def braille_text(codes: np.ndarray) -> list[str]:
@@ -74,6 +86,20 @@ def braille_text(codes: np.ndarray) -> list[str]:
     text = chars.tobytes().decode("utf-32-le")
     width = codes.shape[1]
     return [text[r * width : (r + 1) * width] for r in range(codes.shape[0])]
+
+
+def blanks_joined(owner: np.ndarray, drawn: np.ndarray) -> np.ndarray:
+    """``owner`` (the channel of each cell) with each blank cell given to the drawn cell on its
+    left (leading blanks: on its right; a blank row: the axis, 0). A blank looks the same in
+    any channel's style (they share the background), so a row is a segment per run of channels,
+    not one per gap between dots: fewer segments to build, compose and send to the terminal."""
+    cols = owner.shape[1]
+    column = np.arange(cols)
+    left = np.maximum.accumulate(np.where(drawn, column, -1), axis=1)
+    right = np.minimum.accumulate(np.where(drawn, column, cols)[:, ::-1], axis=1)[:, ::-1]
+    source = np.where(left >= 0, left, right)
+    joined = np.take_along_axis(owner, np.minimum(source, cols - 1), axis=1)
+    return np.where(source < cols, joined, 0)
 
 
 def zero_line(rows: int, cols: int, ylim: float | tuple[float, float]) -> np.ndarray:

@@ -20,6 +20,7 @@ from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
 from bench.tui.operations import field_problem, parse_request
+from bench.tui.plotting import BRAILLE_BITS, blanks_joined
 from bench.tui.screens.pick_file import listed, picker_root
 from bench.tui.widgets import braille_cells, metrics_table, nice_limit
 
@@ -131,6 +132,51 @@ def test_braille_plot_draws_a_square_edge_as_a_vertical_line():
     assert cells[0, 15] != 0 and cells[-1, 15] == 0  # high level drawn at the top only
     assert np.all((cells >= 0) & (cells <= 0xFF))
     assert not braille_cells(t, y, t_end=100.0, window_s=2.0, ylim=12, rows=3, cols=5).any()
+
+
+def _braille_by_dots(t, y, t_end, window_s, ylim, rows, cols):
+    """braille_cells the long way: every dot of every cell lit from each dot column's
+    min/max row, joined to the sample before, then summed to its braille bits."""
+    low_y, high_y = (-ylim, ylim) if isinstance(ylim, float) else ylim
+    dot_rows, dot_cols = rows * 4, cols * 2
+    t0 = t_end - window_s
+    first = max(int(np.searchsorted(t, t0)) - 1, 0)
+    last = int(np.searchsorted(t, t_end, side="right"))
+    dots = np.zeros((dot_rows, dot_cols), dtype=bool)
+    if last - first < 1 or (last - first == 1 and t[first] < t0):
+        return np.zeros((rows, cols), dtype=np.int64)
+    scaled = np.nan_to_num((high_y - y) / ((high_y - low_y) or 1.0) * (dot_rows - 1), nan=-1.0)
+    dot_row = np.clip(np.rint(scaled).astype(np.int64), 0, dot_rows - 1)
+    for k in range(first, last):
+        c = min(max(int((t[k] - t0) / window_s * dot_cols), 0), dot_cols - 1)
+        before = dot_row[k - 1] if k > first else dot_row[k]
+        lo, hi = sorted((before, dot_row[k]))
+        dots[lo : hi + 1, c] = True
+    cells = np.zeros((rows, cols), dtype=np.int64)
+    for r, a, s, b in np.argwhere(dots.reshape(rows, 4, cols, 2)):
+        cells[r, s] |= BRAILLE_BITS[a, b]
+    return cells
+
+
+def test_braille_cells_light_the_dots_each_column_spans():
+    rng = np.random.default_rng(7)
+    for case in range(300):
+        n = int(rng.integers(1, 400))
+        t = np.sort(rng.uniform(0.0, 12.0, n))
+        y = rng.normal(0.0, 6.0, n) if case % 2 else np.where(np.sin(3 * t) > 0, 9.0, -9.0)
+        y[rng.integers(0, n, 2)] = np.nan if case % 5 == 0 else y[0]
+        rows, cols = int(rng.integers(1, 12)), int(rng.integers(1, 60))
+        ylim = float(rng.uniform(1, 20)) if case % 3 else (-float(rng.uniform(0, 20)), 8.0)
+        args = (t, y, float(rng.uniform(0, 14)), float(rng.choice([2.0, 10.0])), ylim, rows, cols)
+        assert np.array_equal(braille_cells(*args), _braille_by_dots(*args)), case
+
+
+def test_blank_cells_join_the_channel_drawn_beside_them():
+    owner = np.array([[0, 2, 0, 0, 1, 0], [0, 0, 0, 0, 0, 0], [0, 0, 0, 3, 0, 0]])
+    drawn = np.array([[0, 1, 0, 0, 1, 0], [0, 0, 0, 0, 0, 0], [0, 0, 0, 1, 0, 0]], dtype=bool)
+    joined = blanks_joined(owner, drawn)
+    # a drawn cell keeps its channel; a blank takes the one on its left, leading ones the right
+    assert joined.tolist() == [[2, 2, 2, 2, 1, 1], [0, 0, 0, 0, 0, 0], [3, 3, 3, 3, 3, 3]]
 
 
 def test_nice_axis_limits():

@@ -24,6 +24,7 @@ from textual.widget import Widget
 from bench.tui.plotting import (
     BOTH_GLYPH,
     BodePoint,
+    blanks_joined,
     bode_glyph,
     bode_limits,
     braille_cells,
@@ -198,6 +199,7 @@ class TracePlot(Widget):
             codes |= cells
             owner[cells != 0] = number
         codes = np.where(codes != 0, codes, zero_line(rows, cols, ylim))
+        owner = blanks_joined(owner, codes != 0)
         styles = [axis, *(paint(style) for _values, style in self._series)]
         low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
         labels = {0: f"{high_y:+.3g}", rows - 1: f"{low_y:+.3g}"}
