@@ -46,6 +46,12 @@ class LinkTimeoutError(LinkError, TimeoutError):
     """The OBC did not answer in time."""
 
 
+class LinkOutageError(LinkError):
+    """The link was lost during a real-time test and came back with the OBC still armed: it
+    ran on without the setpoints it missed (never replayed), so the test is stopped and the fin
+    brought back to rest."""
+
+
 class PortBusyError(LinkError):
     """Another program (or bench) holds the port."""
 

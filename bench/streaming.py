@@ -28,6 +28,7 @@ from bench.errors import (
     CommandRefusedError,
     EStopError,
     LinkError,
+    LinkOutageError,
     LinkTimeoutError,
     ObcFaultError,
     ObcRestartedError,
@@ -159,7 +160,8 @@ class SetpointStream:
     until the OBC's telemetry has passed a tick; ``return_to_rest`` ramps the fin from the last
     setpoint sent back to rest. Raises ObcFaultError if the OBC faults or disarms, EStopError
     or TestStopped when ``stop`` asks, ObcRestartedError if the OBC restarts,
-    CommandRefusedError if it refuses a setpoint.
+    CommandRefusedError if it refuses a setpoint, LinkOutageError if a real-time OBC stayed
+    armed through a link loss (TestStopped and LinkOutageError: ``return_to_rest`` next).
     """
 
     def __init__(
@@ -300,7 +302,12 @@ class SetpointStream:
                 link.wait_for_telemetry(
                     after_tick, slice_s, epoch=self.epoch, grant_tick=grant_tick
                 )
-                break
+                if link.lockstep or not self._link_lost() or link.telemetry_since_loss():
+                    break
+                # it came before a loss the reader saw just after: in real time what the OBC
+                # says after the loss decides, so wait for telemetry newer than any yet
+                after_tick = max(after_tick, link.last_tick)
+                raise LinkTimeoutError(f"no telemetry from {link.port} since the link was lost")
             except LinkTimeoutError as error:
                 now = time.monotonic()
                 if outage_deadline is None and link.reconnect_enabled and self._link_lost():
@@ -320,16 +327,20 @@ class SetpointStream:
     def _after_outage(self) -> None:
         """The link is back after a loss: the OBC's state decides (its watchdog FAULT, a
         restart: ``check_run`` raises). A lockstep OBC did not run meanwhile, so the stream goes
-        on; one in real time that is still armed ran on without setpoints, and those it missed
-        are never replayed (they would reach it as a burst of steps): the run ends as a link
-        error, and the engine's end of run disarms the OBC where the fin stands."""
+        on. One in real time that is still armed ran on without setpoints, holding the last it
+        applied; those it missed are never replayed (they would reach it as a burst of steps):
+        LinkOutageError, with the stream moved on to the OBC's present (its clock, the reference
+        its telemetry shows), so that ``return_to_rest`` ramps from where the fin is held."""
         link = self.link
         self.disconnects_seen = link.disconnects
         self.check_run()
         if not link.lockstep:
-            raise LinkError(
+            self.last_apply_tick = None  # the next setpoint a lead ahead of the OBC's clock
+            self.last_ref_mdeg = link.obc_ref_mdeg
+            raise LinkOutageError(
                 f"the link to {link.port} was lost during the test and the OBC stayed armed; "
-                "the setpoints it missed are not replayed: the test is stopped"
+                "the setpoints it missed are not replayed: the test is stopped and the fin "
+                "brought back to rest"
             )
 
     def stream_waveform(

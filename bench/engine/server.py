@@ -40,6 +40,7 @@ from bench.errors import (
     BenchError,
     EStopError,
     LinkError,
+    LinkOutageError,
     ObcFaultError,
     ObcRestartedError,
     TestStopped,
@@ -513,7 +514,7 @@ class Engine:
                     progress=progress,
                     then_rest=True,
                 )
-            except TestStopped:
+            except (TestStopped, LinkOutageError):
                 rest = stream.return_to_rest()
                 raise
             rest = stream.return_to_rest()
@@ -530,6 +531,9 @@ class Engine:
             raise
         except ObcFaultError as error:
             status, reason = "fault", str(error)
+            raise
+        except LinkOutageError as error:
+            status, reason = "link_lost", str(error)
             raise
         except BaseException as error:
             reason = str(error)

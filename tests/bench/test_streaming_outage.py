@@ -15,7 +15,13 @@ import time
 import pytest
 
 import protocol as p
-from bench.errors import LinkError, LinkTimeoutError, ObcFaultError, TestStopped
+from bench.errors import (
+    LinkError,
+    LinkOutageError,
+    LinkTimeoutError,
+    ObcFaultError,
+    TestStopped,
+)
 from bench.streaming import LeadPolicy, SetpointStream, StopRequest
 
 TICKS_PER_SAMPLE = 4
@@ -25,15 +31,23 @@ class ScriptedLink:
     """An OBC at 2 kHz whose telemetry moves on a sample per wait; after ``lose_after_sends``
     setpoints the link goes down (the next send raises, as Link.send does) and comes back
     ``outage_s`` later with the OBC in ``state_after``; in real time its clock ran on meanwhile,
-    in lockstep it did not."""
+    in lockstep it did not. ``lose_in_wait``: the loss is seen by the reader just after the
+    telemetry a wait returns on (the next send finds the link down)."""
 
     port = "/dev/fake"
     reconnect_enabled = True
 
     def __init__(
-        self, *, lose_after_sends: int, outage_s: float, state_after: int, lockstep: bool = False
+        self,
+        *,
+        lose_after_sends: int,
+        outage_s: float,
+        state_after: int,
+        lockstep: bool = False,
+        lose_in_wait: bool = False,
     ) -> None:
         self.lockstep = lockstep
+        self._lose_in_wait = lose_in_wait
         self.ident = p.Ident(*[0] * len(p.Ident._fields))._replace(
             tick_rate_hz=2000, telemetry_rate_hz=500
         )
@@ -46,6 +60,7 @@ class ScriptedLink:
         self.disconnects = 0
         self.last_tick = 0
         self.latest_obc_tick = 0
+        self.obc_ref_mdeg = 0  # the reference the OBC holds (its latest telemetry)
         self.sent: list[p.Setpoint] = []
         self._cond = threading.Condition()
         self._lose_after = lose_after_sends
@@ -55,13 +70,18 @@ class ScriptedLink:
     def reached_tick(self) -> int:
         return self.last_tick
 
+    def telemetry_since_loss(self) -> bool:
+        return self.connected  # the OBC's telemetry flows again once the link is back
+
     def send(self, msg) -> int:
         if not self.connected:
             raise LinkError("link to /dev/fake is down")
-        if len(self.sent) == self._lose_after and not self.disconnects:  # lost once
+        if len(self.sent) == self._lose_after and not self.disconnects and not self._lose_in_wait:
             self._lose()
             raise LinkError("write to /dev/fake failed: [Errno 5] Input/output error")
         self.sent.append(msg)
+        if self.connected and not self.disconnects:  # applied at once, for this script
+            self.obc_ref_mdeg = msg.ref_mdeg
         return len(self.sent)
 
     def _lose(self) -> None:
@@ -86,7 +106,11 @@ class ScriptedLink:
                 if self.connected:  # telemetry flows while the link is up
                     self.last_tick = max(self.last_tick, after_tick + TICKS_PER_SAMPLE)
                 if self.last_tick > after_tick:
-                    return self.last_tick
+                    reached = self.last_tick
+                    if self._lose_in_wait and len(self.sent) >= self._lose_after:
+                        if not self.disconnects:
+                            self._lose()  # the reader sees the port vanish just after
+                    return reached
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise LinkTimeoutError(
@@ -114,14 +138,37 @@ def test_a_setpoint_that_cannot_be_written_waits_for_the_link_and_ends_on_the_ob
     assert len(link.sent) == 120
 
 
+def test_a_loss_seen_just_after_the_telemetry_a_wait_returned_on_waits_for_the_obc():
+    """The wait returns on telemetry from before the loss and the reader sees the port vanish
+    just after: the state then known is the one before the loss. In real time the stream waits
+    for what the OBC says once the link is back (here its watchdog FAULT), not a stale ARMED."""
+    link = ScriptedLink(
+        lose_after_sends=120, outage_s=0.3, state_after=p.ObcState.FAULT, lose_in_wait=True
+    )
+    with pytest.raises(ObcFaultError, match="FAULT"):
+        stream_of(link).send(*setpoints(500))
+    assert link.disconnects == 1
+
+
 def test_after_a_blip_too_short_for_the_watchdog_the_missed_setpoints_are_not_replayed():
     """Real time, the OBC still armed when the link is back: it ran on without setpoints, and
-    those it missed would reach it as a burst of steps; the run stops instead (as a link error:
-    the engine's end of run disarms the OBC), and nothing is sent after the loss."""
-    link = ScriptedLink(lose_after_sends=120, outage_s=0.05, state_after=p.ObcState.ARMED)
-    with pytest.raises(LinkError, match="stayed armed; the setpoints it missed are not replayed"):
-        stream_of(link).send(*setpoints(300))
+    those it missed would reach it as a burst of steps; the run stops instead (LinkOutageError)
+    with nothing sent after the loss. The return to rest that follows starts from the OBC's
+    present: a lead ahead of its clock, from the reference it holds."""
+    link = ScriptedLink(lose_after_sends=120, outage_s=0.5, state_after=p.ObcState.ARMED)
+    ticks, _refs = setpoints(300)
+    refs = [1000 + 25 * i for i in range(300)]  # a ramp: the held reference is the 120th
+    stream = stream_of(link)
+    with pytest.raises(
+        LinkOutageError, match="stayed armed; the setpoints it missed are not replayed"
+    ):
+        stream.send(ticks, refs)
     assert len(link.sent) == 120
+    clock_on_return = link.last_tick
+    assert clock_on_return > ticks[119] + 500  # its clock ran on past what was sent
+    # return_to_rest (the end-to-end cable-pull test runs it) ramps from the OBC's present
+    assert stream.next_start_tick() >= clock_on_return + 200  # a lead ahead of its clock
+    assert stream.last_ref_mdeg == refs[119]  # from the reference it holds
 
 
 def test_in_lockstep_the_stream_goes_on_after_a_blip_and_sends_every_setpoint():

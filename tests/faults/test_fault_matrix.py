@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
 from faults.scenarios import (
+    Emulator,
+    bench,
     cable_pull_mid_run,
     frozen_bench,
     kill9_engine_at_random,
@@ -16,6 +19,7 @@ from faults.scenarios import (
 )
 
 import protocol as p
+from bench.sessionfile.reader import read_session
 from sim_obc.firmware import NEWER_TELEMETRY_FLAG
 
 pytestmark = pytest.mark.e2e
@@ -63,6 +67,43 @@ def test_a_cable_pull_mid_run_trips_the_watchdog_stops_the_test_and_reconnects(t
     # the OBC time it lasted
     assert pull.outage_s >= outage_s - 0.1 and pull.gap_marked_s >= outage_s - 0.1, pull
     assert pull.info_agrees
+
+
+def test_a_cable_pull_the_obc_rides_out_armed_ends_the_test_with_the_fin_brought_to_rest(
+    tmp_path,
+):
+    """No watchdog (0): the OBC stays armed through the outage, holding the last reference it
+    applied. The setpoints it missed are not replayed; the bench ramps the fin from that
+    reference back to rest at the return rate, then DISARMs; the run ends as a link error."""
+    obc = Emulator(
+        tmp_path / "obc",
+        *("--watchdog-ms", "0", "--disconnect-after", "2.3", "--faults-after-arm"),
+        *("--outage-s", "0.5"),
+    )
+    out = tmp_path / "run"
+    try:
+        done = bench("sine", "--port", str(obc.link), "--amplitude-deg", "8", "--freq-hz", "0.5",
+                     "--cycles", "4", "--out", str(out))  # fmt: skip
+    finally:
+        obc.stop()
+    assert done.returncode == 3, done.stderr
+    assert "stayed armed" in done.stderr and "brought back to rest" in done.stderr, done.stderr
+    session = read_session(out / "session.mcap")
+    events = session.events()
+    (end,) = [e for e in events if e.kind == "test_end"]
+    assert end.fields["status"] == "link_lost", end.fields
+    assert end.fields["rest"]["settled"] is True and abs(end.fields["rest"]["fin_deg"]) < 0.5
+    (back,) = [e for e in events if e.kind == "link_back"]
+    telemetry = session.telemetry()
+    assert telemetry.host_time_ns is not None
+    after = telemetry.host_time_ns > back.host_time_ns
+    armed = after & (telemetry.state == p.ObcState.ARMED)
+    ref = telemetry.ref_deg[armed]
+    held = ref[0]
+    assert abs(held) > 2.0, held  # the sine was well away from rest when the cable went
+    # from where the OBC held it down to rest, never faster than the 20 deg/s ramp allows
+    assert np.abs(np.diff(ref)).max() <= 20.0 / 500 + 0.002, np.abs(np.diff(ref)).max()
+    assert ref[-1] == 0.0 and telemetry.state[-1] == p.ObcState.DISARMED
 
 
 def test_kill_9_of_the_link_engine_at_random_moments_loses_at_most_a_second(tmp_path):
