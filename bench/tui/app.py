@@ -56,7 +56,6 @@ from bench.tui.summary import describe_session
 
 HERE = Path(__file__).resolve().parent
 POLL_PERIOD_S = 0.05
-IDLE_TRACE_EVERY = 2  # polls: the trace's redraw rate with no test running (10 Hz)
 ESTOP_ACK_WAIT_S = 2.0
 SAFETY_ACTIONS = ("estop", "stop", "reset", "start", "quit")
 
@@ -330,11 +329,14 @@ class BenchApp(RunsMixin, App[int]):
         if self.estop_pending and link.estop_latched:
             self.estop_pending = False  # the engine holds the latch now
         if self.screen is self.view:
+            self.view.show_live(
+                link,
+                trace,
+                poll=self.polls,  # from 0: the first shows everything
+                running=self.running is not None,
+                latched=self.estop_latched,
+            )
             self.polls += 1
-            # idle, the trace moves at half the rate (sensor noise at 10 Hz reads as well and
-            # costs half); during a run, at every poll
-            trace_due = self.running is not None or self.polls % IDLE_TRACE_EVERY == 0
-            self.view.show_live(link, trace, trace_due=trace_due, latched=self.estop_latched)
         context = (
             self.estop_latched,
             self.running is None,

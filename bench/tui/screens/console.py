@@ -42,8 +42,13 @@ from bench.tui.widgets.panels import (
 from bench.tui.widgets.plot import BodePlot, TracePlot
 from bench.tui.widgets.results import MetricsPanel, ResultsView
 
-LIVE_NUMBERS_EVERY = 4  # polls: the numbers at 5 Hz are readable, and cheaper
-RECORDING_EVERY = 10  # polls: the recording badge at 2 Hz (its clock shows seconds)
+# in polls (20 Hz): idle, the trace moves at half the rate (sensor noise at 10 Hz reads as well
+# and costs half), during a run at every poll; the numbers at 5 Hz are readable, and cheaper; the
+# recording badge at 2 Hz (its clock shows seconds). Multiples of IDLE_TRACE_EVERY, so that the
+# panels change on a poll that moves the trace: one screen update, not two
+IDLE_TRACE_EVERY = 2
+LIVE_NUMBERS_EVERY = 4
+RECORDING_EVERY = 10
 WIDE_MIN_COLUMNS, TALL_MIN_ROWS = 110, 30  # below: the compact (80x24) layout
 XWIDE_MIN_COLUMNS = 150  # from here the event log stands beside the tabs
 CHANNEL_STYLES = {
@@ -119,7 +124,6 @@ class ConsoleScreen(Screen[None]):
         self.trace_view = TraceView()
         self.zoom = ""
         self.events: list[str] = []  # the event log's lines, as logged
-        self._refreshes = 0
         self._seen_faults = 0
         self._seen_naks = 0
         self._drawn: tuple[Any, ...] = ()
@@ -216,20 +220,23 @@ class ConsoleScreen(Screen[None]):
                 form.set_fin_limit(link.config_report.fin_limit_deg)
         self.say("ready: set the test and press Start (F5 or Enter); F1 help, Ctrl+P commands")
 
-    def show_live(self, link: Any, trace: TraceBuffer, *, trace_due: bool, latched: bool) -> None:
-        """One refresh (at the poll rate) from the link and the trace buffer; the trace redrawn
-        if ``trace_due`` and it has new data."""
+    def show_live(
+        self, link: Any, trace: TraceBuffer, *, poll: int, running: bool, latched: bool
+    ) -> None:
+        """Poll number ``poll`` (20 Hz) from the link and the trace buffer: the state at once,
+        the trace (if it has new data) and the slower panels at their rates (IDLE_TRACE_EVERY)."""
         compact = self.compact
-        self._refreshes += 1
-        if trace_due and self._drawn[:1] != (trace.version,):
+        self.state_badge.show(link.state, connected=link.connected, latched=latched)
+        if not running and poll % IDLE_TRACE_EVERY:
+            return
+        if self._drawn[:1] != (trace.version,):
             self.draw_trace(trace)
-        if self._refreshes % LIVE_NUMBERS_EVERY == 1:
+        if poll % LIVE_NUMBERS_EVERY == 0:
             self.live_panel.show(trace.latest, compact=compact)
-        if self._refreshes % RECORDING_EVERY == 1:
+        if poll % RECORDING_EVERY == 0:
             self.rec_badge.show(
                 messages=link.recording_messages, error=link.recording_error, compact=compact
             )
-        self.state_badge.show(link.state, connected=link.connected, latched=latched)
         health = link.health.last
         if health is not self._health:  # a new dict once a second
             self._health = health
