@@ -35,6 +35,34 @@ def nice_limit(peak: float) -> float:
     return float(np.ceil(peak / 10.0) * 10.0)
 
 
+@dataclass(frozen=True)
+class DotColumns:
+    """Which samples of a sorted time base fall in which dot column of a window: shared by
+    every channel drawn against that time base (``braille_cells``' time half)."""
+
+    first: int  # samples first..last-1 are drawn (first: the one before the window, joined)
+    last: int
+    starts: np.ndarray  # per run of samples in one column, its first sample (from ``first``)
+    present: np.ndarray  # the column of each run
+    before: np.ndarray  # the sample before each run's first (its own for the first run)
+    dot_cols: int
+
+    @classmethod
+    def of(cls, t: np.ndarray, t_end: float, window_s: float, cols: int) -> DotColumns | None:
+        """The columns of ``t_end - window_s <= t <= t_end`` in ``cols`` cells (None: no
+        sample to draw)."""
+        dot_cols = cols * 2
+        t0 = t_end - window_s
+        first = max(int(np.searchsorted(t, t0, side="left")) - 1, 0)  # joins the left edge
+        last = int(np.searchsorted(t, t_end, side="right"))
+        if last - first < 1 or (last - first == 1 and t[first] < t0):
+            return None
+        col = ((t[first:last] - t0) / window_s * dot_cols).astype(np.int64)
+        col = np.clip(col, 0, dot_cols - 1)
+        starts = np.concatenate(([0], np.flatnonzero(np.diff(col)) + 1))
+        return cls(first, last, starts, col[starts], np.maximum(starts - 1, 0), dot_cols)
+
+
 def braille_cells(
     t: np.ndarray,
     y: np.ndarray,
@@ -43,41 +71,54 @@ def braille_cells(
     ylim: float | tuple[float, float],
     rows: int,
     cols: int,
+    columns: DotColumns | None = None,
 ) -> np.ndarray:
     """Braille dot codes (rows x cols cells) of the line through (t, y) for
-    ``t_end - window_s <= t <= t_end`` (``t`` sorted), ``ylim`` a half-range or (low, high).
+    ``t_end - window_s <= t <= t_end`` (``t`` sorted), ``ylim`` a half-range or (low, high);
+    ``columns``: ``DotColumns.of(t, t_end, window_s, cols)`` if already known.
 
     Min/max decimation: each dot column spans every sample that falls in it, joined to the
     sample before, so that a one-sample excursion and a square edge are always drawn, however
     many samples share a column.
     """
-    low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
-    dot_rows, dot_cols = rows * 4, cols * 2
-    t0 = t_end - window_s
-    first = max(int(np.searchsorted(t, t0, side="left")) - 1, 0)  # joins the left edge
-    last = int(np.searchsorted(t, t_end, side="right"))
-    if last - first < 1 or (last - first == 1 and t[first] < t0):
+    if columns is None:
+        columns = DotColumns.of(t, t_end, window_s, cols)
+    if columns is None:
         return np.zeros((rows, cols), dtype=np.int64)
-    t, y = t[first:last], y[first:last]
-    col = np.clip(((t - t0) / window_s * dot_cols).astype(np.int64), 0, dot_cols - 1)
+    low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
+    dot_rows = rows * 4
     span = (high_y - low_y) or 1.0
-    scaled = np.nan_to_num((high_y - y) / span * (dot_rows - 1), nan=-1.0)
-    row = np.clip(np.rint(scaled).astype(np.int64), 0, dot_rows - 1)
-    prev = np.concatenate((row[:1], row[:-1]))
-    starts = np.concatenate(([0], np.flatnonzero(np.diff(col)) + 1))
-    low = np.full(dot_cols, dot_rows, dtype=np.int64)
-    high = np.full(dot_cols, -1, dtype=np.int64)
-    present = col[starts]
-    low[present] = np.minimum.reduceat(np.minimum(row, prev), starts)
-    high[present] = np.maximum.reduceat(np.maximum(row, prev), starts)
-    # each dot column lights the dots low..high: in cell row r, its sub-rows from
-    # clip(low - 4r) to clip(high - 4r + 1) (exclusive), one look-up per cell and column side
-    top = 4 * np.arange(rows)[:, None]
-    first_dot = np.clip(low[None, :] - top, 0, 4)
-    end_dot = np.clip(high[None, :] - top + 1, 0, 4)
-    left = _RUN_BITS[0][first_dot[:, 0::2], end_dot[:, 0::2]]
-    right = _RUN_BITS[1][first_dot[:, 1::2], end_dot[:, 1::2]]
-    return left | right
+    # a dot row falls as y rises, so a column's top dot is its largest y and its bottom dot
+    # its smallest: reduced over the samples first, then only those turned into rows (NaN
+    # drawn at the top, as the largest)
+    y = y[columns.first : columns.last]
+    if np.isnan(y).any():
+        y = np.where(np.isnan(y), np.inf, y)
+    starts = columns.starts
+    before = y[columns.before]  # the sample before each column's, joined to it
+    extremes = np.concatenate(
+        (
+            np.maximum(np.maximum.reduceat(y, starts), before),
+            np.minimum(np.minimum.reduceat(y, starts), before),
+        )
+    )
+    scaled = np.rint((high_y - extremes) / span * (dot_rows - 1))
+    low, high = np.split(np.clip(scaled, 0, dot_rows - 1).astype(np.int64), 2)
+    # each dot column lights the dots low..high, in the cell rows low // 4 .. high // 4 only:
+    # in cell row r, its sub-rows from max(low - 4r, 0) to min(high - 4r + 1, 4) (exclusive),
+    # one look-up per (cell row, dot column) lit
+    first_row, last_row = low // 4, high // 4
+    count = last_row - first_row + 1
+    dot_col = np.repeat(columns.present, count)
+    row = np.repeat(first_row - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
+    top = 4 * row
+    first_dot = np.maximum(np.repeat(low, count) - top, 0)
+    end_dot = np.minimum(np.repeat(high, count) - top + 1, 4)
+    bits = _RUN_BITS[dot_col & 1, first_dot, end_dot]
+    # each (cell, dot column) once, and a cell's two dot columns own disjoint bits: the sum
+    # of a cell's bits is their OR
+    cells = np.bincount(row * cols + (dot_col >> 1), weights=bits, minlength=rows * cols)
+    return cells.astype(np.int64).reshape(rows, cols)
 
 
 def braille_text(codes: np.ndarray) -> list[str]:

@@ -20,7 +20,7 @@ from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
 from bench.tui.operations import field_problem, parse_request
-from bench.tui.plotting import BRAILLE_BITS, blanks_joined
+from bench.tui.plotting import BRAILLE_BITS, DotColumns, blanks_joined
 from bench.tui.screens.pick_file import listed, picker_root
 from bench.tui.widgets import braille_cells, metrics_table, nice_limit
 
@@ -168,7 +168,10 @@ def test_braille_cells_light_the_dots_each_column_spans():
         rows, cols = int(rng.integers(1, 12)), int(rng.integers(1, 60))
         ylim = float(rng.uniform(1, 20)) if case % 3 else (-float(rng.uniform(0, 20)), 8.0)
         args = (t, y, float(rng.uniform(0, 14)), float(rng.choice([2.0, 10.0])), ylim, rows, cols)
-        assert np.array_equal(braille_cells(*args), _braille_by_dots(*args)), case
+        expected = _braille_by_dots(*args)
+        assert np.array_equal(braille_cells(*args), expected), case
+        columns = DotColumns.of(t, args[2], args[3], cols)  # as a plot shares them
+        assert np.array_equal(braille_cells(*args, columns=columns), expected), case
 
 
 def test_blank_cells_join_the_channel_drawn_beside_them():

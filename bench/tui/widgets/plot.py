@@ -24,6 +24,7 @@ from textual.widget import Widget
 from bench.tui.plotting import (
     BOTH_GLYPH,
     BodePoint,
+    DotColumns,
     blanks_joined,
     bode_glyph,
     bode_limits,
@@ -194,8 +195,10 @@ class TracePlot(Widget):
         ylim = self._limits()
         codes = np.zeros((rows, cols), dtype=np.int64)
         owner = np.zeros((rows, cols), dtype=np.int64)
+        t, t_end, window_s = self._t, self._t_end, self._window_s
+        columns = DotColumns.of(t, t_end, window_s, cols)  # the same for every channel
         for number, (values, _style) in enumerate(self._series, start=1):
-            cells = braille_cells(self._t, values, self._t_end, self._window_s, ylim, rows, cols)
+            cells = braille_cells(t, values, t_end, window_s, ylim, rows, cols, columns)
             codes |= cells
             owner[cells != 0] = number
         codes = np.where(codes != 0, codes, zero_line(rows, cols, ylim))
