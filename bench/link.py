@@ -755,6 +755,7 @@ class Link:
                 self.last_tick = tick
                 if tick > self.latest_obc_tick:
                     self.latest_obc_tick = tick
+                self._outage = None  # telemetry since the loss: its state, epoch, ref are set
                 self._telemetry_cond.notify_all()
             for listener in self.telemetry_listeners:
                 try:
@@ -820,7 +821,7 @@ class Link:
 
     def _restarted(self, previous: int, tick: int) -> bool:
         """Whether telemetry at ``tick`` after ``previous`` means that the OBC restarted."""
-        outage, self._outage = self._outage, None
+        outage = self._outage  # cleared by _dispatch once the frame's state is known
         if previous < 0:
             return False
         back = (previous - tick) & 0xFFFFFFFF

@@ -234,6 +234,11 @@ class SetpointStream:
             if until is not None and until():
                 return
             seen_tick = link.reached_tick()  # read once: the reader thread moves it on meanwhile
+            if not link.lockstep and self._link_lost():
+                # lost (and maybe back) since the last wait: what the OBC says then decides
+                # before anything more is sent, or the setpoints it missed would go as a burst
+                self._wait_for_telemetry(seen_tick, grant_tick=seen_tick + 1, stoppable=stoppable)
+                continue
             lead = self.lead.ticks()
             self.max_lead_ticks = max(self.max_lead_ticks, lead)
             horizon = max(seen_tick + lead, ticks[0])
@@ -247,8 +252,11 @@ class SetpointStream:
                 # as in a wait, what the OBC says once it is back decides (_wait_for_telemetry)
                 losses_before = self.disconnects_seen
                 granted = max(seen_tick + 2, (self.last_apply_tick or 0) + 1)  # as already sent
+                # in real time, telemetry newer than any yet: the reader may not have seen the
+                # port vanish, and what came before the write proves nothing
+                after = seen_tick if link.lockstep else max(seen_tick, link.last_tick)
                 try:
-                    self._wait_for_telemetry(seen_tick, grant_tick=granted, stoppable=stoppable)
+                    self._wait_for_telemetry(after, grant_tick=granted, stoppable=stoppable)
                 except LinkTimeoutError as timeout:
                     raise LinkTimeoutError(
                         f"{error}, and {timeout} after {sent} of {total} setpoints"

@@ -63,6 +63,7 @@ STATUS_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.05
 ESTOP_ACK_TIMEOUT_S = 1.0
 LINK_RETURN_WAIT_S = 3.0  # after a test, how long a lost link is waited for, to DISARM
+ESTOP_AGAIN_WITHIN_S = 10.0  # an ESTOP owed since an outage: tried this long once the link is back
 ESTOP_ATTEMPTS = 20  # an ESTOP lost on the line goes out again every 50 ms until acknowledged
 CLOSE_TEST_TIMEOUT_S = 30.0
 FINAL_STATE_FRAMES = 5  # telemetry frames recorded after the last command, before closing
@@ -368,22 +369,44 @@ class Engine:
         thread of its own (SPEC 8: ESTOP is repeatable, a second one changes nothing)."""
         link = self.link
         assert link is not None
+        pending: Any = None
+
+        def resend_while_latched() -> bool:
+            with self._disarm_lock:  # a Reset meanwhile: no ESTOP after its DISARM
+                return self.estop_latched and link.resend(pending)
 
         def send_and_await() -> None:
-            try:
-                with self._disarm_lock:
-                    pending = link.send_request(p.EStop(), _answers)
+            nonlocal pending
+            lives = link.disconnects  # a loss meanwhile: the next "reconnected" tries again
+            deadline = time.monotonic() + ESTOP_AGAIN_WITHIN_S
+            while True:
                 try:
-                    link.await_reply(
-                        pending, timeout_s=ESTOP_ACK_TIMEOUT_S, attempts=ESTOP_ATTEMPTS
+                    with self._disarm_lock:
+                        if not self.estop_latched:
+                            return
+                        pending = link.send_request(p.EStop(), _answers)
+                    try:
+                        link.await_reply(
+                            pending,
+                            timeout_s=ESTOP_ACK_TIMEOUT_S,
+                            attempts=ESTOP_ATTEMPTS,
+                            resend=resend_while_latched,
+                        )
+                    finally:
+                        link.forget(pending)
+                except BenchError as error:
+                    # an OBC slow to answer on a port just back: again, while it is this link
+                    if time.monotonic() < deadline and link.disconnects == lives:
+                        time.sleep(0.1)
+                        continue
+                    text = f"E-STOP after the reconnect not acknowledged: {error}"
+                    self._event("estop_unsent", text)
+                else:
+                    self._event(
+                        "estop_resent", "E-STOP sent again after the reconnect: acknowledged"
                     )
-                finally:
-                    link.forget(pending)
-            except BenchError as error:
-                self._event("estop_unsent", f"E-STOP after the reconnect not acknowledged: {error}")
-            else:
-                self._event("estop_resent", "E-STOP sent again after the reconnect: acknowledged")
-            self._status_due = True
+                self._status_due = True
+                return
 
         threading.Thread(target=send_and_await, name="engine-estop-again", daemon=True).start()
 
@@ -442,7 +465,8 @@ class Engine:
             if self._running:
                 raise UsageError("a test is still ending: reset after it")
             self._record_operator(request)
-            self.estop_latched = False
+            with self._disarm_lock:  # an ESTOP sent again after a reconnect is not sent after
+                self.estop_latched = False
             link.disarm()
             return "the fin is disarmed, ready"
         if op == "disarm_guarded":

@@ -23,7 +23,7 @@ def test_an_estop_pressed_during_an_outage_reaches_the_obc_when_the_link_is_back
         client.wait_for_status(lambda s: not s.connected, 10)
         with pytest.raises(LinkError, match="down"):
             session.link.estop(operator="pressed during the outage").result(2.0, "E-STOP")
-        assert session.link.estop_latched
+        client.wait_for_status(lambda s: s.estop_latched, 5)  # the reply may come first
         back = client.wait_for_status(lambda s: s.connected and s.state == p.ObcState.ESTOP, 15)
         assert back.estop_latched
         client.wait_for_status(lambda _s: any(k == "estop_resent" for k, _t in events), 5)

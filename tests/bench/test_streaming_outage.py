@@ -25,14 +25,22 @@ from bench.errors import (
 from bench.streaming import LeadPolicy, SetpointStream, StopRequest
 
 TICKS_PER_SAMPLE = 4
+LOST_IN_CABLE = 10  # setpoints written just before a loss that never reach the OBC
 
 
 class ScriptedLink:
     """An OBC at 2 kHz whose telemetry moves on a sample per wait; after ``lose_after_sends``
     setpoints the link goes down (the next send raises, as Link.send does) and comes back
     ``outage_s`` later with the OBC in ``state_after``; in real time its clock ran on meanwhile,
-    in lockstep it did not. ``lose_in_wait``: the loss is seen by the reader just after the
-    telemetry a wait returns on (the next send finds the link down)."""
+    in lockstep it did not. The last ``LOST_IN_CABLE`` setpoints written before the loss never
+    reach the OBC. ``loss`` says how the bench meets it:
+
+    * ``"write"``: the next setpoint's write fails, the link seen down at once;
+    * ``"in_wait"``: the reader sees the port vanish just after the telemetry a wait returns on;
+    * ``"late_write"``: the write fails while the reader still has the link up, with telemetry
+      newer than the stream's last look; the reader sees the loss 0.1 s later;
+    * ``"blip"``: lost and back between two looks at the link, nothing failing meanwhile.
+    """
 
     port = "/dev/fake"
     reconnect_enabled = True
@@ -44,10 +52,11 @@ class ScriptedLink:
         outage_s: float,
         state_after: int,
         lockstep: bool = False,
-        lose_in_wait: bool = False,
+        loss: str = "write",
     ) -> None:
         self.lockstep = lockstep
-        self._lose_in_wait = lose_in_wait
+        self._loss = loss
+        self._port_gone = False
         self.ident = p.Ident(*[0] * len(p.Ident._fields))._replace(
             tick_rate_hz=2000, telemetry_rate_hz=500
         )
@@ -68,6 +77,13 @@ class ScriptedLink:
         self._state_after = state_after
 
     def reached_tick(self) -> int:
+        if self._loss == "blip" and len(self.sent) >= self._lose_after and not self.disconnects:
+            with self._cond:  # lost, and back with the clock run on, since the last wait
+                self.connected = False
+                self.disconnects += 1
+                self.connected = True
+                self.state = self._state_after
+                self.last_tick += int(self._outage_s * 2000)
         return self.last_tick
 
     def telemetry_since_loss(self) -> bool:
@@ -76,22 +92,30 @@ class ScriptedLink:
     def send(self, msg) -> int:
         if not self.connected:
             raise LinkError("link to /dev/fake is down")
-        if len(self.sent) == self._lose_after and not self.disconnects and not self._lose_in_wait:
-            self._lose()
+        due = len(self.sent) == self._lose_after and not self.disconnects
+        if due and self._loss in ("write", "late_write"):
+            if self._loss == "write":
+                self._lose()
+            else:
+                self.last_tick += 2 * TICKS_PER_SAMPLE  # telemetry came meanwhile
+                self._port_gone = True  # no more of it; the reader notices in 0.1 s
+                threading.Timer(0.1, self._lose).start()
             raise LinkError("write to /dev/fake failed: [Errno 5] Input/output error")
         self.sent.append(msg)
-        if self.connected and not self.disconnects:  # applied at once, for this script
+        if not self.disconnects:  # applied at once, for this script
             self.obc_ref_mdeg = msg.ref_mdeg
         return len(self.sent)
 
     def _lose(self) -> None:
         self.connected = False
         self.disconnects += 1
+        if len(self.sent) > LOST_IN_CABLE:  # the OBC holds the last that reached it
+            self.obc_ref_mdeg = self.sent[-LOST_IN_CABLE - 1].ref_mdeg
 
         def back() -> None:
             time.sleep(self._outage_s)
             with self._cond:
-                self.connected = True
+                self.connected, self._port_gone = True, False
                 self.state = self._state_after
                 if not self.lockstep:
                     self.last_tick += int(self._outage_s * 2000)
@@ -103,13 +127,13 @@ class ScriptedLink:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
-                if self.connected:  # telemetry flows while the link is up
+                if self.connected and not self._port_gone:  # telemetry flows while it is up
                     self.last_tick = max(self.last_tick, after_tick + TICKS_PER_SAMPLE)
                 if self.last_tick > after_tick:
                     reached = self.last_tick
-                    if self._lose_in_wait and len(self.sent) >= self._lose_after:
-                        if not self.disconnects:
-                            self._lose()  # the reader sees the port vanish just after
+                    due = len(self.sent) >= self._lose_after and not self.disconnects
+                    if due and self._loss == "in_wait":
+                        self._lose()  # the reader sees the port vanish just after
                     return reached
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
@@ -143,7 +167,7 @@ def test_a_loss_seen_just_after_the_telemetry_a_wait_returned_on_waits_for_the_o
     just after: the state then known is the one before the loss. In real time the stream waits
     for what the OBC says once the link is back (here its watchdog FAULT), not a stale ARMED."""
     link = ScriptedLink(
-        lose_after_sends=120, outage_s=0.3, state_after=p.ObcState.FAULT, lose_in_wait=True
+        lose_after_sends=120, outage_s=0.3, state_after=p.ObcState.FAULT, loss="in_wait"
     )
     with pytest.raises(ObcFaultError, match="FAULT"):
         stream_of(link).send(*setpoints(500))
@@ -168,7 +192,20 @@ def test_after_a_blip_too_short_for_the_watchdog_the_missed_setpoints_are_not_re
     assert clock_on_return > ticks[119] + 500  # its clock ran on past what was sent
     # return_to_rest (the end-to-end cable-pull test runs it) ramps from the OBC's present
     assert stream.next_start_tick() >= clock_on_return + 200  # a lead ahead of its clock
-    assert stream.last_ref_mdeg == refs[119]  # from the reference it holds
+    held = refs[119 - LOST_IN_CABLE]  # the last that reached it, not the last written
+    assert stream.last_ref_mdeg == held
+
+
+@pytest.mark.parametrize("loss", ["late_write", "blip"])
+def test_a_loss_the_stream_meets_between_its_looks_is_judged_on_what_the_obc_says_after(loss):
+    """A write that fails before the reader has seen the port vanish, and an outage over and
+    done between two looks at the link: the run ends on the OBC's FAULT once it is back (not as
+    a plain link error, which would disarm the fin where it stands), and nothing is sent after
+    the loss (no burst of the setpoints the OBC missed)."""
+    link = ScriptedLink(lose_after_sends=120, outage_s=0.5, state_after=p.ObcState.FAULT, loss=loss)
+    with pytest.raises(ObcFaultError, match="FAULT"):
+        stream_of(link).send(*setpoints(500))
+    assert len(link.sent) == 120 and link.disconnects == 1
 
 
 def test_in_lockstep_the_stream_goes_on_after_a_blip_and_sends_every_setpoint():
