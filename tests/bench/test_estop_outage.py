@@ -14,7 +14,9 @@ pytestmark = pytest.mark.e2e
 
 
 def test_an_estop_pressed_during_an_outage_reaches_the_obc_when_the_link_is_back(sim_obc, tmp_path):
-    obc = sim_obc("--disconnect-after", "1.5", "--outage-s", "2")
+    # by its link's path: the pty that comes back may have another number (another test's
+    # emulator can take the old one meanwhile)
+    obc = sim_obc("--disconnect-after", "1.5", "--outage-s", "2", link=tmp_path / "obc")
     events: list[tuple[str, str]] = []
     options = SessionOptions(port=obc.port, out_dir=tmp_path)
     with BenchSession(options, on_event=lambda kind, text: events.append((kind, text))) as session:
@@ -24,7 +26,10 @@ def test_an_estop_pressed_during_an_outage_reaches_the_obc_when_the_link_is_back
         with pytest.raises(LinkError, match="down"):
             session.link.estop(operator="pressed during the outage").result(2.0, "E-STOP")
         client.wait_for_status(lambda s: s.estop_latched, 5)  # the reply may come first
-        back = client.wait_for_status(lambda s: s.connected and s.state == p.ObcState.ESTOP, 15)
+        try:
+            back = client.wait_for_status(lambda s: s.connected and s.state == p.ObcState.ESTOP, 15)
+        except LinkError as error:
+            raise AssertionError(f"{error}; events {events}") from error
         assert back.estop_latched
         client.wait_for_status(lambda _s: any(k == "estop_resent" for k, _t in events), 5)
         kinds = [kind for kind, _text in events]
