@@ -269,7 +269,7 @@ class Link:
         self.nak_log: list[p.Nak] = []
         self.last_tick = -1  # tick of the latest telemetry frame
         self.latest_obc_tick = -1  # latest tick in any message (STATUS carries it on ARM)
-        self.obc_ref_mdeg = 0  # the reference the OBC applied, as its latest telemetry says
+        self._last_telemetry: p.Telemetry | p.TelemetryFull | None = None
         # the OBC's restarts: ``epoch`` counts them (a wait for a tick of an earlier epoch ends
         # with ObcRestartedError); ``obc_ticks_elapsed`` sums OBC time across them
         self.epoch = 0
@@ -736,9 +736,7 @@ class Link:
                 self.clock.reset()
             self.clock.add(tick, host_ns)
             state = p.enum_or_int(p.ObcState, msg.state)
-            self.obc_ref_mdeg = (
-                msg.ref_mdeg if isinstance(msg, p.Telemetry) else msg.samples[-1].ref_mdeg
-            )
+            self._last_telemetry = msg
             if state != self.state:
                 self.state = state
                 self._notify("state", p.enum_name(p.ObcState, state))
@@ -814,6 +812,14 @@ class Link:
                     waiter.done.set()
                     self._waiters.remove(waiter)
                     break
+
+    @property
+    def obc_ref_mdeg(self) -> int:
+        """The reference the OBC applied, as its latest telemetry says (0 before any)."""
+        msg = self._last_telemetry
+        if msg is None:
+            return 0
+        return msg.ref_mdeg if isinstance(msg, p.Telemetry) else msg.samples[-1].ref_mdeg
 
     def telemetry_since_loss(self) -> bool:
         """Whether telemetry has come since the link was last lost (True if it never was)."""

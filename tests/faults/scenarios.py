@@ -243,6 +243,32 @@ class CablePull:
     info_agrees: bool  # bench info from the writer's tally equals a full read
 
 
+def sine_through_a_cable_pull(
+    link: Path,
+    out: Path,
+    *,
+    pull_at_s: float,
+    outage_s: float,
+    obc_args: tuple[str, ...] = (),
+    sine: tuple[str, str, str],
+) -> tuple[Emulator, subprocess.CompletedProcess[str]]:
+    """``bench sine`` (``sine``: amplitude deg, frequency Hz, cycles) recorded in ``out``
+    against an emulator at ``link`` whose cable is pulled ``pull_at_s`` into the test for
+    ``outage_s``; the emulator is stopped after."""
+    obc = Emulator(
+        link,
+        *("--disconnect-after", str(pull_at_s), "--faults-after-arm"),  # into the test
+        *("--outage-s", str(outage_s), *obc_args),
+    )
+    amplitude, freq, cycles = sine
+    try:
+        done = bench("sine", "--port", str(link), "--amplitude-deg", amplitude, "--freq-hz", freq,
+                     "--cycles", cycles, "--out", str(out))  # fmt: skip
+    finally:
+        obc.stop()
+    return obc, done
+
+
 def cable_pull_mid_run(
     workdir: Path, *, pull_at_s: float = 5.0, outage_s: float = 0.5
 ) -> CablePull:
@@ -251,17 +277,11 @@ def cable_pull_mid_run(
     what it sent while the port was gone is lost (the FAULT frame too: the emulator's fault
     log says when)."""
     fault_log = workdir / "pulled-faults.json"
-    obc = Emulator(
-        workdir / "pulled-obc",
-        *("--disconnect-after", str(pull_at_s), "--faults-after-arm"),  # into the test
-        *("--outage-s", str(outage_s), "--fault-log", str(fault_log)),
-    )
     out = workdir / "pulled"
-    try:
-        done = bench("sine", "--port", str(obc.link), "--amplitude-deg", "5", "--freq-hz", "1",
-                     "--cycles", "8", "--out", str(out))  # fmt: skip
-    finally:
-        obc.stop()
+    obc, done = sine_through_a_cable_pull(
+        workdir / "pulled-obc", out, pull_at_s=pull_at_s, outage_s=outage_s,
+        obc_args=("--fault-log", str(fault_log)), sine=("5", "1", "8"),
+    )  # fmt: skip
     session = read_session(out / "session.mcap")
     events = {e.kind: e for e in session.events()}
     lost, back = events.get("link_lost"), events.get("link_back")

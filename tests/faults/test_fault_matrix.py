@@ -9,11 +9,10 @@ import random
 import numpy as np
 import pytest
 from faults.scenarios import (
-    Emulator,
-    bench,
     cable_pull_mid_run,
     frozen_bench,
     kill9_engine_at_random,
+    sine_through_a_cable_pull,
     square_against_protocol_minor,
     sweep_under_line_faults,
 )
@@ -75,17 +74,11 @@ def test_a_cable_pull_the_obc_rides_out_armed_ends_the_test_with_the_fin_brought
     """No watchdog (0): the OBC stays armed through the outage, holding the last reference it
     applied. The setpoints it missed are not replayed; the bench ramps the fin from that
     reference back to rest at the return rate, then DISARMs; the run ends as a link error."""
-    obc = Emulator(
-        tmp_path / "obc",
-        *("--watchdog-ms", "0", "--disconnect-after", "2.3", "--faults-after-arm"),
-        *("--outage-s", "0.5"),
-    )
     out = tmp_path / "run"
-    try:
-        done = bench("sine", "--port", str(obc.link), "--amplitude-deg", "8", "--freq-hz", "0.5",
-                     "--cycles", "4", "--out", str(out))  # fmt: skip
-    finally:
-        obc.stop()
+    _obc, done = sine_through_a_cable_pull(
+        tmp_path / "obc", out, pull_at_s=2.3, outage_s=0.5, obc_args=("--watchdog-ms", "0"),
+        sine=("8", "0.5", "4"),
+    )  # fmt: skip
     assert done.returncode == 3, done.stderr
     assert "stayed armed" in done.stderr and "brought back to rest" in done.stderr, done.stderr
     session = read_session(out / "session.mcap")
