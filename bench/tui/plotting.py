@@ -62,6 +62,10 @@ class DotColumns:
         starts = np.concatenate(([0], np.flatnonzero(np.diff(col)) + 1))
         return cls(first, last, starts, col[starts], np.maximum(starts - 1, 0), dot_cols)
 
+    def window(self, values: np.ndarray) -> np.ndarray:
+        """The samples drawn (``first:last`` along the last axis) of one channel or several."""
+        return values[..., self.first : self.last]
+
 
 def braille_cells(
     t: np.ndarray,
@@ -85,40 +89,61 @@ def braille_cells(
         columns = DotColumns.of(t, t_end, window_s, cols)
     if columns is None:
         return np.zeros((rows, cols), dtype=np.int64)
+    return braille_channels(columns, columns.window(y[None]), ylim, rows, cols)[0]
+
+
+def braille_channels(
+    columns: DotColumns,
+    y: np.ndarray,
+    ylim: float | tuple[float, float],
+    rows: int,
+    cols: int,
+) -> np.ndarray:
+    """``braille_cells`` of several channels against one time base at once (channels x rows x
+    cols), ``y`` their ``columns.window`` (channels x samples): a plot's channels in one pass
+    of each array operation, not one pass per channel."""
     low_y, high_y = (-ylim, ylim) if isinstance(ylim, int | float) else ylim
     dot_rows = rows * 4
     span = (high_y - low_y) or 1.0
     # a dot row falls as y rises, so a column's top dot is its largest y and its bottom dot
     # its smallest: reduced over the samples first, then only those turned into rows (NaN
     # drawn at the top, as the largest)
-    y = y[columns.first : columns.last]
+    channels = len(y)
     if np.isnan(y).any():
         y = np.where(np.isnan(y), np.inf, y)
     starts = columns.starts
-    before = y[columns.before]  # the sample before each column's, joined to it
+    before = y[:, columns.before]  # the sample before each column's, joined to it
     extremes = np.concatenate(
         (
-            np.maximum(np.maximum.reduceat(y, starts), before),
-            np.minimum(np.minimum.reduceat(y, starts), before),
-        )
+            np.maximum(np.maximum.reduceat(y, starts, axis=1), before),
+            np.minimum(np.minimum.reduceat(y, starts, axis=1), before),
+        ),
+        axis=1,
     )
     scaled = np.rint((high_y - extremes) / span * (dot_rows - 1))
-    low, high = np.split(np.clip(scaled, 0, dot_rows - 1).astype(np.int64), 2)
+    low, high = np.split(np.clip(scaled, 0, dot_rows - 1).astype(np.int64), 2, axis=1)
+    low, high = low.ravel(), high.ravel()  # channel by channel, each its columns in turn
+    present = np.tile(columns.present, channels)
     # each dot column lights the dots low..high, in the cell rows low // 4 .. high // 4 only:
     # in cell row r, its sub-rows from max(low - 4r, 0) to min(high - 4r + 1, 4) (exclusive),
     # one look-up per (cell row, dot column) lit
     first_row, last_row = low // 4, high // 4
     count = last_row - first_row + 1
-    dot_col = np.repeat(columns.present, count)
+    dot_col = np.repeat(present, count)
     row = np.repeat(first_row - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
     top = 4 * row
     first_dot = np.maximum(np.repeat(low, count) - top, 0)
     end_dot = np.minimum(np.repeat(high, count) - top + 1, 4)
     bits = _RUN_BITS[dot_col & 1, first_dot, end_dot]
-    # each (cell, dot column) once, and a cell's two dot columns own disjoint bits: the sum
-    # of a cell's bits is their OR
-    cells = np.bincount(row * cols + (dot_col >> 1), weights=bits, minlength=rows * cols)
-    return cells.astype(np.int64).reshape(rows, cols)
+    channel = np.repeat(np.arange(channels) * (rows * cols), len(columns.present))
+    # each (channel, cell, dot column) once, and a cell's two dot columns own disjoint bits:
+    # the sum of a cell's bits is their OR
+    cells = np.bincount(
+        np.repeat(channel, count) + row * cols + (dot_col >> 1),
+        weights=bits,
+        minlength=channels * rows * cols,
+    )
+    return cells.astype(np.int64).reshape(channels, rows, cols)
 
 
 def braille_text(codes: np.ndarray) -> list[str]:

@@ -20,7 +20,7 @@ from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
 from bench.tui.operations import field_problem, parse_request
-from bench.tui.plotting import BRAILLE_BITS, DotColumns, blanks_joined
+from bench.tui.plotting import BRAILLE_BITS, DotColumns, blanks_joined, braille_channels
 from bench.tui.screens.pick_file import listed, picker_root
 from bench.tui.widgets import braille_cells, metrics_table, nice_limit
 
@@ -172,6 +172,23 @@ def test_braille_cells_light_the_dots_each_column_spans():
         assert np.array_equal(braille_cells(*args), expected), case
         columns = DotColumns.of(t, args[2], args[3], cols)  # as a plot shares them
         assert np.array_equal(braille_cells(*args, columns=columns), expected), case
+
+
+def test_a_plots_channels_drawn_at_once_are_each_drawn_as_alone():
+    rng = np.random.default_rng(11)
+    for case in range(100):
+        n = int(rng.integers(1, 400))
+        t = np.sort(rng.uniform(0.0, 12.0, n))
+        ys = rng.normal(0.0, 6.0, (int(rng.integers(1, 5)), n))
+        ys[0, rng.integers(0, n, 2)] = np.nan
+        rows, cols = int(rng.integers(1, 12)), int(rng.integers(1, 60))
+        t_end, window_s = float(rng.uniform(0, 14)), float(rng.choice([2.0, 10.0]))
+        columns = DotColumns.of(t, t_end, window_s, cols)
+        if columns is None:
+            continue
+        cells = braille_channels(columns, columns.window(ys), 9.0, rows, cols)
+        alone = [_braille_by_dots(t, y, t_end, window_s, 9.0, rows, cols) for y in ys]
+        assert np.array_equal(cells, np.stack(alone)), case
 
 
 def test_blank_cells_join_the_channel_drawn_beside_them():

@@ -28,7 +28,7 @@ from bench.tui.plotting import (
     blanks_joined,
     bode_glyph,
     bode_limits,
-    braille_cells,
+    braille_channels,
     braille_text,
     log_column,
     nice_limit,
@@ -171,18 +171,6 @@ class TracePlot(Widget):
         rows = self._rows(width, height, _as_is)
         return rows[y] if y < len(rows) else Strip.blank(width)
 
-    def _limits(self) -> float | tuple[float, float]:
-        if self._ylim is not None:
-            return self._ylim
-        t0 = self._t_end - self._window_s
-        lo = int(np.searchsorted(self._t, t0, side="left"))
-        hi = int(np.searchsorted(self._t, self._t_end, side="right"))
-        peak = 0.0
-        for values, _style in self._series:
-            if hi > lo:
-                peak = max(peak, float(np.nanmax(np.abs(values[lo:hi]), initial=0.0)))
-        return nice_limit(peak)
-
     def _build(self, width: int, height: int, paint: Callable[[Style], Style]) -> list[Strip]:
         """The rows, each ``width`` cells, their styles through ``paint``."""
         axis, fill = paint(self._axis), paint(Style())
@@ -192,15 +180,25 @@ class TracePlot(Widget):
             if cols < 4 or rows < 1:
                 note = "(too small)"
             return [Strip([Segment(note[:width], axis)]).adjust_cell_length(width, fill)]
-        ylim = self._limits()
-        codes = np.zeros((rows, cols), dtype=np.int64)
-        owner = np.zeros((rows, cols), dtype=np.int64)
         t, t_end, window_s = self._t, self._t_end, self._window_s
-        columns = DotColumns.of(t, t_end, window_s, cols)  # the same for every channel
-        for number, (values, _style) in enumerate(self._series, start=1):
-            cells = braille_cells(t, values, t_end, window_s, ylim, rows, cols, columns)
-            codes |= cells
-            owner[cells != 0] = number
+        columns = _columns_of(t, t_end, window_s, cols)  # the same for every channel
+        window = None
+        if columns is not None:
+            window = np.stack([columns.window(values) for values, _style in self._series])
+        ylim = (
+            self._ylim
+            if self._ylim is not None
+            else _fitting_limit(t, t_end - window_s, columns, window)
+        )
+        if window is None:
+            cells = np.zeros((1, rows, cols), dtype=np.int64)
+        else:
+            cells = braille_channels(columns, window, ylim, rows, cols)
+        drawn = cells != 0
+        codes = np.bitwise_or.reduce(cells, axis=0)
+        # the last channel drawn in a cell is on top: its number (from 1), 0 where none is
+        on_top = len(cells) - np.argmax(drawn[::-1], axis=0)
+        owner = np.where(drawn.any(axis=0), on_top, 0)
         codes = np.where(codes != 0, codes, zero_line(rows, cols, ylim))
         owner = blanks_joined(owner, codes != 0)
         styles = [axis, *(paint(style) for _values, style in self._series)]
@@ -233,6 +231,30 @@ class TracePlot(Widget):
 
 def _as_is(style: Style) -> Style:
     return style
+
+
+_shared_columns: tuple[np.ndarray, float, float, int, DotColumns | None] | None = None
+
+
+def _columns_of(t: np.ndarray, t_end: float, window_s: float, cols: int) -> DotColumns | None:
+    """``DotColumns.of``, found once for the plots drawn against the same time base (the
+    console's two, the same width, from one ``t`` array, which this keeps alive)."""
+    global _shared_columns
+    kept = _shared_columns
+    if kept is None or kept[0] is not t or kept[1:4] != (t_end, window_s, cols):
+        kept = _shared_columns = (t, t_end, window_s, cols, DotColumns.of(t, t_end, window_s, cols))
+    return kept[4]
+
+
+def _fitting_limit(
+    t: np.ndarray, t0: float, columns: DotColumns | None, window: np.ndarray | None
+) -> float:
+    """The symmetric y-axis half-range that fits the values from ``t0`` on: the window's drawn
+    samples but the one joined from before its left edge."""
+    if columns is None or window is None:
+        return nice_limit(0.0)
+    inside = window[:, 1:] if t[columns.first] < t0 else window
+    return nice_limit(float(np.nanmax(np.abs(inside), initial=0.0)))
 
 
 class BodePlot(Widget):
