@@ -190,7 +190,7 @@ class TracePlot(Widget):
             if self._ylim is not None
             else _fitting_limit(t, t_end - window_s, columns, window)
         )
-        if window is None:
+        if columns is None or window is None:
             cells = np.zeros((1, rows, cols), dtype=np.int64)
         else:
             cells = braille_channels(columns, window, ylim, rows, cols)
