@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from rich.segment import Segment
+from rich.style import Style
 from rich.text import Text
 from textual.strip import Strip
 from textual.widget import Widget
@@ -87,6 +88,7 @@ class TextPanel(KeepsLines, Widget):
         self._text = Text(text) if isinstance(text, str) else text
         self._lines: list[Text] | None = None
         self._strips: dict[tuple[int, int], Strip] = {}
+        self._base: Style | None = None  # rich_style, which walks the ancestors: once per look
 
     def update(self, text: str | Text, *, layout: bool = False) -> None:
         self._text = Text(text) if isinstance(text, str) else text
@@ -97,6 +99,7 @@ class TextPanel(KeepsLines, Widget):
     def notify_style_update(self) -> None:
         super().notify_style_update()
         self._strips.clear()  # the base style (colour, background) may have changed
+        self._base = None
 
     def render_line(self, y: int) -> Strip:
         width = self.content_size.width
@@ -107,7 +110,9 @@ class TextPanel(KeepsLines, Widget):
             line = self._lines[y].copy() if y < len(self._lines) else Text()
             if line.cell_len > width:  # cut at the edge, with an ellipsis if the text asks
                 line.truncate(width, overflow=self._text.overflow or "crop")
-            base = self.rich_style
+            base = self._base
+            if base is None:
+                base = self._base = self.rich_style
             segments = Segment.apply_style(line.render(self.app.console, end=""), base)
             strip = Strip(list(segments)).adjust_cell_length(width, base)
             self._strips[(y, width)] = strip
