@@ -27,6 +27,7 @@ import asyncio
 import contextlib
 import fcntl
 import json
+import math
 import os
 import pty
 import select
@@ -166,7 +167,22 @@ def child(args: argparse.Namespace) -> None:
 # ---------------------------------------------------------------------------- the parent
 
 
+def host_gauge_s() -> float:
+    """Wall time of a fixed pure-Python loop (10 million additions), best of 3: how fast this
+    machine runs Python just now. Shared and virtual machines vary by 2x or more from hour to
+    hour, and every CPU figure here scales with it; printed beside them to read them by."""
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        total = 0
+        for i in range(10_000_000):
+            total += i
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def parent(args: argparse.Namespace) -> int:
+    gauge_before_s = host_gauge_s()
     with tempfile.TemporaryDirectory(prefix="tui-load-") as folder:
         result_path = Path(folder) / "result.json"
         master, slave = pty.openpty()
@@ -236,6 +252,10 @@ def parent(args: argparse.Namespace) -> int:
         + (run[1]["rows_lost"] - run[0]["rows_lost"])
     )
     print(f"terminal: {COLUMNS}x{ROWS} pty, {drawn / 1e6:.1f} MB drawn in all")
+    print(
+        f"host: a 10-million-addition Python loop took {gauge_before_s:.2f} s before and "
+        f"{host_gauge_s():.2f} s after (the CPU figures scale with it)"
+    )
     idle_s = idle[1]["wall"] - idle[0]["wall"]
     idle_redraws = (idle[1]["repaints"] - idle[0]["repaints"]) / idle_s
     idle_builds = (idle[1]["builds"] - idle[0]["builds"]) / idle_s
