@@ -14,6 +14,9 @@ window and over the run, and reads the link engine's (and the emulator's) from /
 * ``frames_lost``: telemetry frames missing from the run (its own count) plus frames the link
   lost during the run plus rows the UI's ring reader missed.
 
+Also printed: the host's speed just before and after (``host_gauge_s``), since the CPU figures
+of a shared machine move with it (by 2x within a day here).
+
 Last line: ``tui_cpu_pct=<x> idle_cpu_pct=<x> refresh_hz=<x> frames_lost=<n>``. Targets: at
 most 20 % running and 10 % idle, at least 15 refreshes a second, 0 frames lost.
 
