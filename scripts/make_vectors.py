@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 
 import protocol as p
+from protocol import can
 from protocol.framing import encode_frame
 
 OUT = Path(__file__).resolve().parent.parent / "protocol" / "vectors.json"
@@ -512,6 +513,156 @@ def queued_setpoints() -> list[dict]:
     return out
 
 
+def _can(frames) -> list[dict]:
+    return [{"id": f"0x{f.arbitration_id:03X}", "data_hex": f.data.hex()} for f in frames]
+
+
+def can_frames() -> list[dict]:
+    """Every SAMPLES message as the CAN frames of its transfer (SPEC 11.2), beside the serial
+    frame with the same type, seq and payload."""
+    out = []
+    for msg, seq in SAMPLES:
+        out.append(
+            {
+                "message": type(msg).__name__,
+                "type": int(msg.TYPE),
+                "seq": seq,
+                "frame_hex": encode_frame(msg.TYPE, seq, msg.payload()).hex(),
+                "can": _can(can.encode_transfer(msg.TYPE, seq, msg.payload())),
+            }
+        )
+    # a type without a code of its own (a later minor version's) travels on code 63
+    out.append(
+        {
+            "message": "unknown type 0x7E",
+            "type": 0x7E,
+            "seq": 10,
+            "frame_hex": encode_frame(0x7E, 10, b"\x01\x02\x03").hex(),
+            "can": _can(can.encode_transfer(0x7E, 10, b"\x01\x02\x03")),
+        }
+    )
+    return out
+
+
+def can_streams() -> list[dict]:
+    """CAN frames fed to a receiver in order, each at its time: the message types it yields,
+    and every counter of its reassembler afterwards, expired at ``expire_at_s`` (SPEC 11.2 and
+    11.3). Each case is what the SPEC's numbered rules say of it; the generator only writes
+    down what protocol/can.py does, and the tests check the file against it."""
+
+    def transfer(msg, seq):
+        return can.encode_transfer(msg.TYPE, seq, msg.payload())
+
+    tel = [transfer(p.Telemetry(4 * k, 1, 2, 3, 4, 5, 6, 1, 0), k) for k in range(4)]
+    status = transfer(p.Status(40, p.ObcState.ARMED, p.ObcState.DISARMED, 0), 9)
+    ack = transfer(p.Ack(p.MsgType.ARM, 0, 2), 10)
+    setpoint = transfer(p.Setpoint(2000, 1000), 3)
+    flipped = [*tel[1]]  # a payload bit of the second segment: the CRC-16 fails
+    flipped[1] = can.CanFrame(flipped[1].arbitration_id, bytes([flipped[1].data[0] ^ 1]))
+    flipped[1] = can.CanFrame(flipped[1].arbitration_id, flipped[1].data + tel[1][1].data[1:])
+    reserved = can.CanFrame(can.can_id(20, 0, True), b"\x05\x00\x01")  # code 20: reserved
+
+    def frames(*groups, start_s=0.0, step_s=0.0002, flags=None):
+        out, at = [], start_s
+        for group in groups:
+            for frame in group:
+                row = {"id": f"0x{frame.arbitration_id:03X}", "data_hex": frame.data.hex()}
+                row["at_s"] = round(at, 6)
+                row.update((flags or {}).get(frame, {}))
+                out.append(row)
+                at += step_s
+        return out
+
+    def case(name, receives, rows, expire_at_s=None):
+        receiver = can.CanReassembler(receives)
+        types = []
+        for row in rows:
+            types += [
+                t
+                for _seq, t, _payload in receiver.feed(
+                    int(row["id"], 16),
+                    bytes.fromhex(row["data_hex"]),
+                    row["at_s"],
+                    is_extended_id=row.get("extended", False),
+                    is_remote_frame=row.get("remote", False),
+                    is_fd=row.get("fd", False),
+                )
+            ]
+        last_s = rows[-1]["at_s"] if rows else 0.0
+        expire = expire_at_s if expire_at_s is not None else last_s
+        receiver.expire(expire)
+        counters = receiver.counters.as_dict()
+        for bus_layer in ("error_frames", "bus_off", "tx_errors"):  # the interface's counts
+            counters.pop(bus_layer)
+        return {
+            "name": name,
+            "receives": receives,
+            "frames": rows,
+            "expire_at_s": expire,
+            "message_types": types,
+            "counters": counters,
+        }
+
+    return [
+        case("whole_transfers", "obc_to_pc", frames(tel[0], ack, tel[1])),
+        case(
+            "a_status_and_an_ack_between_the_segments_of_a_telemetry",
+            "obc_to_pc",
+            frames(tel[0][:1], status, tel[0][1:2], ack, tel[0][2:]),
+        ),
+        case("a_missing_middle_segment", "obc_to_pc", frames(tel[0][:1], tel[0][2:], tel[1])),
+        case("a_repeated_segment", "obc_to_pc", frames(tel[0][:2], tel[0][1:], tel[1])),
+        case(
+            "a_new_first_segment_before_the_last",
+            "obc_to_pc",
+            frames(tel[0][:2], tel[1], tel[2]),
+        ),
+        case(
+            "a_segment_but_the_last_shorter_than_8_bytes",
+            "obc_to_pc",
+            frames([tel[0][0], can.CanFrame(tel[0][1].arbitration_id, tel[0][1].data[:5])], tel[1]),
+        ),
+        case("a_crc_failure", "obc_to_pc", frames(flipped, tel[2])),
+        case(
+            "a_single_frame_of_one_byte_is_malformed",
+            "obc_to_pc",
+            frames([can.CanFrame(ack[0].arbitration_id, b"\x01")], tel[1]),
+        ),
+        case(
+            "a_single_frame_on_code_63_without_its_type_byte_is_malformed",
+            "obc_to_pc",
+            frames([can.CanFrame(can.can_id(can.ESCAPE_CODE, 0, True), b"\x07\x00")], tel[1]),
+        ),
+        case(
+            "a_transfer_incomplete_after_the_timeout",
+            "obc_to_pc",
+            # the next transfer on the code comes after the timeout: no segment error
+            frames(tel[0][:2]) + frames(tel[1], start_s=can.TRANSFER_TIMEOUT_S + 0.01),
+        ),
+        case(
+            "a_slow_transfer_within_the_timeout_kept",
+            "obc_to_pc",
+            frames(tel[0][:2]) + frames(tel[0][2:], start_s=can.TRANSFER_TIMEOUT_S * 0.9),
+            expire_at_s=can.TRANSFER_TIMEOUT_S * 2,
+        ),
+        case(
+            "foreign_frames_ignored",
+            "obc_to_pc",
+            frames(setpoint, [tel[0][0]], start_s=0.0, flags={tel[0][0]: {"extended": True}})
+            + frames([ack[0]], start_s=0.001, flags={ack[0]: {"fd": True}})
+            + frames(tel[1], start_s=0.002),
+        ),
+        case(
+            "a_remote_frame_on_the_links_identifiers_is_malformed",
+            "obc_to_pc",
+            frames([can.CanFrame(ack[0].arbitration_id, b"")], flags={ack[0]: {"remote": True}})
+            + frames(tel[1], start_s=0.001),
+        ),
+        case("a_reserved_code_skipped_and_counted", "obc_to_pc", frames([reserved], tel[1])),
+        case("a_setpoint_to_the_obc", "pc_to_obc", frames(setpoint, tel[0])),
+    ]
+
+
 def main() -> None:
     vectors = []
     for msg, seq in SAMPLES:
@@ -561,6 +712,8 @@ def main() -> None:
         "waveform_references": waveform_references(),
         "queued_setpoints": queued_setpoints(),
         "lockstep": lockstep(),
+        "can_frames": can_frames(),
+        "can_streams": can_streams(),
     }
     OUT.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {OUT} ({len(vectors)} frames, {len(doc['corrupted_streams'])} streams)")

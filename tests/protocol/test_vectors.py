@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 import protocol as p
+from protocol import can
 from protocol.framing import encode_frame
 from protocol.messages import MESSAGE_CLASSES, decode_payload
 
@@ -127,3 +128,66 @@ def test_the_frame_timeout_needs_times_from_the_feeder():
     for chunk in case["chunks"]:
         decoder.feed(bytes.fromhex(chunk["hex"]))
     assert decoder.expire(1e9) == [] and decoder.counters.frame_timeouts == 0
+
+
+# ---------------------------------------------------------------------------- CAN (SPEC 11)
+
+
+def _can_frames(rows):
+    return [can.CanFrame(int(row["id"], 16), bytes.fromhex(row["data_hex"])) for row in rows]
+
+
+def test_every_message_type_has_a_can_vector():
+    assert {v["type"] for v in VECTORS["can_frames"]} >= set(MESSAGE_CLASSES)
+
+
+@pytest.mark.parametrize("vector", VECTORS["can_frames"], ids=lambda v: v["message"])
+def test_can_frames_of_a_message_both_ways(vector):
+    serial = bytes.fromhex(vector["frame_hex"])
+    payload = serial[7:-2]
+    frames = _can_frames(vector["can"])
+    assert can.encode_transfer(vector["type"], vector["seq"], payload) == frames
+    assert can.serial_frame_to_can(serial) == frames
+    receiver = can.CanReassembler(can.direction_of(vector["type"]))
+    done = [m for frame in frames for m in receiver.feed(frame.arbitration_id, frame.data, 0.0)]
+    assert done == [(vector["seq"], vector["type"], payload)]
+    assert can.transfer_to_serial(*done[0]) == serial
+
+
+@pytest.mark.parametrize("case", VECTORS["can_streams"], ids=lambda c: c["name"])
+def test_can_stream_counts(case):
+    receiver = can.CanReassembler(case["receives"])
+    types = []
+    for row in case["frames"]:
+        done = receiver.feed(
+            int(row["id"], 16),
+            bytes.fromhex(row["data_hex"]),
+            row["at_s"],
+            is_extended_id=row.get("extended", False),
+            is_remote_frame=row.get("remote", False),
+            is_fd=row.get("fd", False),
+        )
+        types += [msg_type for _seq, msg_type, _payload in done]
+    receiver.expire(case["expire_at_s"])
+    assert types == case["message_types"]
+    counters = receiver.counters.as_dict()
+    assert {name: counters[name] for name in case["counters"]} == case["counters"]
+    # what the file leaves out is the interface's to count (error frames, bus-off, tx errors)
+    assert set(counters) - set(case["counters"]) == {"error_frames", "bus_off", "tx_errors"}
+
+
+def test_can_frames_from_spec_alone():
+    """A SETPOINT and a TELEMETRY in CAN frames from SPEC 11 alone, without the encoder:
+    identifier code << 5 | last << 4 | index; seq (u16 LE) then the payload; a payload over 6
+    bytes followed by the serial frame's CRC-16 and cut into 8-byte segments."""
+    setpoint = struct.pack("<Ih", 2000, 10000)  # apply_tick, ref_mdeg (SPEC 5)
+    assert can.encode_transfer(p.MsgType.SETPOINT, 1, setpoint) == [
+        (2 << 5 | 0x10, struct.pack("<H", 1) + setpoint)
+    ]
+    telemetry = struct.pack("<IhihhhhBB", 1234, 10000, -5, 100, -200, 2500, 6500, 1, 0x11)
+    header = bytes([len(telemetry), 0x85]) + struct.pack("<H", 4)
+    header += bytes([crc_hqx(header, 0xFFFF) & 0xFF])
+    crc = crc_hqx(header + telemetry, 0xFFFF)
+    data = struct.pack("<H", 4) + telemetry + struct.pack("<H", crc)
+    expected = [(9 << 5 | 0, data[:8]), (9 << 5 | 1, data[8:16]), (9 << 5 | 0x10 | 2, data[16:])]
+    assert can.encode_transfer(p.MsgType.TELEMETRY, 4, telemetry) == expected
