@@ -387,16 +387,23 @@ def waveform_from_args(args: argparse.Namespace) -> Waveform:
 
 def cmd_ports(args: argparse.Namespace) -> int:
     """The serial ports (``--port``) and the CAN interfaces python-can detects (``--can``)."""
-    from serial.tools import list_ports
-
     from bench.canport import detect_can_interfaces
+    from bench.serialports import serial_ports
 
-    ports = sorted(list_ports.comports(), key=lambda port: port.device)
+    ports = serial_ports()
     if ports:
-        table = Table("device (--port)", "description", "hardware id", title="serial ports")
+        table = Table("--port", "device now", "description", "hardware id", title="serial ports")
         for port in ports:
-            table.add_row(escape(port.device), escape(port.description), escape(port.hwid))
+            table.add_row(
+                escape(port.path), escape(port.device), escape(port.description), escape(port.hwid)
+            )
         out.print(table)
+        if any(port.stable_path for port in ports):
+            out.print(
+                "A /dev/serial/by-id path follows its adapter to whatever device it gets when "
+                "it is unplugged and plugged in again: the bench reconnects to the path it was "
+                "given."
+            )
     else:
         out.print("no serial ports found (the embedded emulator needs none: run `bench`)")
     configs = detect_can_interfaces()

@@ -21,6 +21,7 @@ from textual.widgets.option_list import Option
 
 from bench.canport import PORT_PREFIX, parse_can_spec
 from bench.runner import SessionOptions
+from bench.serialports import serial_ports
 from bench.tui.messages import ConnectRequested
 from bench.tui.widgets.choice import Choice, Tick
 
@@ -44,11 +45,13 @@ def _source_of(port: str | None) -> str:
 
 
 def list_serial_ports() -> list[tuple[str, str]]:
-    """(device, description) of the serial ports pyserial finds, sorted by device."""
-    from serial.tools import list_ports
-
-    ports = sorted(list_ports.comports(), key=lambda port: port.device)
-    return [(port.device, f"{port.description} [{port.hwid}]") for port in ports]
+    """(path to connect to, description) of the serial ports pyserial finds, sorted by device:
+    the path is the port's /dev/serial/by-id link where it has one (it survives a replug)."""
+    out = []
+    for port in serial_ports():
+        now = f", now {port.device}" if port.stable_path else ""
+        out.append((port.path, f"{port.description} [{port.hwid}]{now}"))
+    return out
 
 
 class ConnectScreen(Screen[None]):
