@@ -821,6 +821,16 @@ class Link:
             return 0
         return msg.ref_mdeg if isinstance(msg, p.Telemetry) else msg.samples[-1].ref_mdeg
 
+    @property
+    def fin_pot_deg(self) -> float | None:
+        """The fin angle the potentiometer gave in the latest telemetry, deg (None before any
+        telemetry or IDENT)."""
+        msg, ident = self._last_telemetry, self.ident
+        if msg is None or ident is None:
+            return None
+        raw = msg.pot_raw if isinstance(msg, p.Telemetry) else msg.samples[-1].pot_raw
+        return raw * ident.pot_deg_per_lsb
+
     def telemetry_since_loss(self) -> bool:
         """Whether telemetry has come since the link was last lost (True if it never was)."""
         return self._outage is None

@@ -69,6 +69,8 @@ RETURN_RATE_DEG_S = 20.0
 REST_BAND_DEG = 0.3
 REST_HOLD_S = 0.1  # the fin must stay within the band this long
 REST_SETTLE_TIMEOUT_S = 1.0
+#: A test armed with the fin further than this from rest is brought to rest first (lead_in)
+LEAD_IN_FROM_DEG = 1.0
 
 
 @dataclass(frozen=True)
@@ -388,6 +390,22 @@ class SetpointStream:
         return StreamedWaveform(
             start_tick, end_tick, apply_ticks, ref_mdeg, late, self.max_lead_ticks
         )
+
+    def lead_in(self, fin_deg: float | None) -> RestReturn | None:
+        """Before a test's waveform: an OBC armed with the fin ``fin_deg`` away from rest by
+        more than LEAD_IN_FROM_DEG is brought to rest first, as at the end of a test (a ramp at
+        RETURN_RATE_DEG_S, then held until settled). ARM takes the reference from where the fin
+        is (SPEC 8), which after an E-STOP and its Reset is wherever the fin was left: the
+        waveform's first setpoint would otherwise be a step from there, driven at the output
+        limit. None (nothing sent) when the fin is at rest or not known."""
+        if fin_deg is None or abs(fin_deg - REST_ANGLE_DEG) <= LEAD_IN_FROM_DEG:
+            return None
+        self.last_ref_mdeg = p.messages.deg_to_mdeg(fin_deg)
+        rest = self.return_to_rest()
+        # it waited until the OBC had applied its last setpoint: the waveform begins a lead
+        # ahead of the OBC's clock (which holds the rest meanwhile), not at the slot after it
+        self.last_apply_tick = None
+        return rest
 
     def return_to_rest(
         self, rest_deg: float = REST_ANGLE_DEG, rate_deg_s: float = RETURN_RATE_DEG_S

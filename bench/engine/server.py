@@ -51,6 +51,7 @@ from bench.link import DEFAULT_BAUD, Link, is_can_port
 from bench.sessionfile.metadata import config_metadata, ident_metadata
 from bench.setpoints import Waveform
 from bench.streaming import (
+    RETURN_RATE_DEG_S,
     LeadPolicy,
     RestReturn,
     SetpointStream,
@@ -530,8 +531,17 @@ class Engine:
         rest: RestReturn | None = None
         try:
             late_before = late_setpoints(link)
+            fin_deg = link.fin_pot_deg  # where the fin is: ARM holds it there
             link.arm()
             try:
+                lead_in = stream.lead_in(fin_deg)
+                if lead_in is not None:
+                    self._event(
+                        "lead_in",
+                        f"the fin was at {lead_in.from_deg:+.2f} deg: brought to rest at "
+                        f"{RETURN_RATE_DEG_S:g} deg/s before the test"
+                        + ("" if lead_in.settled else " (not settled within the band)"),
+                    )
                 streamed = stream.stream_waveform(
                     order.waveform,
                     rate_limit_deg_s=order.rate_limit_deg_s,
