@@ -98,6 +98,7 @@ class BenchApp(RunsMixin, App[int]):
         HERE / "screens" / "connect.tcss",
         HERE / "screens" / "replay.tcss",
         HERE / "screens" / "pick_file.tcss",
+        HERE / "screens" / "modal.tcss",
     ]
     TITLE = "afc-bench"
     ENABLE_COMMAND_PALETTE = True

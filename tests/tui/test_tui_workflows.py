@@ -521,6 +521,7 @@ def test_help_palette_pause_window_channels_note_and_resize(tmp_path):
         # an operator note, typed
         await pilot.press("ctrl+n")
         await pilot.pause(0.2)
+        assert app.screen.query_one("#note", Input).size.width >= 60  # the note in sight
         await pilot.press(*"fin", "space", *"2", "space", *"fitted", "enter")
         await wait_until(pilot, lambda: any("note: fin 2 fitted" in e for e in app.view.events), "")
         # resizing never crashes, at any size

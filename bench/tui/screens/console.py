@@ -120,7 +120,7 @@ class ConsoleScreen(Screen[None]):
         self.metrics_panel = MetricsPanel("no test yet", id="metrics")
         self.results_view = ResultsView(id="results")
         self.log_view = EventLog(id="log", wrap=True, markup=False, max_lines=1000, min_width=20)
-        self.log_tab = EventLog(id="log-tab", wrap=True, markup=False, max_lines=1000)
+        self.log_tab = EventLog(id="log-tab", wrap=True, markup=False, max_lines=1000, min_width=20)
         self.trace_view = TraceView()
         self.zoom = ""
         self.events: list[str] = []  # the event log's lines, as logged

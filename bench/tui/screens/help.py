@@ -41,12 +41,6 @@ class HelpScreen(ModalScreen[None]):
         Binding("f1", "dismiss", "Close help", key_display="F1", priority=True),
         Binding("enter,q", "dismiss", "Close help", show=False),
     ]
-    DEFAULT_CSS = """
-    HelpScreen { align: center middle; }
-    #help { width: 96; max-width: 100%; height: auto; max-height: 100%;
-            border: thick $primary; background: $surface; padding: 0 1; }
-    """
-
     def __init__(self, context: str = "") -> None:
         super().__init__()
         self.context = context

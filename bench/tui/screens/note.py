@@ -19,13 +19,6 @@ class NoteScreen(ModalScreen[None]):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("ctrl+n", "cancel", "Cancel", key_display="^n", priority=True),
     ]
-    DEFAULT_CSS = """
-    NoteScreen { align: center middle; }
-    #note-box { width: 80; max-width: 100%; height: auto; border: thick $primary;
-                background: $surface; padding: 0 1; }
-    #note { width: 100%; }
-    """
-
     def compose(self) -> ComposeResult:
         with Vertical(id="note-box"):
             yield Label("Operator note for the session recording (Enter records it):")

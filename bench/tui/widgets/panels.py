@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -12,6 +13,7 @@ from typing import Any
 from rich.segment import Segment
 from rich.style import Style
 from rich.text import Text
+from textual.events import Resize
 from textual.strip import Strip
 from textual.widget import Widget
 from textual.widgets import RichLog, Static
@@ -279,9 +281,27 @@ class RecordingBadge(Static):
 
 
 class EventLog(RichLog):
-    """Timestamped events: faults, NAKs, link, tests, operator actions and notes."""
+    """Timestamped events: faults, NAKs, link, tests, operator actions and notes. A RichLog
+    wraps each line at the width it has when the line is written; this one wraps them all
+    again when its width changes (a hidden tab shown, the terminal resized), so that no line
+    runs past the edge with its end out of sight."""
+
+    def __init__(self, *args: Any, max_lines: int = 1000, **kwargs: Any) -> None:
+        super().__init__(*args, max_lines=max_lines, **kwargs)
+        self._entries: deque[Text] = deque(maxlen=max_lines)
+        self._wrapped_width = 0
 
     def log_event(self, text: str | Text, style: str = "") -> None:
         line = Text(time.strftime("%H:%M:%S "), AXIS_STYLE)
         line.append(text if isinstance(text, Text) else Text(text, style))
+        self._entries.append(line)
         self.write(line)
+
+    def on_resize(self, event: Resize) -> None:  # RichLog's own runs too (after this one)
+        width = self.scrollable_content_region.width
+        if width and width != self._wrapped_width:
+            if self._wrapped_width and self._entries:
+                self.clear()
+                for line in self._entries:
+                    self.write(line)
+            self._wrapped_width = width
