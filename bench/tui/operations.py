@@ -612,6 +612,24 @@ class CampaignOutcome:
     def passed(self) -> bool:
         return self.status == "finished" and all(entry.passed for entry in self.entries)
 
+    def why_failed(self) -> str:
+        """The first failed test and what failed in it (its error, else its first failed
+        check), with how many failed: what the operator needs without opening results.json."""
+        failed = [entry for entry in self.entries if not entry.passed]
+        if not failed:
+            return ""
+        first = failed[0]
+        what = first.error or next(
+            (
+                f"{c.limit}" + (f" ({c.note})" if c.note else "")
+                for c in first.limits
+                if not c.passed
+            ),
+            "failed",
+        )
+        name = first.name + (f" {first.controller}" if first.controller else "")
+        return f"{len(failed)} of {len(self.entries)} failed; first {name}: {what}"
+
 
 def run_campaign_file(
     session: BenchSession,

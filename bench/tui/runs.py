@@ -268,12 +268,15 @@ class RunsMixin:
             self._show_campaign(request.campaign, outcome.entries, final=True)
         panel = self.view.campaign_panel
         verdict = "pass" if outcome.passed else "FAIL"
-        text = f"campaign {outcome.status}: {verdict}; {outcome.results_path}"
         if outcome.text not in ("pass", "FAIL"):
-            text = f"campaign {outcome.status}: {outcome.text}"
+            text = logged = f"campaign {outcome.status}: {outcome.text}"
+        else:  # the panel's two lines say why it failed; the log says where the results are
+            why = "" if outcome.passed else outcome.why_failed()
+            text = f"campaign {outcome.status}: {verdict}{': ' + why if why else ''}"
+            logged = f"{text}; {outcome.results_path}"
         panel.show_message(text, error=not outcome.passed)
         style = "bold green" if outcome.passed else "bold red"
-        self.view.log_event(text, style)
+        self.view.log_event(logged, style)
         self.refresh_bindings()
         self._build_tables(list(self.book.entries))
 

@@ -281,6 +281,8 @@ def test_a_campaign_runs_with_progress_per_test_and_its_limit_checks_pass_or_fai
         await wait_until(pilot, lambda: app.running is None, "the campaign", 120.0)
         message = flat(app, "#campaign-message")
         assert "campaign finished: FAIL" in message  # the 1 ms rise time is meant to fail
+        # and why, on screen: how many failed, the first and its failed check
+        assert "1 of 2 failed; first square_short pid: falling.rise_time_s < 0.001" in message
         statuses = [str(tests.get_row_at(i)[-1]) for i in range(2)]
         assert statuses == ["FAIL", "pass"]
         limits = app.screen.query_one("#campaign-limits", DataTable)

@@ -41,6 +41,7 @@ class HelpScreen(ModalScreen[None]):
         Binding("f1", "dismiss", "Close help", key_display="F1", priority=True),
         Binding("enter,q", "dismiss", "Close help", show=False),
     ]
+
     def __init__(self, context: str = "") -> None:
         super().__init__()
         self.context = context

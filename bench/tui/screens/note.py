@@ -19,6 +19,7 @@ class NoteScreen(ModalScreen[None]):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("ctrl+n", "cancel", "Cancel", key_display="^n", priority=True),
     ]
+
     def compose(self) -> ComposeResult:
         with Vertical(id="note-box"):
             yield Label("Operator note for the session recording (Enter records it):")
