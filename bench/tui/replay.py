@@ -47,6 +47,8 @@ class ReplayData:
     truncated: bool = False
     message_count: int = 0
     max_current_a: float = DEFAULT_MAX_CURRENT_A
+    damage: str | None = None  # where and why the reading stopped, if it did
+    recording_now: bool = False  # the file this bench is writing: its end is not written yet
 
     @property
     def t_first_s(self) -> float:
@@ -57,7 +59,12 @@ class ReplayData:
         return float(self.telemetry.t_s[-1]) if len(self.telemetry) else 0.0
 
     def describe(self) -> str:
-        state = "cut short (read up to the damage)" if self.truncated else "complete"
+        if not self.truncated:
+            state = "complete"
+        elif self.recording_now:
+            state = "being recorded now (read up to its last whole chunk)"
+        else:
+            state = f"cut short ({self.damage or 'damaged'}; read up to there)"
         return (
             f"{self.path}: {self.t_last_s - self.t_first_s:.1f} s of OBC time, "
             f"{len(self.telemetry):,} samples, {self.message_count:,} messages, "
@@ -65,9 +72,9 @@ class ReplayData:
         )
 
 
-def load_replay(path: str | Path) -> ReplayData:
+def load_replay(path: str | Path, *, recording_now: bool = False) -> ReplayData:
     """Read a session file (complete, in progress or cut short); SessionFileError if it is
-    not one."""
+    not one. ``recording_now``: it is the file this bench is writing."""
     session = read_session(path)
     tel = session.telemetry()
     runs: list[RecordedRun] = []
@@ -83,7 +90,16 @@ def load_replay(path: str | Path) -> ReplayData:
             params = {k: v for k, v in waveform.items() if k != "kind"}
             runs.append(RecordedRun(event.text, kind, params, start, t_s))
     max_current = session.scaling.max_current_a if session.scaling else DEFAULT_MAX_CURRENT_A
-    return ReplayData(Path(path), tel, runs, session.truncated, session.message_count, max_current)
+    return ReplayData(
+        Path(path),
+        tel,
+        runs,
+        session.truncated,
+        session.message_count,
+        max_current,
+        session.damage,
+        recording_now,
+    )
 
 
 @dataclass(frozen=True)

@@ -410,6 +410,8 @@ def test_replay_of_the_session_this_test_recorded_and_analysis_of_a_span(tmp_pat
         (run_,) = screen.data.runs
         assert run_.name == "square-1 pid" and run_.kind == "square"
         await wait_until(pilot, lambda: "1 test(s)" in text_of(app, "#replay-info"), "")
+        # the file this bench is writing is not called damaged
+        assert screen.data.recording_now and "being recorded now" in flat(app, "#replay-info")
         position = screen.view.paused_at_s
         screen.query_one("#replay-runs").focus()
         await pilot.pause()

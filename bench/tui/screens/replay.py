@@ -5,6 +5,7 @@ arrow keys, its recorded tests listed, and the analysis run on a chosen span. Th
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import ClassVar
 
 from rich.text import Text
@@ -99,11 +100,20 @@ class ReplayScreen(Screen[None]):
     @work(thread=True, exclusive=True, group="replay-load", exit_on_error=False)
     def _load(self, path: str) -> None:
         try:
-            data = load_replay(path)
+            data = load_replay(path, recording_now=self._recording_now(path))
         except (BenchError, ValueError, OSError) as error:
             self.post_message(ReplayLoaded(path, error=str(error)))
         else:
             self.post_message(ReplayLoaded(path, data))
+
+    def _recording_now(self, path: str) -> bool:
+        """Whether ``path`` is the session file this bench is recording (still open)."""
+        session = getattr(self.app, "session", None)
+        recording = getattr(session, "session_path", None)
+        try:
+            return recording is not None and Path(path).resolve() == Path(recording).resolve()
+        except OSError:
+            return False
 
     def on_replay_loaded(self, message: ReplayLoaded) -> None:
         if message.error:
