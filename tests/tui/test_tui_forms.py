@@ -78,3 +78,19 @@ def test_the_obc_fin_limit_replaces_the_default_once_connected():
         assert flagged(app) == {"amplitude", "sweep-amplitude"}
 
     run(scenario)
+
+
+def test_a_default_beyond_the_obcs_fin_limit_is_named_as_it_connects():
+    """The forms open with 10 deg; an OBC whose limit is 5 deg has it named at once, on the
+    field, before Start is pressed (and not once it is within)."""
+
+    async def scenario(app: FormsApp, pilot: Pilot[Any]) -> None:
+        await pilot.pause()
+        assert [form.set_fin_limit(5.0) for form in app.query(FieldCheck)] == [False, False]
+        assert "beyond the fin limit +-5 deg" in message(app, "#form")
+        assert "(the fin limit)" in message(app, "#sweep")
+        assert flagged(app) == {"amplitude", "sweep-amplitude"}
+        assert [form.set_fin_limit(10.0) for form in app.query(FieldCheck)] == [True, True]
+        assert message(app, "#form") == "" and flagged(app) == set()
+
+    run(scenario)

@@ -214,11 +214,13 @@ class ConsoleScreen(Screen[None]):
             f"connected to {ident.firmware_name} {ident.firmware_version}"
             + (f", recording {session.session_path}" if session.session_path else "")
         )
+        whole = True
         if link.config_report is not None:
             self.controller_form.load(link.config_report)
             for form in (self.form, self.sweep_form):  # amplitudes checked as typed against it
-                form.set_fin_limit(link.config_report.fin_limit_deg)
-        self.say("ready: set the test and press Start (F5 or Enter); F1 help, Ctrl+P commands")
+                whole = form.set_fin_limit(link.config_report.fin_limit_deg) and whole
+        if whole:  # else the form names what breaks the OBC's limit
+            self.say("ready: set the test and press Start (F5 or Enter); F1 help, Ctrl+P commands")
 
     def show_live(
         self, link: Any, trace: TraceBuffer, *, poll: int, running: bool, latched: bool

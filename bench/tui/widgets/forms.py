@@ -79,8 +79,17 @@ class FieldCheck(Widget):
     #: once connected (``set_fin_limit``)
     fin_limit_deg: float = p.FIN_LIMIT_DEG
 
-    def set_fin_limit(self, fin_limit_deg: float) -> None:
+    def set_fin_limit(self, fin_limit_deg: float) -> bool:
+        """The OBC's limit from now on, the form checked against it at once (a default
+        amplitude beyond it is named before Start is pressed); False: the form breaks it."""
         self.fin_limit_deg = fin_limit_deg
+        if not self.is_mounted:
+            return True
+        problem = self.whole_problem()
+        self._mark(
+            None if problem is None else str(problem), "" if problem is None else problem.field
+        )
+        return problem is None
 
     def whole_problem(self) -> FormError | None:
         """What the whole form, as it stands, would be refused for (the limits that depend on
@@ -97,6 +106,10 @@ class FieldCheck(Widget):
             whole = self.whole_problem()
             if whole is not None:
                 problem, field = str(whole), whole.field
+        self._mark(problem, field)
+
+    def _mark(self, problem: str | None, field: str) -> None:
+        """``problem`` shown, on ``field``; None: the error marks and message cleared."""
         for widget in self.query(Input):
             widget.set_class(problem is not None and widget.id == field, "error")
         if problem is not None:
