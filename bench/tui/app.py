@@ -356,8 +356,10 @@ class BenchApp(RunsMixin, App[int]):
         on_console = self.screen is self.view
         if action == "reset":
             return self.estop_latched or (link is not None and link.state == p.ObcState.FAULT)
-        if action == "start":
-            return link is not None and self.running is None and not self.estop_latched
+        if action == "start":  # elsewhere (the replay) F5 says where it works
+            return (
+                on_console and link is not None and self.running is None and not self.estop_latched
+            )
         if action == "stop":
             return self.running is not None or (link is not None and link.state == p.ObcState.ARMED)
         if action in ("tab", "pause", "zoom", "browse"):
@@ -379,7 +381,12 @@ class BenchApp(RunsMixin, App[int]):
         reason = {
             "note": "a note needs a session: connect first",
             "window": "the trace's window is set on the console or the replay",
-        }.get(action, "the console's keys work once connected, on the console")
+        }.get(
+            action,
+            "the console's keys work on the console: close this screen first (Esc)"
+            if self.link is not None
+            else "the console's keys work once connected, on the console",
+        )
         self.notify(reason, severity="warning", timeout=3)
 
     def get_system_commands(self, screen: Screen[Any]) -> Iterable[SystemCommand]:
@@ -447,7 +454,8 @@ class BenchApp(RunsMixin, App[int]):
                 self.notify("connect first", severity="warning")
             return
         if self.screen is not self.view:
-            self.notify("Start works on the console (Ctrl+O leaves the replay)", timeout=3)
+            how = "Ctrl+O leaves the replay" if isinstance(self.screen, ReplayScreen) else "Esc"
+            self.notify(f"Start works on the console ({how})", timeout=3)
             return
         tab = self.view.active_tab
         if tab == "sweep":

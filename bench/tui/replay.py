@@ -65,10 +65,11 @@ class ReplayData:
             state = "being recorded now (read up to its last whole chunk)"
         else:
             state = f"cut short ({self.damage or 'damaged'}; read up to there)"
+        # the path is in the field above: what the file holds first, so that a narrow
+        # screen's two lines show it
         return (
-            f"{self.path}: {self.t_last_s - self.t_first_s:.1f} s of OBC time, "
-            f"{len(self.telemetry):,} samples, {self.message_count:,} messages, "
-            f"{len(self.runs)} test(s), {state}"
+            f"{len(self.runs)} test(s), {self.t_last_s - self.t_first_s:.1f} s of OBC time, "
+            f"{state}; {len(self.telemetry):,} samples, {self.message_count:,} messages"
         )
 
 
