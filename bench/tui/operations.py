@@ -122,6 +122,8 @@ def _number(values: Mapping[str, str], name: str) -> float:
 def _whole(values: Mapping[str, str], name: str) -> int:
     label, _unit = FIELD_LABELS[name]
     text = values.get(name, "").strip()
+    if not text:
+        raise FormError(name, f"{label}: enter a whole number")
     try:
         number = int(text)
     except ValueError:
@@ -479,7 +481,7 @@ def _stopped_entries(entries: list[TestResult]) -> list[TestResult]:
     return [
         entry
         if entry.error is None or entry.error.startswith(STOPPED)
-        else replace(entry, error=f"{STOPPED} ({entry.error})")
+        else replace(entry, error=f"{STOPPED}: {entry.error}")
         for entry in entries
     ]
 

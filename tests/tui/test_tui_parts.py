@@ -87,6 +87,7 @@ def test_invalid_entries_name_the_field_and_why(changes, field, message):
         ("cycles", "2.5", "cycles: '2.5' is not a whole number"),  # never silently 25
         ("cycles", "2x", "cycles: '2x' is not a whole number"),  # letters are not dropped
         ("cycles", "0", "cycles: must be >= 1, got 0"),
+        ("cycles", "", "cycles: enter a whole number"),  # as an empty number field says
         ("amplitude", "1e", "amplitude: '1e' is not a number (deg)"),
         ("freq", "-1", "frequency: must be > 0 Hz, got -1"),
         ("hold", "", "hold: enter a number (s)"),

@@ -26,6 +26,7 @@ from bench.tui.screens.connect import ConnectScreen
 from bench.tui.screens.help import HelpScreen
 from bench.tui.screens.pick_file import CampaignTree, PickFileScreen
 from bench.tui.screens.replay import ReplayScreen
+from bench.tui.widgets.choice import Tick
 from bench.tui.widgets.plot import BodePlot
 
 pytestmark = pytest.mark.e2e
@@ -103,6 +104,15 @@ def test_connect_screen_failure_stays_with_the_reason_then_the_emulator_connects
         await pilot.press("enter")
         await wait_until(pilot, lambda: "not a pyserial URL" in text_of(app, "#connect-status"), "")
         await click(pilot, "#source-emulator")
+        lockstep = app.screen.query_one("#lockstep", Tick)
+        was_lockstep = lockstep.value
+        lockstep.value = False  # in real time, a speed the link cannot keep fed ...
+        await type_into(pilot, app, "#speed", "1e9")  # ... is refused at once, by its field
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: "speed: at most 10" in flat(app, "#connect-status"), "")
+        assert app.screen is screen
+        lockstep.value = was_lockstep
+        await type_into(pilot, app, "#speed", "1")
         app.screen.query_one("#connect").focus()
         await pilot.press("enter")
         await wait_until(pilot, lambda: app.screen is app.view, "the console", 60.0)
