@@ -72,10 +72,10 @@ class ReplayScreen(Screen[None]):
                     yield Input("", id="span-to", compact=True)
                     yield Label("f Hz", classes="form-label")
                     yield Input("1", id="span-freq", compact=True)
-                with Horizontal(classes="form-row"):
-                    yield radio_set("span-kind", ANALYSES)
+                yield radio_set("span-kind", ANALYSES)
+                with Horizontal(classes="form-row"):  # on a row of its own: in sight at 80x24
                     yield Button("Analyse", id="analyse", variant="primary", compact=True)
-                yield Static("", id="span-message", classes="message")
+                    yield Static("", id="span-message", classes="message")
                 yield MetricsPanel("choose a recorded test or a span", id="replay-metrics")
         yield Footer()
 

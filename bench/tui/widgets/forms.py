@@ -34,8 +34,8 @@ from bench.tui.widgets.layout import Column, Row
 from bench.tui.widgets.plot import BodePlot
 from bench.tui.widgets.progress import ProgressLine
 
-PROFILE_LABELS = {"standard": "standard 500 Hz", "full-rate": "full-rate 2 kHz"}
-CONTROLLER_LABELS = {"pid": "PID", "mpid": "modified PID", "both": "both"}
+PROFILE_LABELS = {"standard": "500 Hz", "full-rate": "2 kHz"}  # the telemetry rate; short: one row
+CONTROLLER_LABELS = {"pid": "PID", "mpid": "mPID", "both": "both"}  # short: one row at 80x24
 TEST_FIELDS = ("amplitude", "freq", "cycles", "hold", "f0", "f1", "duration", "path")
 TEST_DEFAULTS = {
     "amplitude": ("amp deg", "10"),
