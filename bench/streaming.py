@@ -366,15 +366,7 @@ class SetpointStream:
         caller streams ``return_to_rest`` straight after, and counts the late setpoints:
         ``late_setpoints`` is then -1)."""
         link = self.link
-        report = link.config_report
-        obc_limit_deg = report.fin_limit_deg if report else p.FIN_LIMIT_DEG
-        fin_limit_deg = min(p.FIN_LIMIT_DEG, obc_limit_deg)  # never beyond +-10 deg
-        check_limits(
-            waveform,
-            fin_limit_deg=fin_limit_deg,
-            rate_limit_deg_s=rate_limit_deg_s or MAX_SETPOINT_RATE_DEG_S,
-            sample_rate_hz=self.sample_rate_hz,
-        )
+        self.check_waveform(waveform, rate_limit_deg_s)
         start_tick = self.next_start_tick()
         apply_ticks, ref_mdeg = sample_waveform(
             waveform, start_tick, self.ticks_per_sample, self.tick_rate_hz
@@ -391,6 +383,18 @@ class SetpointStream:
             start_tick, end_tick, apply_ticks, ref_mdeg, late, self.max_lead_ticks
         )
 
+    def check_waveform(self, waveform: Waveform, rate_limit_deg_s: float | None = None) -> None:
+        """``check_limits`` against the OBC's fin limit (never beyond +-10 deg) and the rate
+        limit: a UsageError naming the limit, before anything is sent."""
+        report = self.link.config_report
+        obc_limit_deg = report.fin_limit_deg if report else p.FIN_LIMIT_DEG
+        check_limits(
+            waveform,
+            fin_limit_deg=min(p.FIN_LIMIT_DEG, obc_limit_deg),
+            rate_limit_deg_s=rate_limit_deg_s or MAX_SETPOINT_RATE_DEG_S,
+            sample_rate_hz=self.sample_rate_hz,
+        )
+
     def lead_in(self, fin_deg: float | None) -> RestReturn | None:
         """Before a test's waveform: an OBC armed with the fin ``fin_deg`` away from rest by
         more than LEAD_IN_FROM_DEG is brought to rest first, as at the end of a test (a ramp at
@@ -400,7 +404,11 @@ class SetpointStream:
         limit. None (nothing sent) when the fin is at rest or not known."""
         if fin_deg is None or abs(fin_deg - REST_ANGLE_DEG) <= LEAD_IN_FROM_DEG:
             return None
-        self.last_ref_mdeg = p.messages.deg_to_mdeg(fin_deg)
+        # from within the fin limit: ARM holds a fin left beyond it at the limit (SPEC 8), and
+        # no setpoint beyond it is sent
+        report = self.link.config_report
+        limit_deg = min(p.FIN_LIMIT_DEG, report.fin_limit_deg if report else p.FIN_LIMIT_DEG)
+        self.last_ref_mdeg = p.messages.deg_to_mdeg(max(-limit_deg, min(limit_deg, fin_deg)))
         rest = self.return_to_rest()
         # it waited until the OBC had applied its last setpoint: the waveform begins a lead
         # ahead of the OBC's clock (which holds the rest meanwhile), not at the slot after it

@@ -344,11 +344,15 @@ class Firmware:
         if self.state != p.ObcState.ARMED:  # ARM while armed changes nothing (SPEC 1.1, 8)
             self.loop.reset()
             self._clear_reference_queue()
-            # bumpless: hold the fin where the feedback sensor (CONFIG feedback) sees it
+            # bumpless: hold the fin where the feedback sensor (CONFIG feedback) sees it, within
+            # the fin limit (a fin left beyond it, e.g. a lower CONFIG limit after an E-STOP,
+            # is brought back to the limit)
             last = self._last_sample
-            self._apply_setpoint(
-                self.tick, round(last.feedback_deg * MDEG_PER_DEG) if last is not None else 0
+            held_mdeg = round(last.feedback_deg * MDEG_PER_DEG) if last is not None else 0
+            limit_mdeg = min(
+                self.config.fin_limit_mdeg, math.floor(self.loop.ref_limit_deg * MDEG_PER_DEG)
             )
+            self._apply_setpoint(self.tick, max(-limit_mdeg, min(limit_mdeg, held_mdeg)))
         self._ack(msg, seq)
         self._set_state(p.ObcState.ARMED, p.StatusReason.COMMAND)
 

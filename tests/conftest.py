@@ -74,6 +74,7 @@ class ObcClient:
         self.decoder = p.StreamDecoder()
         self.received: list[object] = []
         self.last_tick = -1
+        self.last_tick_read_at = 0.0  # time.monotonic() when the last telemetry was read
         self._backlog: list[object] = []  # received but not yet offered to wait_for
 
     def send(self, msg: object) -> int:
@@ -91,6 +92,7 @@ class ObcClient:
                 for m in msgs:
                     if isinstance(m, (p.Telemetry, p.TelemetryFull)):
                         self.last_tick = m.tick
+                        self.last_tick_read_at = time.monotonic()
             if time.monotonic() >= deadline:
                 break
         self.received += new

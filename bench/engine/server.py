@@ -530,18 +530,20 @@ class Engine:
         status, reason = "error", ""
         rest: RestReturn | None = None
         try:
+            stream.check_waveform(order.waveform, order.rate_limit_deg_s)  # before the fin moves
             late_before = late_setpoints(link)
             fin_deg = link.fin_pot_deg  # where the fin is: ARM holds it there
             link.arm()
             try:
                 lead_in = stream.lead_in(fin_deg)
-                if lead_in is not None:
-                    self._event(
-                        "lead_in",
+                if lead_in is not None:  # said live and kept in the session
+                    text = (
                         f"the fin was at {lead_in.from_deg:+.2f} deg: brought to rest at "
                         f"{RETURN_RATE_DEG_S:g} deg/s before the test"
-                        + ("" if lead_in.settled else " (not settled within the band)"),
+                        + ("" if lead_in.settled else " (not settled within the band)")
                     )
+                    self._event("lead_in", text)
+                    self.record_event("lead_in", text, test=order.name)
                 streamed = stream.stream_waveform(
                     order.waveform,
                     rate_limit_deg_s=order.rate_limit_deg_s,

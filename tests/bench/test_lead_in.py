@@ -13,6 +13,7 @@ import pytest
 import protocol as p
 from bench.errors import EStopError
 from bench.runner import BenchSession, SessionOptions, run_waveform
+from bench.sessionfile.reader import read_session
 from bench.setpoints import Sine, Step
 from bench.streaming import LEAD_IN_FROM_DEG, RETURN_RATE_DEG_S
 from bench.telemetry import RAW_COLUMNS
@@ -22,7 +23,10 @@ pytestmark = pytest.mark.e2e
 TICK, REF, POT, STATE = (RAW_COLUMNS.index(c) for c in ("tick", "ref_mdeg", "pot_raw", "state"))
 
 
-def test_a_test_after_an_estop_and_reset_brings_the_fin_to_rest_first(tmp_path):
+@pytest.mark.parametrize("limit_deg", [None, 3.0], ids=["fin_limit", "lower_config_limit"])
+def test_a_test_after_an_estop_and_reset_brings_the_fin_to_rest_first(tmp_path, limit_deg):
+    """``limit_deg``: the second test's CONFIG fin limit, below where the fin was left: the OBC
+    holds it at the limit as it arms, and the lead-in starts there (never beyond it)."""
     events: list[tuple[str, str]] = []
     options = SessionOptions(out_dir=tmp_path, speed=2.0)
     with BenchSession(options, on_event=lambda kind, text: events.append((kind, text))) as session:
@@ -55,7 +59,10 @@ def test_a_test_after_an_estop_and_reset_brings_the_fin_to_rest_first(tmp_path):
         held_deg = rows[-1, POT] * pot_lsb
         assert held_deg > LEAD_IN_FROM_DEG + 1.0, held_deg  # the fin stayed out: the case
 
-        run = run_waveform(session, "sine", Sine(2.0, 1.0, cycles=2), config)
+        second = config
+        if limit_deg is not None:
+            second = config._replace(fin_limit_mdeg=round(limit_deg * 1000))
+        run = run_waveform(session, "sine", Sine(2.0, 1.0, cycles=2), second)
         _cursor, rows = link.telemetry_since(cursor)
     armed = rows[(rows[:, STATE] == p.ObcState.ARMED) & (rows[:, TICK] < run.streamed.start_tick)]
     ref_deg = armed[:, REF] / 1000.0
@@ -63,7 +70,9 @@ def test_a_test_after_an_estop_and_reset_brings_the_fin_to_rest_first(tmp_path):
     # from where the fin was held, never a step: the ramp begins at the potentiometer's angle,
     # ARM's reference is the encoder side's (the backlash, 0.2 deg, and noise between them),
     # then at most the return rate between samples (2 ms), plus a millidegree of rounding
-    assert abs(ref_deg[0] - held_deg) < 0.5, (ref_deg[0], held_deg)
+    start_deg = held_deg if limit_deg is None else limit_deg
+    assert abs(ref_deg[0] - start_deg) < 0.5, (ref_deg[0], held_deg)
+    assert np.all(np.abs(ref_deg) <= (limit_deg or 10.0) + 1e-9), ref_deg.max()
     steps_deg = np.abs(np.diff(ref_deg))
     first_move = int(np.flatnonzero(steps_deg)[0])
     assert steps_deg[first_move] < 0.3, steps_deg[first_move]
@@ -73,3 +82,5 @@ def test_a_test_after_an_estop_and_reset_brings_the_fin_to_rest_first(tmp_path):
     assert abs(ref_deg[-1]) < 1e-9  # at rest when the sine begins
     assert any(kind == "lead_in" and "brought to rest" in text for kind, text in events), events
     assert run.streamed.late_setpoints == 0
+    recorded = [e for e in read_session(tmp_path / "session.mcap").events() if e.kind == "lead_in"]
+    assert len(recorded) == 1 and recorded[0].fields.get("test") == "sine", recorded

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import signal
 import time
 
@@ -106,15 +107,18 @@ def test_watchdog_trips_within_100_ms_plus_one_telemetry_period(sim_obc, obc_cli
     client.poll(0.05)
     client.send(p.Heartbeat())
     sent_at = time.monotonic()
-    tick_before = client.last_tick
+    tick_before, tick_read_at = client.last_tick, client.last_tick_read_at
     fault = client.wait_for(lambda m: isinstance(m, p.Fault), timeout_s=1.0, heartbeat=False)
     received_at = time.monotonic()
     assert fault.code == p.FaultCode.WATCHDOG
     # the OBC's own measure: ms since the last valid frame when it tripped
     assert 100 <= fault.detail <= 102
     # on the OBC clock, measured from the last telemetry seen before the heartbeat (which the
-    # OBC received a little later: the exact figure is the lockstep test's)
-    assert 200 <= fault.tick - tick_before <= 200 + 50
+    # OBC received a little later: the exact figure is the lockstep test's), allowing one
+    # telemetry period and the time this process took between reading that telemetry and
+    # sending (a busy host can deschedule it there for tens of ms)
+    lag_ticks = math.ceil((sent_at - tick_read_at) * 2000)
+    assert 200 <= fault.tick - tick_before <= 200 + 50 + lag_ticks, lag_ticks
     assert 0.09 <= received_at - sent_at <= 0.5
     telemetry_after = [
         m for m in client.poll(0.05) if isinstance(m, p.Telemetry) and m.tick > fault.tick
