@@ -301,28 +301,28 @@ class RunsMixin:
                 status = Text("not run" if final else "to run", "grey50")
             duration = campaign_duration_s(Campaign("", "", campaign.path, (spec,)))
             tests.add_row(
+                status,
                 spec.name,
                 spec.kind,
                 "+".join(spec.controllers),
                 f"{duration:.0f}",
-                status,
             )
         limits = panel.query_one("#campaign-limits", DataTable)
         limits.clear()
         for entry in entries:
             if entry.error is not None:
                 limits.add_row(
-                    entry.name, entry.controller or "", entry.error, "", Text("FAIL", "bold red")
+                    Text("FAIL", "bold red"), entry.name, entry.controller or "", entry.error, ""
                 )
             for check in entry.limits:
                 value = "" if check.value is None else f"{check.value:.4g}"
                 result = Text("pass", "bold green") if check.passed else Text("FAIL", "bold red")
                 limits.add_row(
+                    result,
                     entry.name,
                     check.controller or entry.controller or "",
                     check.limit,
                     value,
-                    result,
                 )
 
     def on_results_tables(self, message: ResultsTables) -> None:

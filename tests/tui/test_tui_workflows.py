@@ -293,13 +293,14 @@ def test_a_campaign_runs_with_progress_per_test_and_its_limit_checks_pass_or_fai
         assert "campaign finished: FAIL" in message  # the 1 ms rise time is meant to fail
         # and why, on screen: how many failed, the first and its failed check
         assert "1 of 2 failed; first square_short pid: falling.rise_time_s < 0.001" in message
-        statuses = [str(tests.get_row_at(i)[-1]) for i in range(2)]
+        statuses = [str(tests.get_row_at(i)[0]) for i in range(2)]
         assert statuses == ["FAIL", "pass"]
+        assert "FAIL" in shown(app, "#campaign-tests")  # the verdict in sight, first
         limits = app.screen.query_one("#campaign-limits", DataTable)
         rows = [[str(c) for c in limits.get_row_at(i)] for i in range(limits.row_count)]
-        assert ["square_short", "pid", "rising.rise_time_s < 1.0"] == rows[0][:3]
-        assert rows[0][-1] == "pass"
-        assert any(r[2] == "falling.rise_time_s < 0.001" and r[-1] == "FAIL" for r in rows)
+        assert ["pass", "square_short", "pid", "rising.rise_time_s < 1.0"] == rows[0][:4]
+        assert any(r[3] == "falling.rise_time_s < 0.001" and r[0] == "FAIL" for r in rows)
+        assert "FAIL" in shown(app, "#campaign-limits")
         results = json.loads((tmp_path / "results.json").read_text())
         assert [t["name"] for t in results["tests"]] == ["square_short", "step_short"]
 
@@ -315,7 +316,7 @@ def test_a_campaign_runs_with_progress_per_test_and_its_limit_checks_pass_or_fai
         await wait_until(pilot, lambda: link.state == p.ObcState.DISARMED, "DISARM")
         assert "campaign stopped" in flat(app, "#campaign-message")
         assert not app.estop_latched
-        statuses = [str(tests.get_row_at(i)[-1]) for i in range(2)]
+        statuses = [str(tests.get_row_at(i)[0]) for i in range(2)]
         assert statuses == ["FAIL", "not run"]
 
     run(tmp_path, scenario, BIG)
@@ -384,7 +385,7 @@ def test_a_campaign_file_picked_in_the_file_picker_is_loaded_and_esc_changes_not
         assert field.value == str(picked)
         await wait_until(pilot, lambda: "2 tests" in flat(app, "#campaign-message"), "load")
         tests = app.screen.query_one("#campaign-tests", DataTable)
-        assert [str(tests.get_row_at(i)[0]) for i in range(tests.row_count)] == [
+        assert [str(tests.get_row_at(i)[1]) for i in range(tests.row_count)] == [
             "square_short",
             "step_short",
         ]

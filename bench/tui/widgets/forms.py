@@ -344,9 +344,10 @@ class CampaignPanel(FieldCheck):
 
     def on_mount(self) -> None:
         tests = self.query_one("#campaign-tests", DataTable)
-        tests.add_columns("test", "kind", "ctrl", "OBC s", "status")
+        # the verdict first: in sight however long the names (the tables scroll sideways)
+        tests.add_columns("status", "test", "kind", "ctrl", "OBC s")
         limits = self.query_one("#campaign-limits", DataTable)
-        limits.add_columns("test", "ctrl", "check", "value", "result")
+        limits.add_columns("result", "test", "ctrl", "check", "value")
         tests.border_title = "tests"
         limits.border_title = "limit checks"
 
