@@ -289,10 +289,10 @@ def test_a_campaign_runs_with_progress_per_test_and_its_limit_checks_pass_or_fai
         app.action_start()
         await wait_until(pilot, lambda: app.running is not None, "the campaign to start")
         await wait_until(pilot, lambda: app.running is None, "the campaign", 120.0)
-        message = flat(app, "#campaign-message")
-        assert "campaign finished: FAIL" in message  # the 1 ms rise time is meant to fail
-        # and why, on screen: how many failed, the first and its failed check
-        assert "1 of 2 failed; first square_short pid: falling.rise_time_s < 0.001" in message
+        # FAIL (the 1 ms rise time is meant to fail), and why, on screen: how many failed, the
+        # first and its failed check (on two lines, once the message is laid out again)
+        why = "campaign finished: FAIL: 1 of 2 failed; first square_short pid: falling.rise_time_s"
+        await wait_until(pilot, lambda: why in flat(app, "#campaign-message"), why)
         statuses = [str(tests.get_row_at(i)[0]) for i in range(2)]
         assert statuses == ["FAIL", "pass"]
         assert "FAIL" in shown(app, "#campaign-tests")  # the verdict in sight, first
