@@ -814,22 +814,25 @@ class Link:
                     break
 
     @property
+    def _latest_sample(self) -> p.Telemetry | p.TelemetrySample | None:
+        """The latest control-loop sample telemetry brought (a full-rate frame's last)."""
+        msg = self._last_telemetry
+        return msg.samples[-1] if isinstance(msg, p.TelemetryFull) else msg
+
+    @property
     def obc_ref_mdeg(self) -> int:
         """The reference the OBC applied, as its latest telemetry says (0 before any)."""
-        msg = self._last_telemetry
-        if msg is None:
-            return 0
-        return msg.ref_mdeg if isinstance(msg, p.Telemetry) else msg.samples[-1].ref_mdeg
+        sample = self._latest_sample
+        return 0 if sample is None else sample.ref_mdeg
 
     @property
     def fin_pot_deg(self) -> float | None:
         """The fin angle the potentiometer gave in the latest telemetry, deg (None before any
         telemetry or IDENT)."""
-        msg, ident = self._last_telemetry, self.ident
-        if msg is None or ident is None:
+        sample, ident = self._latest_sample, self.ident
+        if sample is None or ident is None:
             return None
-        raw = msg.pot_raw if isinstance(msg, p.Telemetry) else msg.samples[-1].pot_raw
-        return raw * ident.pot_deg_per_lsb
+        return sample.pot_raw * ident.pot_deg_per_lsb
 
     def telemetry_since_loss(self) -> bool:
         """Whether telemetry has come since the link was last lost (True if it never was)."""

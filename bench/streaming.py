@@ -360,13 +360,16 @@ class SetpointStream:
         rate_limit_deg_s: float | None = None,
         progress: Callable[[float], None] | None = None,
         then_rest: bool = False,
+        limits_checked: bool = False,
     ) -> StreamedWaveform:
-        """Check ``waveform`` against the limits (before anything is sent), stream it, and wait
-        until its last sample has been applied; with ``then_rest`` return without waiting (the
-        caller streams ``return_to_rest`` straight after, and counts the late setpoints:
-        ``late_setpoints`` is then -1)."""
+        """Check ``waveform`` against the limits (before anything is sent; ``limits_checked``:
+        the caller did, with ``check_waveform``), stream it, and wait until its last sample has
+        been applied; with ``then_rest`` return without waiting (the caller streams
+        ``return_to_rest`` straight after, and counts the late setpoints: ``late_setpoints`` is
+        then -1)."""
         link = self.link
-        self.check_waveform(waveform, rate_limit_deg_s)
+        if not limits_checked:
+            self.check_waveform(waveform, rate_limit_deg_s)
         start_tick = self.next_start_tick()
         apply_ticks, ref_mdeg = sample_waveform(
             waveform, start_tick, self.ticks_per_sample, self.tick_rate_hz
@@ -383,14 +386,18 @@ class SetpointStream:
             start_tick, end_tick, apply_ticks, ref_mdeg, late, self.max_lead_ticks
         )
 
-    def check_waveform(self, waveform: Waveform, rate_limit_deg_s: float | None = None) -> None:
-        """``check_limits`` against the OBC's fin limit (never beyond +-10 deg) and the rate
-        limit: a UsageError naming the limit, before anything is sent."""
+    @property
+    def fin_limit_deg(self) -> float:
+        """The OBC's fin limit (its CONFIG_REPORT), never beyond +-10 deg."""
         report = self.link.config_report
-        obc_limit_deg = report.fin_limit_deg if report else p.FIN_LIMIT_DEG
+        return min(p.FIN_LIMIT_DEG, report.fin_limit_deg if report else p.FIN_LIMIT_DEG)
+
+    def check_waveform(self, waveform: Waveform, rate_limit_deg_s: float | None = None) -> None:
+        """``check_limits`` against the fin limit and the rate limit: a UsageError naming the
+        limit, before anything is sent."""
         check_limits(
             waveform,
-            fin_limit_deg=min(p.FIN_LIMIT_DEG, obc_limit_deg),
+            fin_limit_deg=self.fin_limit_deg,
             rate_limit_deg_s=rate_limit_deg_s or MAX_SETPOINT_RATE_DEG_S,
             sample_rate_hz=self.sample_rate_hz,
         )
@@ -406,8 +413,7 @@ class SetpointStream:
             return None
         # from within the fin limit: ARM holds a fin left beyond it at the limit (SPEC 8), and
         # no setpoint beyond it is sent
-        report = self.link.config_report
-        limit_deg = min(p.FIN_LIMIT_DEG, report.fin_limit_deg if report else p.FIN_LIMIT_DEG)
+        limit_deg = self.fin_limit_deg
         self.last_ref_mdeg = p.messages.deg_to_mdeg(max(-limit_deg, min(limit_deg, fin_deg)))
         rest = self.return_to_rest()
         # it waited until the OBC had applied its last setpoint: the waveform begins a lead

@@ -549,6 +549,7 @@ class Engine:
                     rate_limit_deg_s=order.rate_limit_deg_s,
                     progress=progress,
                     then_rest=True,
+                    limits_checked=True,
                 )
             except (TestStopped, LinkOutageError):
                 rest = stream.return_to_rest()
