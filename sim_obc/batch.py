@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -48,7 +47,7 @@ from sim_obc.controllers import PositionController
 from sim_obc.driver import Driver
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params
-from sim_obc.plant import Plant
+from sim_obc.plant import GD_SERIES_MAX_X, Plant, gd_series
 from sim_obc.sensors import NOISE_BLOCK, Sensors
 
 __all__ = ["BATCH_FIELDS", "CHUNK_TICKS", "HAVE_NUMBA", "BatchLoop"]
@@ -130,6 +129,18 @@ _LOWER, _UPPER, _HAS_PREV, _NSI = range(4)
 _DEG = 180.0 / math.pi
 
 
+def _gear(x: float, wide: bool) -> float:
+    """The gear-output angle for ``x = theta_m / N0``: :func:`~sim_obc.plant.gudermannian`.
+
+    ``wide`` is a compile-time constant of the kernel: ``False`` when every plant's motor angle
+    stays within the series' range, so the C library is never called and the plant loops
+    compile to vector code.
+    """
+    if wide and not -GD_SERIES_MAX_X <= x <= GD_SERIES_MAX_X:
+        return math.atan(math.sinh(x))
+    return _gd_series(x)
+
+
 def _kernel(
     cf: np.ndarray,
     ci: np.ndarray,
@@ -147,353 +158,475 @@ def _kernel(
     out_b: np.ndarray,
     first_stop: np.ndarray,
     max_disagree: np.ndarray,
+    wide: bool,
+    elec: bool,
 ) -> None:
     """Advance every plant over ``enabled.size`` ticks; record every ``record_every``-th.
 
-    A tick ``k`` (absolute index ``k_first + k``) is recorded when ``(k_first + k) %
-    record_every == 0``, at row ``(k_first + k) // record_every - rec_first``. The body is the
-    scalar emulator's code (see the module docstring): keep it in step with
-    ``sim_obc.loop``, ``sim_obc.sensors``, ``sim_obc.controllers``, ``sim_obc.driver`` and
-    ``sim_obc.plant``.
+    Arrays are laid out plant-last (``cf[field, plant]``, ``noise[2 * tick + i, plant]``,
+    ``ref[tick, plant or 0]``, ``out_f[field, row, plant]``) so that every loop over plants
+    reads and writes consecutive memory. A tick ``k`` (absolute index ``k_first + k``) is
+    recorded when ``(k_first + k) % record_every == 0``, at row ``(k_first + k) //
+    record_every - rec_first``.
+
+    ``wide`` (some plant's gear angle can leave the series' range) and ``elec`` (some plant has
+    electrical dynamics) are compile-time constants (:func:`_run_kernel` passes literals): with
+    both false, no loop over plants calls the C library, and each compiles to vector code,
+    one plant per SIMD lane. ``cos`` is called in a loop of its own, once a tick.
 
     ``first_stop[p]`` is set to the first armed tick of plant ``p`` whose sample reports the
     end stop (if still -1), and ``max_disagree[p]`` raised to the largest ``|encoder-side fin
     angle - pot angle|`` of its other armed ticks: the firmware's LIMIT and
     SENSOR_DISAGREEMENT fault checks, made on every tick, recorded or not.
     """
-    n_plants = cf.shape[0]
+    _literally(wide)
+    _literally(elec)
+    n_plants = cf.shape[1]
     n_ticks = enabled.size
     deg = 180.0 / math.pi
+    # --- constants, one array per field (a row of cf / ci)
+    inv_n0 = cf[_INV_N0]
+    kfin = cf[_KFIN]
+    tff = cf[_TFF]
+    cm = cf[_CM]
+    static = cf[_STATIC]
+    b = cf[_B]
+    inv_j = cf[_INV_J]
+    km = cf[_KM]
+    wmax = cf[_WMAX]
+    thmax = cf[_THMAX]
+    hb = cf[_HB]
+    hold = cf[_HOLD]
+    h = cf[_H]
+    tau = cf[_TAU]
+    tick_s = cf[_TICK_S]
+    inv_fs = cf[_INV_FS]
+    i_max = cf[_IMAX]
+    cnt_per_rad = cf[_CNT_PER_RAD]
+    pot_per_rad = cf[_POT_PER_RAD]
+    pot_per_sigma = cf[_POT_PER_SIGMA]
+    load_per_nm = cf[_LOAD_PER_NM]
+    load_per_sigma = cf[_LOAD_PER_SIGMA]
+    pot_min = cf[_POT_MIN]
+    pot_max = cf[_POT_MAX]
+    load_min = cf[_LOAD_MIN]
+    load_max = cf[_LOAD_MAX]
+    enc_x = cf[_ENC_X]
+    pot_lsb = cf[_POT_LSB]
+    load_lsb = cf[_LOAD_LSB]
+    kfin_loop = cf[_KFIN_LOOP]
+    kp = cf[_KP]
+    ki_t = cf[_KI_T]
+    kd_t = cf[_KD_T]
+    beta = cf[_BETA]
+    lim = cf[_LIM]
+    cos_model = ci[_COS]
+    nsub = ci[_NSUB]
+    elec_on = ci[_ELEC]
+    switching = ci[_SWITCHING]
+    fb_encoder = ci[_FB_ENC]
+    modified = ci[_MODIFIED]
+    conditional = ci[_CONDITIONAL]
+    # --- state
+    th = sf[_TH]
+    w = sf[_W]
+    fin = sf[_FIN]
+    g = sf[_G]
+    i_act = sf[_IACT]
+    integ = sf[_INTEG]
+    deriv = sf[_DERIV]
+    prev_ec = sf[_PREV_EC]
+    lower = si[_LOWER]
+    upper = si[_UPPER]
+    has_prev = si[_HAS_PREV]
+    # --- per-tick quantities handed from one loop over plants to the next
+    ref_k = np.empty(n_plants)
+    cos_g = np.empty(n_plants)
+    fb_enc = np.empty(n_plants)
+    pot_deg = np.empty(n_plants)
+    u_v = np.empty(n_plants)
+    i_first = np.empty(n_plants)
+    i_second = np.empty(n_plants)
+    t_switch = np.empty(n_plants)
+    cur = np.empty(n_plants)
+    r_tick = np.empty(n_plants)
+    cmf = np.empty(n_plants)
+    kf = np.empty(n_plants)
+    spring = np.empty(n_plants)
+    t0 = np.empty(n_plants)
+    rem = np.empty(n_plants)
+    rate_limited = np.empty(n_plants, dtype=np.uint8)
+    hit = np.empty(n_plants, dtype=np.uint8)
+    spare_row = out_f.shape[1] - 1
+    n_sub_max = 0
     for p in range(n_plants):
-        # --- constants
-        inv_n0 = cf[p, 0]
-        kfin = cf[p, 1]
-        tff = cf[p, 2]
-        cm = cf[p, 3]
-        static = cf[p, 4]
-        b = cf[p, 5]
-        inv_j = cf[p, 6]
-        km = cf[p, 7]
-        wmax = cf[p, 8]
-        thmax = cf[p, 9]
-        hb = cf[p, 10]
-        hold = cf[p, 11]
-        h = cf[p, 12]
-        tau = cf[p, 13]
-        tick_s = cf[p, 14]
-        inv_fs = cf[p, 15]
-        i_max = cf[p, 16]
-        cnt_per_rad = cf[p, 17]
-        pot_per_rad = cf[p, 18]
-        pot_per_sigma = cf[p, 19]
-        load_per_nm = cf[p, 20]
-        load_per_sigma = cf[p, 21]
-        pot_min = cf[p, 22]
-        pot_max = cf[p, 23]
-        load_min = cf[p, 24]
-        load_max = cf[p, 25]
-        enc_x = cf[p, 26]
-        pot_lsb = cf[p, 27]
-        load_lsb = cf[p, 28]
-        kfin_loop = cf[p, 29]
-        kp = cf[p, 30]
-        ki_t = cf[p, 31]
-        kd_t = cf[p, 32]
-        beta = cf[p, 33]
-        lim = cf[p, 34]
-        cos_model = ci[p, 0] != 0
-        nsub = ci[p, 1]
-        elec = ci[p, 2] != 0
-        switching = ci[p, 3] != 0
-        fb_encoder = ci[p, 4] != 0
-        modified = ci[p, 5] != 0
-        conditional = ci[p, 6] != 0
-        # --- state
-        th = sf[p, 0]
-        w = sf[p, 1]
-        fin = sf[p, 2]
-        g = sf[p, 3]
-        i_act = sf[p, 4]
-        integ = sf[p, 5]
-        deriv = sf[p, 6]
-        prev_ec = sf[p, 7]
-        lower = si[p, 0] != 0
-        upper = si[p, 1] != 0
-        has_prev = si[p, 2] != 0
-        for k in range(n_ticks):
-            ref_deg = ref[p, k] if ref_per_plant else ref[0, k]
-            armed = enabled[k] != 0
-            # --- ActuatorLoop.tick: sensors at the start of the tick
-            torque = kfin_loop * fin
-            n_pot = noise[p, 2 * k]
-            n_load = noise[p, 2 * k + 1]
-            pot_f = math.floor(fin * pot_per_rad + n_pot * pot_per_sigma + 0.5)
-            if pot_f > pot_max:
-                pot_f = pot_max
-            elif pot_f < pot_min:
-                pot_f = pot_min
-            load_f = math.floor(torque * load_per_nm + n_load * load_per_sigma + 0.5)
-            if load_f > load_max:
-                load_f = load_max
-            elif load_f < load_min:
-                load_f = load_min
-            enc_f = math.floor(th * cnt_per_rad)
+        n_sub_max = max(n_sub_max, nsub[p])
+    for k in range(n_ticks):
+        armed = enabled[k] != 0
+        kk = k_first + k
+        row = kk // record_every - rec_first if kk % record_every == 0 else spare_row
+        if ref_per_plant:
+            for p in range(n_plants):
+                ref_k[p] = ref[k, p]
+        else:
+            for p in range(n_plants):
+                ref_k[p] = ref[k, 0]
+        # the fin-to-motor torque factor's cos(alpha), frozen for the tick (C library)
+        for p in range(n_plants):
+            cos_g[p] = math.cos(g[p]) if cos_model[p] != 0 else 1.0
+        # --- ActuatorLoop.tick: sensors at the start of the tick, controller, driver
+        for p in range(n_plants):
+            fin0 = fin[p]
+            th0 = th[p]
+            torque = kfin_loop[p] * fin0
+            pot_f = math.floor(fin0 * pot_per_rad[p] + noise[2 * k, p] * pot_per_sigma[p] + 0.5)
+            pot_f = (
+                pot_max[p] if pot_f > pot_max[p] else pot_min[p] if pot_f < pot_min[p] else pot_f
+            )
+            load_f = math.floor(
+                torque * load_per_nm[p] + noise[2 * k + 1, p] * load_per_sigma[p] + 0.5
+            )
+            load_f = (
+                load_max[p]
+                if load_f > load_max[p]
+                else load_min[p]
+                if load_f < load_min[p]
+                else load_f
+            )
+            enc = math.floor(th0 * cnt_per_rad[p])
             pot_raw = int(pot_f)
             load_raw = int(load_f)
-            enc = int(enc_f)
-            pot_deg = pot_raw * pot_lsb
-            if fb_encoder:
-                x = enc * enc_x
-                fb = (math.atan(math.sinh(x)) if cos_model else x) * deg
-            else:
-                fb = pot_deg
-            # --- PositionController.update
-            sat = False
-            if armed:
-                error_deg = ref_deg - fb
-                if modified:
-                    ec = math.copysign(math.sqrt(abs(error_deg)), error_deg)
-                else:
-                    ec = error_deg
-                prev = prev_ec
-                had_prev = has_prev
-                prev_ec = ec
-                has_prev = True
-                if not had_prev:
-                    d = 0.0
-                else:
-                    d = kd_t * (ec - prev)
-                    if beta != 1.0:
-                        d = deriv + beta * (d - deriv)
-                deriv = d
-                pd = kp * ec + d
-                i_old = integ
-                i_new = i_old + ki_t * ec
-                if conditional:
-                    v = pd + i_new
-                    if (v > lim and ec > 0.0) or (v < -lim and ec < 0.0):
-                        i_new = i_old
-                    if i_new > lim:
-                        i_new = lim
-                    elif i_new < -lim:
-                        i_new = -lim
-                integ = i_new
-                v = pd + i_new
-                if v > lim:
-                    sat = True
-                    u = lim
-                elif v < -lim:
-                    sat = True
-                    u = -lim
-                else:
-                    u = v
-            else:
-                u = 0.0
-            # --- Driver.command
-            if not armed:
-                i_first_a = 0.0
-                i_second_a = 0.0
-                t_switch_s = tick_s
-                i_mean = 0.0
-            else:
-                xd = u * inv_fs
-                if xd > 1.0:
-                    xd = 1.0
-                elif xd < -1.0:
-                    xd = -1.0
-                if switching:
-                    i_first_a = i_max
-                    i_second_a = -i_max
-                    t_switch_s = (0.5 + 0.5 * xd) * tick_s
-                    i_mean = xd * i_max
-                else:
-                    i_c = xd * i_max
-                    i_first_a = i_c
-                    i_second_a = i_c
-                    t_switch_s = tick_s
-                    i_mean = i_c
-            # --- Plant.advance_tick
-            fin0 = fin
-            g0 = g
-            th0 = th
-            w0 = w
-            r = math.cos(g) * inv_n0 if cos_model else inv_n0
-            cmf = cm + tff * r
-            scm = static * cm
-            scmf = static * cmf
-            kf = kfin * fin
-            spring = kf * r
-            rate_limited = False
-            hit = False
-            cur = i_first_a
-            for j in range(nsub):
-                t0 = j * h
-                rem = h
-                while rem > 1e-15:
-                    if t0 < t_switch_s:
-                        cur = i_first_a
-                        dt = t_switch_s - t0
-                        if dt > rem:
-                            dt = rem
+            pot = pot_raw * pot_lsb[p]
+            x = enc * enc_x[p]
+            enc_deg = (_gear(x, wide) if cos_model[p] != 0 else x) * deg
+            fb = enc_deg if fb_encoder[p] != 0 else pot
+            fb_enc[p] = enc_deg
+            pot_deg[p] = pot
+            # PositionController.update (its state moves only when armed)
+            error_deg = ref_k[p] - fb
+            ec = (
+                math.copysign(math.sqrt(abs(error_deg)), error_deg)
+                if modified[p] != 0
+                else error_deg
+            )
+            dd = kd_t[p] * (ec - prev_ec[p])
+            dd = deriv[p] + beta[p] * (dd - deriv[p]) if beta[p] != 1.0 else dd
+            d = dd if has_prev[p] != 0 else 0.0
+            lim_p = lim[p]
+            pd = kp[p] * ec + d
+            i_old = integ[p]
+            i_new = i_old + ki_t[p] * ec
+            v = pd + i_new
+            i_cond = i_old if (v > lim_p and ec > 0.0) or (v < -lim_p and ec < 0.0) else i_new
+            i_cond = lim_p if i_cond > lim_p else -lim_p if i_cond < -lim_p else i_cond
+            i_new = i_cond if conditional[p] != 0 else i_new
+            v = pd + i_new
+            sat = armed and (v > lim_p or v < -lim_p)
+            u = (lim_p if v > lim_p else -lim_p if v < -lim_p else v) if armed else 0.0
+            prev_ec[p] = ec if armed else prev_ec[p]
+            has_prev[p] = 1 if armed else has_prev[p]
+            deriv[p] = d if armed else deriv[p]
+            integ[p] = i_new if armed else integ[p]
+            u_v[p] = u
+            # Driver.command
+            xd = u * inv_fs[p]
+            xd = 1.0 if xd > 1.0 else -1.0 if xd < -1.0 else xd
+            i_c = xd * i_max[p]
+            sw = switching[p] != 0
+            i1 = (i_max[p] if sw else i_c) if armed else 0.0
+            i2 = (-i_max[p] if sw else i_c) if armed else 0.0
+            i_mean = i_c if armed else 0.0
+            t_switch[p] = (0.5 + 0.5 * xd) * tick_s[p] if armed and sw else tick_s[p]
+            i_first[p] = i1
+            i_second[p] = i2
+            cur[p] = i1
+            # Plant.advance_tick: the tick's frozen ratio and torques
+            r = cos_g[p] * inv_n0[p] if cos_model[p] != 0 else inv_n0[p]
+            r_tick[p] = r
+            cmf[p] = cm[p] + tff[p] * r
+            kf_p = kfin[p] * fin0
+            kf[p] = kf_p
+            spring[p] = kf_p * r
+            rate_limited[p] = 0
+            hit[p] = 0
+            # the TickSample of this tick: the state at its start, what it applied (a tick not
+            # recorded is written to the spare last row: no branch in the loop)
+            out_f[0, row, p] = fin0 * deg
+            out_f[1, row, p] = g[p] * deg
+            out_f[2, row, p] = th0 * deg
+            out_f[3, row, p] = w[p]
+            out_f[4, row, p] = torque
+            out_f[5, row, p] = pot
+            out_f[6, row, p] = load_raw * load_lsb[p]
+            out_f[7, row, p] = fb
+            out_f[8, row, p] = u
+            out_f[9, row, p] = i_mean
+            out_i[0, row, p] = enc
+            out_i[1, row, p] = pot_raw
+            out_i[2, row, p] = load_raw
+            out_b[0, row, p] = sat
+        # --- Plant.advance_tick: fixed substeps, each cut at the switching instant and where
+        # the motor stops; a pass advances every plant by one such piece
+        for j in range(n_sub_max):
+            for p in range(n_plants):
+                t0[p] = j * h[p]
+                rem[p] = h[p] if j < nsub[p] else 0.0
+            while True:
+                n_active = 0
+                for p in range(n_plants):
+                    rem_p = rem[p]
+                    t0_p = t0[p]
+                    active = rem_p > 1e-15
+                    first = t0_p < t_switch[p]
+                    dt_first = t_switch[p] - t0_p
+                    dt_first = rem_p if dt_first > rem_p else dt_first
+                    dt = dt_first if first else rem_p
+                    cur_p = i_first[p] if first else i_second[p]
+                    i_prev = i_act[p]
+                    i_next = i_prev
+                    if elec and elec_on[p] != 0 and active:
+                        e = math.exp(-dt / tau[p])
+                        tm = km[p] * (cur_p + (i_prev - cur_p) * (1.0 - e) * tau[p] / dt)
+                        i_next = cur_p + (i_prev - cur_p) * e
                     else:
-                        cur = i_second_a
-                        dt = rem
-                    i_prev = i_act
-                    if elec:
-                        e = math.exp(-dt / tau)
-                        tm = km * (cur + (i_act - cur) * (1.0 - e) * tau / dt)
-                        i_act = cur + (i_act - cur) * e
+                        tm = km[p] * cur_p
+                    w_p = w[p]
+                    kf_p = kf[p]
+                    spring_p = spring[p]
+                    cmf_p = cmf[p]
+                    cm_p = cm[p]
+                    bw = b[p] * w_p
+                    lower_p = lower[p] != 0
+                    upper_p = upper[p] != 0
+                    tw_pos = kf_p + tff[p]
+                    tw_neg = kf_p - tff[p]
+                    # the fin presses on the gear (the torsion bar beats the fin's friction)
+                    press_pos = (lower_p and tw_pos >= 0.0) or (upper_p and tw_pos <= 0.0)
+                    press_neg = (lower_p and tw_neg >= 0.0) or (upper_p and tw_neg <= 0.0)
+                    net_pos = tm - spring_p - cmf_p - bw if press_pos else tm - cm_p - bw
+                    net_neg = tm - spring_p + cmf_p - bw if press_neg else tm + cm_p - bw
+                    # at rest: breakaway forwards, else backwards (Karnopp stiction)
+                    loaded = tm - spring_p
+                    scmf = static[p] * cmf_p
+                    scm = static[p] * cm_p
+                    fwd = loaded > scmf if press_pos else tm > scm
+                    bwd = loaded < -scmf if press_neg else tm < -scm
+                    net_fwd = loaded - cmf_p if press_pos else tm - cm_p
+                    net_bwd = loaded + cmf_p if press_neg else tm + cm_p
+                    w_pos = w_p > 0.0
+                    w_neg = w_p < 0.0
+                    net = net_pos if w_pos else net_neg if w_neg else net_fwd if fwd else net_bwd
+                    stuck = not w_pos and not w_neg and not fwd and not bwd
+                    moves = active and not stuck
+                    # integration, cut where the speed crosses zero, limited to +-omega_max
+                    a = net * inv_j[p]
+                    w1 = w_p + a * dt
+                    wm = wmax[p]
+                    cross = (w_pos and w1 <= 0.0) or (w_neg and w1 >= 0.0)
+                    over = not cross and w1 > wm
+                    under = not cross and not over and w1 < -wm
+                    tc = -w_p / a if cross else 0.0
+                    th_p = th[p]
+                    if cross:
+                        th_n = th_p + 0.5 * w_p * tc
+                    elif over:
+                        if w_p < wm:
+                            tr = (wm - w_p) / a
+                            th_n = th_p + (0.5 * (w_p + wm) * tr + wm * (dt - tr))
+                        else:
+                            th_n = th_p + wm * dt
+                    elif under:
+                        if w_p > -wm:
+                            tr = (-wm - w_p) / a
+                            th_n = th_p + (0.5 * (w_p - wm) * tr - wm * (dt - tr))
+                        else:
+                            th_n = th_p - wm * dt
                     else:
-                        tm = km * cur
-                    if w > 0.0:
-                        tw = kf + tff
-                        if (lower and tw >= 0.0) or (upper and tw <= 0.0):
-                            net = tm - spring - cmf - b * w
-                        else:
-                            net = tm - cm - b * w
-                    elif w < 0.0:
-                        tw = kf - tff
-                        if (lower and tw >= 0.0) or (upper and tw <= 0.0):
-                            net = tm - spring + cmf - b * w
-                        else:
-                            net = tm + cm - b * w
-                    else:
-                        tw = kf + tff
-                        if (lower and tw >= 0.0) or (upper and tw <= 0.0):
-                            net = tm - spring
-                            moving = net > scmf
-                            net -= cmf
-                        else:
-                            moving = tm > scm
-                            net = tm - cm
-                        if not moving:
-                            tw = kf - tff
-                            if (lower and tw >= 0.0) or (upper and tw <= 0.0):
-                                net = tm - spring
-                                moving = net < -scmf
-                                net += cmf
-                            else:
-                                moving = tm < -scm
-                                net = tm + cm
-                            if not moving:
-                                t0 += dt
-                                rem -= dt
-                                continue
-                    a = net * inv_j
-                    w1 = w + a * dt
-                    if (w > 0.0 and w1 <= 0.0) or (w < 0.0 and w1 >= 0.0):
-                        tc = -w / a
-                        th += 0.5 * w * tc
-                        w = 0.0
-                        dt = tc
-                        if elec:
-                            i_act = cur + (i_prev - cur) * math.exp(-dt / tau)
-                    elif w1 > wmax:
-                        if w < wmax:
-                            tr = (wmax - w) / a
-                            th += 0.5 * (w + wmax) * tr + wmax * (dt - tr)
-                        else:
-                            th += wmax * dt
-                        w = wmax
-                        rate_limited = True
-                    elif w1 < -wmax:
-                        if w > -wmax:
-                            tr = (-wmax - w) / a
-                            th += 0.5 * (w - wmax) * tr - wmax * (dt - tr)
-                        else:
-                            th -= wmax * dt
-                        w = -wmax
-                        rate_limited = True
-                    else:
-                        th += 0.5 * (w + w1) * dt
-                        w = w1
-                    if th > thmax:
-                        th = thmax
-                        if w > 0.0:
-                            w = 0.0
-                        hit = True
-                    elif th < -thmax:
-                        th = -thmax
-                        if w < 0.0:
-                            w = 0.0
-                        hit = True
-                    g = math.atan(math.sinh(th * inv_n0)) if cos_model else th * inv_n0
-                    lo = g - hb
-                    hi = g + hb
-                    if fin < lo:
-                        fin = lo
-                    elif fin > hi:
-                        fin = hi
-                    if fin > hold:
-                        fin = lo if lo > hold else hold
-                    elif fin < -hold:
-                        fin = hi if hi < -hold else -hold
-                    lower = fin <= lo
-                    upper = fin >= hi
-                    kf = kfin * fin
-                    spring = kf * r
-                    t0 += dt
-                    rem -= dt
-            if not elec:
-                i_act = cur
-            if th >= thmax or th <= -thmax:
-                hit = True
-            kk = k_first + k
-            # --- the firmware's fault checks on this sample
-            if armed:
-                if hit:
-                    if first_stop[p] < 0:
-                        first_stop[p] = kk
-                else:
-                    if fb_encoder:
-                        enc_fin = fb
-                    else:
-                        xe = enc * enc_x
-                        enc_fin = (math.atan(math.sinh(xe)) if cos_model else xe) * deg
-                    diff = abs(enc_fin - pot_deg)
-                    if diff > max_disagree[p]:
-                        max_disagree[p] = diff
-            # --- the TickSample of this tick (state at its start, what it applied)
-            if kk % record_every == 0:
-                row = kk // record_every - rec_first
-                out_f[0, p, row] = fin0 * deg
-                out_f[1, p, row] = g0 * deg
-                out_f[2, p, row] = th0 * deg
-                out_f[3, p, row] = w0
-                out_f[4, p, row] = torque
-                out_f[5, p, row] = pot_deg
-                out_f[6, p, row] = load_raw * load_lsb
-                out_f[7, p, row] = fb
-                out_f[8, p, row] = u
-                out_f[9, p, row] = i_mean
-                out_i[0, p, row] = enc
-                out_i[1, p, row] = pot_raw
-                out_i[2, p, row] = load_raw
-                out_b[0, p, row] = sat
-                out_b[1, p, row] = rate_limited
-                out_b[2, p, row] = hit
-        sf[p, 0] = th
-        sf[p, 1] = w
-        sf[p, 2] = fin
-        sf[p, 3] = g
-        sf[p, 4] = i_act
-        sf[p, 5] = integ
-        sf[p, 6] = deriv
-        sf[p, 7] = prev_ec
-        si[p, 0] = 1 if lower else 0
-        si[p, 1] = 1 if upper else 0
-        si[p, 2] = 1 if has_prev else 0
+                        th_n = th_p + 0.5 * (w_p + w1) * dt
+                    w_n = 0.0 if cross else wm if over else -wm if under else w1
+                    dt = tc if cross else dt
+                    if elec and elec_on[p] != 0 and moves and cross:
+                        i_next = cur_p + (i_prev - cur_p) * math.exp(-dt / tau[p])
+                    # end stops
+                    thm = thmax[p]
+                    stop_hi = th_n > thm
+                    stop_lo = th_n < -thm
+                    th_n = thm if stop_hi else -thm if stop_lo else th_n
+                    w_n = 0.0 if (stop_hi and w_n > 0.0) or (stop_lo and w_n < 0.0) else w_n
+                    # gear output and the fin in the backlash (held by friction or pressed)
+                    x = th_n * inv_n0[p]
+                    g_n = _gear(x, wide) if cos_model[p] != 0 else x
+                    lo = g_n - hb[p]
+                    hi = g_n + hb[p]
+                    fin_p = fin[p]
+                    fin_n = lo if fin_p < lo else hi if fin_p > hi else fin_p
+                    hold_p = hold[p]
+                    if fin_n > hold_p:
+                        fin_n = lo if lo > hold_p else hold_p
+                    elif fin_n < -hold_p:
+                        fin_n = hi if hi < -hold_p else -hold_p
+                    kf_n = kfin[p] * fin_n
+                    # a plant stuck by friction keeps its state; one with no time left, all
+                    th[p] = th_n if moves else th_p
+                    w[p] = w_n if moves else w_p
+                    g[p] = g_n if moves else g[p]
+                    fin[p] = fin_n if moves else fin_p
+                    lower[p] = (1 if fin_n <= lo else 0) if moves else lower[p]
+                    upper[p] = (1 if fin_n >= hi else 0) if moves else upper[p]
+                    kf[p] = kf_n if moves else kf_p
+                    spring[p] = kf_n * r_tick[p] if moves else spring_p
+                    rate_limited[p] = 1 if moves and (over or under) else rate_limited[p]
+                    hit[p] = 1 if moves and (stop_hi or stop_lo) else hit[p]
+                    cur[p] = cur_p if active else cur[p]
+                    i_act[p] = i_next if active else i_prev
+                    t0[p] = t0_p + dt if active else t0_p
+                    rem_p = rem_p - dt if active else rem_p
+                    rem[p] = rem_p
+                    n_active += 1 if rem_p > 1e-15 else 0
+                if n_active == 0:
+                    break
+        # --- the end of the tick: the firmware's fault checks on this sample, its flags
+        for p in range(n_plants):
+            i_act[p] = cur[p] if elec_on[p] == 0 else i_act[p]
+            at_stop = hit[p] != 0 or th[p] >= thmax[p] or th[p] <= -thmax[p]
+            first_stop[p] = kk if armed and at_stop and first_stop[p] < 0 else first_stop[p]
+            diff = abs(fb_enc[p] - pot_deg[p])
+            worse = armed and not at_stop and diff > max_disagree[p]
+            max_disagree[p] = diff if worse else max_disagree[p]
+            out_b[1, row, p] = rate_limited[p] != 0
+            out_b[2, row, p] = at_stop
 
+
+def _run_kernel(
+    cf: np.ndarray,
+    ci: np.ndarray,
+    sf: np.ndarray,
+    si: np.ndarray,
+    ref: np.ndarray,
+    ref_per_plant: bool,
+    enabled: np.ndarray,
+    noise: np.ndarray,
+    k_first: int,
+    record_every: int,
+    rec_first: int,
+    out_f: np.ndarray,
+    out_i: np.ndarray,
+    out_b: np.ndarray,
+    first_stop: np.ndarray,
+    max_disagree: np.ndarray,
+    wide: bool,
+    elec: bool,
+) -> None:
+    """:func:`_kernel` with ``wide`` and ``elec`` passed as literals (compiled once each)."""
+    if wide:
+        if elec:
+            _kernel(
+                cf,
+                ci,
+                sf,
+                si,
+                ref,
+                ref_per_plant,
+                enabled,
+                noise,
+                k_first,
+                record_every,
+                rec_first,
+                out_f,
+                out_i,
+                out_b,
+                first_stop,
+                max_disagree,
+                True,
+                True,
+            )
+        else:
+            _kernel(
+                cf,
+                ci,
+                sf,
+                si,
+                ref,
+                ref_per_plant,
+                enabled,
+                noise,
+                k_first,
+                record_every,
+                rec_first,
+                out_f,
+                out_i,
+                out_b,
+                first_stop,
+                max_disagree,
+                True,
+                False,
+            )
+    elif elec:
+        _kernel(
+            cf,
+            ci,
+            sf,
+            si,
+            ref,
+            ref_per_plant,
+            enabled,
+            noise,
+            k_first,
+            record_every,
+            rec_first,
+            out_f,
+            out_i,
+            out_b,
+            first_stop,
+            max_disagree,
+            False,
+            True,
+        )
+    else:
+        _kernel(
+            cf,
+            ci,
+            sf,
+            si,
+            ref,
+            ref_per_plant,
+            enabled,
+            noise,
+            k_first,
+            record_every,
+            rec_first,
+            out_f,
+            out_i,
+            out_b,
+            first_stop,
+            max_disagree,
+            False,
+            False,
+        )
+
+
+def _literally(value: bool) -> bool:
+    """Without numba: nothing to specialise."""
+    return value
+
+
+_gd_series = gd_series
 
 try:  # pragma: no branch - numba is optional (the `study` extra)
     import numba as _numba
 except ImportError:  # pragma: no cover - exercised only without the extra
     HAVE_NUMBA = False
-    _run_kernel: Any = _kernel
 else:
     HAVE_NUMBA = True
     # fastmath off (the default): IEEE operations as written, no contraction into FMA.
-    _run_kernel = _numba.njit(cache=True, nogil=True)(_kernel)
+    # error_model="numpy": a division by zero in a lane whose result is not selected gives inf
+    # (as the vector code does) instead of raising; every selected division is by non-zero.
+    _jit = _numba.njit(cache=True, nogil=True, error_model="numpy")
+    _literally = _numba.literally  # the compile-time specialisation itself
+    _gd_series = _jit(gd_series)
+    _gear = _jit(_gear)
+    _kernel = _jit(_kernel)
+    _run_kernel = _jit(_run_kernel)
 
 
 class _NoiseStream:
@@ -546,14 +679,21 @@ class BatchLoop:
         self.n_plants = n
         self.period_s = self.params[0].firmware.control_period_s
         self.tick_count = 0
-        self._cf = np.zeros((n, _NF))
-        self._ci = np.zeros((n, _NI), dtype=np.int64)
-        self._sf = np.zeros((n, _NSF))
-        self._si = np.zeros((n, _NSI), dtype=np.int64)
+        # plant-last: a field of every plant is one row, consecutive in memory (SIMD lanes)
+        self._cf = np.zeros((_NF, n))
+        self._ci = np.zeros((_NI, n), dtype=np.int64)
+        self._sf = np.zeros((_NSF, n))
+        self._si = np.zeros((_NSI, n), dtype=np.int64)
         self.ref_limit_deg = np.zeros(n)
         self._noise = [_NoiseStream(p.seed) for p in self.params]
         for index, one in enumerate(self.params):
             self._load(index, one)
+        # Kernel variants: can a gear angle leave the series' range (the encoder's one count
+        # of rounding included)? Does any plant integrate its current lag (exp)?
+        cf = self._cf
+        reach = cf[_THMAX] * cf[_INV_N0] + 2.0 * cf[_ENC_X]
+        self._wide = bool(np.any((self._ci[_COS] != 0) & (reach >= GD_SERIES_MAX_X)))
+        self._elec = bool(np.any(self._ci[_ELEC] != 0))
 
     def _load(self, index: int, params: Params) -> None:
         """Copy one plant's constants and initial state from the scalar emulator's objects."""
@@ -562,7 +702,7 @@ class BatchLoop:
         sensors = Sensors(params)
         loop = ActuatorLoop(params)
         ctrl: PositionController = loop.controller
-        cf = self._cf[index]
+        cf = self._cf[:, index]
         cf[_INV_N0] = plant._inv_n0
         cf[_KFIN] = plant._k_fin
         cf[_TFF] = plant._tf_fin
@@ -598,7 +738,7 @@ class BatchLoop:
         cf[_KD_T] = ctrl._kd_over_t
         cf[_BETA] = ctrl._beta
         cf[_LIM] = ctrl.output_limit_v
-        ci = self._ci[index]
+        ci = self._ci[:, index]
         ci[_COS] = plant._cos_model
         ci[_NSUB] = plant._nsub
         ci[_ELEC] = plant._elec
@@ -606,23 +746,23 @@ class BatchLoop:
         ci[_FB_ENC] = loop._fb_encoder
         ci[_MODIFIED] = ctrl._modified
         ci[_CONDITIONAL] = ctrl._conditional
-        sf = self._sf[index]
+        sf = self._sf[:, index]
         sf[_TH] = plant.motor_angle_rad
         sf[_W] = plant.motor_speed_rad_s
         sf[_FIN] = plant.fin_rad
         sf[_G] = plant.gear_rad
         sf[_IACT] = plant.motor_current_a
-        si = self._si[index]
+        si = self._si[:, index]
         si[_LOWER] = plant._lower
         si[_UPPER] = plant._upper
         self.ref_limit_deg[index] = loop.ref_limit_deg
         self._reset_controller(index)
 
     def _reset_controller(self, index: int) -> None:
-        self._sf[index, _INTEG] = 0.0
-        self._sf[index, _DERIV] = 0.0
-        self._sf[index, _PREV_EC] = 0.0
-        self._si[index, _HAS_PREV] = 0
+        self._sf[_INTEG, index] = 0.0
+        self._sf[_DERIV, index] = 0.0
+        self._sf[_PREV_EC, index] = 0.0
+        self._si[_HAS_PREV, index] = 0
 
     def reset(self) -> None:
         """Reset every controller's state (integrator, derivative memory): call on arm."""
@@ -688,9 +828,10 @@ class BatchLoop:
         rec_end = -(-(k0 + n_ticks) // record_every)
         n_rec = rec_end - rec_first
         n = self.n_plants
-        out_f = np.zeros((len(_F_OUT) + len(_F_OUT2), n, n_rec))
-        out_i = np.zeros((len(_I_OUT), n, n_rec), dtype=np.int64)
-        out_b = np.zeros((len(_B_OUT), n, n_rec), dtype=np.bool_)
+        # one spare row, written by the ticks not recorded
+        out_f = np.zeros((len(_F_OUT) + len(_F_OUT2), n_rec + 1, n))
+        out_i = np.zeros((len(_I_OUT), n_rec + 1, n), dtype=np.int64)
+        out_b = np.zeros((len(_B_OUT), n_rec + 1, n), dtype=np.bool_)
         noise = np.empty((n, 2 * CHUNK_TICKS))
         first_stop = np.full(n, -1, dtype=np.int64)
         max_disagree = np.zeros(n)
@@ -704,10 +845,10 @@ class BatchLoop:
                 self._ci,
                 self._sf,
                 self._si,
-                np.ascontiguousarray(ref2[:, start:stop]),
+                np.ascontiguousarray(ref2[:, start:stop].T),
                 per_plant,
                 en[start:stop],
-                noise,
+                np.ascontiguousarray(noise[:, : 2 * count].T),
                 k0 + start,
                 int(record_every),
                 rec_first,
@@ -716,6 +857,8 @@ class BatchLoop:
                 out_b,
                 first_stop,
                 max_disagree,
+                self._wide,
+                self._elec,
             )
         self.tick_count = k0 + n_ticks
         ticks = np.arange(rec_first, rec_end, dtype=np.int64) * record_every
@@ -728,10 +871,7 @@ class BatchLoop:
             "first_end_stop_tick": first_stop,
             "max_sensor_disagreement_deg": max_disagree,
         }
-        for row, name in enumerate((*_F_OUT, *_F_OUT2)):
-            result[name] = out_f[row]
-        for row, name in enumerate(_I_OUT):
-            result[name] = out_i[row]
-        for row, name in enumerate(_B_OUT):
-            result[name] = out_b[row]
+        for out, names in ((out_f, (*_F_OUT, *_F_OUT2)), (out_i, _I_OUT), (out_b, _B_OUT)):
+            for row, name in enumerate(names):
+                result[name] = np.ascontiguousarray(out[row, :n_rec].T)
         return result

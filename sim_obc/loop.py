@@ -17,15 +17,13 @@ from typing import NamedTuple
 from sim_obc.controllers import CONTROLLER_KINDS, PositionController
 from sim_obc.driver import Driver
 from sim_obc.params import Params
-from sim_obc.plant import Plant, PlantState
+from sim_obc.plant import Plant, PlantState, gudermannian
 from sim_obc.sensors import Sensors
 
 __all__ = ["FEEDBACK_SOURCES", "ActuatorLoop", "TickSample"]
 
 FEEDBACK_SOURCES = ("encoder", "pot")
 _DEG = 180.0 / math.pi
-_atan = math.atan
-_sinh = math.sinh
 
 
 class TickSample(NamedTuple):
@@ -175,7 +173,7 @@ class ActuatorLoop:
         Sees the gear output, not the fin: it does not include the backlash.
         """
         x = encoder_count * self._enc_x_per_count
-        return (_atan(_sinh(x)) if self._cos_model else x) * _DEG
+        return (gudermannian(x) if self._cos_model else x) * _DEG
 
     def sensor_disagreement_deg(self, sample: TickSample) -> float:
         """Encoder-derived fin angle minus the pot angle, deg.
@@ -216,7 +214,7 @@ class ActuatorLoop:
         pot_deg = pot_raw * self._pot_lsb
         if self._fb_encoder:
             x = enc * self._enc_x_per_count
-            fb = (_atan(_sinh(x)) if self._cos_model else x) * _DEG
+            fb = (gudermannian(x) if self._cos_model else x) * _DEG
         else:
             fb = pot_deg
         if enabled:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -10,7 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim_obc.params import Params, load_params
-from sim_obc.plant import Plant, gear_angle_rad, gear_ratio, motor_angle_for_gear_rad
+from sim_obc.plant import (
+    GD_SERIES_MAX_X,
+    Plant,
+    gd_series,
+    gear_angle_rad,
+    gear_ratio,
+    gudermannian,
+    motor_angle_for_gear_rad,
+)
 from sim_obc.sensors import Sensors
 
 P = Params()
@@ -197,6 +206,39 @@ def test_end_stops_hold() -> None:
     # Released, the torsion bar (22.8 N m at 12 deg) drives it back off the stop.
     plant.advance(0.05, 0.0)
     assert abs(plant.fin_deg) < stop - 0.5
+
+
+def _gd_exact(x: float, n_terms: int = 40) -> Fraction:
+    """gd(x) from 40 terms of its Taylor series in exact rationals (error < 1e-35 here)."""
+    euler = [1]
+    for m in range(1, n_terms):
+        euler.append(-sum(math.comb(2 * m, 2 * k) * euler[k] for k in range(m)))
+    xf = Fraction(x)
+    return sum(
+        (Fraction(e, math.factorial(2 * k + 1)) * xf ** (2 * k + 1) for k, e in enumerate(euler)),
+        Fraction(0),
+    )
+
+
+def test_gudermannian_series_is_within_an_ulp_of_the_exact_value() -> None:
+    """The plant's gear function (and the batched kernel's) against exact arithmetic."""
+    rng = np.random.default_rng(7)
+    edge = np.nextafter(GD_SERIES_MAX_X, 0.0)
+    xs = [*rng.uniform(-GD_SERIES_MAX_X, GD_SERIES_MAX_X, 300), 1e-9, -1e-3, 0.211, edge]
+    worst_series = worst_libm = 0.0
+    for x in xs:
+        exact = _gd_exact(float(x))
+        ulp = math.ulp(float(exact))
+        worst_series = max(worst_series, float(abs(Fraction(gd_series(float(x))) - exact)) / ulp)
+        libm = math.atan(math.sinh(float(x)))
+        worst_libm = max(worst_libm, float(abs(Fraction(libm) - exact)) / ulp)
+        assert gudermannian(float(x)) == gd_series(float(x))
+    assert worst_series <= 1.0  # 0.59 ULP measured; the C library's atan(sinh(x)): 2.1
+    assert worst_libm <= 3.0
+    assert gd_series(0.0) == 0.0 and gd_series(-0.3) == -gd_series(0.3)
+    # beyond the series' range, the C library (the series would be wrong there)
+    assert gudermannian(1.2) == math.atan(math.sinh(1.2))
+    assert gudermannian(-GD_SERIES_MAX_X * 1.01) == math.atan(math.sinh(-GD_SERIES_MAX_X * 1.01))
 
 
 def test_cos_and_constant_gear_models() -> None:
