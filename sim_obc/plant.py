@@ -18,9 +18,9 @@ State is SI: rad, rad/s, N m, A, s. Angles at the fin side are "fin-equivalent" 
 from __future__ import annotations
 
 import math
-from fractions import Fraction
 from typing import NamedTuple
 
+from sim_obc.kernel import GD_SERIES_MAX_X, gd_series
 from sim_obc.params import Params
 
 __all__ = [
@@ -39,43 +39,6 @@ _sinh = math.sinh
 _cos = math.cos
 _exp = math.exp
 _DEG = 180.0 / math.pi
-
-
-def _gd_taylor_coefficients(n_terms: int) -> tuple[float, ...]:
-    """``c_k`` of ``gd(x) = sum_k c_k x^(2k+1)``: ``E_2k / (2k+1)!``, ``E_2k`` the Euler numbers.
-
-    The Euler numbers come from the secant series' recurrence ``sum_k C(2m, 2k) E_2k = 0``; each
-    coefficient is the exact fraction rounded once to a float.
-    """
-    euler = [1]
-    for m in range(1, n_terms):
-        euler.append(-sum(math.comb(2 * m, 2 * k) * euler[k] for k in range(m)))
-    return tuple(float(Fraction(e, math.factorial(2 * k + 1))) for k, e in enumerate(euler))
-
-
-#: Largest ``|x|`` for which :func:`gudermannian` uses its Taylor series (17 terms): within
-#: 0.6 ULP of the exact value there (``tests/sim/test_sim_plant.py`` checks against 40-digit
-#: arithmetic), where the C library's ``atan(sinh(x))`` is within 2 ULP. 0.56 rad covers gear
-#: angles up to 30.5 deg; the paper's end stops are at 12 deg.
-GD_SERIES_MAX_X = 0.56
-(_GD1, _GD2, _GD3, _GD4, _GD5, _GD6, _GD7, _GD8, _GD9, _GD10, _GD11, _GD12, _GD13, _GD14, _GD15,
- _GD16) = _gd_taylor_coefficients(17)[1:]  # fmt: skip
-
-
-def gd_series(x: float) -> float:
-    """The Gudermannian ``gd(x) = atan(sinh(x))`` by its Taylor series, for ``|x| <= 0.56``.
-
-    Pure arithmetic (Horner's scheme in ``x^2``), so the batched simulator's compiled kernel
-    evaluates it operation for operation as Python does, and vectorised across plants, where a
-    C-library call would stop both; about three times cheaper than ``atan(sinh(x))`` compiled.
-    """
-    x2 = x * x
-    # fmt: off
-    acc = _GD1 + x2 * (_GD2 + x2 * (_GD3 + x2 * (_GD4 + x2 * (_GD5 + x2 * (_GD6 + x2 * (
-        _GD7 + x2 * (_GD8 + x2 * (_GD9 + x2 * (_GD10 + x2 * (_GD11 + x2 * (_GD12 + x2 * (
-            _GD13 + x2 * (_GD14 + x2 * (_GD15 + x2 * _GD16))))))))))))))
-    # fmt: on
-    return x + x * (x2 * acc)
 
 
 def gudermannian(x: float) -> float:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from sim_obc.batch import BATCH_FIELDS, CHUNK_TICKS, BatchLoop
+from sim_obc.kernel import GD_SERIES_MAX_X, LANES
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import load_params
 from sim_obc.simulate import reference_deg
@@ -122,3 +123,35 @@ def test_reference_beyond_the_command_limit_names_plant_and_tick():
 def test_plants_must_share_the_control_rate():
     with pytest.raises(ValueError, match=r"firmware\.control_rate_hz"):
         BatchLoop([load_params(), load_params(overrides={"firmware.control_rate_hz": 4000.0})])
+
+
+def test_two_blocks_and_gear_angles_beyond_the_series_range():
+    """18 plants (a full block of LANES and a padded one), one driven past 30.5 deg of gear
+    angle, where the gear function leaves its series for the C library (the kernel's "wide"
+    variant): each plant bit-equal to the single-plant emulator."""
+    assert LANES == 16
+    params = [
+        load_params(
+            overrides={
+                "seed": 20 + i,
+                "controller.kp_v_per_deg": 1.0 + 0.1 * i,
+                "mechanics.friction_tf_nm": 8.0 + 0.2 * i,
+            }
+        )
+        for i in range(17)
+    ]
+    params.append(
+        load_params(
+            overrides={"seed": 40, "mechanics.delta_max_deg": 38.0, "mechanics.end_stop_deg": 40.0}
+        )
+    )
+    n = 3000
+    refs = np.stack([_square(n, 9.0, 1.0)] * 17 + [_square(n, 36.0, 0.5)])
+    batch = BatchLoop(params)
+    assert batch._wide  # the last plant's end stop is beyond the series' range
+    assert not BatchLoop(params[:17])._wide
+    out = batch.run(refs, record_every=2)
+    for index, p in enumerate(params):
+        _assert_equal(_scalar(p, refs[index]), out, index, every=2)
+    beyond = math.degrees(math.atan(math.sinh(GD_SERIES_MAX_X)))
+    assert np.max(np.abs(out["gear_deg"][-1])) > beyond + 1.0  # the C library's branch ran
