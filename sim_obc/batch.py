@@ -360,6 +360,7 @@ class BatchLoop:
         ref_chunk = np.zeros((CHUNK_TICKS, n_pad)) if per_plant else np.zeros(0)
         self._fields[:, _FIRST_STOP // LANES] = -1.0
         self._fields[:, _MAX_DISAGREE // LANES] = 0.0
+        run_kernel = kernel.kernel_for(self._wide, self._elec)
         for start in range(0, n_ticks, CHUNK_TICKS):
             stop = min(start + CHUNK_TICKS, n_ticks)
             count = stop - start
@@ -370,7 +371,7 @@ class BatchLoop:
                 ref_flat = ref_chunk[:count].reshape(-1)
             else:
                 ref_flat = np.ascontiguousarray(ref2[0, start:stop])
-            kernel.run_kernel(
+            run_kernel(
                 self._buf,
                 self._n_blocks,
                 self._n_sub_max,
@@ -384,8 +385,6 @@ class BatchLoop:
                 out_f.reshape(-1),
                 out_i.reshape(-1),
                 out_b.reshape(-1),
-                self._wide,
-                self._elec,
             )
         self.tick_count = k0 + n_ticks
         first_stop = self._fields[:, _FIRST_STOP // LANES].reshape(n_pad)

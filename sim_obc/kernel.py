@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GD_SERIES_MAX_X", "LANES", "N_FIELDS", "gd_series", "jit_compile", "run_kernel"]
+__all__ = ["GD_SERIES_MAX_X", "LANES", "N_FIELDS", "gd_series", "jit_compile", "kernel_for"]
 
 #: Plants per block: the length of every loop the compiler vectorises (two AVX-512 vectors).
 LANES = 16
@@ -202,8 +202,9 @@ def _kernel(
     at row ``(k_first + k) // record_every - rec_first``.
 
     ``wide`` (a gear angle can leave the series' range) and ``elec`` (a plant has electrical
-    dynamics) are compile-time constants (:func:`_run_kernel` passes literals): with both
-    false no step calls the C library, and each loop over lanes compiles to vector code.
+    dynamics) are compile-time constants (each entry point of :func:`kernel_for` passes
+    literals): with both false no step calls the C library, and each loop over lanes
+    compiles to vector code.
 
     The firmware's fault checks, made on every armed tick, recorded or not: a plant's
     ``_FIRST_STOP`` row is set to the first tick whose sample reports the end stop (if still
@@ -525,7 +526,10 @@ def _kernel(
                     out_b[n_pad * n_rows + at] = buf[q + _HIT] != 0.0
 
 
-def _run_kernel(
+# The kernel's variants, one compiled entry point each (compiled on first use only: a function
+# calling all four would compile all four, 16 s instead of 4). wide: a gear angle can leave the
+# series' range; elec: a plant has electrical dynamics.
+def _run(
     buf: np.ndarray,
     n_blocks: int,
     n_sub_max: int,
@@ -539,83 +543,130 @@ def _run_kernel(
     out_f: np.ndarray,
     out_i: np.ndarray,
     out_b: np.ndarray,
-    wide: bool,
-    elec: bool,
 ) -> None:
-    """:func:`_kernel` with ``wide`` and ``elec`` passed as literals (a variant compiled each)."""
-    if wide:
-        if elec:
-            _kernel(
-                buf,
-                n_blocks,
-                n_sub_max,
-                ref,
-                ref_per_plant,
-                enabled,
-                noise,
-                k_first,
-                record_every,
-                rec_first,
-                out_f,
-                out_i,
-                out_b,
-                True,
-                True,
-            )
-        else:
-            _kernel(
-                buf,
-                n_blocks,
-                n_sub_max,
-                ref,
-                ref_per_plant,
-                enabled,
-                noise,
-                k_first,
-                record_every,
-                rec_first,
-                out_f,
-                out_i,
-                out_b,
-                True,
-                False,
-            )
-    elif elec:
-        _kernel(
-            buf,
-            n_blocks,
-            n_sub_max,
-            ref,
-            ref_per_plant,
-            enabled,
-            noise,
-            k_first,
-            record_every,
-            rec_first,
-            out_f,
-            out_i,
-            out_b,
-            False,
-            True,
-        )
-    else:
-        _kernel(
-            buf,
-            n_blocks,
-            n_sub_max,
-            ref,
-            ref_per_plant,
-            enabled,
-            noise,
-            k_first,
-            record_every,
-            rec_first,
-            out_f,
-            out_i,
-            out_b,
-            False,
-            False,
-        )
+    """Every plant within the series, none with electrical dynamics (vector code)."""
+    _kernel(
+        buf,
+        n_blocks,
+        n_sub_max,
+        ref,
+        ref_per_plant,
+        enabled,
+        noise,
+        k_first,
+        record_every,
+        rec_first,
+        out_f,
+        out_i,
+        out_b,
+        False,
+        False,
+    )
+
+
+def _run_elec(
+    buf: np.ndarray,
+    n_blocks: int,
+    n_sub_max: int,
+    ref: np.ndarray,
+    ref_per_plant: bool,
+    enabled: np.ndarray,
+    noise: np.ndarray,
+    k_first: int,
+    record_every: int,
+    rec_first: int,
+    out_f: np.ndarray,
+    out_i: np.ndarray,
+    out_b: np.ndarray,
+) -> None:
+    """Some plant with electrical dynamics (``exp``: scalar code)."""
+    _kernel(
+        buf,
+        n_blocks,
+        n_sub_max,
+        ref,
+        ref_per_plant,
+        enabled,
+        noise,
+        k_first,
+        record_every,
+        rec_first,
+        out_f,
+        out_i,
+        out_b,
+        False,
+        True,
+    )
+
+
+def _run_wide(
+    buf: np.ndarray,
+    n_blocks: int,
+    n_sub_max: int,
+    ref: np.ndarray,
+    ref_per_plant: bool,
+    enabled: np.ndarray,
+    noise: np.ndarray,
+    k_first: int,
+    record_every: int,
+    rec_first: int,
+    out_f: np.ndarray,
+    out_i: np.ndarray,
+    out_b: np.ndarray,
+) -> None:
+    """Some gear angle beyond the series (the C library: scalar code)."""
+    _kernel(
+        buf,
+        n_blocks,
+        n_sub_max,
+        ref,
+        ref_per_plant,
+        enabled,
+        noise,
+        k_first,
+        record_every,
+        rec_first,
+        out_f,
+        out_i,
+        out_b,
+        True,
+        False,
+    )
+
+
+def _run_wide_elec(
+    buf: np.ndarray,
+    n_blocks: int,
+    n_sub_max: int,
+    ref: np.ndarray,
+    ref_per_plant: bool,
+    enabled: np.ndarray,
+    noise: np.ndarray,
+    k_first: int,
+    record_every: int,
+    rec_first: int,
+    out_f: np.ndarray,
+    out_i: np.ndarray,
+    out_b: np.ndarray,
+) -> None:
+    """Both."""
+    _kernel(
+        buf,
+        n_blocks,
+        n_sub_max,
+        ref,
+        ref_per_plant,
+        enabled,
+        noise,
+        k_first,
+        record_every,
+        rec_first,
+        out_f,
+        out_i,
+        out_b,
+        True,
+        True,
+    )
 
 
 def _literally(value: bool) -> bool:
@@ -642,7 +693,8 @@ def jit_compile() -> bool:
     not selected gives inf, as vector code does, instead of raising (every selected division
     is by a non-zero number). Cached on disk: compiled once per machine.
     """
-    global _compiled, _literally, _gd_series, _gudermannian, _kernel, _run_kernel, run_kernel
+    global _compiled, _literally, _gd_series, _gudermannian, _kernel
+    global _run, _run_elec, _run_wide, _run_wide_elec
     if _compiled:
         return True
     try:
@@ -654,11 +706,18 @@ def jit_compile() -> bool:
     _gd_series = numba.njit(cache=True, error_model="numpy", inline="always")(gd_series)
     _gudermannian = jit(_gudermannian)
     _kernel = jit(_kernel)
-    _run_kernel = jit(_run_kernel)
-    run_kernel = _run_kernel
+    _run = jit(_run)
+    _run_elec = jit(_run_elec)
+    _run_wide = jit(_run_wide)
+    _run_wide_elec = jit(_run_wide_elec)
     _compiled = True
     return True
 
 
-#: :func:`_run_kernel`, compiled once :func:`jit_compile` has run.
-run_kernel: Any = _run_kernel
+def kernel_for(wide: bool, elec: bool) -> Any:
+    """The kernel's entry point for a batch: ``wide`` if a gear angle can leave the series'
+    range, ``elec`` if a plant has electrical dynamics (compiled ones after :func:`jit_compile`).
+    """
+    if wide:
+        return _run_wide_elec if elec else _run_wide
+    return _run_elec if elec else _run
