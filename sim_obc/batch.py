@@ -212,6 +212,7 @@ class BatchLoop:
         self._wide = bool(np.any((cols[:, _COS // LANES] != 0.0) & (reach >= GD_SERIES_MAX_X)))
         self._elec = bool(np.any(cols[:, _ELEC // LANES] != 0.0))
         self._n_sub_max = int(cols[:, _NSUB // LANES].max())
+        self._switching = bool(np.any(cols[:, _SWITCHING // LANES] != 0.0))
 
     def _column(self, index: int) -> np.ndarray:
         """Plant ``index``'s fields (a view into the buffer), indexed by ``_FIELD // LANES``."""
@@ -375,6 +376,7 @@ class BatchLoop:
                 self._buf,
                 self._n_blocks,
                 self._n_sub_max,
+                self._switching,
                 ref_flat,
                 per_plant,
                 en[start:stop],

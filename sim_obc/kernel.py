@@ -178,6 +178,7 @@ def _kernel(
     buf: np.ndarray,
     n_blocks: int,
     n_sub_max: int,
+    any_switching: bool,
     ref: np.ndarray,
     ref_per_plant: bool,
     enabled: np.ndarray,
@@ -309,6 +310,7 @@ def _kernel(
                 tick_s = buf[q + _TICK_S]
                 i_first = (i_max if switching else i_c) if armed else 0.0
                 buf[q + _I_FIRST] = i_first
+                buf[q + _CUR_PIECE] = i_first
                 buf[q + _I_SECOND] = (-i_max if switching else i_c) if armed else 0.0
                 buf[q + _T_SWITCH] = (0.5 + 0.5 * xd) * tick_s if armed and switching else tick_s
                 # Plant.advance_tick: the tick's frozen ratio and torques
@@ -363,12 +365,15 @@ def _kernel(
                     buf[q + _T0] = j * h
                     buf[q + _REM] = h if j < buf[q + _NSUB] else 0.0
                 while True:
-                    # the driver's current in each lane's piece (a loop of its own: a load from
-                    # one of two rows is not vector code)
-                    for lane in range(n_lanes):
-                        q = base + lane
-                        first = buf[q + _T0] < buf[q + _T_SWITCH]
-                        buf[q + _CUR_PIECE] = buf[q + _I_FIRST] if first else buf[q + _I_SECOND]
+                    # the driver's current in each lane's piece, if a driver switches within
+                    # the tick (a loop of its own: a load from one of two rows is not vector
+                    # code); otherwise both currents are the same float, set once a tick
+                    if any_switching:
+                        for lane in range(n_lanes):
+                            q = base + lane
+                            first = buf[q + _T0] < buf[q + _T_SWITCH]
+                            i_piece = buf[q + _I_FIRST] if first else buf[q + _I_SECOND]
+                            buf[q + _CUR_PIECE] = i_piece
                     n_active = 0
                     for lane in range(n_lanes):
                         q = base + lane
@@ -533,6 +538,7 @@ def _run(
     buf: np.ndarray,
     n_blocks: int,
     n_sub_max: int,
+    any_switching: bool,
     ref: np.ndarray,
     ref_per_plant: bool,
     enabled: np.ndarray,
@@ -549,6 +555,7 @@ def _run(
         buf,
         n_blocks,
         n_sub_max,
+        any_switching,
         ref,
         ref_per_plant,
         enabled,
@@ -568,6 +575,7 @@ def _run_elec(
     buf: np.ndarray,
     n_blocks: int,
     n_sub_max: int,
+    any_switching: bool,
     ref: np.ndarray,
     ref_per_plant: bool,
     enabled: np.ndarray,
@@ -584,6 +592,7 @@ def _run_elec(
         buf,
         n_blocks,
         n_sub_max,
+        any_switching,
         ref,
         ref_per_plant,
         enabled,
@@ -603,6 +612,7 @@ def _run_wide(
     buf: np.ndarray,
     n_blocks: int,
     n_sub_max: int,
+    any_switching: bool,
     ref: np.ndarray,
     ref_per_plant: bool,
     enabled: np.ndarray,
@@ -619,6 +629,7 @@ def _run_wide(
         buf,
         n_blocks,
         n_sub_max,
+        any_switching,
         ref,
         ref_per_plant,
         enabled,
@@ -638,6 +649,7 @@ def _run_wide_elec(
     buf: np.ndarray,
     n_blocks: int,
     n_sub_max: int,
+    any_switching: bool,
     ref: np.ndarray,
     ref_per_plant: bool,
     enabled: np.ndarray,
@@ -654,6 +666,7 @@ def _run_wide_elec(
         buf,
         n_blocks,
         n_sub_max,
+        any_switching,
         ref,
         ref_per_plant,
         enabled,
