@@ -16,11 +16,12 @@ compiled kernel. Every plant's telemetry is **bit-for-bit** the one
 * every derived constant (``1/J``, the friction shares, the end-stop motor angle, the sensor
   scalings, the controller's ``Ki T`` ...) is read from the scalar objects built for the same
   parameters, so it is the same float;
-* the gear function ``gd(x) = atan(sinh(x))`` is :func:`~sim_obc.kernel.gd_series`, plain
-  arithmetic, in both (the C library's beyond its range); ``cos`` and ``exp`` are the C
-  library's, as Python's ``math`` module calls them. numpy's own vectorised
-  ``cos``/``exp`` are *not* (they differ in the last bit for about one argument in ten on an
-  AVX-512 machine);
+* the gear function ``gd(x) = atan(sinh(x))`` and the tick's ``cos(alpha)`` are
+  :func:`~sim_obc.kernel.gd_series` and :func:`~sim_obc.kernel.cos_series`, plain arithmetic,
+  in both (the C library's beyond their range); ``exp`` (electrical dynamics) is the C
+  library's, as Python's ``math`` module calls it. numpy's own vectorised functions are *not*
+  the C library's (they differ in the last bit for about one argument in ten on an AVX-512
+  machine);
 * the sensor noise is each plant's own ``PCG64(seed)`` stream, drawn in the same
   ``2 * NOISE_BLOCK`` blocks as :class:`~sim_obc.sensors.Sensors`.
 

@@ -1,9 +1,9 @@
 """The code numba compiles: the gear series and the batched simulator's kernel.
 
 One file, because numba's cache of a compiled function is keyed on the file that defines it
-and not on the files of the functions it inlines: the kernel inlines :func:`gd_series`, so
-the two live here together, and a change to either rebuilds the cached kernel. The scalar
-plant (:mod:`sim_obc.plant`) takes :func:`gd_series` from here.
+and not on the files of the functions it inlines: the kernel inlines :func:`gd_series` and
+:func:`cos_series`, so they live here together, and a change to any rebuilds the cached
+kernel. The scalar plant (:mod:`sim_obc.plant`) takes both from here.
 
 Nothing here imports numba: :func:`jit_compile` (called by :mod:`sim_obc.batch`) compiles the
 functions in place when numba is installed, so the real-time emulator never loads it.
@@ -17,11 +17,11 @@ distance apart in one buffer, so the compiler proves the lanes independent and m
 loop vector code, one plant per SIMD lane (eight doubles on AVX-512). The loops over lanes
 run to a count the compiler does not know (``n_lanes``): a loop of a known 16 iterations is
 unrolled whole, and then not vectorised. What would stop it runs in small scalar loops of its
-own: ``cos`` (once a tick), the driver's current of each piece of a substep (a load from one
-of two rows), the sample's stores. The outer loop is over blocks, then ticks, so a block's
-rows stay in the L1 cache. Batches that need the C library inside a step (electrical
-dynamics' ``exp``; a gear angle beyond the series' range) compile a variant with those calls,
-scalar but equal.
+own: the noise and reference copied in, the driver's current of each piece of a substep when a
+driver switches (a load from one of two rows), the sample's stores. The outer loop is over
+blocks, then ticks, so a block's rows stay in the L1 cache. Batches that need the C library
+inside a step (electrical dynamics' ``exp``; a gear angle beyond the series' range) compile a
+variant with those calls, scalar but equal.
 """
 
 from __future__ import annotations
@@ -32,7 +32,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GD_SERIES_MAX_X", "LANES", "N_FIELDS", "gd_series", "jit_compile", "kernel_for"]
+__all__ = [
+    "GD_SERIES_MAX_X",
+    "LANES",
+    "N_FIELDS",
+    "cos_series",
+    "gd_series",
+    "jit_compile",
+    "kernel_for",
+]
 
 #: Plants per block: the length of every loop the compiler vectorises (two AVX-512 vectors).
 LANES = 16
@@ -77,6 +85,29 @@ def gd_series(x: float) -> float:
     b3 = (_GD13 + _GD14 * y) + (_GD15 + _GD16 * y) * y2
     p = (b0 + b1 * y4) + (b2 + b3 * y4) * (y4 * y4)
     return x + x * (y * p)
+
+
+#: The cos series' coefficients ``(-1)^k / (2k)!``, k = 1..9 (each the exact fraction rounded
+#: once to a float).
+_COS1, _COS2, _COS3, _COS4, _COS5, _COS6, _COS7, _COS8, _COS9 = (
+    float(Fraction((-1) ** k, math.factorial(2 * k))) for k in range(1, 10)
+)
+
+
+def cos_series(alpha: float) -> float:
+    """``cos(alpha)`` by its Taylor series (to ``alpha^18``, Estrin's scheme), ``|alpha| <= 0.56``.
+
+    For the kernel as :func:`gd_series` is: within 0.78 ULP of the exact value over the range
+    (the C library's ``cos`` is within 0.5), where the tick's frozen ``cos(alpha)`` (MODEL.md)
+    is itself a 3e-4 approximation.
+    """
+    y = alpha * alpha
+    y2 = y * y
+    y4 = y2 * y2
+    b0 = (_COS1 + _COS2 * y) + (_COS3 + _COS4 * y) * y2
+    b1 = (_COS5 + _COS6 * y) + (_COS7 + _COS8 * y) * y2
+    p = b0 + b1 * y4 + _COS9 * (y4 * y4)
+    return 1.0 + y * p
 
 
 # Offsets of the rows of a block in the buffer (field index x LANES): per-plant constants,
@@ -144,7 +175,6 @@ def gd_series(x: float) -> float:
     _REF,
     _NOISE_POT,
     _NOISE_LOAD,
-    _COS_G,
     _ENC_DEG,
     _POT_DEG,
     _I_FIRST,
@@ -169,7 +199,7 @@ def gd_series(x: float) -> float:
     _LOAD_RAW,
     _SAT,
     _BLOCK,  # the size of a block
-) = (field * LANES for field in range(83))
+) = (field * LANES for field in range(82))
 #: Fields of a block (rows of LANES floats).
 N_FIELDS = _BLOCK // LANES
 
@@ -237,10 +267,6 @@ def _kernel(
                 at = (first_plant + lane) * noise_stride + 2 * k
                 buf[base + _NOISE_POT + lane] = noise[at]
                 buf[base + _NOISE_LOAD + lane] = noise[at + 1]
-            # the tick's cos(alpha) for the fin-to-motor torque factor (the C library)
-            for lane in range(n_lanes):
-                q = base + lane
-                buf[q + _COS_G] = math.cos(buf[q + _G]) if buf[q + _COS] != 0.0 else 1.0
             # --- ActuatorLoop.tick: sensors at the start of the tick, controller, driver
             for lane in range(n_lanes):
                 q = base + lane
@@ -315,7 +341,11 @@ def _kernel(
                 buf[q + _T_SWITCH] = (0.5 + 0.5 * xd) * tick_s if armed and switching else tick_s
                 # Plant.advance_tick: the tick's frozen ratio and torques
                 inv_n0 = buf[q + _INV_N0]
-                r = buf[q + _COS_G] * inv_n0 if buf[q + _COS] != 0.0 else inv_n0
+                if wide:
+                    cos_g = _cosine(buf[q + _G])
+                else:
+                    cos_g = _cos_series(buf[q + _G])
+                r = cos_g * inv_n0 if buf[q + _COS] != 0.0 else inv_n0
                 kf0 = buf[q + _KFIN] * fin0
                 buf[q + _R] = r
                 buf[q + _CMF] = buf[q + _CM] + buf[q + _TFF] * r
@@ -694,7 +724,15 @@ def _gudermannian(x: float) -> float:
     return math.atan(math.sinh(x))
 
 
+def _cosine(alpha: float) -> float:
+    """:func:`~sim_obc.plant.cosine` for the kernel (its series compiled with it)."""
+    if -GD_SERIES_MAX_X <= alpha <= GD_SERIES_MAX_X:
+        return _cos_series(alpha)
+    return math.cos(alpha)
+
+
 _gd_series = gd_series
+_cos_series = cos_series
 _compiled = False
 
 
@@ -706,7 +744,7 @@ def jit_compile() -> bool:
     not selected gives inf, as vector code does, instead of raising (every selected division
     is by a non-zero number). Cached on disk: compiled once per machine.
     """
-    global _compiled, _literally, _gd_series, _gudermannian, _kernel
+    global _compiled, _literally, _gd_series, _gudermannian, _cos_series, _cosine, _kernel
     global _run, _run_elec, _run_wide, _run_wide_elec
     if _compiled:
         return True
@@ -718,6 +756,8 @@ def jit_compile() -> bool:
     _literally = numba.literally  # type: ignore[assignment]
     _gd_series = numba.njit(cache=True, error_model="numpy", inline="always")(gd_series)
     _gudermannian = jit(_gudermannian)
+    _cos_series = numba.njit(cache=True, error_model="numpy", inline="always")(cos_series)
+    _cosine = jit(_cosine)
     _kernel = jit(_kernel)
     _run = jit(_run)
     _run_elec = jit(_run_elec)

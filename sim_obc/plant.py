@@ -20,13 +20,14 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from sim_obc.kernel import GD_SERIES_MAX_X, gd_series
+from sim_obc.kernel import GD_SERIES_MAX_X, cos_series, gd_series
 from sim_obc.params import Params
 
 __all__ = [
     "GD_SERIES_MAX_X",
     "Plant",
     "PlantState",
+    "cosine",
     "gd_series",
     "gear_angle_rad",
     "gear_ratio",
@@ -36,7 +37,6 @@ __all__ = [
 
 _atan = math.atan
 _sinh = math.sinh
-_cos = math.cos
 _exp = math.exp
 _DEG = 180.0 / math.pi
 
@@ -46,6 +46,14 @@ def gudermannian(x: float) -> float:
     if -GD_SERIES_MAX_X <= x <= GD_SERIES_MAX_X:
         return gd_series(x)
     return _atan(_sinh(x))
+
+
+def cosine(alpha: float) -> float:
+    """``cos(alpha)`` for the tick's torque factor: :func:`~sim_obc.kernel.cos_series` up to
+    ``GD_SERIES_MAX_X``, the C library beyond (as :func:`gudermannian`, for the batched kernel)."""
+    if -GD_SERIES_MAX_X <= alpha <= GD_SERIES_MAX_X:
+        return cos_series(alpha)
+    return math.cos(alpha)
 
 
 def gear_angle_rad(motor_angle_rad: float, n0: float, model: str) -> float:
@@ -289,7 +297,7 @@ class Plant:
         inv_n0 = self._inv_n0
         cos_model = self._cos_model
         # Fin-to-motor torque factor 1/N(alpha), frozen for the tick (alpha moves < 0.08 deg).
-        r = _cos(g) * inv_n0 if cos_model else inv_n0
+        r = cosine(g) * inv_n0 if cos_model else inv_n0
         kfin = self._k_fin
         tff = self._tf_fin
         cm = self._c_motor

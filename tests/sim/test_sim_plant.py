@@ -14,6 +14,7 @@ from sim_obc.params import Params, load_params
 from sim_obc.plant import (
     GD_SERIES_MAX_X,
     Plant,
+    cosine,
     gd_series,
     gear_angle_rad,
     gear_ratio,
@@ -239,6 +240,24 @@ def test_gudermannian_series_is_within_an_ulp_of_the_exact_value() -> None:
     # beyond the series' range, the C library (the series would be wrong there)
     assert gudermannian(1.2) == math.atan(math.sinh(1.2))
     assert gudermannian(-GD_SERIES_MAX_X * 1.01) == math.atan(math.sinh(-GD_SERIES_MAX_X * 1.01))
+
+
+def test_cos_series_is_within_an_ulp_of_the_exact_value() -> None:
+    """The tick's cos(alpha) (plant and batched kernel) against 40 terms in exact rationals."""
+    rng = np.random.default_rng(8)
+    edge = np.nextafter(GD_SERIES_MAX_X, 0.0)
+    worst = 0.0
+    for alpha in [*rng.uniform(-GD_SERIES_MAX_X, GD_SERIES_MAX_X, 300), 1e-9, 0.211, edge]:
+        a = Fraction(float(alpha))
+        exact = sum(
+            (Fraction((-1) ** k, math.factorial(2 * k)) * a ** (2 * k) for k in range(40)),
+            Fraction(0),
+        )
+        error = float(abs(Fraction(cosine(float(alpha))) - exact))
+        worst = max(worst, error / math.ulp(float(exact)))
+    assert worst <= 1.0  # 0.78 ULP measured (the C library's: 0.5)
+    assert cosine(0.0) == 1.0 and cosine(-0.3) == cosine(0.3)
+    assert cosine(1.0) == math.cos(1.0)  # beyond the range, the C library
 
 
 def test_cos_and_constant_gear_models() -> None:
