@@ -25,6 +25,7 @@ from bench.runner import SessionOptions
 from bench.serialports import serial_ports
 from bench.tui.messages import ConnectRequested
 from bench.tui.widgets.choice import Choice, Tick
+from bench.tui.widgets.field import Field
 
 SOURCES = ("emulator", "serial", "url", "can")
 SOURCE_LABELS = {
@@ -78,14 +79,14 @@ class ConnectScreen(Screen[None]):
             with Vertical(id="emulator-options", classes="source-options"):
                 with Horizontal(classes="form-row"):
                     yield Label("speed x", classes="form-label wide-label")
-                    yield Input(f"{d.speed:g}", id="speed", compact=True)
+                    yield Field(f"{d.speed:g}", id="speed", compact=True)
                     yield Tick(
                         "lockstep (as fast as possible)", d.lockstep, id="lockstep", compact=True
                     )
                 with Horizontal(classes="form-row"):
                     yield Label("parameter file", classes="form-label wide-label")
                     params = str(d.emulator_params) if d.emulator_params else ""
-                    yield Input(params, id="params", compact=True, placeholder="(built-in)")
+                    yield Field(params, id="params", compact=True, placeholder="(built-in)")
             with Vertical(id="serial-options", classes="source-options"):
                 with Horizontal(classes="form-row"):
                     yield Label("serial ports", classes="form-label wide-label")
@@ -95,15 +96,15 @@ class ConnectScreen(Screen[None]):
                 with Horizontal(classes="form-row"):
                     yield Label("URL", classes="form-label wide-label")
                     url = d.port if d.port and "://" in d.port else ""
-                    yield Input(url, id="url", compact=True, placeholder="socket://host:port")
+                    yield Field(url, id="url", compact=True, placeholder="socket://host:port")
             with Vertical(id="can-options", classes="source-options"):
                 with Horizontal(classes="form-row"):
                     yield Label("CAN bus", classes="form-label wide-label")
                     bus = d.port.removeprefix(PORT_PREFIX) if source == "can" and d.port else ""
-                    yield Input(bus, id="can", compact=True, placeholder="slcan:/dev/ttyACM0@1M")
+                    yield Field(bus, id="can", compact=True, placeholder="slcan:/dev/ttyACM0@1M")
             with Horizontal(classes="form-row", id="baud-row"):
                 yield Label("baud", classes="form-label wide-label")
-                yield Input(str(d.baud), id="baud", compact=True)
+                yield Field(str(d.baud), id="baud", compact=True)
             with Horizontal(classes="form-row"):
                 yield Button("Connect ⏎", id="connect", variant="success", compact=True)
                 yield Button("Replay a recording ^o", id="replay", compact=True)

@@ -11,6 +11,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Input, Label
 
 from bench.tui.messages import NoteAdded
+from bench.tui.widgets.field import Field
 
 
 class NoteScreen(ModalScreen[None]):
@@ -23,7 +24,7 @@ class NoteScreen(ModalScreen[None]):
     def compose(self) -> ComposeResult:
         with Vertical(id="note-box"):
             yield Label("Operator note for the session recording (Enter records it):")
-            yield Input(placeholder="e.g. load cell re-zeroed, fin 2 fitted", id="note")
+            yield Field(placeholder="e.g. load cell re-zeroed, fin 2 fitted", id="note")
             yield Label("Ctrl+N cancels", classes="form-label")
 
     def on_mount(self) -> None:

@@ -21,6 +21,7 @@ from bench.tui.live import ANGLE_CHANNELS, CHANNELS, DRIVE_CHANNELS, TraceView
 from bench.tui.messages import ReplayAnalysed, ReplayLoaded
 from bench.tui.replay import ANALYSES, ReplayData, analyse_span, load_replay
 from bench.tui.screens.console import CHANNEL_STYLES, legend
+from bench.tui.widgets.field import Field
 from bench.tui.widgets.forms import radio_set
 from bench.tui.widgets.layout import Box
 from bench.tui.widgets.plot import TracePlot
@@ -54,7 +55,7 @@ class ReplayScreen(Screen[None]):
     def compose(self) -> ComposeResult:
         with Horizontal(classes="form-row", id="replay-top"):
             yield Label("session", classes="form-label")
-            yield Input(self.initial_path, id="replay-path", compact=True)
+            yield Field(self.initial_path, id="replay-path", compact=True)
             yield Button("Open", id="replay-open", compact=True)
             yield Button("Back ^o", id="replay-back", compact=True)
         yield Static("", id="replay-info", classes="message")
@@ -67,11 +68,11 @@ class ReplayScreen(Screen[None]):
             with Vertical(id="replay-analysis"):
                 with Horizontal(classes="form-row"):
                     yield Label("from s", classes="form-label")
-                    yield Input("", id="span-from", compact=True)
+                    yield Field("", id="span-from", compact=True)
                     yield Label("to s", classes="form-label")
-                    yield Input("", id="span-to", compact=True)
+                    yield Field("", id="span-to", compact=True)
                     yield Label("f Hz", classes="form-label")
-                    yield Input("1", id="span-freq", compact=True)
+                    yield Field("1", id="span-freq", compact=True)
                 yield radio_set("span-kind", ANALYSES)
                 with Horizontal(classes="form-row"):  # on a row of its own: in sight at 80x24
                     yield Button("Analyse", id="analyse", variant="primary", compact=True)

@@ -30,6 +30,7 @@ from bench.tui.operations import (
 )
 from bench.tui.screens.pick_file import PickFileScreen, picker_root
 from bench.tui.widgets.choice import Choice
+from bench.tui.widgets.field import Field
 from bench.tui.widgets.layout import Column, Row
 from bench.tui.widgets.plot import BodePlot
 from bench.tui.widgets.progress import ProgressLine
@@ -146,7 +147,7 @@ class TestForm(FieldCheck):
             for name in TEST_FIELDS:
                 label, value = TEST_DEFAULTS[name]
                 yield Label(label, classes="form-label", id=f"label-{name}")
-                yield Input(value, id=name, compact=True, classes=f"field-{name}")
+                yield Field(value, id=name, compact=True, classes=f"field-{name}")
         with Row(classes="form-row"):
             yield Button("Start F5", id="start", variant="success", compact=True)
             yield Button("Stop Esc", id="stop", variant="warning", compact=True)
@@ -203,13 +204,13 @@ class SweepForm(FieldCheck):
     def compose(self) -> ComposeResult:
         with Row(classes="form-row"):
             yield Label("freqs Hz", classes="form-label")
-            yield Input("0.1:3.0:0.1", id="sweep-freqs", compact=True)
+            yield Field("0.1:3.0:0.1", id="sweep-freqs", compact=True)
             yield Label("amp deg", classes="form-label")
-            yield Input("10", id="sweep-amplitude", compact=True)
+            yield Field("10", id="sweep-amplitude", compact=True)
             yield Label("cycles", classes="form-label")
-            yield Input("2", id="sweep-cycles", compact=True)
+            yield Field("2", id="sweep-cycles", compact=True)
             yield Label("settle", classes="form-label")
-            yield Input("1", id="sweep-settle", compact=True)
+            yield Field("1", id="sweep-settle", compact=True)
         with Row(classes="form-row"):
             yield Label("ctrl", classes="form-label")
             yield radio_set("sweep-controllers", SWEEP_CONTROLLERS, CONTROLLER_LABELS)
@@ -267,7 +268,7 @@ class ControllerForm(FieldCheck):
             ):
                 with Row(classes="form-row"):
                     yield Label(label, classes="form-label wide-label")
-                    yield Input("", id=name, compact=True)
+                    yield Field("", id=name, compact=True)
                     yield Label(unit, classes="form-unit")
                     if name == "output-limit":
                         yield Button("Apply ⏎", id="apply", variant="primary", compact=True)
@@ -330,7 +331,7 @@ class CampaignPanel(FieldCheck):
     def compose(self) -> ComposeResult:
         with Row(classes="form-row"):
             yield Label("file", classes="form-label")
-            yield Input(default_campaign(), id="campaign-path", compact=True)
+            yield Field(default_campaign(), id="campaign-path", compact=True)
             yield Button("Load", id="campaign-load", compact=True)
             yield Button("Browse…", id="campaign-browse", compact=True)
             yield Button("Run F5", id="campaign-start", variant="success", compact=True)
