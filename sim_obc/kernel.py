@@ -22,6 +22,14 @@ driver switches (a load from one of two rows), the sample's stores. The outer lo
 blocks, then ticks, so a block's rows stay in the L1 cache. Batches that need the C library
 inside a step (electrical dynamics' ``exp``; a gear angle beyond the series' range) compile a
 variant with those calls, scalar but equal.
+
+Whether a loop is vector code is the compiler's decision, and nothing fails when it is not: a
+call, or a value loaded from one of two rows, put into a loop over lanes makes it scalar again
+(the same results, about half the speed). ``benchmarks/study.py`` shows it; LLVM says which
+loop and why when asked before the kernel compiles (with ``NUMBA_CACHE_DIR`` set to an empty
+directory, so that it does), by ``llvmlite.binding.set_option("", "--pass-remarks=loop-vectorize")``
+and the same with ``--pass-remarks-analysis=loop-vectorize`` (``njit(debug=True)`` adds line
+numbers).
 """
 
 from __future__ import annotations
