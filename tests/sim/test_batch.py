@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -46,14 +47,20 @@ def _scalar(params, refs, enabled=None):
     return [loop.tick(float(r), bool(e)) for r, e in zip(refs, flags, strict=True)]
 
 
+def _bits(values: np.ndarray) -> np.ndarray:
+    """Floats as their bit patterns (-0.0 is not 0.0), other arrays as they are."""
+    return values.view(np.int64) if values.dtype == np.float64 else values
+
+
 def _assert_equal(samples, out, plant, every=1, first=0):
     picked = samples[first::every]
     for name in BATCH_FIELDS:
         expected = np.array([getattr(s, name) for s in picked])
         got = out[name][plant]
         assert got.shape == expected.shape, name
-        # exact equality, bit for bit (no tolerance)
-        bad = np.flatnonzero(expected != got)
+        assert got.dtype == expected.dtype, name
+        # exact equality, bit for bit (no tolerance; the sign of a zero included)
+        bad = np.flatnonzero(_bits(expected) != _bits(got))
         assert bad.size == 0, f"plant {plant} {name}: first difference at {bad[0]}"
     assert np.array_equal(out["t_s"], np.array([s.t_s for s in picked]))
     assert np.array_equal(out["tick"], np.array([s.tick for s in picked]))
@@ -155,3 +162,67 @@ def test_two_blocks_and_gear_angles_beyond_the_series_range():
         _assert_equal(_scalar(p, refs[index]), out, index, every=2)
     beyond = math.degrees(math.atan(math.sinh(GD_SERIES_MAX_X)))
     assert np.max(np.abs(out["gear_deg"][-1])) > beyond + 1.0  # the C library's branch ran
+
+
+def _random_params(rng: np.random.Generator) -> dict:
+    """A plant off the beaten track: the overrides the CASES do not reach, drawn at random."""
+    end_stop = float(rng.choice([10.0, 10.5, 12.0]))
+    return {
+        "seed": int(rng.integers(0, 10**6)),
+        "firmware.substeps": int(rng.choice([5, 7])),
+        "mechanics.gear_model": str(rng.choice(["cos", "cos", "constant"])),
+        "mechanics.end_stop_deg": end_stop,
+        "mechanics.backlash_deg": float(rng.choice([0.0, 0.2, 1.0])),
+        "mechanics.friction_tf_nm": float(rng.choice([0.0, 2.0, 10.0, 30.0])),
+        "mechanics.fin_friction_share": float(rng.choice([0.0, 0.5, 1.0])),
+        "mechanics.static_friction_ratio": float(rng.choice([1.0, 1.3, 3.0])),
+        "mechanics.ta_max_nm": float(rng.choice([0.0, 19.0])),
+        "motor.omega_max_rpm": float(rng.choice([1500.0, 9500.0])),
+        "motor.electrical_dynamics": bool(rng.random() < 0.3),
+        "driver.model": str(rng.choice(["averaged", "switching"])),
+        "sensors.encoder_pulses_per_rev": int(rng.choice([16, 1024])),
+        "sensors.pot_noise_sigma_deg": float(rng.choice([0.0, 0.02])),
+        "controller.kind": str(rng.choice(["pid", "mpid"])),
+        "controller.feedback": str(rng.choice(["encoder", "pot"])),
+        "controller.kp_v_per_deg": float(rng.choice([0.0, 1.5, 6.0])),
+        "controller.ki_v_per_deg_s": float(rng.choice([0.0, 0.1, 5.0])),
+        "controller.derivative_filter_hz": float(rng.choice([0.0, 50.0])),
+        "controller.anti_windup": str(rng.choice(["conditional", "none"])),
+    }
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_random_plants_references_and_runs_bit_for_bit(seed):
+    """Random plants (mixed substep counts in one batch, no fin friction, no torsion load, no
+    friction at all ...), random references (steps to the command limit, sines, a random walk,
+    -0.0), disarmed stretches, several run() calls each with its own decimation, and a reset
+    between two: every recorded field equal to the single-plant emulator's, bit for bit."""
+    rng = np.random.default_rng(seed)
+    params = [load_params(overrides=_random_params(rng)) for _ in range(int(rng.choice([5, 18])))]
+    n = 2500
+    t = np.arange(n) * 5e-4
+    shapes = [
+        np.repeat(rng.choice([-10.0, 10.0, 0.0, -0.0, 9.9], size=n // 200 + 1), 200)[:n],
+        9.0 * np.sin(2.0 * math.pi * float(rng.uniform(0.5, 8.0)) * t),
+        np.clip(np.cumsum(rng.normal(0.0, 0.2, n)), -10.0, 10.0),
+    ]
+    refs = np.stack([shapes[i % 3] for i in range(len(params))])
+    enabled = np.repeat(rng.random(n // 300 + 1) < 0.8, 300)[:n]
+    cuts, every = (0, 900, 1700, n), (1, 3, 4)
+    batch = BatchLoop(params)
+    outs = []
+    for (a, b), step in zip(itertools.pairwise(cuts), every, strict=True):
+        if a == 1700:
+            batch.reset()
+        outs.append((a, batch.run(refs[:, a:b], enabled[a:b], record_every=step)))
+    for index, p in enumerate(params):
+        loop = ActuatorLoop(p)
+        loop.reset()
+        samples = []
+        for k in range(n):
+            if k == 1700:
+                loop.reset()
+            samples.append(loop.tick(float(refs[index, k]), bool(enabled[k])))
+        for (a, out), step, b in zip(outs, every, cuts[1:], strict=True):
+            first = -(-a // step) * step
+            _assert_equal(samples[:b], out, index, every=step, first=first)
