@@ -101,6 +101,9 @@ from sim_obc.kernel import (  # the buffer's rows
     GD_SERIES_MAX_X,
     LANES,
     N_FIELDS,
+    OUT_BOOL_FIELDS,
+    OUT_FLOAT_FIELDS,
+    OUT_INT_FIELDS,
 )
 from sim_obc.loop import ActuatorLoop
 from sim_obc.params import Params
@@ -136,10 +139,6 @@ BATCH_FIELDS = (
     "rate_limited",
     "at_end_stop",
 )
-_F_OUT = ("fin_deg", "gear_deg", "motor_deg", "motor_speed_rad_s", "torsion_torque_nm")
-_F_OUT2 = ("pot_deg", "load_nm", "feedback_deg", "u_v", "current_a")
-_I_OUT = ("encoder_count", "pot_raw", "load_raw")
-_B_OUT = ("saturated", "rate_limited", "at_end_stop")
 
 
 class _NoiseStream:
@@ -354,9 +353,9 @@ class BatchLoop:
         n = self.n_plants
         n_pad = self._n_pad
         # (field, plant, row): each plant's series of a field consecutive, returned as views
-        out_f = np.zeros((len(_F_OUT) + len(_F_OUT2), n_pad, n_rec))
-        out_i = np.zeros((len(_I_OUT), n_pad, n_rec), dtype=np.int64)
-        out_b = np.zeros((len(_B_OUT), n_pad, n_rec), dtype=np.bool_)
+        out_f = np.zeros((len(OUT_FLOAT_FIELDS), n_pad, n_rec))
+        out_i = np.zeros((len(OUT_INT_FIELDS), n_pad, n_rec), dtype=np.int64)
+        out_b = np.zeros((len(OUT_BOOL_FIELDS), n_pad, n_rec), dtype=np.bool_)
         # each plant's normals of a chunk in order; the padding lanes' noise stays zero
         noise = np.zeros((n_pad, 2 * CHUNK_TICKS))
         ref_chunk = np.zeros((CHUNK_TICKS, n_pad)) if per_plant else np.zeros(0)
@@ -402,7 +401,8 @@ class BatchLoop:
             "first_end_stop_tick": first_stop[:n].astype(np.int64),
             "max_sensor_disagreement_deg": max_disagree[:n].copy(),
         }
-        for out, names in ((out_f, (*_F_OUT, *_F_OUT2)), (out_i, _I_OUT), (out_b, _B_OUT)):
+        outputs = ((out_f, OUT_FLOAT_FIELDS), (out_i, OUT_INT_FIELDS), (out_b, OUT_BOOL_FIELDS))
+        for out, names in outputs:
             for row, name in enumerate(names):
                 result[name] = out[row, :n]
         return result

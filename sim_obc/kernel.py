@@ -44,6 +44,9 @@ __all__ = [
     "GD_SERIES_MAX_X",
     "LANES",
     "N_FIELDS",
+    "OUT_BOOL_FIELDS",
+    "OUT_FLOAT_FIELDS",
+    "OUT_INT_FIELDS",
     "cos_series",
     "gd_series",
     "jit_compile",
@@ -52,6 +55,22 @@ __all__ = [
 
 #: Plants per block: the length of every loop the compiler vectorises (two AVX-512 vectors).
 LANES = 16
+
+#: The sample's fields the kernel writes, in the order of its output rows (float, int, bool).
+OUT_FLOAT_FIELDS = (
+    "fin_deg",
+    "gear_deg",
+    "motor_deg",
+    "motor_speed_rad_s",
+    "torsion_torque_nm",
+    "pot_deg",
+    "load_nm",
+    "feedback_deg",
+    "u_v",
+    "current_a",
+)
+OUT_INT_FIELDS = ("encoder_count", "pot_raw", "load_raw")
+OUT_BOOL_FIELDS = ("saturated", "rate_limited", "at_end_stop")
 
 
 def _gd_taylor_coefficients(n_terms: int) -> tuple[float, ...]:
@@ -66,10 +85,11 @@ def _gd_taylor_coefficients(n_terms: int) -> tuple[float, ...]:
     return tuple(float(Fraction(e, math.factorial(2 * k + 1))) for k, e in enumerate(euler))
 
 
-#: Largest ``|x|`` for which :func:`~sim_obc.plant.gudermannian` uses its Taylor series (17
-#: terms): within 0.6 ULP of the exact value there (``tests/sim/test_sim_plant.py`` checks
-#: it against exact rational arithmetic), where the C library's ``atan(sinh(x))`` is within
-#: 2.1 ULP. 0.56 rad covers gear angles up to 30.5 deg; the paper's end stops are at 12 deg.
+#: Largest ``|x|`` for which :func:`~sim_obc.plant.gudermannian` (and ``|alpha|`` for which
+#: :func:`~sim_obc.plant.cosine`) uses its Taylor series: within 0.6 ULP of the exact value
+#: there (``tests/sim/test_sim_plant.py`` checks against exact rational arithmetic), where
+#: the C library's ``atan(sinh(x))`` is within 2.1 ULP. 0.56 rad covers gear angles up to
+#: 30.5 deg; the paper's end stops are at 12 deg.
 GD_SERIES_MAX_X = 0.56
 (_GD1, _GD2, _GD3, _GD4, _GD5, _GD6, _GD7, _GD8, _GD9, _GD10, _GD11, _GD12, _GD13, _GD14, _GD15,
  _GD16) = _gd_taylor_coefficients(17)[1:]  # fmt: skip
@@ -245,10 +265,15 @@ def _kernel(
     literals): with both false no step calls the C library, and each loop over lanes
     compiles to vector code.
 
+    ``n_sub_max`` is the largest substep count of the batch (a lane with fewer sits the last
+    ones out). ``any_switching``: some driver switches within the tick; otherwise a driver's
+    two currents are the same float and the piece's current is set once a tick.
+    ``ref_per_plant``: ``ref`` holds a reference per plant, else one for all.
+
     The firmware's fault checks, made on every armed tick, recorded or not: a plant's
-    ``_FIRST_STOP`` row is set to the first tick whose sample reports the end stop (if still
-    -1: the LIMIT fault), its ``_MAX_DISAGREE`` row raised to the largest ``|encoder-side fin
-    angle - pot angle|`` of its other ticks (SENSOR_DISAGREEMENT).
+    ``_FIRST_STOP`` row (-1 until then) is set to the first tick whose sample reports the end
+    stop (the LIMIT fault), its ``_MAX_DISAGREE`` row raised to the largest ``|encoder-side fin
+    angle - pot angle|`` of its other ticks (the SENSOR_DISAGREEMENT check).
     """
     _literally(wide)
     _literally(elec)
@@ -257,7 +282,7 @@ def _kernel(
     n_lanes = buf.size // (n_blocks * N_FIELDS)
     n_pad = n_blocks * LANES
     noise_stride = noise.size // n_pad
-    n_rows = out_f.size // (10 * n_pad)
+    n_rows = out_f.size // (len(OUT_FLOAT_FIELDS) * n_pad)
     deg = 180.0 / math.pi
     for block in range(n_blocks):
         base = block * _BLOCK
@@ -300,9 +325,7 @@ def _kernel(
                 )
                 enc = np.floor(buf[q + _TH] * buf[q + _CNT_PER_RAD])
                 # the counts are whole floats here (exact), ints in the sample
-                pot_raw = pot_f
-                load_raw = load_f
-                pot = pot_raw * buf[q + _POT_LSB]
+                pot = pot_f * buf[q + _POT_LSB]
                 x_enc = enc * buf[q + _ENC_X]
                 if wide:
                     g_enc = _gudermannian(x_enc)
@@ -365,13 +388,13 @@ def _kernel(
                 buf[q + _ENC_DEG] = enc_deg
                 buf[q + _POT_DEG] = pot
                 buf[q + _TORQUE] = torque
-                buf[q + _LOAD_NM] = load_raw * buf[q + _LOAD_LSB]
+                buf[q + _LOAD_NM] = load_f * buf[q + _LOAD_LSB]
                 buf[q + _FB] = fb
                 buf[q + _U] = u
                 buf[q + _I_MEAN] = i_c if armed else 0.0
                 buf[q + _ENC] = enc
-                buf[q + _POT_RAW] = pot_raw
-                buf[q + _LOAD_RAW] = load_raw
+                buf[q + _POT_RAW] = pot_f
+                buf[q + _LOAD_RAW] = load_f
                 buf[q + _SAT] = 1.0 if armed and (v > lim or v < -lim) else 0.0
             # the sample of this tick: the state at its start, what it applied
             if kk % record_every == 0:
@@ -380,6 +403,7 @@ def _kernel(
                     q = base + lane
                     at = (first_plant + lane) * n_rows + row
                     step = n_pad * n_rows
+                    # rows in the order of OUT_FLOAT_FIELDS, OUT_INT_FIELDS, OUT_BOOL_FIELDS
                     out_f[at] = buf[q + _FIN] * deg
                     out_f[step + at] = buf[q + _G] * deg
                     out_f[2 * step + at] = buf[q + _TH] * deg
@@ -748,9 +772,10 @@ def jit_compile() -> bool:
     """Compile the kernel with numba, in place, if numba is installed; True if compiled.
 
     fastmath stays off (numba's default): IEEE operations as written, no contraction into
-    fused multiply-adds. ``error_model="numpy"``: a division by zero in a lane whose result is
-    not selected gives inf, as vector code does, instead of raising (every selected division
-    is by a non-zero number). Cached on disk: compiled once per machine.
+    fused multiply-adds. ``error_model="numpy"``: no zero-division check before a division
+    (a branch that would keep a loop scalar); every division is guarded by the condition its
+    result is selected under, as in the scalar code. Cached on disk: compiled once per
+    machine.
     """
     global _compiled, _literally, _gd_series, _gudermannian, _cos_series, _cosine, _kernel
     global _run, _run_elec, _run_wide, _run_wide_elec

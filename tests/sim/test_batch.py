@@ -226,3 +226,10 @@ def test_random_plants_references_and_runs_bit_for_bit(seed):
         for (a, out), step, b in zip(outs, every, cuts[1:], strict=True):
             first = -(-a // step) * step
             _assert_equal(samples[:b], out, index, every=step, first=first)
+
+
+def test_the_kernels_output_rows_are_the_batch_fields():
+    from sim_obc.kernel import OUT_BOOL_FIELDS, OUT_FLOAT_FIELDS, OUT_INT_FIELDS
+
+    rows = (*OUT_FLOAT_FIELDS, *OUT_INT_FIELDS, *OUT_BOOL_FIELDS)
+    assert sorted(rows) == sorted(BATCH_FIELDS) and len(set(rows)) == len(rows)
