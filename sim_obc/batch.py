@@ -373,20 +373,22 @@ class BatchLoop:
             else:
                 ref_flat = np.ascontiguousarray(ref2[0, start:stop])
             run_kernel(
-                self._buf,
-                self._n_blocks,
-                self._n_sub_max,
-                self._switching,
-                ref_flat,
-                per_plant,
-                en[start:stop],
-                noise.reshape(-1),
-                k0 + start,
-                int(record_every),
-                rec_first,
-                out_f.reshape(-1),
-                out_i.reshape(-1),
-                out_b.reshape(-1),
+                (
+                    self._buf,
+                    self._n_blocks,
+                    self._n_sub_max,
+                    self._switching,
+                    ref_flat,
+                    per_plant,
+                    en[start:stop],
+                    noise.reshape(-1),
+                    k0 + start,
+                    int(record_every),
+                    rec_first,
+                    out_f.reshape(-1),
+                    out_i.reshape(-1),
+                    out_b.reshape(-1),
+                )
             )
         self.tick_count = k0 + n_ticks
         first_stop = self._fields[:, _FIRST_STOP // LANES].reshape(n_pad)

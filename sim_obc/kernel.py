@@ -48,7 +48,9 @@ __all__ = [
     "OUT_FLOAT_FIELDS",
     "OUT_INT_FIELDS",
     "cos_series",
+    "cosine",
     "gd_series",
+    "gudermannian",
     "jit_compile",
     "kernel_for",
 ]
@@ -231,33 +233,22 @@ def cos_series(alpha: float) -> float:
 #: Fields of a block (rows of LANES floats).
 N_FIELDS = _BLOCK // LANES
 
+#: The kernel's arguments, one tuple (``buf, n_blocks, n_sub_max, any_switching, ref,
+#: ref_per_plant, enabled, noise, k_first, record_every, rec_first, out_f, out_i, out_b``;
+#: see :func:`_kernel`).
+KernelArgs = tuple[Any, ...]
 
-def _kernel(
-    buf: np.ndarray,
-    n_blocks: int,
-    n_sub_max: int,
-    any_switching: bool,
-    ref: np.ndarray,
-    ref_per_plant: bool,
-    enabled: np.ndarray,
-    noise: np.ndarray,
-    k_first: int,
-    record_every: int,
-    rec_first: int,
-    out_f: np.ndarray,
-    out_i: np.ndarray,
-    out_b: np.ndarray,
-    wide: bool,
-    elec: bool,
-) -> None:
+
+def _kernel(args: KernelArgs, wide: bool, elec: bool) -> None:
     """Advance every plant over ``enabled.size`` ticks; record every ``record_every``-th.
 
-    ``buf`` is the blocks' buffer (see the module docstring). The other arrays are flat, over
-    ``n_pad = n_blocks * LANES`` plants: ``noise[plant * stride + 2 * tick + i]`` (each
-    plant's stream in order), ``ref[tick * n_pad + plant]`` (or ``ref[tick]`` when not
-    ``ref_per_plant``), ``out_*[(field * n_pad + plant) * n_rows + row]`` (each plant's
-    series consecutive, as :meth:`~sim_obc.batch.BatchLoop.run` returns them). A tick ``k``
-    (absolute index ``k_first + k``) is recorded when ``(k_first + k) % record_every == 0``,
+    ``args`` is :data:`KernelArgs`. ``buf`` is the blocks' buffer (see the module docstring).
+    The other arrays are flat, over ``n_pad = n_blocks * LANES`` plants:
+    ``noise[plant * stride + 2 * tick + i]`` (each plant's stream in order),
+    ``ref[tick * n_pad + plant]`` (or ``ref[tick]`` when not ``ref_per_plant``),
+    ``out_*[(field * n_pad + plant) * n_rows + row]`` (each plant's series consecutive, as
+    :meth:`~sim_obc.batch.BatchLoop.run` returns them). A tick ``k`` (absolute index
+    ``k_first + k``) is recorded when ``(k_first + k) % record_every == 0``,
     at row ``(k_first + k) // record_every - rec_first``.
 
     ``wide`` (a gear angle can leave the series' range) and ``elec`` (a plant has electrical
@@ -277,6 +268,22 @@ def _kernel(
     """
     _literally(wide)
     _literally(elec)
+    (
+        buf,
+        n_blocks,
+        n_sub_max,
+        any_switching,
+        ref,
+        ref_per_plant,
+        enabled,
+        noise,
+        k_first,
+        record_every,
+        rec_first,
+        out_f,
+        out_i,
+        out_b,
+    ) = args
     n_ticks = enabled.size
     # LANES, but not a constant to the compiler (see the module docstring)
     n_lanes = buf.size // (n_blocks * N_FIELDS)
@@ -328,9 +335,9 @@ def _kernel(
                 pot = pot_f * buf[q + _POT_LSB]
                 x_enc = enc * buf[q + _ENC_X]
                 if wide:
-                    g_enc = _gudermannian(x_enc)
+                    g_enc = gudermannian(x_enc)
                 else:
-                    g_enc = _gd_series(x_enc)
+                    g_enc = gd_series(x_enc)
                 enc_deg = (g_enc if buf[q + _COS] != 0.0 else x_enc) * deg
                 fb = enc_deg if buf[q + _FB_ENC] != 0.0 else pot
                 # PositionController.update: its state moves only when armed
@@ -373,9 +380,9 @@ def _kernel(
                 # Plant.advance_tick: the tick's frozen ratio and torques
                 inv_n0 = buf[q + _INV_N0]
                 if wide:
-                    cos_g = _cosine(buf[q + _G])
+                    cos_g = cosine(buf[q + _G])
                 else:
-                    cos_g = _cos_series(buf[q + _G])
+                    cos_g = cos_series(buf[q + _G])
                 r = cos_g * inv_n0 if buf[q + _COS] != 0.0 else inv_n0
                 kf0 = buf[q + _KFIN] * fin0
                 buf[q + _R] = r
@@ -532,9 +539,9 @@ def _kernel(
                         # the gear output; the fin in the backlash (held, or pressed)
                         x = th_n * buf[q + _INV_N0]
                         if wide:
-                            gx = _gudermannian(x)
+                            gx = gudermannian(x)
                         else:
-                            gx = _gd_series(x)
+                            gx = gd_series(x)
                         g_n = gx if buf[q + _COS] != 0.0 else x
                         hb = buf[q + _HB]
                         lo = g_n - hb
@@ -594,154 +601,27 @@ def _kernel(
 
 
 # The kernel's variants, one compiled entry point each (compiled on first use only: a function
-# calling all four would compile all four, 16 s instead of 4). wide: a gear angle can leave the
-# series' range; elec: a plant has electrical dynamics.
-def _run(
-    buf: np.ndarray,
-    n_blocks: int,
-    n_sub_max: int,
-    any_switching: bool,
-    ref: np.ndarray,
-    ref_per_plant: bool,
-    enabled: np.ndarray,
-    noise: np.ndarray,
-    k_first: int,
-    record_every: int,
-    rec_first: int,
-    out_f: np.ndarray,
-    out_i: np.ndarray,
-    out_b: np.ndarray,
-) -> None:
+# calling all four would compile all four, 16 s instead of 4).
+
+
+def _run(args: KernelArgs) -> None:
     """Every plant within the series, none with electrical dynamics (vector code)."""
-    _kernel(
-        buf,
-        n_blocks,
-        n_sub_max,
-        any_switching,
-        ref,
-        ref_per_plant,
-        enabled,
-        noise,
-        k_first,
-        record_every,
-        rec_first,
-        out_f,
-        out_i,
-        out_b,
-        False,
-        False,
-    )
+    _kernel(args, False, False)
 
 
-def _run_elec(
-    buf: np.ndarray,
-    n_blocks: int,
-    n_sub_max: int,
-    any_switching: bool,
-    ref: np.ndarray,
-    ref_per_plant: bool,
-    enabled: np.ndarray,
-    noise: np.ndarray,
-    k_first: int,
-    record_every: int,
-    rec_first: int,
-    out_f: np.ndarray,
-    out_i: np.ndarray,
-    out_b: np.ndarray,
-) -> None:
+def _run_elec(args: KernelArgs) -> None:
     """Some plant with electrical dynamics (``exp``: scalar code)."""
-    _kernel(
-        buf,
-        n_blocks,
-        n_sub_max,
-        any_switching,
-        ref,
-        ref_per_plant,
-        enabled,
-        noise,
-        k_first,
-        record_every,
-        rec_first,
-        out_f,
-        out_i,
-        out_b,
-        False,
-        True,
-    )
+    _kernel(args, False, True)
 
 
-def _run_wide(
-    buf: np.ndarray,
-    n_blocks: int,
-    n_sub_max: int,
-    any_switching: bool,
-    ref: np.ndarray,
-    ref_per_plant: bool,
-    enabled: np.ndarray,
-    noise: np.ndarray,
-    k_first: int,
-    record_every: int,
-    rec_first: int,
-    out_f: np.ndarray,
-    out_i: np.ndarray,
-    out_b: np.ndarray,
-) -> None:
+def _run_wide(args: KernelArgs) -> None:
     """Some gear angle beyond the series (the C library: scalar code)."""
-    _kernel(
-        buf,
-        n_blocks,
-        n_sub_max,
-        any_switching,
-        ref,
-        ref_per_plant,
-        enabled,
-        noise,
-        k_first,
-        record_every,
-        rec_first,
-        out_f,
-        out_i,
-        out_b,
-        True,
-        False,
-    )
+    _kernel(args, True, False)
 
 
-def _run_wide_elec(
-    buf: np.ndarray,
-    n_blocks: int,
-    n_sub_max: int,
-    any_switching: bool,
-    ref: np.ndarray,
-    ref_per_plant: bool,
-    enabled: np.ndarray,
-    noise: np.ndarray,
-    k_first: int,
-    record_every: int,
-    rec_first: int,
-    out_f: np.ndarray,
-    out_i: np.ndarray,
-    out_b: np.ndarray,
-) -> None:
+def _run_wide_elec(args: KernelArgs) -> None:
     """Both."""
-    _kernel(
-        buf,
-        n_blocks,
-        n_sub_max,
-        any_switching,
-        ref,
-        ref_per_plant,
-        enabled,
-        noise,
-        k_first,
-        record_every,
-        rec_first,
-        out_f,
-        out_i,
-        out_b,
-        True,
-        True,
-    )
+    _kernel(args, True, True)
 
 
 def _literally(value: bool) -> bool:
@@ -749,22 +629,21 @@ def _literally(value: bool) -> bool:
     return value
 
 
-def _gudermannian(x: float) -> float:
-    """:func:`~sim_obc.plant.gudermannian` for the kernel (its series compiled with it)."""
+def gudermannian(x: float) -> float:
+    """``gd(x) = atan(sinh(x))``: :func:`gd_series` up to ``GD_SERIES_MAX_X``, libm beyond."""
     if -GD_SERIES_MAX_X <= x <= GD_SERIES_MAX_X:
-        return _gd_series(x)
+        return gd_series(x)
     return math.atan(math.sinh(x))
 
 
-def _cosine(alpha: float) -> float:
-    """:func:`~sim_obc.plant.cosine` for the kernel (its series compiled with it)."""
+def cosine(alpha: float) -> float:
+    """``cos(alpha)`` for the tick's torque factor: :func:`cos_series` up to
+    ``GD_SERIES_MAX_X``, the C library beyond."""
     if -GD_SERIES_MAX_X <= alpha <= GD_SERIES_MAX_X:
-        return _cos_series(alpha)
+        return cos_series(alpha)
     return math.cos(alpha)
 
 
-_gd_series = gd_series
-_cos_series = cos_series
 _compiled = False
 
 
@@ -777,20 +656,21 @@ def jit_compile() -> bool:
     result is selected under, as in the scalar code. Cached on disk: compiled once per
     machine.
     """
-    global _compiled, _literally, _gd_series, _gudermannian, _cos_series, _cosine, _kernel
+    global _compiled, _literally, _kernel
     global _run, _run_elec, _run_wide, _run_wide_elec
     if _compiled:
         return True
     try:
         import numba
+        import numba.extending
     except ImportError:  # pragma: no cover - exercised only without the `study` extra
         return False
     jit = numba.njit(cache=True, nogil=True, error_model="numpy")
     _literally = numba.literally  # type: ignore[assignment]
-    _gd_series = numba.njit(cache=True, error_model="numpy", inline="always")(gd_series)
-    _gudermannian = jit(_gudermannian)
-    _cos_series = numba.njit(cache=True, error_model="numpy", inline="always")(cos_series)
-    _cosine = jit(_cosine)
+    # the series and their range switches stay Python functions for the scalar plant, and are
+    # compiled (inlined) where the kernel calls them
+    for function in (gd_series, cos_series, gudermannian, cosine):
+        numba.extending.register_jitable(inline="always")(function)
     _kernel = jit(_kernel)
     _run = jit(_run)
     _run_elec = jit(_run_elec)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from sim_obc.kernel import GD_SERIES_MAX_X, cos_series, gd_series
+from sim_obc.kernel import GD_SERIES_MAX_X, cosine, gd_series, gudermannian
 from sim_obc.params import Params
 
 __all__ = [
@@ -35,25 +35,8 @@ __all__ = [
     "motor_angle_for_gear_rad",
 ]
 
-_atan = math.atan
-_sinh = math.sinh
 _exp = math.exp
 _DEG = 180.0 / math.pi
-
-
-def gudermannian(x: float) -> float:
-    """``gd(x) = atan(sinh(x))``: :func:`gd_series` up to ``GD_SERIES_MAX_X``, libm beyond."""
-    if -GD_SERIES_MAX_X <= x <= GD_SERIES_MAX_X:
-        return gd_series(x)
-    return _atan(_sinh(x))
-
-
-def cosine(alpha: float) -> float:
-    """``cos(alpha)`` for the tick's torque factor: :func:`~sim_obc.kernel.cos_series` up to
-    ``GD_SERIES_MAX_X``, the C library beyond (as :func:`gudermannian`, for the batched kernel)."""
-    if -GD_SERIES_MAX_X <= alpha <= GD_SERIES_MAX_X:
-        return cos_series(alpha)
-    return math.cos(alpha)
 
 
 def gear_angle_rad(motor_angle_rad: float, n0: float, model: str) -> float:
