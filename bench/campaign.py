@@ -36,10 +36,12 @@ a bandwidth above the highest frequency swept counts as that frequency (a lower 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import operator
 import re
 import tomllib
+import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,6 +50,7 @@ from typing import Any
 import numpy as np
 
 import protocol as p
+from bench.analysis import StepMetrics, SweepSummary
 from bench.errors import (
     CampaignAborted,
     CampaignError,
@@ -55,6 +58,7 @@ from bench.errors import (
     InvalidSetting,
     LinkError,
     ObcFaultError,
+    ProfileFormatError,
     SetpointLimitError,
     UsageError,
 )
@@ -78,12 +82,15 @@ from bench.experiments import (
 )
 from bench.inputs import MAX_CAMPAIGN_BYTES, InputTooLarge, read_capped
 from bench.results import (
+    SIGNAL_KINDS,
+    SIGNALS,
     AmplitudeSweep,
     CampaignInfo,
     DirectionResult,
     LimitCheck,
     ObcInfo,
     ResultsDocument,
+    SweepResult,
     SweepSpec,
     TestResult,
     Tracking,
@@ -93,6 +100,9 @@ from bench.setpoints import MAX_DURATION_S, Waveform, check_limits, parse_wavefo
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
+#: The tests whose analysis needs the fin to move by ``amplitude_deg`` (0 is refused when
+#: the campaign is read, not after the test has streamed).
+MOVING_KINDS = ("square", "sine", "step")
 CONTROL_KEYS = {
     "kp",
     "ki",
@@ -179,12 +189,13 @@ class Campaign:
     tests: tuple[TestSpec, ...]
 
 
-def _key_line(text: str, test_index: int | None, key: str) -> int:
-    """Line (1-based) of ``key =`` in the n-th ``[[test]]`` table (or at top level)."""
+def _key_line(text: str, test_index: int | None, key: str, table: str = "[[test]]") -> int:
+    """Line (1-based) of ``key =`` in the n-th ``table`` (``[[test]]``; ``[defaults]``
+    with index 0), or at top level (``test_index`` None)."""
     lines = text.splitlines()
     block, start = -1, 0
     for number, line in enumerate(lines):
-        if line.strip().startswith("[[test]]"):
+        if line.strip().startswith(table):
             block += 1
             if block == test_index:
                 start = number
@@ -226,6 +237,14 @@ def load_campaign(path: Path) -> Campaign:
         line = _key_line(text, test_index, key)
         return CampaignError(f"{path}:{line}: {key}: {message}")
 
+    def fail_in_test(index: int, raw: Mapping[str, Any], key: str, message: str) -> CampaignError:
+        """A test's problem, at the key's line: in its [[test]] table, or in [defaults]
+        when the test takes the key from there."""
+        if key not in raw and key in defaults:
+            line = _key_line(text, 0, key, "[defaults]")
+            return CampaignError(f"{path}:{line}: {key} (in [defaults]): {message}")
+        return fail(index, key, message)
+
     for key in data:
         if key not in CAMPAIGN_KEYS:
             raise fail(None, key, f"unknown key (expected {', '.join(sorted(CAMPAIGN_KEYS))})")
@@ -244,11 +263,15 @@ def load_campaign(path: Path) -> Campaign:
         if not isinstance(raw, dict):
             raise fail(None, "test", f"must be [[test]] tables; entry {index + 1} is {raw!r}")
         merged = {**defaults, **raw}
+        profile = merged.get("path")
+        if merged.get("kind") == "custom" and isinstance(profile, str) and profile:
+            # a profile beside the campaign file, wherever the bench is run from
+            merged["path"] = str(Path(path).parent / Path(profile).expanduser())
         line = _key_line(text, index, "kind")
         try:
             spec = _parse_test(merged, index, line)
         except _KeyProblem as problem:
-            raise fail(index, problem.key, problem.message) from None
+            raise fail_in_test(index, raw, problem.key, problem.message) from None
         if spec.name in seen:
             raise fail(index, "name", f"duplicate test name {spec.name!r}")
         seen.add(spec.name)
@@ -326,6 +349,9 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
     except ValueError as error:
         raise _KeyProblem("limits", str(error)) from None
     for limit in limits:
+        problem = limit_path_problem(kind, limit.path)
+        if problem is not None:
+            raise _KeyProblem("limits", f"limit {limit.text!r}: {problem}")
         scope = limit.path.partition(".")[0]
         if scope in ("pid", "mpid") and scope not in controllers:
             raise _KeyProblem(
@@ -365,6 +391,8 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
                 what = "an integer" if number_type is int else "a number"
                 raise _KeyProblem(key, f"must be {what}; got {value!r}")
             sweep[key] = number_type(value)
+        if not sweep["amplitude_deg"] > 0:
+            raise _KeyProblem("amplitude_deg", f"must be > 0 deg; got {sweep['amplitude_deg']!r}")
         if sweep["cycles"] < 1:
             raise _KeyProblem("cycles", f"must be >= 1; got {sweep['cycles']}")
         amplitudes = waveform_params.get("amplitudes_deg")
@@ -434,6 +462,10 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         line=line,
         sweep=sweep,
     )
+    if kind in MOVING_KINDS and waveform_params.get("amplitude_deg") == 0:
+        raise _KeyProblem(
+            "amplitude_deg", f"must not be 0: a {kind} test measures the fin's response to a move"
+        )
     if kind != "sweep":
         try:
             # the same limits the streamer applies, checked when the file is read
@@ -447,9 +479,25 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             key = next((k for k in keys if k in waveform_params), "kind")
             raise _KeyProblem(key, str(error)) from None
         except ValueError as error:
-            key = next((k for k in waveform_params if k in str(error)), "kind")
+            key = _waveform_error_key(error, kind, waveform_params)
             raise _KeyProblem(key, str(error)) from None
     return spec
+
+
+def _waveform_error_key(error: ValueError, kind: str, params: Mapping[str, Any]) -> str:
+    """The parameter a waveform's error is about (its messages read "KIND: NAME ..." or
+    "KIND: unknown parameter(s) NAME, ..."; a profile file's problem is its ``path``'s),
+    else ``kind``."""
+    if isinstance(error, ProfileFormatError) and "path" in params:
+        return "path"
+    head = str(error).removeprefix(f"{kind}: ")
+    unknown = re.match(r"unknown parameter\(s\) (\w+)", head)
+    if unknown:
+        return unknown.group(1)
+    first = re.match(r"\w+", head)
+    if first and first.group(0) in params:
+        return first.group(0)
+    return next((k for k in params if re.search(rf"\b{re.escape(k)}\b", head)), "kind")
 
 
 MAX_GAIN = 1e6  # far beyond any sane gain, and well inside float32
@@ -541,6 +589,61 @@ def _values(node: Any, path: str) -> tuple[list[float | None], str]:
         # above the highest frequency swept: a lower bound, good for ">" limits only
         return [float(node.fin.freq_max_hz)], "lower bound: above the highest frequency"
     return [value], ""
+
+
+def limit_path_problem(kind: str, path: str) -> str | None:
+    """Why a limit's metric ``path`` names nothing in the results of a ``kind`` test (a
+    misspelt metric, found when the campaign is read rather than after the test has run),
+    or None. The path is walked through the result classes' fields and properties as
+    :func:`_values` walks the results: a first part the test entry does not have is looked
+    up in its fin results, a rising./falling. leaf may be a per-edge metric, a sweep's
+    ``pid.``/``mpid.`` scope is dropped."""
+    parts = path.split(".")
+    if kind == "sweep":
+        if parts[0] in ("pid", "mpid"):
+            parts = parts[1:]
+        node: type = SweepResult
+        fallback: type = SweepSummary
+    else:
+        node, fallback = TestResult, SIGNAL_KINDS.get(kind, object)
+    if not parts or not _has_attribute(node, parts[0]):
+        node = fallback
+    for i, part in enumerate(parts):
+        if not _has_attribute(node, part) and not (
+            node is DirectionResult and i == len(parts) - 1 and _has_attribute(StepMetrics, part)
+        ):
+            where = ".".join(parts[:i]) or f"a {kind} test's results"
+            return f"no {part!r} in {where}"
+        found = _attribute_type(node, part, kind)
+        if i < len(parts) - 1:
+            if found is None:
+                return f"{'.'.join(parts[: i + 1])!r} is a value, not a group of metrics"
+            node = found
+        elif found is not None:
+            names = ", ".join(sorted(_field_types(found)))
+            return f"{'.'.join(parts)!r} is a group of metrics ({names}), not a value"
+    return None
+
+
+def _has_attribute(cls: type, name: str) -> bool:
+    return name in _field_types(cls) or isinstance(getattr(cls, name, None), property)
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    if not dataclasses.is_dataclass(cls):
+        return {}
+    return typing.get_type_hints(cls)
+
+
+def _attribute_type(cls: type, name: str, kind: str) -> type | None:
+    """The dataclass a field holds (its only one, None allowed), else None; a test entry's
+    fin/motor_side results are those of its kind."""
+    if cls is TestResult and name in SIGNALS:
+        return SIGNAL_KINDS.get(kind)
+    hint = _field_types(cls).get(name)
+    options = [a for a in typing.get_args(hint) if a is not type(None)] or [hint]
+    classes = [a for a in options if isinstance(a, type) and dataclasses.is_dataclass(a)]
+    return classes[0] if len(classes) == 1 else None
 
 
 def _number(value: Any) -> float | None:

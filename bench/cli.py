@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
+import os
 import signal
 import sys
 import time
@@ -66,8 +68,8 @@ def _positive(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
 
 
@@ -81,14 +83,21 @@ def _directory(text: str) -> Path:
     return path
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"  # argparse names the type in its errors
+    return parse
+
+
+_positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 
 
 def _can_spec(text: str) -> CanSpec:
@@ -98,49 +107,82 @@ def _can_spec(text: str) -> CanSpec:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
-def _add_link_options(parser: argparse.ArgumentParser) -> None:
+def _add_link_options(parser: argparse.ArgumentParser, *, top: bool = False) -> None:
+    """The link, emulator and output options. They may be given before the command too
+    (``bench --port X sweep ...``): the defaults live on the top-level parser only
+    (``top``); a command's copy defaults to SUPPRESS, so it overrides what was given before
+    the command only when given itself (argparse would otherwise write the command's
+    defaults over it). ``_check_link_options`` refuses the pairs that exclude each other
+    across the two levels."""
+
+    def default(value: Any) -> Any:
+        return value if top else argparse.SUPPRESS
+
     group = parser.add_argument_group("link")
     where = group.add_mutually_exclusive_group()
     where.add_argument(
         "--port",
+        default=default(None),
         help="serial device or pyserial URL (socket://host:port, rfc2217://...); "
         "default: start the embedded emulated OBC",
     )
     where.add_argument(
         "--can",
         type=_can_spec,
+        default=default(None),
         metavar="INTERFACE:CHANNEL[@BITRATE]",
         help="the OBC on a CAN bus through any python-can interface (SPEC 11), e.g. "
         "socketcan:can0, slcan:/dev/ttyACM0@1000000, pcan:PCAN_USBBUS1@500k; without "
         "@BITRATE the interface keeps its own and the budget assumes 1 Mbit/s",
     )
     group.add_argument(
-        "--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate (default {DEFAULT_BAUD})"
+        "--baud",
+        type=int,
+        default=default(DEFAULT_BAUD),
+        help=f"baud rate (default {DEFAULT_BAUD})",
     )
     clock = group.add_mutually_exclusive_group()
     clock.add_argument(
-        "--speed", type=_positive, default=1.0, help="embedded emulator: run X times real time"
+        "--speed",
+        type=_positive,
+        default=default(None),
+        help="embedded emulator: run X times real time (default 1)",
     )
     clock.add_argument(
         "--lockstep",
         action="store_true",
+        default=default(False),
         help="embedded emulator: advance only as the setpoints allow (fast, deterministic)",
     )
-    group.add_argument("--seed", type=int, help="embedded emulator: sensor-noise seed")
+    group.add_argument(
+        "--seed", type=int, default=default(None), help="embedded emulator: sensor-noise seed"
+    )
     group.add_argument(
         "--emulator-params",
         type=Path,
+        default=default(None),
         metavar="TOML",
         help="embedded emulator: model parameter file",
     )
     parser.add_argument(
         "--out",
         type=_directory,
-        default=Path("out"),
+        default=default(Path("out")),
         metavar="DIR",
         help="output directory (default ./out)",
     )
-    parser.add_argument("--note", default="", help="operator note stored in the session")
+    parser.add_argument("--note", default=default(""), help="operator note stored in the session")
+
+
+def _check_link_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The exclusive pairs of ``_add_link_options`` checked across the two levels (one before
+    the command, one after it; argparse checks each level alone), and ``--speed`` resolved."""
+    if getattr(args, "port", None) is not None and getattr(args, "can", None) is not None:
+        parser.error("argument --can: not allowed with argument --port")
+    if getattr(args, "lockstep", False) and getattr(args, "speed", None) is not None:
+        parser.error("argument --lockstep: not allowed with argument --speed")
+    if hasattr(args, "speed") and args.speed is None:
+        args.speed = 1.0
 
 
 def _add_controller_options(parser: argparse.ArgumentParser, *, defaults: bool) -> None:
@@ -158,10 +200,26 @@ def _add_controller_options(parser: argparse.ArgumentParser, *, defaults: bool) 
     )
 
 
+def _report_file(text: str) -> Path:
+    """A file to write after the test (a JUnit report), checked before it: not a directory,
+    in a directory that exists."""
+    path = Path(text)
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory: give a file path")
+    parent = path.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text}: directory {parent} is not writable")
+    return path
+
+
 def _add_junit_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--junit",
-        type=Path,
+        type=_report_file,
         metavar="FILE",
         help="also write the limit checks as JUnit XML (one test case per check)",
     )
@@ -174,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(the embedded emulator unless --port is given).",
     )
     parser.add_argument("--version", action="version", version=f"afc-bench {__version__}")
-    _add_link_options(parser)
+    _add_link_options(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     sub.add_parser("ports", help="list serial ports and CAN interfaces")
@@ -197,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         dest="export_out",
         help="directory (csv), .mat file, or .asc/.blf file (the CAN frames of a --can session)",
+    )
+    export.add_argument(
+        "--force", action="store_true", help="replace files of an earlier export at --out"
     )
 
     config = sub.add_parser("config", help="read or set the OBC configuration")
@@ -231,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
             test.add_argument("--delay-s", type=float, default=0.2)
         else:
             test.add_argument("--freq-hz", type=_positive, required=True)
-            test.add_argument("--cycles", type=_non_negative_int, default=2)
+            test.add_argument("--cycles", type=_positive_int, default=2)
     sweep = sub.add_parser("sweep", help="closed-loop frequency response (the paper's sweep)")
     _add_link_options(sweep)
     _add_controller_options(sweep, defaults=True)
@@ -244,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--amplitude-deg; the report draws the response against frequency and amplitude",
     )
     sweep.add_argument(
-        "--cycles", type=_non_negative_int, default=2, help="measured cycles per frequency"
+        "--cycles", type=_positive_int, default=2, help="measured cycles per frequency"
     )
     sweep.add_argument(
         "--settle-cycles", type=_non_negative_int, default=1, help="cycles discarded per frequency"
@@ -458,7 +519,18 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from bench.export import export_session
 
-    for path in export_session(args.session, args.format, args.export_out):
+    def warn(damage: str) -> None:
+        console.print(
+            Text.assemble(
+                ("warning", "yellow"),
+                f": {args.session} is damaged ({damage}); the export holds what could be read",
+            )
+        )
+
+    paths = export_session(
+        args.session, args.format, args.export_out, overwrite=args.force, on_damage=warn
+    )
+    for path in paths:
         out.print(str(path), markup=False)
     return EXIT_OK
 
@@ -492,8 +564,10 @@ def cmd_record(args: argparse.Namespace) -> int:
                 session.client.check_alive()
                 if link.recording_error:  # a full disk: what is on it so far is kept
                     raise RecordingError(
-                        f"the recording stopped after {recorded / link.ident.tick_rate_hz:.1f} s "
-                        f"of OBC time: {link.recording_error}"
+                        f"writing the session failed ({link.recording_error}), noticed "
+                        f"{recorded / link.ident.tick_rate_hz:.1f} s of OBC time into the "
+                        "recording; the file keeps what was written before the failure "
+                        "(`bench info` gives how much)"
                     )
                 progress(min(recorded / ticks_wanted, 1.0))
                 now = time.monotonic()
@@ -714,7 +788,9 @@ COMMANDS: dict[str | None, Callable[[argparse.Namespace], int]] = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _check_link_options(parser, args)
     # SIGTERM (a CI job cancelled) takes the same safe path as Ctrl-C
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:

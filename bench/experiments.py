@@ -170,6 +170,11 @@ def parse_freqs(text: str) -> list[float]:
         raise UsageError(
             f"{len(freqs)} frequencies, more than the {MAX_SWEEP_POINTS} a sweep may have"
         )
+    seen: set[float] = set()
+    for f in freqs:
+        if round(f, 9) in seen:
+            raise UsageError(f"{f:g} Hz is given twice in {text!r}")
+        seen.add(round(f, 9))
     return freqs
 
 

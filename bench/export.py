@@ -278,33 +278,69 @@ def _units(tables: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, str]
 
 
 def export_session(
-    path: str | os.PathLike[str], fmt: str, out: str | os.PathLike[str]
+    path: str | os.PathLike[str],
+    fmt: str,
+    out: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    on_damage: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Export the session at ``path`` as ``fmt`` (``"csv"``: into directory ``out``; ``"mat"``:
     to the file ``out``; ``"asc"``, ``"blf"``: its CAN frames as a CAN trace, to the file
-    ``out``, :mod:`bench.cantrace`); returns the files written. Raises :class:`ExportError`
-    for an unknown format, a destination that cannot be written or a CAN trace of a session
-    without CAN frames, :class:`SessionFileError` for a file that is not a session."""
+    ``out``, :mod:`bench.cantrace`); returns the files written. A file the export would write
+    that exists already is refused unless ``overwrite``, and the session itself (a link to it
+    too) always. ``on_damage`` is called with the damage report of a damaged source (what is
+    exported is what could be read). Raises :class:`ExportError` for an unknown format, a
+    destination that cannot be written or is refused, or a CAN trace of a session without
+    CAN frames, :class:`SessionFileError` for a file that is not a session."""
     fmt = str(fmt).lower()
     if fmt not in EXPORT_FORMATS:
         raise ExportError(f"unknown export format {fmt!r}: use one of {', '.join(EXPORT_FORMATS)}")
     out = Path(out)
-    if fmt in CAN_TRACE_FORMATS:
-        from bench.cantrace import export_can_trace
-
-        return [export_can_trace(read_session(path), fmt, out)]
     if fmt == "mat":
         if out.suffix.lower() != ".mat":
             raise ExportError(f"MAT export needs a .mat file path, not {out}", out)
         if out.is_dir():
             raise ExportError(f"{out} is a directory: MAT export needs a .mat file path", out)
     session = read_session(path)
+    if fmt == "csv":
+        targets = [out / f"{name}.csv" for name in _table_makers(session)]
+        targets.append(out / "metadata.json")
+    else:
+        targets = [out]
+    _check_targets(Path(path), targets, overwrite=overwrite)
+    if session.damage and on_damage is not None:
+        on_damage(session.damage)
+    if fmt in CAN_TRACE_FORMATS:
+        from bench.cantrace import export_can_trace
+
+        return [export_can_trace(session, fmt, out)]
     try:
         if fmt == "csv":
             return _write_csv(session, out)
         return [_write_mat(session, session_tables(session), out)]
     except OSError as error:
         raise ExportError(f"cannot write {out}: {error.strerror or error}", out) from error
+
+
+def _check_targets(source: Path, targets: list[Path], *, overwrite: bool) -> None:
+    """ExportError for a target that is the source session (through a link too), or, unless
+    ``overwrite``, one that exists."""
+    for target in targets:
+        if not os.path.lexists(target):
+            continue
+        try:
+            same = os.path.samefile(target, source)
+        except OSError:  # a dangling link, or a target not readable: not the source
+            same = False
+        if same:
+            raise ExportError(
+                f"{target} is the session being exported: choose another --out", target
+            )
+        if not overwrite:
+            raise ExportError(
+                f"{target} exists: choose another --out, or give --force to replace it", target
+            )
 
 
 def _write_csv(session: Session, out: Path) -> list[Path]:

@@ -50,6 +50,15 @@ def plugin_command(name: str) -> EntryPoint | None:
     return None
 
 
+def _plugin_epilog() -> str | None:
+    """The other packages' installed commands, for --help (argparse does not know them)."""
+    names = sorted({entry.name for entry in entry_points(group=COMMAND_GROUP)})
+    if not names:
+        return None
+    listed = ", ".join(f"sim-obc {name}" for name in names)
+    return f"Also installed: {listed} (each with its own --help)."
+
+
 def obc_constants(params: Params, *, lockstep: bool, watchdog_ms: int) -> ObcConstants:
     """The firmware's published constants and default configuration, from the parameters."""
     mech, sensors, ctl = params.mechanics, params.sensors, params.controller
@@ -107,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Emulated aerofin-actuator OBC: the paper's nonlinear plant, constant-current "
         f"driver, sensors and PID/modified PID at 2 kHz, speaking protocol "
         f"{p.PROTOCOL_MAJOR}.{p.PROTOCOL_MINOR}.",
+        epilog=_plugin_epilog(),
     )
     serve_opts = parser.add_argument_group("serving")
     where = serve_opts.add_mutually_exclusive_group()

@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_obc.outputs import output_refusal
 from sim_obc.params import Params, ParamsError, load_params, params_to_dict
 
 __all__ = ["FitError", "FitResult", "FittedParameter", "fit_session", "main", "write_params"]
@@ -115,24 +116,35 @@ def read_export(directory: Path) -> dict[str, np.ndarray]:
         handle = path.open(newline="", encoding="utf-8")
     except OSError as error:
         raise FitError(f"{path}: cannot read the telemetry of the export: {error}") from error
-    with handle:
-        reader = csv.reader(handle)
-        header = next(reader, None)
-        if header is None:
-            raise FitError(f"{path}: empty file")
-        missing = [c for c in COLUMNS if c not in header]
-        if missing:
-            raise FitError(
-                f"{path}: no column {', '.join(missing)} (is it a `bench export --format csv` "
-                "telemetry table?)"
-            )
-        index = [header.index(c) for c in COLUMNS]
-        rows = []
-        for line, row in enumerate(reader, start=2):
-            try:
-                rows.append([float(row[i]) for i in index])
-            except (ValueError, IndexError):
-                raise FitError(f"{path}:{line}: not a row of numbers: {row[:4]!r}...") from None
+    rows = []
+    line = 1
+    try:
+        with handle:
+            reader = csv.reader(handle)
+            header = next(reader, None)
+            if header is None:
+                raise FitError(f"{path}: empty file")
+            missing = [c for c in COLUMNS if c not in header]
+            if missing:
+                raise FitError(
+                    f"{path}: no column {', '.join(missing)} (is it a `bench export --format "
+                    "csv` telemetry table?)"
+                )
+            index = [header.index(c) for c in COLUMNS]
+            for line, row in enumerate(reader, start=2):
+                try:
+                    values = [float(row[i]) for i in index]
+                except (ValueError, IndexError):
+                    raise FitError(f"{path}:{line}: not a row of numbers: {row[:4]!r}...") from None
+                if not all(math.isfinite(v) for v in values):
+                    bad = [c for c, v in zip(COLUMNS, values, strict=True) if not math.isfinite(v)]
+                    raise FitError(f"{path}:{line}: {', '.join(bad)} not a finite number")
+                rows.append(values)
+    except UnicodeDecodeError as error:
+        raise FitError(
+            f"{path}: not a text file (after line {line}: {error.reason}); is it a `bench "
+            "export --format csv` telemetry table?"
+        ) from None
     data = np.asarray(rows, dtype=np.float64).reshape(-1, len(COLUMNS))
     return {name: data[:, i] for i, name in enumerate(COLUMNS)}
 
@@ -448,12 +460,19 @@ def add_fit_parser(sub: Any) -> None:
         "default: the paper's)",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="FITTED.toml")
+    parser.add_argument("--force", action="store_true", help="replace an existing --out")
     parser.add_argument("--json", action="store_true", help="print the estimates as JSON")
 
 
 def run_fit(args: argparse.Namespace) -> int:
+    base_path = getattr(args, "fit_params", None) or getattr(args, "params", None)
+    inputs = [args.export_dir, *([base_path] if base_path else [])]
+    refusal = output_refusal(args.out, inputs, force=args.force)
+    if refusal is not None:
+        print(f"sim-obc fit: {refusal}", file=sys.stderr)
+        return 2
     try:
-        base = load_params(getattr(args, "fit_params", None) or getattr(args, "params", None))
+        base = load_params(base_path)
         result = fit_session(args.export_dir, base)
     except (FitError, ParamsError) as error:
         print(f"sim-obc fit: {error}", file=sys.stderr)

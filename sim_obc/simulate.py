@@ -24,6 +24,7 @@ import numpy as np
 
 from sim_obc.controllers import CONTROLLER_KINDS
 from sim_obc.loop import FEEDBACK_SOURCES, ActuatorLoop, TickSample
+from sim_obc.outputs import output_refusal
 from sim_obc.params import Params, ParamsError, load_params
 
 __all__ = [
@@ -207,6 +208,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", type=Path, default=None, help="TOML parameter file")
     parser.add_argument("--seed", type=int, default=None, help="sensor-noise seed")
     parser.add_argument("--out", type=Path, required=True, help="output CSV (2 kHz rows)")
+    parser.add_argument("--force", action="store_true", help="replace an existing --out")
 
 
 def add_simulate_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -236,6 +238,9 @@ def run_simulate(args: argparse.Namespace) -> int:
         overrides["driver.model"] = args.driver
     if args.seed is not None:
         overrides["seed"] = args.seed
+    refusal = output_refusal(args.out, [args.params] if args.params else [], force=args.force)
+    if refusal is not None:
+        return _error(refusal)
     try:
         params = load_params(args.params, overrides)
     except ParamsError as error:

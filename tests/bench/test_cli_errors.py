@@ -327,3 +327,73 @@ def test_a_campaign_from_a_device_or_a_pipe_is_read_up_to_its_cap():
     done = bench("run", "/dev/zero")
     assert done.returncode == 2, done.stderr
     assert "/dev/zero: more than the 1 MB a campaign file may be" in done.stderr, done.stderr
+
+
+def test_link_and_output_options_before_the_command_are_honoured(tmp_path):
+    bad_params = tmp_path / "bad.toml"
+    bad_params.write_text("[mechanics]\nbogus_key = 1\n")
+    done = bench("--emulator-params", str(bad_params), "step", "--amplitude-deg", "5", "--lockstep")
+    assert done.returncode == 2 and "mechanics.bogus_key" in done.stderr, done.stderr
+    done = bench(
+        "--lockstep",
+        "--out",
+        str(tmp_path / "before"),
+        "step",
+        "--amplitude-deg",
+        "2",
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "before" / "session.mcap").exists() and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--speed", "2", "step", "--lockstep"), "--lockstep: not allowed with argument --speed"),
+        (("--port", "x", "step", "--can", "socketcan:can0"), "--can: not allowed with argument"),
+    ],
+)
+def test_exclusive_options_across_the_command_are_refused(args, message, tmp_path):
+    done = bench(*args, "--amplitude-deg", "5", "--out", str(tmp_path))
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("record", "--duration-s", "inf"), "--duration-s: must be a finite number > 0, got inf"),
+        (("square", "--amplitude-deg", "5", "--freq-hz", "1", "--cycles", "0"), "integer >= 1"),
+        (("sweep", "--freqs", "1,2,1"), "1 Hz is given twice in '1,2,1'"),
+        (("sine", "--amplitude-deg", "0", "--freq-hz", "1"), "amplitude_deg: must not be 0"),
+        (("sweep", "--freqs", "1,2", "--amplitude-deg", "0"), "amplitude_deg: must be > 0 deg"),
+        (("step", "--amplitude-deg", "5", "--junit", "."), "--junit: . is a directory"),
+    ],
+)
+def test_settings_that_cannot_give_a_result_are_refused_before_the_run(args, message, tmp_path):
+    done = bench(*args, "--lockstep", "--out", str(tmp_path / "o"))
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "o" / "session.mcap").exists()
+
+
+def test_export_keeps_existing_files_and_never_writes_over_the_session(tmp_path):
+    assert (
+        bench("step", "--amplitude-deg", "2", "--lockstep", "--out", str(tmp_path)).returncode == 0
+    )
+    session = tmp_path / "session.mcap"
+    recorded = session.read_bytes()
+    csv_dir = tmp_path / "csv"
+    assert bench("export", str(session), "--format", "csv", "--out", str(csv_dir)).returncode == 0
+    again = bench("export", str(session), "--format", "csv", "--out", str(csv_dir))
+    assert again.returncode == 2 and "exists" in again.stderr and "--force" in again.stderr
+    forced = bench("export", str(session), "--format", "csv", "--out", str(csv_dir), "--force")
+    assert forced.returncode == 0, forced.stderr
+    link = tmp_path / "link.mat"
+    link.symlink_to(session)
+    done = bench("export", str(session), "--format", "mat", "--out", str(link), "--force")
+    assert done.returncode == 2 and "is the session being exported" in done.stderr
+    assert session.read_bytes() == recorded
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(recorded[: len(recorded) // 2])
+    done = bench("export", str(cut), "--format", "mat", "--out", str(tmp_path / "cut.mat"))
+    assert done.returncode == 0 and "warning: " in done.stderr and "is damaged" in done.stderr

@@ -163,6 +163,41 @@ def test_bad_exports_are_named(tmp_path) -> None:
     assert done.returncode == 2 and "sim-obc fit:" in done.stderr and "no column" in done.stderr
 
 
+def test_a_damaged_export_is_named_not_a_traceback(tmp_path) -> None:
+    header = "t_s,pot_deg,motor_deg,encoder_fin_deg,load_nm,current_a,flags\n"
+    (tmp_path / "telemetry.csv").write_bytes(header.encode() + b"0,\xc2\xff,1\n")
+    with pytest.raises(FitError, match=r"telemetry.csv: not a text file"):
+        fit_session(tmp_path, Params())
+    columns = header.strip().split(",")
+    rows = [["0"] * len(columns), ["nan" if c == "pot_deg" else "1" for c in columns]]
+    (tmp_path / "telemetry.csv").write_text(header + "".join(",".join(r) + "\n" for r in rows))
+    with pytest.raises(FitError, match=r"telemetry.csv:3: pot_deg not a finite number"):
+        fit_session(tmp_path, Params())
+
+
+def test_fit_never_writes_over_its_inputs_and_keeps_an_existing_out(tmp_path) -> None:
+    export = tmp_path / "export"
+    export.mkdir()
+    (export / "telemetry.csv").write_text("t_s\n")
+    base = tmp_path / "base.toml"
+    base.write_text("seed = 1\n")
+    for out, extra, said in (
+        (export / "telemetry.csv", ["--force"], "is an input"),
+        (base, ["--force"], "is an input"),
+        (base.with_name("old.toml"), [], "exists"),
+    ):
+        out.touch()
+        before = out.read_bytes()
+        command = [sys.executable, "-m", "sim_obc.cli", "fit", str(export), "--params", str(base)]
+        done = subprocess.run(
+            [*command, "--out", str(out), *extra],
+            capture_output=True,
+            text=True,
+        )
+        assert done.returncode == 2 and said in done.stderr, done.stderr
+        assert out.read_bytes() == before
+
+
 def test_the_fitted_emulator_answers_like_the_bench(fitted, tmp_path) -> None:
     """The same chirp sweep of the bench (the perturbed emulator) and of the emulator with the
     fitted parameters: `bench report --against` shows their Bode difference, within 0.05 dB and

@@ -124,3 +124,19 @@ def test_simulate_waveform_returns_arrays() -> None:
         simulate_waveform(Params(), "sine", 10.5, 1.0, 0.25)
     with pytest.raises(ValueError, match="duration"):
         simulate_waveform(Params(), "sine", 5.0, 1.0, 0.0)
+
+
+def test_an_existing_out_is_kept_unless_forced_and_an_input_never_replaced(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recording = tmp_path / "session.mcap"
+    recording.write_bytes(b"a recording")
+    argv = ["--waveform", "step", "--amplitude-deg", "2", "--duration-s", "0.05"]
+    assert main([*argv, "--out", str(recording)]) == 2
+    assert "exists" in capsys.readouterr().err and recording.read_bytes() == b"a recording"
+    assert main([*argv, "--out", str(recording), "--force"]) == 0
+    assert recording.read_text().startswith("t_s,")
+    params = tmp_path / "p.toml"
+    params.write_text("seed = 3\n")
+    assert main([*argv, "--params", str(params), "--out", str(params), "--force"]) == 2
+    assert "is an input" in capsys.readouterr().err and params.read_text() == "seed = 3\n"
