@@ -89,7 +89,8 @@ class ObcFaultError(BenchError):
 
 
 class EStopError(ObcFaultError):
-    """The operator pressed E-STOP during the test: the fin is held where it stands."""
+    """The operator pressed E-STOP during the test: the motor current is cut, the fin is
+    free (the load drives it back until friction stops it)."""
 
 
 class ObcRestartedError(ObcFaultError):

@@ -211,7 +211,9 @@ class SetpointStream:
         """Stream these setpoints (the GC paused meanwhile: a full collection over a long
         capture was measured at up to 100 ms on a loaded machine). ``stoppable``: a Stop ends
         the stream (an E-STOP always does). ``until``: asked as the telemetry arrives; once it
-        answers True, the rest is not sent."""
+        answers True, the rest is not sent; in lockstep it is asked only once the OBC has
+        applied every setpoint sent before, so that it answers on the same telemetry (and the
+        stream ends at the same tick) whatever the host's timing."""
         was_enabled = gc.isenabled()
         gc.disable()
         try:
@@ -231,11 +233,21 @@ class SetpointStream:
         link = self.link
         total = len(ticks)
         sent = 0
+        # lockstep with ``until``: every batch waits for the OBC to apply the one before, and
+        # is sent from that tick. Pipelined, ``until`` would see whatever telemetry the reader
+        # happened to have and the OBC would have been let run a host-timed stretch further:
+        # the stream (the rest hold), the DISARM after it and every later test would end at
+        # ticks set by the host's timing. A few round trips per hold; no other stream uses it.
+        in_step = until is not None and link.lockstep
         while sent < total:
             self._check_stop(stoppable)
+            if in_step and self.last_apply_tick is not None:
+                self._wait_reached(self.last_apply_tick, stoppable=stoppable)
             if until is not None and until():
                 return
             seen_tick = link.reached_tick()  # read once: the reader thread moves it on meanwhile
+            if in_step and self.last_apply_tick is not None:
+                seen_tick = self.last_apply_tick  # reached: the batch's origin, not a later frame
             if not link.lockstep and self._link_lost():
                 # lost (and maybe back) since the last wait: what the OBC says then decides
                 # before anything more is sent, or the setpoints it missed would go as a burst
@@ -283,9 +295,14 @@ class SetpointStream:
 
     def wait_applied(self, end_tick: int, *, stoppable: bool = True) -> None:
         """Wait until telemetry reaches ``end_tick`` (a lockstep OBC is let run to it)."""
+        if self.link.lockstep:
+            self.link.send(p.Heartbeat(0, end_tick + 1))
+        self._wait_reached(end_tick, stoppable=stoppable)
+
+    def _wait_reached(self, end_tick: int, *, stoppable: bool) -> None:
+        """Wait until telemetry reaches ``end_tick``, as far as the frames sent let a lockstep
+        OBC run (ticks below ``end_tick + 1``)."""
         link = self.link
-        if link.lockstep:
-            link.send(p.Heartbeat(0, end_tick + 1))
         while link.reached_tick() < end_tick:
             self._check_stop(stoppable)
             self._wait_for_telemetry(
@@ -370,10 +387,11 @@ class SetpointStream:
         link = self.link
         if not limits_checked:
             self.check_waveform(waveform, rate_limit_deg_s)
+        # sampled before the start tick is chosen: the first sampling of a kind can take a
+        # second (a chirp's scipy.signal import), which would make that much of it late
+        offsets, ref_mdeg = sample_waveform(waveform, 0, self.ticks_per_sample, self.tick_rate_hz)
         start_tick = self.next_start_tick()
-        apply_ticks, ref_mdeg = sample_waveform(
-            waveform, start_tick, self.ticks_per_sample, self.tick_rate_hz
-        )
+        apply_ticks = offsets + start_tick
         late_before = 0 if then_rest else late_setpoints(link)
         self.send(apply_ticks.tolist(), ref_mdeg.tolist(), progress=progress)
         end_tick = int(apply_ticks[-1]) + self.ticks_per_sample
@@ -457,7 +475,9 @@ class SetpointStream:
     def _check_stop(self, stoppable: bool) -> None:
         stop = self.stop
         if stop.estop:
-            raise EStopError(f"{stop.reason}: the fin is held where it stands (E-STOP latched)")
+            raise EStopError(
+                f"{stop.reason}: the motor current is cut, the fin is free (E-STOP latched)"
+            )
         if stoppable and stop.requested:
             raise TestStopped(stop.reason or "stopped by the operator")
 

@@ -497,7 +497,7 @@ class BenchApp(RunsMixin, App[int]):
             self.view.say(f"E-STOP not sent: {error}", error=True)
             return
         self.view.log_event("E-STOP sent", "bold red")
-        self.view.say("E-STOP sent; the fin is held where it stands. F9 resets (DISARM)")
+        self.view.say("E-STOP sent: motor current cut, the fin is free. F9 resets (DISARM)")
         if self.screen is not self.view:
             self.notify("E-STOP sent; F9 resets (DISARM)", severity="error")
         self.refresh_bindings()

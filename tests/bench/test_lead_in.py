@@ -4,8 +4,10 @@ the return rate, not with a step from there to the waveform's first setpoint."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,3 +86,23 @@ def test_a_test_after_an_estop_and_reset_brings_the_fin_to_rest_first(tmp_path, 
     assert run.streamed.late_setpoints == 0
     recorded = [e for e in read_session(tmp_path / "session.mcap").events() if e.kind == "lead_in"]
     assert len(recorded) == 1 and recorded[0].fields.get("test") == "sine", recorded
+
+
+class SlowSine(Sine):
+    """A sine slow to sample (a second a call), as a chirp's first sampling was (the
+    scipy.signal import): the setpoints must still all go out ahead of the OBC's clock."""
+
+    def _sample(self, t):  # type: ignore[no-untyped-def]
+        if np.size(t) > 10:  # not the one-sample probes (the final value)
+            time.sleep(1.0)
+        return super()._sample(t)
+
+
+def test_a_waveform_slow_to_sample_is_sampled_before_its_start_is_chosen(tmp_path, monkeypatch):
+    # the link engine (its own process) unpickles the waveform: it imports this module
+    paths = [str(Path(__file__).parent), *filter(None, [os.environ.get("PYTHONPATH")])]
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(paths))
+    with BenchSession(SessionOptions(out_dir=tmp_path)) as session:
+        config = session.link.config_report.config()
+        run = run_waveform(session, "sine", SlowSine(2.0, 2.0, cycles=2), config)
+    assert run.streamed.late_setpoints == 0

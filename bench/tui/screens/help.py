@@ -14,7 +14,7 @@ from textual.widgets import Static
 
 #: (keys, what they do): the app's bindings, in the order the help lists them
 KEYS: tuple[tuple[str, str], ...] = (
-    ("F12, Ctrl+X", "E-STOP: sent at once, latched until Reset; the fin is held where it is"),
+    ("F12, Ctrl+X", "E-STOP: sent at once, latched until Reset; motor current cut, the fin free"),
     ("Esc", "Stop the test, sweep or campaign: the fin returns to rest, then DISARM"),
     ("F9", "Reset a latched E-STOP or fault (DISARM); shown only while one is latched"),
     ("F5, Enter", "Start the test / sweep / campaign of the tab shown"),
