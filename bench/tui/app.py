@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from rich.text import Text
-from textual import on, work
+from textual import events, on, work
 from textual.app import App, SystemCommand
 from textual.binding import Binding, BindingType
 from textual.screen import ModalScreen, Screen
@@ -57,6 +57,8 @@ from bench.tui.summary import describe_session
 HERE = Path(__file__).resolve().parent
 POLL_PERIOD_S = 0.05
 ESTOP_ACK_WAIT_S = 2.0
+#: The keys bound to E-STOP (the bindings below), which the input thread acts on at once.
+ESTOP_KEYS = frozenset({"f12", "ctrl+x"})
 SAFETY_ACTIONS = ("estop", "stop", "reset", "start", "quit")
 
 #: (action, palette title, help): every action the palette offers
@@ -169,6 +171,10 @@ class BenchApp(RunsMixin, App[int]):
         self._frozen = False  # the heap out of the collector's sight (_freeze_heap)
         self.view = ConsoleScreen()
         self.connect_screen: ConnectScreen | None = None
+        # E-STOPs the terminal's input thread sent as it read the key, one per key press, not
+        # yet taken by the key's action (_install_estop_hotline)
+        self._hotline_calls: list[Any] = []
+        self._hotline_lock = threading.Lock()
 
     def get_default_screen(self) -> Screen[Any]:
         if self.start_on_connect:
@@ -177,6 +183,7 @@ class BenchApp(RunsMixin, App[int]):
         return self.view
 
     def on_mount(self) -> None:
+        self._install_estop_hotline()
         self.set_interval(POLL_PERIOD_S, self._poll)
         if self.session is not None:
             self.call_after_refresh(self._attach_session, self.session)  # once composed
@@ -479,19 +486,57 @@ class BenchApp(RunsMixin, App[int]):
 
     # ------------------------------------------------------------------ stop, e-stop, quit
 
-    def action_estop(self) -> None:
-        """ESTOP to the engine now (it writes the frame at once); the ACK is awaited in a
-        worker and shown when it comes."""
-        self.estop_pending = True
+    def _install_estop_hotline(self) -> None:
+        """E-STOP sent from the terminal's input thread as it reads F12 or Ctrl+X, before the
+        key joins the app's queue: keys queued before it (a burst, on a busy machine: 200 took
+        14 s to work through) and whatever the app is drawing cannot delay it. The key then
+        reaches ``action_estop`` as usual, which shows it and awaits the ACK of the E-STOP
+        already sent. Drivers that read no terminal (tests) leave the action to send it."""
+        driver = getattr(self, "_driver", None)
+        if driver is None:
+            return
+        forward = driver.process_message
+
+        def process_message(message: Any) -> None:
+            if isinstance(message, events.Key) and message.key in ESTOP_KEYS:
+                self._estop_from_input_thread()
+            forward(message)
+
+        driver.process_message = process_message
+
+    def _estop_from_input_thread(self) -> None:
         self._stop.set()
         link = self.link
         if link is None:
+            return  # the action says there is no link
+        try:
+            call = self._send_estop(link)
+        except BenchError:
+            return  # the action tries again and says why it failed
+        self.estop_pending = True
+        with self._hotline_lock:
+            self._hotline_calls.append(call)
+
+    @staticmethod
+    def _send_estop(link: RemoteLink | None) -> Any:
+        assert link is not None
+        return link.estop(operator="E-STOP pressed")
+
+    def action_estop(self) -> None:
+        """ESTOP to the engine now (it writes the frame at once), unless the input thread sent
+        it as the key was read; the ACK is awaited in a worker and shown when it comes."""
+        self.estop_pending = True
+        self._stop.set()
+        with self._hotline_lock:
+            sent = self._hotline_calls.pop(0) if self._hotline_calls else None
+        link = self.link
+        if link is None and sent is None:
             self.estop_pending = False
             self.view.log_event("E-STOP: no link to the OBC", "bold red")
             self.notify("E-STOP: no link to the OBC", severity="error")
             return
         try:
-            call = link.estop(operator="E-STOP pressed")
+            call = sent if sent is not None else self._send_estop(link)
         except BenchError as error:
             self.view.log_event(f"E-STOP NOT SENT: {error}", "bold red reverse")
             self.view.say(f"E-STOP not sent: {error}", error=True)

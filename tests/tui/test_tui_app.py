@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
+from textual import events
 from textual.css.query import NoMatches
 from textual.geometry import Region
 from textual.pilot import Pilot
@@ -267,6 +269,27 @@ def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path)
 
 def logged(app: BenchApp) -> str:
     return "\n".join(app.view.events)
+
+
+def test_estop_read_by_the_input_thread_goes_out_while_the_app_is_busy(tmp_path):
+    """F12 as the terminal's input thread reads it: the ESTOP reaches the OBC while the app's
+    loop is blocked (keys queued before it, a slow redraw), once, and the key's action then
+    shows it and its ACK."""
+
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        link = app.link
+        key = threading.Timer(0.1, app._driver.process_message, [events.Key("f12", None)])
+        key.start()
+        deadline = time.monotonic() + 10
+        while link.state != p.ObcState.ESTOP and time.monotonic() < deadline:
+            time.sleep(0.01)  # the app's loop is held here: no key can reach an action
+        assert link.state == p.ObcState.ESTOP
+        await wait_until(pilot, lambda: "acknowledged" in logged(app), "the ACK shown")
+        assert logged(app).count("E-STOP sent") == 1
+
+    run_app(tmp_path, scenario)
+    operator = [e.text for e in read_session(tmp_path / "session.mcap").events()]
+    assert operator.count("E-STOP pressed") == 1, operator
 
 
 FOCUS_TARGETS = ("#amplitude", "#freq", "#cycles", "#waveform", "#controller", "#start", "#stop")
