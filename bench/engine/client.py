@@ -418,7 +418,9 @@ class RemoteLink:
 
     @property
     def recording_error(self) -> str:
-        """Why the recording stopped ("" while it records)."""
+        """Why the recording stopped ("" while it records; the engine's end stops it too)."""
+        if not self.client.alive and self.client.ended:
+            return f"the link engine ended ({self.client.ended}): the file is incomplete"
         status = self._status
         return status.recording_error if status is not None else ""
 

@@ -156,6 +156,7 @@ class BenchApp(RunsMixin, App[int]):
         self.book = TestBook(self.options.out_dir)
         self.trace: TraceBuffer | None = None
         self.estop_pending = False  # E-STOP sent, not yet seen latched in the engine's status
+        self.engine_lost = ""  # what the loss of the link engine means, once it is lost
         self.open_error = ""  # why the session did not open
         self.running: Any = None  # a TestRequest, SweepRequest or CampaignRequest
         self.campaign: Campaign | None = None  # the campaign file loaded
@@ -309,7 +310,34 @@ class BenchApp(RunsMixin, App[int]):
         self.post_message(SessionClosed(self.close_session()))
 
     def on_session_closed(self, message: SessionClosed) -> None:
+        if self.engine_lost:  # the session ended badly: not a clean exit, whatever closing said
+            error = message.error or self.engine_lost
+            self.exit(0, int(ExitCode.LINK), Text(error, "red"))
+            return
         self.exit(0, 0, Text(message.error, "red") if message.error else None)
+
+    def _check_engine(self) -> None:
+        """The link engine gone (killed, crashed): said once, loudly, with what it means. The
+        OBC's watchdog disarms the fin without heartbeats; the session file has no summary
+        (``bench recover`` mends it); nothing more can be run or recorded in this session."""
+        session = self.session
+        if session is None or self.engine_lost or self._shutting_down:
+            return
+        client = session.client
+        if client.alive:
+            return
+        path = session.session_path
+        recording = (
+            f"{path} is incomplete: `bench recover {path}` mends it" if path else "no recording"
+        )
+        self.engine_lost = (
+            f"the link engine ended ({client.ended or 'no reason given'}): the OBC link and the "
+            f"recording stopped (the OBC's watchdog disarms the fin); {recording}. Quit "
+            "(Ctrl+Q) and start again."
+        )
+        self.view.log_event(self.engine_lost, "bold red reverse")
+        self.view.say(self.engine_lost, error=True)
+        self.notify(self.engine_lost, severity="error", timeout=60)
 
     def on_link_event(self, message: LinkEvent) -> None:
         if message.kind == "estop_unsent":
@@ -334,9 +362,10 @@ class BenchApp(RunsMixin, App[int]):
             self.rows_lost += max(cursor - self._cursor - len(rows), 0)
         self._cursor = cursor
         trace.add(rows)
+        self._check_engine()
         if self.estop_pending and link.estop_latched:
             self.estop_pending = False  # the engine holds the latch now
-        if self.screen is self.view:
+        if self._console_visible():
             self.view.show_live(
                 link,
                 trace,
@@ -355,6 +384,15 @@ class BenchApp(RunsMixin, App[int]):
         if context != self._bindings_for:  # the footer shows the keys that apply now
             self._bindings_for = context
             self.refresh_bindings()
+
+    def _console_visible(self) -> bool:
+        """The console on screen, or under a dialog (the note, a file picker): its state and
+        live values stay current there (a dialog left open over a test showed ARMED after
+        the test had ended or been E-STOPped)."""
+        stack = self.screen_stack
+        return self.screen is self.view or (
+            isinstance(self.screen, ModalScreen) and len(stack) >= 2 and stack[-2] is self.view
+        )
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
         link = self.link
@@ -384,6 +422,9 @@ class BenchApp(RunsMixin, App[int]):
                 self.screen.dismiss(None)  # Esc with nothing to stop closes a dialog or the replay
                 return
             {"start": self.action_start, "stop": self.action_stop}.get(action, self.action_reset)()
+            return
+        if action == "note" and isinstance(self.screen, NoteScreen):
+            self.screen.dismiss(None)  # Ctrl+N again cancels the note, as the dialog says
             return
         reason = {
             "note": "a note needs a session: connect first",

@@ -424,7 +424,8 @@ def test_a_full_disk_stops_bench_record_and_keeps_what_reached_the_disk(tmp_path
             recording.kill()
             recording.communicate(timeout=10)
     assert recording.returncode == 2, stdout + stderr  # a RecordingError, as for --out
-    assert "the recording stopped after" in stderr and "of OBC time" in stderr, stderr
+    assert "writing the session failed" in stderr and "of OBC time into" in stderr, stderr
+    assert "the file keeps what was written before the failure" in stderr, stderr
     assert "File too large" in stderr and str(path) in stderr, stderr
     assert "recorded 3600 s" not in stdout + stderr
     assert path.stat().st_size <= limit

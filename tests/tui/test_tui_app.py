@@ -25,6 +25,7 @@ import protocol as p
 from bench.runner import SessionOptions
 from bench.sessionfile.reader import read_session
 from bench.tui.app import BenchApp
+from bench.tui.screens.note import NoteScreen
 
 pytestmark = pytest.mark.e2e
 
@@ -350,3 +351,37 @@ def test_safety_keys_work_whatever_has_the_focus_even_while_typing(tmp_path):
     operator = [e.text for e in session.events() if e.kind == "operator"]
     assert operator.count("E-STOP pressed") == len(FOCUS_TARGETS)
     assert operator.count("Reset pressed") == len(FOCUS_TARGETS)
+
+
+def test_the_console_stays_current_under_the_note_dialog_and_ctrl_n_cancels_it(tmp_path):
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: isinstance(app.screen, NoteScreen), "the note dialog")
+        await pilot.press(*"half")
+        app.action_estop()  # F12 with the dialog open: its state shows through
+        await wait_until(
+            pilot,
+            lambda: text_of_widget(app.view.query_one("#state")).strip() == "ESTOP",
+            "ESTOP under the dialog",
+        )
+        assert isinstance(app.screen, NoteScreen)
+        await pilot.press("ctrl+n")
+        await wait_until(pilot, lambda: app.screen is app.view, "the dialog closed")
+
+    run_app(tmp_path, scenario)
+    assert not [e for e in read_session(tmp_path / "session.mcap").events() if e.kind == "note"]
+
+
+def test_a_killed_link_engine_is_said_with_the_recording_to_recover_and_exits_3(tmp_path):
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        await wait_until(pilot, lambda: "ref" in text_of(app, "#live"), "the live numbers")
+        app.session.client.process.kill()
+        await wait_until(pilot, lambda: "link engine ended" in logged(app), "the loss said")
+        assert "bench recover" in logged(app) and "session.mcap" in logged(app)
+        await wait_until(pilot, lambda: "REC STOPPED" in text_of(app, "#rec"), "REC stopped")
+        await wait_until(pilot, lambda: "waiting for telemetry" in text_of(app, "#live"), "")
+        await pilot.press("ctrl+q")
+        await wait_until(pilot, lambda: app.return_code is not None, "the exit")
+
+    app = run_app(tmp_path, scenario)
+    assert app.return_code == 3

@@ -99,6 +99,7 @@ class FakeSession:
     def __init__(self) -> None:
         self.options = SessionOptions(out_dir=SESSION_PATH.parent)
         self.link = FakeLink()
+        self.client = SimpleNamespace(alive=True, ended="")  # the link engine, running
         self.session_path = SESSION_PATH
         self.emulator_device = "/dev/pts/7"
         self.scaling = SCALING

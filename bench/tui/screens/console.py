@@ -233,8 +233,8 @@ class ConsoleScreen(Screen[None]):
             return
         if self._drawn[:1] != (trace.version,):
             self.draw_trace(trace)
-        if poll % LIVE_NUMBERS_EVERY == 0:
-            self.live_panel.show(trace.latest, compact=compact)
+        if poll % LIVE_NUMBERS_EVERY == 0:  # no stale numbers that look live
+            self.live_panel.show(trace.latest if link.connected else None, compact=compact)
         if poll % RECORDING_EVERY == 0:
             self.rec_badge.show(
                 messages=link.recording_messages, error=link.recording_error, compact=compact
