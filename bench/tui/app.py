@@ -15,7 +15,9 @@ footer, the help (F1) and the command palette (Ctrl+P).
 
 from __future__ import annotations
 
+import asyncio
 import gc
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -185,6 +187,12 @@ class BenchApp(RunsMixin, App[int]):
 
     def on_mount(self) -> None:
         self._install_estop_hotline()
+        try:  # the terminal closed (SIGHUP) or the process told to end: as Ctrl+Q does
+            loop = asyncio.get_running_loop()
+            for signum in (signal.SIGHUP, signal.SIGTERM):
+                loop.add_signal_handler(signum, self._quit_on_signal, signum)
+        except (NotImplementedError, RuntimeError, ValueError):  # not on this platform/thread
+            pass
         self.set_interval(POLL_PERIOD_S, self._poll)
         if self.session is not None:
             self.call_after_refresh(self._attach_session, self.session)  # once composed
@@ -669,6 +677,13 @@ class BenchApp(RunsMixin, App[int]):
         elif message.failed:
             self.view.say(f"{message.name} failed: {message.text}", error=True)
         self.refresh_bindings()
+
+    def _quit_on_signal(self, signum: int) -> None:
+        """The quit path for SIGHUP (the terminal window closed) and SIGTERM: the test that
+        is running is stopped and kept in results.json as stopped, the fin brought to rest and
+        disarmed, the recording completed; without it the process died with the test unsaid."""
+        self.view.log_event(f"{signal.Signals(signum).name}: closing the session", "yellow")
+        self.call_later(self.action_quit)
 
     async def action_quit(self) -> None:
         """Stop any test (the fin returns to rest), disarm, complete the recording, exit."""

@@ -558,8 +558,24 @@ def _outcome(
             entry,
             book.results_path,
         )
-    verdict = "pass" if entry.passed else "FAIL"
-    return TestOutcome(status, name, verdict, entry, book.results_path)
+    return TestOutcome(status, name, verdict_of(entry), entry, book.results_path)
+
+
+def verdict_of(entry: TestResult, shown: int = 2) -> str:
+    """ "pass", or "FAIL: " and the first ``shown`` failed checks with their worst values (a
+    bare FAIL sent the operator to results.json to learn that 946 setpoints were late)."""
+    if entry.passed:
+        return "pass"
+    failed = [check for check in entry.limits if not check.passed]
+    if not failed:
+        return "FAIL"
+    parts = []
+    for check in failed[:shown]:
+        value = "undefined" if check.value is None else f"{check.value:.4g}"
+        who = f"{check.controller} " if check.controller else ""
+        parts.append(f"{who}{check.limit} ({value})")
+    more = f" and {len(failed) - shown} more" if len(failed) > shown else ""
+    return "FAIL: " + "; ".join(parts) + more
 
 
 def run_request(

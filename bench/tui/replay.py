@@ -122,7 +122,10 @@ def analyse_span(
     ``t_start_s <= t < t_end_s``; ValueError names what is wrong with the span."""
     if analysis not in ANALYSES:
         raise ValueError(f"analysis: pick one of {', '.join(ANALYSES)}")
-    if not (math.isfinite(t_start_s) and math.isfinite(t_end_s)) or t_end_s <= t_start_s:
+    for name, value in (("from", t_start_s), ("to", t_end_s)):
+        if not math.isfinite(value):
+            raise ValueError(f"span: '{name}' must be a finite time in s, got {value:g}")
+    if t_end_s <= t_start_s:
         raise ValueError(f"span: 'to' must be after 'from' (got {t_start_s:g} to {t_end_s:g} s)")
     tel = data.telemetry
     span = tel.select((tel.t_s >= t_start_s) & (tel.t_s < t_end_s))

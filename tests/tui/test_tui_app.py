@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import signal
 import threading
 import time
 from collections.abc import Awaitable, Callable
@@ -385,3 +387,22 @@ def test_a_killed_link_engine_is_said_with_the_recording_to_recover_and_exits_3(
 
     app = run_app(tmp_path, scenario)
     assert app.return_code == 3
+
+
+def test_the_terminal_closing_mid_test_ends_as_quit_does_keeping_the_test(tmp_path):
+    """SIGHUP (the terminal window closed): the running test is stopped and kept in
+    results.json, the fin brought to rest, the recording completed."""
+
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        await click(pilot, "#wave-sine")
+        app.query_one("#freq", Input).value = "0.2"
+        app.query_one("#cycles", Input).value = "40"
+        app.action_start()
+        await wait_until(pilot, lambda: app.link.state == p.ObcState.ARMED, "the fin to arm")
+        os.kill(os.getpid(), signal.SIGHUP)  # the app's handler, on its loop, takes it
+        await wait_until(pilot, lambda: app.return_code is not None, "the exit", 60)
+
+    run_app(tmp_path, scenario)
+    (test,) = json.loads((tmp_path / "results.json").read_text())["tests"]
+    assert test["passed"] is False and "the session was closed" in test["error"]
+    assert read_session(tmp_path / "session.mcap").complete

@@ -15,11 +15,11 @@ from rich.console import Console
 import protocol as p
 from bench.analysis import AnalysisSettings, MetricStats, SineResponse, StepMetrics
 from bench.errors import FormError
-from bench.results import DirectionResult, DirectionStats, SquareResult, TestResult
+from bench.results import DirectionResult, DirectionStats, LimitCheck, SquareResult, TestResult
 from bench.telemetry import Scaling
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import RunDone, RunProgress
-from bench.tui.operations import field_problem, parse_request
+from bench.tui.operations import field_problem, parse_request, verdict_of
 from bench.tui.plotting import BRAILLE_BITS, DotColumns, blanks_joined, braille_channels
 from bench.tui.screens.pick_file import listed, picker_root
 from bench.tui.widgets import braille_cells, metrics_table, nice_limit
@@ -305,3 +305,20 @@ def test_the_file_picker_opens_at_the_fields_folder_else_campaigns_else_here(tmp
     assert picker_root("nowhere/x.toml") == tmp_path.resolve() / "campaigns"
     (tmp_path / "mine").mkdir()
     assert picker_root(str(tmp_path / "mine" / "x.toml")) == tmp_path.resolve() / "mine"
+
+
+def test_a_failed_test_is_said_with_the_checks_that_failed_and_their_values():
+    def entry(*checks: LimitCheck) -> TestResult:
+        passed = all(c.passed for c in checks)
+        return TestResult("chirp-1", "chirp", 1, AnalysisSettings(), passed, limits=checks)
+
+    assert verdict_of(entry(LimitCheck("no late setpoint", 0.0, True))) == "pass"
+    failed = entry(
+        LimitCheck("no late setpoint", 946.0, False),
+        LimitCheck("rms error < 1", None, False, controller="pid"),
+        LimitCheck("echoed reference = setpoints sent", 945.0, False),
+        LimitCheck("no fault", 0.0, True),
+    )
+    assert verdict_of(failed) == (
+        "FAIL: no late setpoint (946); pid rms error < 1 (undefined) and 1 more"
+    )

@@ -189,7 +189,7 @@ class ConnectScreen(Screen[None]):
             except ValueError:
                 raise ValueError(f"speed: {text!r} is not a number") from None
             if not (math.isfinite(speed) and speed > 0):
-                raise ValueError(f"speed: must be > 0, got {text!r}")
+                raise ValueError(f"speed: must be a finite number > 0, got {text!r}")
             lockstep = self.query_one("#lockstep", Tick).value
             if speed > MAX_TIME_SCALE and not lockstep:  # said now, not after a start-up
                 raise ValueError(

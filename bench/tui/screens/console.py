@@ -413,7 +413,10 @@ class ConsoleScreen(Screen[None]):
             self.metrics_panel.show_entry(outcome.entry, str(outcome.results_path))
         if outcome.status == "finished" and outcome.entry is not None:
             summary = summarise_entry(outcome.entry)
-            target.show_message(f"{outcome.name}: {outcome.text}, {outcome.results_path}")
+            target.show_message(
+                f"{outcome.name}: {outcome.text}, {outcome.results_path}",
+                error=not outcome.entry.passed,
+            )
             style = "bold green" if outcome.entry.passed else "bold red"
             self.log_event(f"test end: {outcome.name} {outcome.text}; {summary}", style)
         else:
