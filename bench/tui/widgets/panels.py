@@ -290,18 +290,28 @@ class EventLog(RichLog):
         super().__init__(*args, max_lines=max_lines, **kwargs)
         self._entries: deque[Text] = deque(maxlen=max_lines)
         self._wrapped_width = 0
+        self._stale = False  # a line written while hidden, at a width other than the shown one
 
     def log_event(self, text: str | Text, style: str = "") -> None:
         line = Text(time.strftime("%H:%M:%S "), AXIS_STYLE)
         line.append(text if isinstance(text, Text) else Text(text, style))
         self._entries.append(line)
+        if not self.display or self.scrollable_content_region.width != self._wrapped_width:
+            self._stale = True
         self.write(line)
 
     def on_resize(self, event: Resize) -> None:  # RichLog's own runs too (after this one)
+        self._rewrap()
+
+    def on_show(self) -> None:  # shown again at the size it had: lines written meanwhile
+        self._rewrap()
+
+    def _rewrap(self) -> None:
         width = self.scrollable_content_region.width
-        if width and width != self._wrapped_width:
-            if self._wrapped_width and self._entries:
+        if width and (width != self._wrapped_width or self._stale):
+            if (self._wrapped_width or self._stale) and self._entries:
                 self.clear()
                 for line in self._entries:
                     self.write(line)
             self._wrapped_width = width
+            self._stale = False
