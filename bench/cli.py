@@ -244,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     recover = sub.add_parser("recover", help="rewrite a truncated session into a complete one")
     recover.add_argument("session", type=Path)
     recover.add_argument("--output", type=Path, help="default: SESSION.recovered.mcap")
+    recover.add_argument(
+        "--force", action="store_true", help="replace an earlier recovered copy at --output"
+    )
     export = sub.add_parser(
         "export", help="export a session to CSV, MATLAB .mat, or its CAN frames to ASC or BLF"
     )
@@ -503,7 +506,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_recover(args: argparse.Namespace) -> int:
     from bench.sessionfile.recover import recover_session
 
-    report = recover_session(args.session, args.output)
+    report = recover_session(args.session, args.output, overwrite=args.force)
     state = "complete" if report.source_complete else f"damaged: {report.damage}"
     out.print(f"{report.source}: {state}", markup=False)
     out.print(

@@ -27,8 +27,10 @@ end). ``SessionFileError`` is the documented error (a file that is not a session
 without telemetry or scaling, asked for its telemetry).
 
 Oracle for ``cut`` and ``chunk``, damage a reader must not mistake for data: the file reads
-(no SessionFileError, once past the header), says it is truncated, and its telemetry rows and
-setpoints are a prefix of the intact file's (a chunk is used only whole and with its CRC).
+(no SessionFileError, once past the header), says it is not complete if rows are missing, and
+its telemetry rows and setpoints are the intact file's with rows left out: at the end only for a
+cut (a prefix), anywhere for damaged chunks (the chunks after one are read; a chunk is used only
+whole and with its CRC).
 
 Run: ``python fuzz/fuzz_session.py -runs=2000`` (see fuzz/README.md).
 """
@@ -423,23 +425,36 @@ def consume(session: Session) -> None:
             pass
 
 
-def _prefix(read: np.ndarray, full: np.ndarray, what: str) -> None:
-    if len(read) > len(full) or not np.array_equal(read, full[: len(read)]):
-        raise OracleFailure(f"{what}: {len(read)} rows read that are not a prefix of the file's")
+def _kept(read: np.ndarray, full: np.ndarray, what: str, *, prefix: bool) -> None:
+    """``read`` is ``full`` with rows left out: at its end only (``prefix``), or anywhere."""
+    if prefix:
+        if len(read) > len(full) or not np.array_equal(read, full[: len(read)]):
+            raise OracleFailure(
+                f"{what}: {len(read)} rows read that are not a prefix of the file's"
+            )
+        return
+    j = 0
+    for row in read:
+        while j < len(full) and full[j] != row:
+            j += 1
+        if j == len(full):
+            raise OracleFailure(f"{what}: {len(read)} rows read that are not the file's, in order")
+        j += 1
 
 
-def check_damage(seed: Seed) -> None:
-    """A cut file or a chunk damaged under its CRC: read as a truncated prefix."""
+def check_damage(seed: Seed, *, cut: bool) -> None:
+    """A cut file (read as a truncated prefix) or chunks damaged under their CRC (the file's
+    rows but theirs)."""
     session = read_session(FILE)
     try:
         table = session.telemetry_table()
     except SessionFileError:
         # the cut came before the telemetry channel (or the scaling metadata) was written
         table = seed.telemetry[:0]
-    _prefix(table, seed.telemetry, "telemetry")
+    _kept(table, seed.telemetry, "telemetry", prefix=cut)
     sp, full = session.setpoints(), seed.setpoints
     for name in ("apply_tick", "ref_mdeg", "seq", "log_time_ns", "host_time_ns"):
-        _prefix(getattr(sp, name), getattr(full, name), f"setpoints.{name}")
+        _kept(getattr(sp, name), getattr(full, name), f"setpoints.{name}", prefix=cut)
     # a flipped bit that zstd ignores gives the chunk back as it was: then complete is right
     if session.complete and len(table) < len(seed.telemetry):
         raise OracleFailure("a damaged file reads as complete, with rows missing")
@@ -479,7 +494,7 @@ def check(data: bytes) -> None:
     written[".mcap"] = content
     try:
         if damage:
-            check_damage(seed)
+            check_damage(seed, cut=mode == 0)
             return
         json.dumps(session_info(FILE), default=str)
         consume(read_session(FILE))

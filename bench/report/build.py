@@ -84,10 +84,10 @@ def load_session(path: Path) -> SessionData:
 
     session = read_session(path)
     notes: list[str] = []
-    if session.truncated:
+    if not session.complete:  # cut short, or a damaged stretch skipped: what was lost
         notes.append(
-            f"session {path} is truncated ({session.damage or 'cut short'}): read up to the "
-            "damage; run `bench recover` for a complete copy"
+            f"session {path} is damaged ({session.damage or 'cut short'}): what could be read "
+            "is used; run `bench recover` for a complete copy"
         )
     telemetry: TelemetryArrays | None = None
     try:

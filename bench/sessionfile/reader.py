@@ -2,11 +2,14 @@
 
 :func:`read_session` reads an MCAP session record by record (:class:`bench.sessionfile.scan.
 Scanner`), so it needs neither the summary nor the indexes: a file cut anywhere (``kill -9``
-while recording, a full disk) is read up to the damage, and the :class:`Session` says
-``truncated=True`` and what was recovered. A chunk is used only whole and with a matching CRC,
-so no half-written data is ever returned. Files that are not MCAP at all, empty, or cut inside
-the header raise :class:`bench.errors.SessionFileError`. :func:`session_info` is the summary
-``bench info`` prints.
+while recording, a full disk) is read up to the cut, and the :class:`Session` says
+``truncated=True`` and what was recovered. A damaged chunk or region inside the file is skipped
+and the chunks after it are read: ``damaged`` names each gap (bytes, and the messages and times
+lost where the file says), ``damage`` says it all in words, and ``complete`` is True only for a
+file read to its end with nothing lost. A chunk is used only whole and with a matching CRC, so
+no half-written or damaged data is ever returned. Files that are not MCAP at all, empty, or cut
+inside the header raise :class:`bench.errors.SessionFileError`. :func:`session_info` is the
+summary ``bench info`` prints.
 
 Each chunk is decompressed once. The fixed-size telemetry records become one structured array
 (``TELEMETRY_MESSAGE_DTYPE`` rows) without a Python object per message; the batch messages are
@@ -58,7 +61,7 @@ from bench.sessionfile.model import (
     TopicInfo,
 )
 from bench.sessionfile.rawstream import RawStream, merge_tx, rebuild_rx
-from bench.sessionfile.scan import MessageRun, Scanner
+from bench.sessionfile.scan import DamagedRegion, MessageRun, Scanner, orphaned
 from bench.sessionfile.summary import (
     TALLY_RECORD,
     Hole,
@@ -72,6 +75,7 @@ from protocol.messages import SAMPLES_PER_FULL_FRAME
 
 __all__ = [  # the result types too, where they were before
     *model.__all__,
+    "DamagedRegion",
     "RawStream",
     "Session",
     "SessionFileError",
@@ -88,7 +92,12 @@ _PROFILE_NAMES: Final[dict[tuple[int, ...], str]] = {(0,): "standard", (1,): "fu
 
 
 class Session:
-    """A recorded session, read by :func:`read_session` (complete or truncated)."""
+    """A recorded session, read by :func:`read_session` (complete, damaged or truncated).
+
+    ``complete``: read to its end with nothing lost. ``truncated``: the file ends (or nothing
+    readable follows) before its end: read up to ``truncated_at``. ``damaged``: the regions
+    inside the file that were skipped, each a :class:`DamagedRegion`. ``damage``: all of it in
+    words (None for a complete file); ``damage_offset``: the first damaged byte."""
 
     def __init__(
         self,
@@ -132,8 +141,12 @@ class Session:
         self.statistics = scanner.statistics
         self.file_size = scanner.size
         self.complete = scanner.complete
-        self.truncated = not scanner.complete
+        self.truncated = scanner.truncated
+        self.truncated_at = scanner.truncated_at
+        self.damaged: tuple[DamagedRegion, ...] = tuple(scanner.damaged)
         self.damage = scanner.damage
+        if orphans and self.damage:  # their channels' records were in what was lost
+            self.damage += f"; {orphaned(orphans)}"
         self.damage_offset = scanner.damage_offset
         self.library = scanner.header.library if scanner.header else ""
         self.orphan_messages = orphans
@@ -496,7 +509,7 @@ class Session:
         return merge_tx(stored, setpoints, sp.seq)
 
     def __repr__(self) -> str:
-        state = "truncated" if self.truncated else "complete"
+        state = "truncated" if self.truncated else "damaged" if self.damaged else "complete"
         return (
             f"Session({str(self.path)!r}, {state}, {self.message_count} messages, "
             f"{self.duration_s:.1f} s)"
@@ -540,8 +553,9 @@ def read_session(path: str | os.PathLike[str]) -> Session:
 
 
 def session_info(path: str | os.PathLike[str], *, from_summary: bool = True) -> dict[str, Any]:
-    """What ``bench info`` prints, JSON-serialisable: file state, metadata, topics with counts and
-    rates, duration, gaps and faults (times in s on the OBC clock).
+    """What ``bench info`` prints, JSON-serialisable: file state (``complete``, ``truncated``,
+    ``damage`` in words and each region skipped in ``damaged``), metadata, topics with counts
+    and rates, duration, gaps and faults (times in s on the OBC clock).
 
     A complete file whose ``recording_tally`` record carries the writer's tally (``summary``), with
     counts that agree with MCAP's statistics, is read without decoding its telemetry, setpoints
@@ -584,6 +598,7 @@ def session_info(path: str | os.PathLike[str], *, from_summary: bool = True) -> 
         "complete": session.complete,
         "truncated": session.truncated,
         "damage": session.damage,
+        "damaged": [region.as_dict() for region in session.damaged],
         "library": session.library,
         # the tally is what topics, telemetry and gaps say: not again, whole, as metadata
         "metadata": {k: v for k, v in session.metadata.items() if k != TALLY_RECORD},

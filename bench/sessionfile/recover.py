@@ -1,4 +1,5 @@
-"""Recovery: a session file cut short (a crash, a full disk) rewritten into a complete one."""
+"""Recovery: a session file cut short (a crash, a full disk) or damaged inside rewritten into a
+complete one, with what could not be read named in its ``recovery`` metadata record."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from bench.errors import UsageError
 from bench.sessionfile.metadata import metadata_strings
-from bench.sessionfile.scan import MessageRun, Scanner
+from bench.sessionfile.scan import DamagedRegion, MessageRun, Scanner, orphaned
 
 __all__ = ["RecoverReport", "recover_session"]
 
@@ -24,14 +25,16 @@ class RecoverReport:
 
     source: Path
     output: Path
-    source_complete: bool  # the source already had its summary (nothing was lost)
-    damage: str | None  # what stopped the reading of the source
+    source_complete: bool  # the source was read to its end with nothing lost
+    damage: str | None  # what was lost: each region skipped, and the truncation
     messages: int
     topic_counts: dict[str, int]
     start_log_time_ns: int | None
     end_log_time_ns: int | None
     bytes_in: int
     bytes_out: int
+    source_truncated: bool = False  # the source ends (or nothing readable follows) early
+    damaged: tuple[DamagedRegion, ...] = ()  # the regions of the source skipped
 
     @property
     def span_s(self) -> float:
@@ -48,9 +51,11 @@ def recover_session(
     overwrite: bool = False,
 ) -> RecoverReport:
     """Rewrite ``path`` (typically cut short by a crash) into a complete, indexed MCAP file at
-    ``out_path`` (default: ``<name>.recovered.mcap`` beside it), keeping every record up to the
-    damage and adding a ``recovery`` metadata record. Never writes over ``path``; refuses an
-    existing ``out_path`` unless ``overwrite``."""
+    ``out_path`` (default: ``<name>.recovered.mcap`` beside it), keeping every record that can
+    be read (up to a truncation; past a damaged chunk or region, with the chunks after it) and
+    adding a ``recovery`` metadata record that says what was lost (``damage``, and ``damaged``:
+    each region skipped, as JSON). Never writes over ``path``; refuses an existing ``out_path``
+    unless ``overwrite``."""
     source = Path(path)
     output = Path(out_path) if out_path is not None else source.with_suffix(".recovered.mcap")
     scanner = Scanner(source)  # first: an unreadable source (a symlink loop too) is named
@@ -61,13 +66,17 @@ def recover_session(
     except (OSError, RuntimeError) as error:  # RuntimeError: pathlib's symlink loop
         raise UsageError(f"{output}: cannot write the recovered session there: {error}") from None
     if same:
-        raise ValueError(f"recover_session will not write over its source {source}")
+        raise ValueError(f"{output} is the session being recovered: choose another --output")
     if output.exists() and not overwrite:
-        raise FileExistsError(f"{output} exists (pass overwrite=True to replace it)")
+        raise FileExistsError(
+            f"{output} exists: choose another --output, or give --force to replace it"
+        )
     temp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
     counts: dict[str, int] = {}
     first: int | None = None
     last: int | None = None
+    orphans = 0  # messages of channels whose records were not read
+    damage: str | None = None
     try:
         with open(temp, "wb") as stream:
             writer = Writer(
@@ -97,6 +106,7 @@ def recover_session(
                     ):
                         new_id = channel_ids.get(channel_id)
                         if new_id is None:
+                            orphans += 1
                             continue
                         data = record.payload(i)
                         writer.add_message(new_id, log_time, data, publish_time, sequence)
@@ -123,13 +133,18 @@ def recover_session(
             if not started:
                 _start_like(writer, scanner.header)
             total = sum(counts.values())
+            damage = scanner.damage
+            if orphans and damage:  # their channels' records were in what was lost
+                damage += f"; {orphaned(orphans)}"
             writer.add_metadata(
                 "recovery",
                 metadata_strings(
                     {
                         "source": str(source),
                         "source_complete": scanner.complete,
-                        "damage": scanner.damage or "",
+                        "source_truncated": scanner.truncated,
+                        "damage": damage or "",
+                        "damaged": [region.as_dict() for region in scanner.damaged],
                         "messages": total,
                         "start_log_time_ns": first if first is not None else "",
                         "end_log_time_ns": last if last is not None else "",
@@ -149,13 +164,15 @@ def recover_session(
         source=source,
         output=output,
         source_complete=scanner.complete,
-        damage=scanner.damage,
+        damage=damage,
         messages=sum(counts.values()),
         topic_counts=counts,
         start_log_time_ns=first,
         end_log_time_ns=last,
         bytes_in=scanner.size,
         bytes_out=output.stat().st_size,
+        source_truncated=scanner.truncated,
+        damaged=tuple(scanner.damaged),
     )
 
 

@@ -1,9 +1,13 @@
-"""Scanning an MCAP file record by record, tolerant of a damaged tail (the reader and recovery).
+"""Scanning an MCAP file record by record, tolerant of damage (the reader and recovery).
 
-:class:`Scanner` walks the file in file order and stops quietly at the first damage: a file cut
-anywhere (``kill -9`` while recording, a full disk) is read up to the cut. A chunk is used only
-whole and with a matching CRC, so no half-written data is ever returned. Files that are not MCAP
-at all, empty, or cut inside the header raise :class:`bench.errors.SessionFileError`.
+:class:`Scanner` walks the file in file order. A file cut anywhere (``kill -9`` while
+recording, a full disk) is read up to the cut, and called truncated. Damage inside a file (a
+chunk that does not decompress or fails its CRC, bytes that are no records) is skipped to the
+next record the summary indexes or, without a summary, to the next whole chunk record, and
+each gap is named (:class:`DamagedRegion`: bytes, and the messages and times lost where the
+file says). A chunk is used only whole and with a matching CRC, so no half-written or damaged
+data is ever returned. Files that are not MCAP at all, empty, or cut inside the header raise
+:class:`bench.errors.SessionFileError`.
 
 The messages of a chunk come as :class:`MessageRun`\\ s: runs of records of one size, each a
 structured array over the decompressed chunk, so that the fixed-size telemetry records are read
@@ -12,26 +16,39 @@ in bulk rather than one object per message.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import functools
 import io
 import os
 import struct
 import zlib
-from collections.abc import Callable, Collection, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Collection, Iterable, Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Header, Metadata, Schema, Statistics
+from mcap.records import (
+    Channel,
+    ChunkIndex,
+    Footer,
+    Header,
+    MessageIndex,
+    Metadata,
+    Schema,
+    Statistics,
+)
 
 from bench.errors import SessionFileError
 
-__all__ = ["MCAP_MAGIC", "MessageRun", "Scanner", "run_dtype"]
+if TYPE_CHECKING:
+    from mcap.summary import Summary
+
+__all__ = ["MCAP_MAGIC", "DamagedRegion", "MessageRun", "Scanner", "orphaned", "run_dtype"]
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 _RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
@@ -171,11 +188,86 @@ def _chunk_records(data: bytes, where: int) -> list[Any]:
     return out
 
 
+@dataclass(frozen=True)
+class DamagedRegion:
+    """Bytes of a file that could not be read, between records that could: a chunk that does
+    not decompress or whose CRC does not match, or bytes that are no MCAP records, skipped to
+    the next record the summary indexes or, without a summary, the next whole chunk. What was
+    lost is given where the file says it: the messages the chunks' message indexes list and
+    their log times (or the chunk index's times), and the metadata records the summary
+    indexes there. Where nothing says, the log times are bounds: those of the messages read
+    just before and just after the region (``times_exact`` False)."""
+
+    start: int  # first byte not read
+    end: int  # first byte read again
+    reason: str
+    messages: int | None = None  # messages lost; None: unknown
+    first_log_time_ns: int | None = None  # of the messages lost (ns on the OBC clock)
+    last_log_time_ns: int | None = None
+    times_exact: bool = True  # False: the times are bounds (the messages either side)
+    metadata: tuple[str, ...] = ()  # the names of the metadata records lost
+
+    @property
+    def size(self) -> int:
+        return self.end - self.start
+
+    def describe(self) -> str:
+        """One line: where, why, and what was lost."""
+        lost = []
+        if self.messages is None:
+            lost.append("an unknown number of messages lost")
+        elif self.messages:
+            lost.append(f"{self.messages} messages lost")
+        first, last = self.first_log_time_ns, self.last_log_time_ns
+        if self.times_exact and first is not None and last is not None:
+            lost.append(f"OBC time {first / 1e9:.3f} s to {last / 1e9:.3f} s")
+        elif not self.times_exact and first is not None and last is not None:
+            lost.append(f"somewhere between OBC time {first / 1e9:.3f} s and {last / 1e9:.3f} s")
+        elif not self.times_exact and first is not None:
+            lost.append(f"somewhere after OBC time {first / 1e9:.3f} s")
+        elif not self.times_exact and last is not None:
+            lost.append(f"somewhere before OBC time {last / 1e9:.3f} s")
+        if self.metadata:
+            lost.append("metadata " + ", ".join(repr(name) for name in self.metadata) + " lost")
+        return f"{self.size} bytes at byte {self.start} skipped ({self.reason}): " + (
+            ", ".join(lost) if lost else "no messages lost"
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-serialisable (``bench info``, the recovery metadata); times in s."""
+        first, last = self.first_log_time_ns, self.last_log_time_ns
+        return {
+            "start_byte": self.start,
+            "end_byte": self.end,
+            "bytes": self.size,
+            "reason": self.reason,
+            "messages_lost": self.messages,
+            "start_s": None if first is None else first / 1e9,
+            "end_s": None if last is None else last / 1e9,
+            "times": "exact" if self.times_exact else "bounds",
+            "metadata_lost": list(self.metadata),
+        }
+
+
+def orphaned(count: int) -> str:
+    """The damage report's words for ``count`` messages left out for want of their channel:
+    the records that defined it were in what was lost (the reader's and recovery's)."""
+    return f"{count} messages left out: the records defining their channels were lost"
+
+
 class Scanner:
     """Iterates the records of an MCAP file in file order: ``Schema``, ``Channel`` and
-    ``Metadata`` records, and the messages as :class:`MessageRun`\\ s. Stops quietly at the
-    first damage; afterwards ``complete``, ``damage`` and ``damage_offset`` say how the file
-    ended."""
+    ``Metadata`` records, and the messages as :class:`MessageRun`\\ s.
+
+    Damage in the middle of a file is skipped: a chunk that does not decompress or fails its
+    CRC, or bytes that are no records, are left out up to the next record the file's summary
+    indexes (when its footer and summary are intact) or, without a summary, the next chunk
+    record that is whole (its opcode, a length that fits, a consistent header, and data that
+    decompresses to its size and CRC); each such gap is a :class:`DamagedRegion` in
+    ``damaged``. Reading stops quietly where nothing readable follows: the file is then
+    ``truncated`` (``truncated_at`` the first byte not read). Afterwards ``complete`` (read to
+    its footer with nothing lost), ``damage`` (every gap and the truncation, in words) and
+    ``damage_offset`` (the first damaged byte) say how the file ended."""
 
     def __init__(
         self,
@@ -193,9 +285,14 @@ class Scanner:
         self.filtered = False  # True once chunks were left unparsed (only_topics applied)
         self.statistics: Statistics | None = None  # the summary's, when the file has one
         self.complete = False
+        self.truncated = False
+        self.truncated_at: int | None = None
+        self.damaged: list[DamagedRegion] = []
         self.damage: str | None = None
         self.damage_offset: int | None = None
         self.header: Header | None = None
+        self._end: _End | None = None  # the file's end, once looked at (_file_end)
+        self._end_read = False
         try:
             self.size = self.path.stat().st_size
         except OSError as error:
@@ -209,9 +306,14 @@ class Scanner:
             raise SessionFileError(self.path, f"cannot read the file: {error.strerror}") from error
         self._check_magic(data)
         self.size = len(data)
+        self.truncated, self.truncated_at, self.damaged = False, None, []
+        self._end, self._end_read = None, False
         good = len(MCAP_MAGIC)
+        ending: str | None = None  # why the reading stopped before the footer
         try:
-            items: list[tuple[Any, int]] = []  # the records up to the first damage, unparsed
+            # the records up to the footer or the damage that ends the reading, unparsed, and
+            # the regions skipped (DamagedRegion) among them
+            items: list[tuple[Any, int]] = []
             failure: BaseException | None = None
             try:
                 items.extend(self._records(data, good))
@@ -220,25 +322,50 @@ class Scanner:
             except _DAMAGE as error:  # after what came before it
                 failure = error
             chunks = [item for item, _ in items if isinstance(item, _ChunkRecord)]
-            parse = self._chunks_to_parse(chunks, items) if failure is None else None
+            statistics = self.statistics
+            if failure is None and statistics is not None and statistics.chunk_count != len(chunks):
+                items = self._with_unread_chunks(data, items, chunks)
+            skipped = any(isinstance(item, DamagedRegion) for item, _ in items)
+            whole = failure is None and not skipped
+            parse = self._chunks_to_parse(chunks, items) if whole else None
             if parse is not None:  # the chunks that define them may not be parsed
                 yield from (item for item, _ in items if isinstance(item, (Schema, Channel)))
             contents = _contents(chunks)
+            previous: list[Any] = []  # the records last read (for the time before a gap)
+            waiting = False  # the last gap waits for the time of the messages after it
             for item, end in items:
+                records: list[Any] | None = None
                 if isinstance(item, _ChunkRecord):
                     content = next(contents)
+                    if not isinstance(content, _Damage):
+                        if parse is None or item.offset in parse:
+                            try:
+                                records = _chunk_records(content, item.offset)
+                            except _Damage as damage:
+                                content = damage
+                        else:
+                            records = []
                     if isinstance(content, _Damage):
-                        raise content
-                    if parse is None or item.offset in parse:
-                        yield from _chunk_records(content, item.offset)
+                        item = self._lost_chunk(data, item, end, content)
+                elif type(item) is MessageRun:
+                    records = [item]
                 elif isinstance(item, list):
-                    yield from item
-                elif item is not None and not isinstance(item, _ChunkIndexed):
+                    records = item
+                elif item is not None and not isinstance(item, (_ChunkIndexed, DamagedRegion)):
                     yield item
+                if isinstance(item, DamagedRegion):
+                    waiting = self._add_damage(item, _span(previous)) or waiting
+                    yield from self._definitions()
+                elif records:
+                    if waiting and (span := _span(records)) is not None:
+                        last = self.damaged[-1]
+                        self.damaged[-1] = replace(last, last_log_time_ns=span[0])
+                        waiting = False
+                    previous = records
+                    yield from records
                 good = end
             if failure is not None:
                 raise failure
-            self.complete = True
         except SessionFileError:
             raise
         except _DAMAGE as error:
@@ -248,68 +375,96 @@ class Scanner:
                     f"file ends or is damaged inside the MCAP header ({self.size} bytes): "
                     f"{_describe(error)}",
                 ) from error
-            self.damage_offset = good
-            self.damage = (
+            self.truncated = True
+            self.truncated_at = good
+            ending = (
                 f"unreadable after byte {good} of {self.size}: {_describe(error)}"
                 if good < self.size
                 else f"file ends after byte {good} without its summary"
             )
+        self.complete = not self.truncated and not self.damaged
+        self.damage_offset = self.damaged[0].start if self.damaged else self.truncated_at
+        said = [region.describe() for region in self.damaged] + ([ending] if ending else [])
+        self.damage = "; ".join(said) if said else None
 
     def _records(self, data: bytes, pos: int) -> Iterator[tuple[Any, int]]:
         """``(record or list of records or None, end offset)`` of each record from ``pos``, up
-        to the footer and the closing magic; raises at the first damage."""
-        size = len(data)
-        head = _RECORD_HEAD.unpack_from
+        to the footer and the closing magic, with a :class:`DamagedRegion` for the bytes
+        skipped at each damage that the reading resumes after (:meth:`_resume_after`: up to
+        the first record read again); raises at the damage it cannot resume after."""
+        start: int | None = None  # of the damage being skipped
+        first: BaseException | None = None  # what was wrong there
         while True:
-            if pos + 9 > size:
-                raise EOFError("the file ends inside a record" if pos < size else "")
-            opcode, length = head(data, pos)
-            if opcode not in _MCAP_OPCODES and opcode < 0x80:
-                zeros = opcode == 0 and length == 0
-                raise _Damage(
-                    f"no MCAP record at byte {pos}"
-                    + (" (zero-filled)" if zeros else f" (opcode 0x{opcode:02x})")
-                )
-            if length > size:
-                raise _Damage(f"record of {length} bytes in a file of {size}")
-            body, stop = pos + 9, pos + 9 + length
-            if stop > size:
-                raise EOFError("the file ends inside a record")
-            if self.header is None:
-                if opcode != Opcode.HEADER:
-                    raise SessionFileError(
-                        self.path,
-                        f"not a valid MCAP file: the first record is {_record_name(opcode)}, "
-                        "not a Header",
-                    )
-                self.header = Header.read(_stream(data, body, stop))
-                yield None, stop
-            elif opcode == Opcode.CHUNK:
-                yield _ChunkRecord.at(data, body, stop, pos), stop
-            elif opcode == Opcode.MESSAGE:
-                if length < _MESSAGE_HEAD:
-                    raise _Damage(f"message record of {length} bytes")
-                yield _run(data, pos, length - _MESSAGE_HEAD, 1), stop
-            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
-                stream = _stream(data, body, stop)
-                if opcode == Opcode.METADATA:
-                    yield Metadata.read(stream), stop
-                else:
-                    yield _PARSED[opcode].read(stream), stop
-            elif opcode == Opcode.CHUNK_INDEX and self.only_topics is not None:
-                # a malformed index is no damage to the data: the filter is then not used
-                yield _ChunkIndexed.at(data, body, stop), stop
-            elif opcode == Opcode.STATISTICS:
-                with contextlib.suppress(*_DAMAGE):  # likewise: no statistics then
-                    self.statistics = Statistics.read(_stream(data, body, stop))
-                yield None, stop
-            elif opcode == Opcode.FOOTER:
-                if data[stop : stop + len(MCAP_MAGIC)] != MCAP_MAGIC:
-                    raise EOFError("the file ends inside its closing magic")
+            try:
+                item = self._record_at(data, pos)
+            except SessionFileError:
+                raise
+            except _DAMAGE as error:
+                if start is None:
+                    start, first = pos, error
+                resume = self._resume_after(data, pos) if self.header is not None else None
+                if resume is None:
+                    raise (first or error) from None
+                pos = resume
+                continue
+            if start is not None and first is not None:
+                yield self._skipped(data, start, pos, _describe(first)), pos
+                start = first = None
+            if item is None:  # the footer and the closing magic
                 return
-            else:  # indexes, statistics, attachments, ...: not needed to read the session
-                yield None, stop
-            pos = stop
+            yield item
+            pos = item[1]
+
+    def _record_at(self, data: bytes, pos: int) -> tuple[Any, int] | None:
+        """The record at ``pos`` as :meth:`_records` gives it; None for the footer (followed by
+        the closing magic); raises at damage."""
+        size = len(data)
+        if pos + 9 > size:
+            raise EOFError("the file ends inside a record" if pos < size else "")
+        opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+        if opcode not in _MCAP_OPCODES and opcode < 0x80:
+            zeros = opcode == 0 and length == 0
+            raise _Damage(
+                f"no MCAP record at byte {pos}"
+                + (" (zero-filled)" if zeros else f" (opcode 0x{opcode:02x})")
+            )
+        if length > size:
+            raise _Damage(f"record of {length} bytes in a file of {size}")
+        body, stop = pos + 9, pos + 9 + length
+        if stop > size:
+            raise EOFError("the file ends inside a record")
+        if self.header is None:
+            if opcode != Opcode.HEADER:
+                raise SessionFileError(
+                    self.path,
+                    f"not a valid MCAP file: the first record is {_record_name(opcode)}, "
+                    "not a Header",
+                )
+            self.header = Header.read(_stream(data, body, stop))
+            return None, stop
+        if opcode == Opcode.CHUNK:
+            return _ChunkRecord.at(data, body, stop, pos), stop
+        if opcode == Opcode.MESSAGE:
+            if length < _MESSAGE_HEAD:
+                raise _Damage(f"message record of {length} bytes")
+            return _run(data, pos, length - _MESSAGE_HEAD, 1), stop
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
+            stream = _stream(data, body, stop)
+            if opcode == Opcode.METADATA:
+                return Metadata.read(stream), stop
+            return _PARSED[opcode].read(stream), stop
+        if opcode == Opcode.CHUNK_INDEX and self.only_topics is not None:
+            # a malformed index is no damage to the data: the filter is then not used
+            return _ChunkIndexed.at(data, body, stop), stop
+        if opcode == Opcode.STATISTICS:
+            with contextlib.suppress(*_DAMAGE):  # likewise: no statistics then
+                self.statistics = Statistics.read(_stream(data, body, stop))
+            return None, stop
+        if opcode == Opcode.FOOTER:
+            if data[stop : stop + len(MCAP_MAGIC)] != MCAP_MAGIC:
+                raise EOFError("the file ends inside its closing magic")
+            return None
+        return None, stop  # indexes, attachments, ...: not needed to read the session
 
     def _chunks_to_parse(
         self, chunks: list[_ChunkRecord], items: list[tuple[Any, int]]
@@ -351,6 +506,116 @@ class Scanner:
                 self.path,
                 f"not an MCAP file: it starts with {head[:8]!r} ({kind}), not the MCAP magic",
             )
+
+    # ----------------------------------------------------------------------------------------
+    # reading past damage
+
+    def _file_end(self, data: bytes) -> _End | None:
+        """The file's footer and summary (:class:`_End`), looked at once; None without an
+        intact footer and closing magic."""
+        if not self._end_read:
+            self._end, self._end_read = _file_end(data), True
+        return self._end
+
+    def _resume_after(self, data: bytes, pos: int) -> int | None:
+        """Where to read again after damage at ``pos``: the first record after it that the
+        summary indexes, or the summary or the footer, or the first whole chunk after it
+        (before those); None if nothing readable follows (the file is truncated there)."""
+        end = self._file_end(data)
+        known = end.offsets if end is not None else ()
+        k = bisect.bisect_right(known, pos)
+        indexed = known[k] if k < len(known) else len(data)
+        return _next_chunk(data, pos + 1, indexed) or (indexed if k < len(known) else None)
+
+    def _skipped(self, data: bytes, start: int, end: int, reason: str) -> DamagedRegion:
+        """The region from ``start`` to ``end`` that the reading skipped, with what the summary
+        says was in it."""
+        region = DamagedRegion(start, end, reason)
+        file_end = self._file_end(data)
+        if file_end is None:
+            return region
+        if start >= file_end.summary_start:  # the summary section: no data in it
+            return replace(region, messages=0)
+        summary = file_end.summary
+        if summary is None:
+            return region
+        inside = [i for i in summary.chunk_indexes if start <= i.chunk_start_offset < end]
+        names = tuple(i.name for i in summary.metadata_indexes if start <= i.offset < end)
+        region = replace(region, messages=0, metadata=names)
+        return _with_chunks(data, region, inside)
+
+    def _lost_chunk(
+        self, data: bytes, chunk: _ChunkRecord, end: int, damage: _Damage
+    ) -> DamagedRegion:
+        """The region of a chunk whose content is damaged, with the messages its message
+        indexes (the summary's, or the records that follow it) list."""
+        region = DamagedRegion(chunk.offset, end, _describe(damage))
+        file_end = self._file_end(data)
+        summary = file_end.summary if file_end is not None else None
+        if summary is not None:
+            inside = [i for i in summary.chunk_indexes if i.chunk_start_offset == chunk.offset]
+            if inside:
+                return _with_chunks(data, region, inside)
+        found = _indexed_messages(data, _following_indexes(data, end))
+        if found is None:
+            return region
+        count, first, last = found
+        return replace(region, messages=count, first_log_time_ns=first, last_log_time_ns=last)
+
+    def _add_damage(self, region: DamagedRegion, before: tuple[int, int] | None) -> bool:
+        """Add ``region`` to ``damaged`` (joined to the last one if they touch); its times, if
+        nothing in the file gives them, bounded by the messages read before it (``before``, their
+        first and last log times). True if it waits for the time of the messages after it."""
+        waits = False
+        if region.messages != 0 and region.first_log_time_ns is region.last_log_time_ns is None:
+            first = None if before is None else before[1]
+            region = replace(region, first_log_time_ns=first, times_exact=False)
+            waits = True
+        if self.damaged and self.damaged[-1].end == region.start:
+            region = _joined(self.damaged.pop(), region)
+        self.damaged.append(region)
+        return waits or not region.times_exact
+
+    def _with_unread_chunks(
+        self, data: bytes, items: list[tuple[Any, int]], chunks: list[_ChunkRecord]
+    ) -> list[tuple[Any, int]]:
+        """``items`` with a DamagedRegion for each chunk the summary indexes where no chunk
+        record was read (its opcode damaged into another's), outside the regions already
+        skipped, in place of the record read there instead. The summary's statistics count
+        more chunks than were read."""
+        end = self._file_end(data)
+        if end is None or end.summary is None:
+            return items
+        read = {chunk.offset for chunk in chunks}
+        skipped = [item for item, _ in items if isinstance(item, DamagedRegion)]
+        out = list(items)
+        for index in end.summary.chunk_indexes:
+            at = index.chunk_start_offset
+            if at in read or any(r.start <= at < r.end for r in skipped):
+                continue
+            region = DamagedRegion(
+                at,
+                at + index.chunk_length,
+                f"no chunk record at byte {at}, where the summary indexes one",
+                messages=0,
+            )
+            region = _with_chunks(data, region, [index])
+            k = bisect.bisect_right([stop for _, stop in out], at)  # the item from ``at`` on
+            if k < len(out) and out[k][1] == region.end:  # what was read in its place
+                out[k] = (region, region.end)
+            else:
+                out.insert(k, (region, region.end))
+        return out
+
+    def _definitions(self) -> Iterator[Schema | Channel]:
+        """The summary's Schema and Channel records, once, after damage: the chunk that held
+        a channel's record may be the one lost, and the later messages need it."""
+        end = self._end
+        if end is None or end.summary is None or end.defined:
+            return
+        end.defined = True
+        yield from end.summary.schemas.values()
+        yield from end.summary.channels.values()
 
 
 def _stream(data: bytes, start: int, stop: int) -> ReadDataStream:
@@ -440,14 +705,14 @@ _INDEX_ENTRY: Final = np.dtype({"names": ["channel"], "formats": ["<u2"], "items
 
 
 def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:
-    """The content of each chunk in order, or the damage that ends the reading. The zstd chunks
-    are decompressed all at once, on every core (zstandard's multi_decompress_to_buffer); if
-    one of them does not decompress, one at a time up to it."""
+    """The content of each chunk in order, or its damage (it does not decompress, or not to its
+    size and CRC). The zstd chunks are decompressed all at once, on every core (zstandard's
+    multi_decompress_to_buffer); if one of them does not decompress, one at a time."""
     zstd = [chunk for chunk in chunks if chunk.compression == "zstd"]
     together: Any = None
     # all at once only when each chunk's size agrees with the one its zstd frame carries: the
     # sizes are allocated before anything is decompressed, and a chunk header has no CRC (one
-    # damaged to claim 2**62 bytes was a MemoryError); else one at a time, up to the damage
+    # damaged to claim 2**62 bytes was a MemoryError); else one at a time
     if len(zstd) > 1 and all(_frame_size(chunk) == chunk.uncompressed_size for chunk in zstd):
         import zstandard
 
@@ -467,7 +732,6 @@ def _contents(chunks: list[_ChunkRecord]) -> Iterator[memoryview | _Damage]:
             yield chunk.check(content)
         except _Damage as damage:
             yield damage
-            return
 
 
 def _frame_size(chunk: _ChunkRecord) -> int:
@@ -478,6 +742,184 @@ def _frame_size(chunk: _ChunkRecord) -> int:
         return int(zstandard.frame_content_size(chunk.data))
     except zstandard.ZstdError:
         return -1
+
+
+@dataclass
+class _End:
+    """What the end of a file gives for reading past damage in it: where its summary starts
+    and its footer is, its summary when that is intact, and the offsets to resume at."""
+
+    summary_start: int  # the footer's offset when the file has no summary
+    footer: int
+    summary: Summary | None  # its CRC matches (or it has none) and it parses
+    offsets: list[int]  # sorted: the records the summary indexes, the summary, the footer
+    defined: bool = False  # its schemas and channels were given (Scanner._definitions)
+
+
+_FOOTER_RECORD: Final = 9 + 8 + 8 + 4  # opcode, length, summary start and offset start, CRC
+_SUMMARY_CRC_END: Final = 9 + 8 + 8  # the footer's bytes that its summary CRC covers
+
+
+def _file_end(data: bytes) -> _End | None:
+    """The footer before the closing magic, and the summary it points to (read with mcap's
+    reader, only when its CRC matches); None without an intact footer and closing magic."""
+    from mcap.reader import make_reader
+
+    footer_at = len(data) - len(MCAP_MAGIC) - _FOOTER_RECORD
+    if footer_at <= len(MCAP_MAGIC) or data[-len(MCAP_MAGIC) :] != MCAP_MAGIC:
+        return None
+    if _RECORD_HEAD.unpack_from(data, footer_at) != (Opcode.FOOTER, _FOOTER_RECORD - 9):
+        return None
+    footer = Footer.read(_stream(data, footer_at + 9, footer_at + _FOOTER_RECORD))
+    start = footer.summary_start or footer_at
+    if not len(MCAP_MAGIC) < start <= footer_at:
+        return None
+    summary: Summary | None = None
+    crc = footer.summary_crc
+    if footer.summary_start and (
+        not crc or zlib.crc32(data[start : footer_at + _SUMMARY_CRC_END]) == crc
+    ):
+        with contextlib.suppress(*_DAMAGE, MemoryError):
+            summary = make_reader(io.BytesIO(data)).get_summary()
+    offsets = {start, footer_at}
+    if summary is not None:
+        for index in summary.chunk_indexes:
+            offsets.add(index.chunk_start_offset)
+            offsets.update(index.message_index_offsets.values())
+        offsets.update(index.offset for index in summary.metadata_indexes)
+        offsets.update(index.offset for index in summary.attachment_indexes)
+    usable = sorted(offset for offset in offsets if len(MCAP_MAGIC) < offset <= footer_at)
+    return _End(start, footer_at, summary, usable)
+
+
+_CHUNK_OPCODE: Final = bytes([Opcode.CHUNK])
+_COMPRESSIONS: Final = frozenset(("", "zstd", "lz4"))
+_LARGEST_CHUNK: Final = 1 << 30  # a chunk found by resynchronising: no larger, decompressed
+
+
+def _next_chunk(data: bytes, start: int, stop: int) -> int | None:
+    """The offset of the first whole chunk record (:func:`_whole_chunk`) from ``start`` up to
+    ``stop``; None if there is none."""
+    pos = data.find(_CHUNK_OPCODE, start, stop)
+    while pos >= 0:
+        if _whole_chunk(data, pos):
+            return pos
+        pos = data.find(_CHUNK_OPCODE, pos + 1, stop)
+    return None
+
+
+def _whole_chunk(data: bytes, pos: int) -> bool:
+    """Whether a chunk record starts at ``pos``: the chunk opcode, a length that fits in the
+    file and that its header and data fill exactly, a known compression, and data that
+    decompresses to its size, with its CRC, into records."""
+    body = pos + 9
+    if body + _CHUNK_HEAD.size + 4 + 8 > len(data):
+        return False
+    _opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+    stop = body + length
+    if stop > len(data):
+        return False
+    start_time, end_time, uncompressed, _crc, name_length = _CHUNK_HEAD.unpack_from(data, body)
+    if name_length > 4 or start_time > end_time or uncompressed > _LARGEST_CHUNK:
+        return False
+    at = body + _CHUNK_HEAD.size + name_length
+    (compressed,) = struct.unpack_from("<Q", data, at)
+    if at + 8 + compressed != stop:
+        return False
+    try:
+        chunk = _ChunkRecord.at(data, body, stop, pos)
+        if chunk.compression not in _COMPRESSIONS:
+            return False
+        if chunk.compression == "zstd" and _frame_size(chunk) not in (-1, uncompressed):
+            return False
+        _chunk_records(chunk.check(chunk.decompress()), pos)
+    except _DAMAGE:
+        return False
+    return True
+
+
+def _with_chunks(data: bytes, region: DamagedRegion, lost: list[ChunkIndex]) -> DamagedRegion:
+    """``region`` with what the summary's indexes of the chunks ``lost`` in it say: their
+    log times (the chunk indexes'), and their messages (their message indexes': None if one is
+    missing or damaged)."""
+    if not lost:
+        return region
+    messages: int | None = region.messages or 0
+    for index in lost:
+        found = _indexed_messages(data, index.message_index_offsets.values())
+        messages = None if found is None or messages is None else messages + found[0]
+    return replace(
+        region,
+        messages=messages,
+        first_log_time_ns=min(index.message_start_time for index in lost),
+        last_log_time_ns=max(index.message_end_time for index in lost),
+        times_exact=True,
+    )
+
+
+def _joined(a: DamagedRegion, b: DamagedRegion) -> DamagedRegion:
+    """One region of two that touch (``a`` before ``b``)."""
+    firsts = [t for t in (a.first_log_time_ns, b.first_log_time_ns) if t is not None]
+    lasts = [t for t in (a.last_log_time_ns, b.last_log_time_ns) if t is not None]
+    return DamagedRegion(
+        a.start,
+        b.end,
+        f"{a.reason}; {b.reason}",
+        None if a.messages is None or b.messages is None else a.messages + b.messages,
+        min(firsts, default=None),
+        max(lasts, default=None),
+        a.times_exact and b.times_exact,
+        a.metadata + b.metadata,
+    )
+
+
+def _following_indexes(data: bytes, pos: int) -> list[int]:
+    """The offsets of the message index records from ``pos`` on (those of the chunk before
+    ``pos``, as writers put them)."""
+    out = []
+    while pos + 9 <= len(data):
+        opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+        if opcode != Opcode.MESSAGE_INDEX:
+            break
+        out.append(pos)
+        pos += 9 + length
+    return out
+
+
+def _indexed_messages(
+    data: bytes, offsets: Iterable[int]
+) -> tuple[int, int | None, int | None] | None:
+    """(how many, first and last log time) of the messages that the message index records at
+    ``offsets`` list; None if there are none or one of them is not a whole message index."""
+    count, first, last = 0, None, None
+    offsets = list(offsets)
+    if not offsets:
+        return None
+    try:
+        for offset in offsets:
+            opcode, length = _RECORD_HEAD.unpack_from(data, offset)
+            stop = offset + 9 + length
+            if opcode != Opcode.MESSAGE_INDEX or stop > len(data):
+                return None
+            times = [time for time, _ in MessageIndex.read(_stream(data, offset + 9, stop)).records]
+            if times:
+                count += len(times)
+                first = min(times) if first is None else min(first, *times)
+                last = max(times) if last is None else max(last, *times)
+    except _DAMAGE:
+        return None
+    return count, first, last
+
+
+def _span(records: list[Any]) -> tuple[int, int] | None:
+    """(first, last) log time of the messages among ``records``; None if there are none."""
+    lows, highs = [], []
+    for record in records:
+        if type(record) is MessageRun:
+            times = record.records["log_time"]
+            lows.append(int(times.min()))
+            highs.append(int(times.max()))
+    return (min(lows), max(highs)) if lows else None
 
 
 def _record_name(opcode: int) -> str:

@@ -109,6 +109,8 @@ def _number(values: Mapping[str, str], name: str) -> float:
     if not text:
         raise FormError(name, f"{label}: enter a number{units}")
     try:
+        if "_" in text:  # Python's digit grouping ("1_0" is 10): a slip, not a number typed
+            raise ValueError
         value = float(text)
     except ValueError:
         raise FormError(name, f"{label}: {text!r} is not a number{units}") from None

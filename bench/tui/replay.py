@@ -59,12 +59,14 @@ class ReplayData:
         return float(self.telemetry.t_s[-1]) if len(self.telemetry) else 0.0
 
     def describe(self) -> str:
-        if not self.truncated:
-            state = "complete"
-        elif self.recording_now:
+        if self.recording_now and self.truncated:
             state = "being recorded now (read up to its last whole chunk)"
+        elif self.damage:  # cut short, or a damaged stretch skipped (the rest read)
+            state = f"damaged: {self.damage}"
+        elif self.truncated:
+            state = "cut short (read up to there)"
         else:
-            state = f"cut short ({self.damage or 'damaged'}; read up to there)"
+            state = "complete"
         # the path is in the field above: what the file holds first, so that a narrow
         # screen's two lines show it
         return (

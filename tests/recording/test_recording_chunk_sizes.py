@@ -1,5 +1,5 @@
 """A chunk header is not covered by the chunk's CRC: one damaged to claim an absurd
-uncompressed size ends the reading there like any damage. Regression found by
+uncompressed size is skipped like any damaged chunk. Regression found by
 fuzz/fuzz_session.py (inputs in fuzz/regressions/session): the sizes went to zstandard's
 multi_decompress_to_buffer, which allocated them first, and ``read_session`` was a MemoryError."""
 
@@ -19,7 +19,7 @@ CHUNK_SIZE_FIELD = 9 + 16  # record opcode and length, message start and end tim
 
 @pytest.mark.parametrize("claimed", [2**62, 2**64 - 1, 2**40])
 @pytest.mark.parametrize("which", [0, 2])
-def test_a_chunk_claiming_an_absurd_size_ends_the_reading_there(
+def test_a_chunk_claiming_an_absurd_size_is_skipped(
     tmp_path: Path, standard_session: Written, claimed: int, which: int
 ) -> None:
     data = bytearray(standard_session.path.read_bytes())
@@ -31,9 +31,12 @@ def test_a_chunk_claiming_an_absurd_size_ends_the_reading_there(
     path = tmp_path / "sized.mcap"
     path.write_bytes(bytes(data))
     session = read_session(path)
-    assert session.truncated and session.damage_offset == chunks[which].chunk_start_offset
+    assert not session.truncated and session.damage_offset == chunks[which].chunk_start_offset
+    assert [region.start for region in session.damaged] == [chunks[which].chunk_start_offset]
     assert "chunk" in (session.damage or "")
     complete = read_session(standard_session.path).telemetry_frames()
-    got = session.telemetry_frames() if which else []
-    assert len(got) < len(complete) and got == complete[: len(got)]
-    assert session_info(path)["truncated"]
+    got = session.telemetry_frames()
+    assert 0 < len(got) < len(complete) and got[-1] == complete[-1]
+    assert all(frame in complete for frame in got)
+    info = session_info(path)
+    assert not info["truncated"] and not info["complete"]

@@ -53,7 +53,9 @@ def test_missing_file_and_directory_are_session_file_errors(tmp_path: Path) -> N
         read_session(tmp_path)
 
 
-def test_a_damaged_chunk_stops_the_reading_there(tmp_path: Path, standard_session: Written) -> None:
+def test_a_damaged_chunk_is_skipped_and_named(tmp_path: Path, standard_session: Written) -> None:
+    """The chunks after a damaged one are read (tests/recording/test_recording_damaged_chunks.py
+    has the details); the file is damaged, not truncated."""
     data = bytearray(standard_session.path.read_bytes())
     with open(standard_session.path, "rb") as stream:
         chunks = make_reader(stream).get_summary().chunk_indexes
@@ -63,14 +65,16 @@ def test_a_damaged_chunk_stops_the_reading_there(tmp_path: Path, standard_sessio
     path = tmp_path / "flipped.mcap"
     path.write_bytes(bytes(data))
     session = read_session(path)
-    assert session.truncated and session.damage_offset == third.chunk_start_offset
-    assert "chunk" in session.damage
+    assert not session.truncated and not session.complete
+    assert session.damage_offset == third.chunk_start_offset
+    assert "chunk" in session.damage and f"at byte {third.chunk_start_offset}" in session.damage
     complete = read_session(standard_session.path).telemetry_frames()
     got = session.telemetry_frames()
-    assert 0 < len(got) < len(complete) and got == complete[: len(got)]
+    assert 0 < len(got) < len(complete) and got[-1] == complete[-1]
+    assert all(frame in complete for frame in got)
     assert session.metadata["session"]["campaign"] == "test"
     info = session_info(path)
-    assert info["truncated"] and info["damage"] == session.damage
+    assert not info["truncated"] and info["damage"] == session.damage
 
 
 def test_a_zero_filled_region_is_damage_at_its_first_byte(

@@ -113,7 +113,7 @@ def test_recover_writes_a_complete_indexed_file(killed_recording: tuple[Path, in
     assert recovered.metadata["session"] == session.metadata["session"]
     with pytest.raises(FileExistsError):
         recover_session(path)
-    with pytest.raises(ValueError, match="over its source"):
+    with pytest.raises(ValueError, match="is the session being recovered"):
         recover_session(path, path)
 
 

@@ -128,7 +128,7 @@ def test_a_damaged_chunk_is_found_by_the_tally_route(
     standard_session: Written, tmp_path: Path
 ) -> None:
     """Every chunk's CRC is still checked: a flipped byte inside the data makes the session
-    truncated there, as a full read says."""
+    damaged there, as a full read says."""
     damaged = tmp_path / "damaged.mcap"
     shutil.copy(standard_session.path, damaged)
     with open(damaged, "rb") as stream:
@@ -139,5 +139,7 @@ def test_a_damaged_chunk_is_found_by_the_tally_route(
     data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
     damaged.write_bytes(bytes(data))
     info = session_info(damaged)
-    assert info["truncated"] and str(chunk.chunk_start_offset) in info["damage"]
+    assert not info["complete"] and not info["truncated"]
+    assert str(chunk.chunk_start_offset) in info["damage"]
+    assert [region["start_byte"] for region in info["damaged"]] == [chunk.chunk_start_offset]
     assert info == session_info(damaged, from_summary=False)

@@ -7,6 +7,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,6 +90,7 @@ def test_invalid_entries_name_the_field_and_why(changes, field, message):
         ("cycles", "0", "cycles: must be >= 1, got 0"),
         ("cycles", "", "cycles: enter a whole number"),  # as an empty number field says
         ("amplitude", "1e", "amplitude: '1e' is not a number (deg)"),
+        ("amplitude", "1_0", "amplitude: '1_0' is not a number (deg)"),  # not 10
         ("freq", "-1", "frequency: must be > 0 Hz, got -1"),
         ("hold", "", "hold: enter a number (s)"),
     ],
@@ -322,3 +324,18 @@ def test_a_failed_test_is_said_with_the_checks_that_failed_and_their_values():
     assert verdict_of(failed) == (
         "FAIL: no late setpoint (946); pid rms error < 1 (undefined) and 1 more"
     )
+
+
+def test_a_replayed_file_with_a_damaged_stretch_skipped_is_not_called_complete():
+    from bench.tui.replay import ReplayData
+
+    class NoTelemetry:
+        t_s = np.zeros(0)
+
+        def __len__(self) -> int:
+            return 0
+
+    skipped = "7760 bytes at byte 21678 skipped (chunk at byte 21678: CRC mismatch)"
+    data = ReplayData(Path("s.mcap"), NoTelemetry(), damage=skipped)  # type: ignore[arg-type]
+    assert f"damaged: {skipped}" in data.describe()
+    assert "complete" in ReplayData(Path("s.mcap"), NoTelemetry()).describe()  # type: ignore[arg-type]
