@@ -159,6 +159,7 @@ class BenchApp(RunsMixin, App[int]):
         self.trace: TraceBuffer | None = None
         self.estop_pending = False  # E-STOP sent, not yet seen latched in the engine's status
         self.engine_lost = ""  # what the loss of the link engine means, once it is lost
+        self.hung_up = False  # the terminal closed (SIGHUP): the exit code says so
         self.open_error = ""  # why the session did not open
         self.running: Any = None  # a TestRequest, SweepRequest or CampaignRequest
         self.campaign: Campaign | None = None  # the campaign file loaded
@@ -318,6 +319,9 @@ class BenchApp(RunsMixin, App[int]):
         self.post_message(SessionClosed(self.close_session()))
 
     def on_session_closed(self, message: SessionClosed) -> None:
+        if self.hung_up:  # closed as Ctrl+Q closes it; the exit code of a hang-up
+            self.exit(0, 128 + signal.SIGHUP)
+            return
         if self.engine_lost:  # the session ended badly: not a clean exit, whatever closing said
             error = message.error or self.engine_lost
             self.exit(0, int(ExitCode.LINK), Text(error, "red"))
@@ -683,6 +687,13 @@ class BenchApp(RunsMixin, App[int]):
         is running is stopped and kept in results.json as stopped, the fin brought to rest and
         disarmed, the recording completed; without it the process died with the test unsaid."""
         self.view.log_event(f"{signal.Signals(signum).name}: closing the session", "yellow")
+        driver = getattr(self, "_driver", None)
+        if signum == signal.SIGHUP and driver is not None:
+            # the terminal is gone: nothing more is drawn (a redraw blocked on its dead output
+            # had kept the process alive, spinning, after the session had closed)
+            setattr(driver, "write", lambda data: None)  # noqa: B010 (an instance's method)
+            setattr(driver, "flush", lambda: None)  # noqa: B010
+            self.hung_up = True
         self.call_later(self.action_quit)
 
     async def action_quit(self) -> None:

@@ -402,7 +402,8 @@ def test_the_terminal_closing_mid_test_ends_as_quit_does_keeping_the_test(tmp_pa
         os.kill(os.getpid(), signal.SIGHUP)  # the app's handler, on its loop, takes it
         await wait_until(pilot, lambda: app.return_code is not None, "the exit", 60)
 
-    run_app(tmp_path, scenario)
+    app = run_app(tmp_path, scenario)
+    assert app.return_code == 128 + signal.SIGHUP
     (test,) = json.loads((tmp_path / "results.json").read_text())["tests"]
-    assert test["passed"] is False and "the session was closed" in test["error"]
+    assert test["passed"] is False and "stopped by the operator" in test["error"]
     assert read_session(tmp_path / "session.mcap").complete
