@@ -102,6 +102,12 @@ _CONFIG_FIELDS = {
 # ---------------------------------------------------------------------------- field checks
 
 
+def _shown(text: str, most: int = 40) -> str:
+    """A typed value for a message: quoted, and cut if long (a paste of 20 000 characters
+    went whole into the log)."""
+    return repr(text) if len(text) <= most else repr(text[: most - 3] + "...")
+
+
 def _number(values: Mapping[str, str], name: str) -> float:
     label, unit = FIELD_LABELS[name]
     text = values.get(name, "").strip()
@@ -113,9 +119,9 @@ def _number(values: Mapping[str, str], name: str) -> float:
             raise ValueError
         value = float(text)
     except ValueError:
-        raise FormError(name, f"{label}: {text!r} is not a number{units}") from None
+        raise FormError(name, f"{label}: {_shown(text)} is not a number{units}") from None
     if not math.isfinite(value):
-        raise FormError(name, f"{label}: must be finite, got {text!r}")
+        raise FormError(name, f"{label}: must be finite, got {_shown(text)}")
     if name in POSITIVE_FIELDS and not value > 0:
         raise FormError(name, f"{label}: must be > 0 {unit}, got {value:g}")
     return value
@@ -129,7 +135,7 @@ def _whole(values: Mapping[str, str], name: str) -> int:
     try:
         number = int(text)
     except ValueError:
-        raise FormError(name, f"{label}: {text!r} is not a whole number") from None
+        raise FormError(name, f"{label}: {_shown(text)} is not a whole number") from None
     minimum = WHOLE_FIELDS[name]
     if number < minimum:
         raise FormError(name, f"{label}: must be >= {minimum}, got {number}")
@@ -247,9 +253,10 @@ def parse_request(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_
     if kind != "csv":
         amplitude = _number(values, "amplitude")
         if abs(amplitude) > fin_limit_deg + 1e-9:
+            typed = values.get("amplitude", "").strip()  # as typed: 10.0000001 is not "10"
             raise FormError(
                 "amplitude",
-                f"amplitude {amplitude:g} deg is beyond the fin limit +-{fin_limit_deg:g} deg",
+                f"amplitude {typed} deg is beyond the fin limit +-{fin_limit_deg:g} deg",
             )
         if amplitude < 0 and kind != "step":
             raise FormError(

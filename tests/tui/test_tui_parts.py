@@ -61,6 +61,8 @@ def test_a_valid_form_gives_the_test_the_cli_would_run():
     ("changes", "field", "message"),
     [
         ({"amplitude": "10.5"}, "amplitude", "10.5 deg is beyond the fin limit +-10 deg"),
+        ({"amplitude": "10.0000001"}, "amplitude", "amplitude 10.0000001 deg is beyond"),
+        ({"amplitude": "9" * 20_000 + "x"}, "amplitude", "'" + "9" * 37 + "...' is not a"),
         ({"amplitude": "-12", "waveform": "step", "hold": "1"}, "amplitude", "beyond"),
         ({"amplitude": "abc"}, "amplitude", "'abc' is not a number"),
         ({"amplitude": ""}, "amplitude", "enter a number"),
