@@ -36,6 +36,7 @@ import numpy as np
 
 from bench.csvtext import HexColumn, write_csv
 from bench.errors import UsageError
+from bench.inputs import output_refusal
 from bench.sessionfile.format import TOPICS
 from bench.sessionfile.reader import Session, read_session
 
@@ -308,7 +309,16 @@ def export_session(
         targets.append(out / "metadata.json")
     else:
         targets = [out]
-    _check_targets(Path(path), targets, overwrite=overwrite)
+    for target in targets:
+        refusal = output_refusal(
+            target,
+            Path(path),
+            overwrite=overwrite,
+            what="the session being exported",
+            option="--out",
+        )
+        if refusal is not None:
+            raise ExportError(refusal, target)
     if session.damage and on_damage is not None:
         on_damage(session.damage)
     if fmt in CAN_TRACE_FORMATS:
@@ -321,26 +331,6 @@ def export_session(
         return [_write_mat(session, session_tables(session), out)]
     except OSError as error:
         raise ExportError(f"cannot write {out}: {error.strerror or error}", out) from error
-
-
-def _check_targets(source: Path, targets: list[Path], *, overwrite: bool) -> None:
-    """ExportError for a target that is the source session (through a link too), or, unless
-    ``overwrite``, one that exists."""
-    for target in targets:
-        if not os.path.lexists(target):
-            continue
-        try:
-            same = os.path.samefile(target, source)
-        except OSError:  # a dangling link, or a target not readable: not the source
-            same = False
-        if same:
-            raise ExportError(
-                f"{target} is the session being exported: choose another --out", target
-            )
-        if not overwrite:
-            raise ExportError(
-                f"{target} exists: choose another --out, or give --force to replace it", target
-            )
 
 
 def _write_csv(session: Session, out: Path) -> list[Path]:

@@ -7,11 +7,18 @@ above real files: a campaign written by hand is a few kB; an hour of 2 kHz setpo
 (the longest test, ``bench.setpoints.MAX_DURATION_S``) is about 80 MB; the paper's campaign
 writes a results.json of about 1 MB. Session files are not read this way (they are as long as
 the recording).
+
+An input is never written over: :func:`output_refusal` says why a command's output may not be
+written (it is the command's input, through a link too, or it exists and ``--force`` was not
+given). The emulator's commands keep the same rule (``sim_obc.outputs``: bench and sim_obc
+share no code but the protocol).
 """
 
 from __future__ import annotations
 
+import errno
 import os
+from pathlib import Path
 from typing import Final
 
 __all__ = [
@@ -19,6 +26,7 @@ __all__ = [
     "MAX_PROFILE_BYTES",
     "MAX_RESULTS_BYTES",
     "InputTooLarge",
+    "output_refusal",
     "read_capped",
     "too_large",
 ]
@@ -56,3 +64,24 @@ def read_capped(path: str | os.PathLike[str], max_bytes: int, what: str) -> byte
     if len(data) > max_bytes:
         raise InputTooLarge(f"more than the {max_bytes / 1e6:g} MB a {what} may be")
     return data
+
+
+def output_refusal(
+    target: Path, source: Path, *, overwrite: bool, what: str, option: str
+) -> str | None:
+    """Why ``target`` may not be written, or None: it is ``source`` (through a link too:
+    ``what`` names it, e.g. "the session being exported"), it cannot be looked at (a link
+    loop), or it exists and not ``overwrite``. ``option`` is the command's option for it."""
+    if not os.path.lexists(target):
+        return None
+    try:
+        same = os.path.samefile(target, source)
+    except OSError as error:
+        if error.errno != errno.ENOENT:  # a dangling link is not the source; a loop is no file
+            return f"{target}: cannot write there: {error.strerror or error}"
+        same = False
+    if same:
+        return f"{target} is {what}: choose another {option}"
+    if not overwrite:
+        return f"{target} exists: choose another {option}, or give --force to replace it"
+    return None

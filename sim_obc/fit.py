@@ -133,19 +133,20 @@ def read_export(directory: Path) -> dict[str, np.ndarray]:
             index = [header.index(c) for c in COLUMNS]
             for line, row in enumerate(reader, start=2):
                 try:
-                    values = [float(row[i]) for i in index]
+                    rows.append([float(row[i]) for i in index])
                 except (ValueError, IndexError):
                     raise FitError(f"{path}:{line}: not a row of numbers: {row[:4]!r}...") from None
-                if not all(math.isfinite(v) for v in values):
-                    bad = [c for c, v in zip(COLUMNS, values, strict=True) if not math.isfinite(v)]
-                    raise FitError(f"{path}:{line}: {', '.join(bad)} not a finite number")
-                rows.append(values)
     except UnicodeDecodeError as error:
         raise FitError(
             f"{path}: not a text file (after line {line}: {error.reason}); is it a `bench "
             "export --format csv` telemetry table?"
         ) from None
     data = np.asarray(rows, dtype=np.float64).reshape(-1, len(COLUMNS))
+    finite = np.isfinite(data)
+    if not finite.all():  # "nan" and "inf" parse as numbers: the first row holding one
+        row = int(np.flatnonzero(~finite.all(axis=1))[0])
+        bad = [c for c, ok in zip(COLUMNS, finite[row], strict=True) if not ok]
+        raise FitError(f"{path}:{row + 2}: {', '.join(bad)} not a finite number")
     return {name: data[:, i] for i, name in enumerate(COLUMNS)}
 
 

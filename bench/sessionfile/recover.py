@@ -13,6 +13,7 @@ from mcap.records import Channel, Header, Metadata, Schema
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from bench.errors import UsageError
+from bench.inputs import output_refusal
 from bench.sessionfile.metadata import metadata_strings
 from bench.sessionfile.scan import DamagedRegion, MessageRun, Scanner, orphaned
 
@@ -59,18 +60,11 @@ def recover_session(
     source = Path(path)
     output = Path(out_path) if out_path is not None else source.with_suffix(".recovered.mcap")
     scanner = Scanner(source)  # first: an unreadable source (a symlink loop too) is named
-    try:
-        same = output.resolve() == source.resolve() or (
-            output.exists() and source.exists() and os.path.samefile(output, source)
-        )
-    except (OSError, RuntimeError) as error:  # RuntimeError: pathlib's symlink loop
-        raise UsageError(f"{output}: cannot write the recovered session there: {error}") from None
-    if same:
-        raise ValueError(f"{output} is the session being recovered: choose another --output")
-    if output.exists() and not overwrite:
-        raise FileExistsError(
-            f"{output} exists: choose another --output, or give --force to replace it"
-        )
+    refusal = output_refusal(
+        output, source, overwrite=overwrite, what="the session being recovered", option="--output"
+    )
+    if refusal is not None:
+        raise UsageError(refusal)
     temp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
     counts: dict[str, int] = {}
     first: int | None = None

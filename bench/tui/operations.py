@@ -570,21 +570,27 @@ def _outcome(
     return TestOutcome(status, name, verdict_of(entry), entry, book.results_path)
 
 
-def verdict_of(entry: TestResult, shown: int = 2) -> str:
-    """ "pass", or "FAIL: " and the first ``shown`` failed checks with their worst values (a
-    bare FAIL sent the operator to results.json to learn that 946 setpoints were late)."""
+def verdict_of(entry: TestResult) -> str:
+    """ "pass", or "FAIL: " and the checks that failed (a bare FAIL sent the operator to
+    results.json to learn that 946 setpoints were late)."""
     if entry.passed:
         return "pass"
+    failed = failed_checks(entry)
+    return f"FAIL: {failed}" if failed else "FAIL"
+
+
+def failed_checks(entry: TestResult, shown: int = 2) -> str:
+    """The first ``shown`` failed checks of ``entry`` with their worst values (and notes),
+    and how many more; "" if none failed."""
     failed = [check for check in entry.limits if not check.passed]
-    if not failed:
-        return "FAIL"
     parts = []
     for check in failed[:shown]:
         value = "undefined" if check.value is None else f"{check.value:.4g}"
+        note = f"; {check.note}" if check.note else ""
         who = f"{check.controller} " if check.controller else ""
-        parts.append(f"{who}{check.limit} ({value})")
+        parts.append(f"{who}{check.limit} ({value}{note})")
     more = f" and {len(failed) - shown} more" if len(failed) > shown else ""
-    return "FAIL: " + "; ".join(parts) + more
+    return "; ".join(parts) + more
 
 
 def run_request(
@@ -646,14 +652,7 @@ class CampaignOutcome:
         if not failed:
             return ""
         first = failed[0]
-        what = first.error or next(
-            (
-                f"{c.limit}" + (f" ({c.note})" if c.note else "")
-                for c in first.limits
-                if not c.passed
-            ),
-            "failed",
-        )
+        what = first.error or failed_checks(first, shown=1) or "failed"
         name = first.name + (f" {first.controller}" if first.controller else "")
         return f"{len(failed)} of {len(self.entries)} failed; first {name}: {what}"
 

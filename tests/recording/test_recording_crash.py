@@ -15,7 +15,7 @@ from conftest import Written
 from mcap.reader import make_reader
 
 import protocol as p
-from bench.errors import SessionFileError
+from bench.errors import SessionFileError, UsageError
 from bench.sessionfile.reader import read_session
 from bench.sessionfile.recover import recover_session
 
@@ -111,9 +111,9 @@ def test_recover_writes_a_complete_indexed_file(killed_recording: tuple[Path, in
     assert recovered.raw("rx") == session.raw("rx") and recovered.raw("tx") == session.raw("tx")
     assert recovered.metadata["recovery"]["source_complete"] == "false"
     assert recovered.metadata["session"] == session.metadata["session"]
-    with pytest.raises(FileExistsError):
+    with pytest.raises(UsageError, match=r"recovered\.mcap exists: choose another --output"):
         recover_session(path)
-    with pytest.raises(ValueError, match="is the session being recovered"):
+    with pytest.raises(UsageError, match="is the session being recovered"):
         recover_session(path, path)
 
 
