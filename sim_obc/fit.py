@@ -144,9 +144,9 @@ def read_export(directory: Path) -> dict[str, np.ndarray]:
     data = np.asarray(rows, dtype=np.float64).reshape(-1, len(COLUMNS))
     finite = np.isfinite(data)
     if not finite.all():  # "nan" and "inf" parse as numbers: the first row holding one
-        row = int(np.flatnonzero(~finite.all(axis=1))[0])
-        bad = [c for c, ok in zip(COLUMNS, finite[row], strict=True) if not ok]
-        raise FitError(f"{path}:{row + 2}: {', '.join(bad)} not a finite number")
+        first = int(np.flatnonzero(~finite.all(axis=1))[0])
+        bad = [c for c, ok in zip(COLUMNS, finite[first], strict=True) if not ok]
+        raise FitError(f"{path}:{first + 2}: {', '.join(bad)} not a finite number")
     return {name: data[:, i] for i, name in enumerate(COLUMNS)}
 
 
