@@ -319,9 +319,10 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("stepped", "chirp", "multisine"),
         default="stepped",
         help="stepped: one sine per frequency (the paper's, default); chirp (periodic, "
-        "logarithmic) or multisine (Schroeder phases): one broadband record, H1 = Sxy/Sxx "
-        "with the coherence of every line (--cycles and --settle-cycles are the stepped "
-        "sine's)",
+        "logarithmic) or multisine (Schroeder phases, the chirp's spectrum, --amplitude-deg "
+        "its level: the sine of the same mean square, the peak about 1.4 times it): one "
+        "broadband record, H1 = Sxy/Sxx with the coherence of every line (--cycles and "
+        "--settle-cycles are the stepped sine's)",
     )
     for test_parser in (*tests, sweep):
         _add_junit_option(test_parser)

@@ -64,10 +64,11 @@ BROADBAND_SEGMENTS = 2
 BROADBAND_SMOOTHING_BINS = 2
 #: The longest period a broadband sweep may need (its frequencies' common spacing), s.
 MAX_BROADBAND_PERIOD_S = 100.0
-#: The periodic chirp's band around the sweep's: from CHIRP_LOW_FRAC of the lowest frequency
-#: to at least CHIRP_HIGH_FRAC of the highest (so the smoothing has excitation at the edges).
-CHIRP_LOW_FRAC = 0.75
-CHIRP_HIGH_FRAC = 1.2
+#: The broadband excitation's band around the sweep's: from BAND_LOW_FRAC of the lowest
+#: frequency to at least BAND_HIGH_FRAC of the highest (so the smoothing has excitation at the
+#: edges: with none beyond the last line, its sum is one-sided there, and biased).
+BAND_LOW_FRAC = 0.75
+BAND_HIGH_FRAC = 1.2
 
 
 def analyse_square(run: WaveformRun, settings: AnalysisSettings) -> dict[str, SquareResult]:
@@ -278,27 +279,59 @@ def broadband_waveform(
     settle_s: float = BROADBAND_SETTLE_S,
     segments: int = BROADBAND_SEGMENTS,
 ) -> tuple[Waveform, float]:
-    """The excitation of a broadband sweep and its period: a periodic log chirp over the band
-    (CHIRP_LOW_FRAC, CHIRP_HIGH_FRAC) or a Schroeder multisine with a line at every frequency;
-    checked against the fin and setpoint-rate limits like every sweep."""
+    """The excitation of a broadband sweep and its period, over the band (BAND_LOW_FRAC,
+    BAND_HIGH_FRAC) around ``freqs_hz``, checked against the fin and setpoint-rate limits like
+    every sweep:
+
+    * chirp: a periodic logarithmic chirp of amplitude ``amplitude_deg``;
+    * multisine: a Schroeder multisine with the chirp's spectrum, a line at every multiple of
+      ``1 / period`` in the band (``freqs_hz`` among them), amplitudes in proportion to
+      ``f ** -0.5``, falling through the lines, at the level of a sine of ``amplitude_deg``
+      (the same mean square: its peak is about 1.4 times that).
+
+    Why the level and the shape: a Schroeder multisine is a sweep in disguise whose envelope is
+    its sine level, and the fin's Coulomb friction makes the response depend on the amplitude
+    of the motion, not on that of each line. Equal lines at the sweep's frequencies only, with
+    a peak of ``amplitude_deg`` (each line 0.73 deg at 5 deg), put the PID 0.38 dB / 3.2 deg
+    off the stepped sine at 5 deg: the other lines' dither hid the friction at 0.2 Hz and made
+    it a damping above 0.7 Hz. This design: 0.13 dB / 1.94 deg (at 0.2 Hz). Rising through
+    the lines it is 2.1 deg there: its lowest lines then follow its fastest.
+    """
     if method not in ("chirp", "multisine"):
         raise UsageError(f"method: {method!r} is not a broadband method (chirp, multisine)")
     freqs = sorted(float(f) for f in freqs_hz)
     period = broadband_period_s(freqs)
     duration = settle_s + 0.5 * (segments + 1) * period
     waveform: Waveform
+    what = f"the {method} of the sweep"
     if method == "chirp":
         waveform = PeriodicChirp.spanning(
             amplitude_deg,
-            CHIRP_LOW_FRAC * freqs[0],
-            CHIRP_HIGH_FRAC * freqs[-1],
+            BAND_LOW_FRAC * freqs[0],
+            BAND_HIGH_FRAC * freqs[-1],
             period,
             duration,
             offset_deg,
         )
     else:
-        waveform = Multisine(amplitude_deg, tuple(freqs), period, duration, offset_deg)
-    _check_sweep_limits(waveform, f"the {method} of the sweep")
+        first = max(1, math.floor(BAND_LOW_FRAC * freqs[0] * period + 1e-9))
+        last = math.ceil(BAND_HIGH_FRAC * freqs[-1] * period - 1e-9)
+        waveform = Multisine.at_sine_level(
+            amplitude_deg,
+            [k / period for k in range(first, last + 1)],
+            period,
+            duration,
+            offset_deg,
+            spectrum="logarithmic",
+            sweep="falling",
+        )
+        if amplitude_deg > 0.0:
+            crest = waveform.amplitude_deg / amplitude_deg
+            what += (
+                f", at the level of a {amplitude_deg:g} deg sine (its peak is {crest:.3g} times "
+                "that)"
+            )
+    _check_sweep_limits(waveform, what)
     return waveform, period
 
 

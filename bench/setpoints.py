@@ -624,20 +624,34 @@ def _chirp_f1_hz(f0_hz: float, f_high_hz: float, period_s: float) -> float:
 
 @dataclass(frozen=True)
 class Multisine(Waveform):
-    """Sum of equal-amplitude sines at ``freqs_hz`` (each a whole multiple of ``1 / period_s``)
-    with Schroeder phases ``-pi k (k - 1) / N`` (line ``k`` of ``N`` by increasing frequency:
-    a low crest factor), repeated for ``duration_s``; ``offset_deg`` added. The time origin is
-    moved to a rising zero crossing of the sum, so the stream begins at the offset without a
-    jump. ``amplitude_deg`` is the peak: the sum is scaled so that a bound on its peak
-    (the largest of ``MULTISINE_GRID_PER_LINE_PERIOD`` samples per period of the highest line,
-    widened by the Bernstein bound on what lies between samples: under 0.01 %) equals it.
-    ``line_amplitude_deg`` is each line's amplitude, ``max_rate_deg_s()`` a bound of the same
-    kind on the slope."""
+    """Sum of sines at ``freqs_hz`` (each a whole multiple of ``1 / period_s``) with Schroeder
+    phases, repeated for ``duration_s``; ``offset_deg`` added.
+
+    * ``spectrum``: ``"flat"``, every line the same amplitude; ``"logarithmic"``, amplitudes in
+      proportion to ``f ** -0.5``: the same power per octave, the line spectrum of a
+      logarithmic chirp.
+    * Phases: Schroeder's for a given power spectrum (Schroeder 1970, IEEE Trans. Inf. Theory
+      16(1)), ``phi_k = -2 pi sum_{l<k} (k - l) p_l`` for line ``k`` by increasing frequency,
+      ``p_l`` the lines' shares of the power (``-pi k (k - 1) / N`` for a flat spectrum). The
+      sum is then close to a sweep through the lines that dwells on each for ``p_k`` of the
+      period, with a nearly constant envelope: a low crest factor. ``sweep``: ``"rising"``
+      sweeps up through the lines in each period, ``"falling"`` down (the phases negated: the
+      same signal reversed in time and sign).
+    * The time origin is moved to a rising zero crossing of the sum, so the stream begins at
+      the offset without a jump.
+    * ``amplitude_deg`` is the peak: the sum is scaled so that a bound on its peak (the largest
+      of ``MULTISINE_GRID_PER_LINE_PERIOD`` samples per period of the highest line, widened by
+      the Bernstein bound on what lies between samples: under 0.01 %) equals it.
+      ``line_amplitudes_deg`` are the lines' amplitudes, ``sine_level_deg`` the amplitude of the
+      sine with the same mean square, ``max_rate_deg_s()`` a bound of the same kind on the
+      slope. :meth:`at_sine_level` builds one by its sine level instead of its peak.
+    """
 
     kind: ClassVar[str] = "multisine"
     # derived in __post_init__, per instance (not fields: to_dict() and parse_waveform() see
     # only the parameters); ClassVar only keeps them out of the dataclass's fields
     _harmonics: ClassVar[FloatArray]
+    _weights: ClassVar[FloatArray]
     _phases: ClassVar[FloatArray]
     _shift: ClassVar[float]
     _scale: ClassVar[float]
@@ -647,6 +661,8 @@ class Multisine(Waveform):
     period_s: float
     duration_s: float
     offset_deg: float = 0.0
+    spectrum: Literal["flat", "logarithmic"] = "flat"
+    sweep: Literal["rising", "falling"] = "rising"
 
     def __post_init__(self) -> None:
         k = self.kind
@@ -654,6 +670,12 @@ class Multisine(Waveform):
         _set(self, "period_s", _positive(k, "period_s", self.period_s, "s"))
         _set(self, "duration_s", _positive(k, "duration_s", self.duration_s, "s"))
         _set(self, "offset_deg", _number(k, "offset_deg", self.offset_deg, "deg"))
+        if self.spectrum not in ("flat", "logarithmic"):
+            raise UsageError(
+                f"{k}: spectrum must be 'flat' or 'logarithmic', got {self.spectrum!r}"
+            )
+        if self.sweep not in ("rising", "falling"):
+            raise UsageError(f"{k}: sweep must be 'rising' or 'falling', got {self.sweep!r}")
         lines = self.freqs_hz
         if isinstance(lines, str | bytes) or not isinstance(lines, Iterable):
             raise UsageError(
@@ -676,10 +698,16 @@ class Multisine(Waveform):
         if len(set(harmonics)) != len(harmonics):
             raise UsageError(f"{k}: freqs_hz names a line twice: {list(freqs)!r}")
         _set(self, "freqs_hz", freqs)
-        n = len(harmonics)
-        index = np.arange(1, n + 1)
-        phases = -math.pi * index * (index - 1) / n
-        _set(self, "_harmonics", np.asarray(harmonics, dtype=np.float64))
+        harmonic = np.asarray(harmonics, dtype=np.float64)
+        weights = np.ones_like(harmonic) if self.spectrum == "flat" else harmonic**-0.5
+        weights = weights / weights.max()
+        share = weights**2 / np.sum(weights**2)
+        # phi_k = -2 pi sum_{l<k} (k - l) p_l = -2 pi sum_{m<k} P_m, P the cumulative share
+        phases = -2.0 * math.pi * np.concatenate(([0.0], np.cumsum(np.cumsum(share))[:-1]))
+        if self.sweep == "falling":
+            phases = -phases
+        _set(self, "_harmonics", harmonic)
+        _set(self, "_weights", weights)
         _set(self, "_phases", phases)
         top = max(harmonics)
         grid_n = MULTISINE_GRID_PER_LINE_PERIOD * top
@@ -706,20 +734,46 @@ class Multisine(Waveform):
         _set(self, "_scale", scale)
         _set(self, "_rate_bound", scale * slope / self.period_s)
 
+    @classmethod
+    def at_sine_level(
+        cls,
+        sine_level_deg: float,
+        freqs_hz: Iterable[float],
+        period_s: float,
+        duration_s: float,
+        offset_deg: float = 0.0,
+        spectrum: Literal["flat", "logarithmic"] = "flat",
+        sweep: Literal["rising", "falling"] = "rising",
+    ) -> Multisine:
+        """The multisine with the mean square of a sine of amplitude ``sine_level_deg`` (its
+        peak is then that times its crest factor over sqrt 2)."""
+        level = _non_negative(cls.kind, "sine_level_deg", sine_level_deg, "deg")
+        lines = tuple(freqs_hz)
+        unit = cls(1.0, lines, period_s, duration_s, offset_deg, spectrum, sweep)
+        return cls(
+            level / unit.sine_level_deg, lines, period_s, duration_s, offset_deg, spectrum, sweep
+        )
+
     def _unit_sum(self, x_periods: FloatArray, shift: float) -> FloatArray:
         angle = 2.0 * math.pi * np.multiply.outer(x_periods + shift, self._harmonics)
-        return np.asarray(np.sin(angle + self._phases).sum(axis=-1), dtype=np.float64)
+        return np.asarray(np.sin(angle + self._phases) @ self._weights, dtype=np.float64)
 
     def _unit_slope(self, x_periods: FloatArray, shift: float) -> FloatArray:
         """d(unit sum)/d(x) per period."""
         angle = 2.0 * math.pi * np.multiply.outer(x_periods + shift, self._harmonics)
-        weights = 2.0 * math.pi * self._harmonics
-        return np.asarray((np.cos(angle + self._phases) * weights).sum(axis=-1), dtype=np.float64)
+        weights = 2.0 * math.pi * self._harmonics * self._weights
+        return np.asarray(np.cos(angle + self._phases) @ weights, dtype=np.float64)
 
     @property
-    def line_amplitude_deg(self) -> float:
-        """The amplitude of each line, deg."""
-        return float(self._scale)
+    def line_amplitudes_deg(self) -> tuple[float, ...]:
+        """The amplitude of each line (by increasing frequency), deg."""
+        return tuple(float(v) for v in self._scale * self._weights)
+
+    @property
+    def sine_level_deg(self) -> float:
+        """The amplitude of the sine with this multisine's mean square (offset aside):
+        ``sqrt(sum of the lines' amplitudes squared)``, deg."""
+        return float(self._scale * math.sqrt(float(np.sum(self._weights**2))))
 
     @property
     def phases_rad(self) -> tuple[float, ...]:

@@ -188,8 +188,9 @@ def render_report(
     frequency_figures: list[html.FigureFile] = []
     for sweep in sweep_list:
         amplitude = sweep.amplitude_deg
-        at = f" at {amplitude:g} deg amplitude" if math.isfinite(amplitude) else ""
         method = sweep.method
+        level = "the level of a {:g} deg sine" if method == "multisine" else "{:g} deg amplitude"
+        at = f" at {level.format(amplitude)}" if math.isfinite(amplitude) else ""
         if method != "stepped":
             at += (
                 f", by {'periodic log chirp' if method == 'chirp' else 'Schroeder multisine'} "

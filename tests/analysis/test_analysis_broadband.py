@@ -12,7 +12,7 @@ import pytest
 import scipy.signal
 
 from bench.analysis import broadband_response, summarise_points
-from bench.experiments import broadband_points
+from bench.experiments import broadband_points, broadband_waveform
 from bench.setpoints import Multisine, PeriodicChirp
 
 FS_HZ = 500.0
@@ -53,6 +53,10 @@ EXCITATIONS = {
     "multisine": lambda amplitude: Multisine(
         amplitude, FREQS_HZ, PERIOD_S, SETTLE_S + 1.5 * PERIOD_S
     ),
+    # the sweep's own: the chirp's band and spectrum, falling, at the level of a sine
+    "multisine of the sweep": lambda amplitude: broadband_waveform(
+        "multisine", FREQS_HZ, amplitude_deg=amplitude, settle_s=SETTLE_S
+    )[0],
 }
 
 

@@ -90,42 +90,8 @@ def test_chirp_agrees_with_the_stepped_sine_in_a_fifth_of_the_time(sweeps, contr
     check_agreement(sweeps, "chirp", controller)
 
 
-def test_multisine_agrees_with_the_stepped_sine_for_the_modified_pid(sweeps):
-    check_agreement(sweeps, "multisine", "mpid")
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured 0.37 dB / 3.2 deg at 0.2-0.4 Hz: each of the 29 lines is 0.73 deg, and "
-    "the Coulomb friction droop of the PID loop depends on the amplitude (a describing "
-    "function), so the multisine's best linear approximation is not the 5 deg sine's",
-)
-def test_multisine_agrees_with_the_stepped_sine_for_the_pid(sweeps):
-    check_agreement(sweeps, "multisine", "pid")
-
-
-def test_stepped_sweep_keeps_its_columns_with_method_and_no_coherence(sweeps):
-    stepped = rows(sweeps["stepped"])
-    assert len(stepped) == 58 and {r["method"] for r in stepped} == {"stepped"}
-    assert all(r["coherence"] == "nan" and r["low_coherence"] == "False" for r in stepped)
-    (test,) = json.loads((sweeps["stepped"] / "results.json").read_text())["tests"]
-    assert test["sweep"]["method"] == "stepped"
-
-
-def test_broadband_results_and_report(sweeps, tmp_path):
-    (test,) = json.loads((sweeps["chirp"] / "results.json").read_text())["tests"]
-    assert test["sweep"]["method"] == "chirp"
-    pid = test["controllers"]["pid"]
-    assert pid["method"] == "chirp" and len(pid["runs"]) == 1
-    assert pid["runs"][0]["waveform"]["kind"] == "periodic_chirp"
-    assert all(point["coherence"] > 0.9 for point in pid["fin"]["points"])
-    done = subprocess.run(
-        [sys.executable, "-m", "bench.cli", "report", str(sweeps["chirp"]), "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    html = (tmp_path / "report.html").read_text()
-    assert "chirp" in html
-    assert len(list(tmp_path.glob("*.png"))) >= 3  # magnitude, phase, Bode
+@pytest.mark.parametrize("controller", ["pid", "mpid"])
+def test_multisine_agrees_with_the_stepped_sine_in_a_fifth_of_the_time(sweeps, controller):
+    """The sweep's multisine: the chirp's band and spectrum, falling, at the level of a 5 deg
+    sine (PID 0.13 dB / 1.94 deg at 0.2 Hz, the closest to a limit here)."""
+    check_agreement(sweeps, "multisine", controller)

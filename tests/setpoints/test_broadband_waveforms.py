@@ -23,7 +23,7 @@ def test_multisine_lines_peak_and_start() -> None:
     spectrum = np.fft.rfft(x) / (t.size / 2)
     amplitude = np.abs(spectrum)
     bins = np.rint(np.asarray(LINES) * 10).astype(int)
-    assert np.allclose(amplitude[bins], wave.line_amplitude_deg, rtol=1e-6)
+    assert np.allclose(amplitude[bins], wave.line_amplitudes_deg, rtol=1e-6)
     others = np.delete(amplitude[1:400], bins - 1)
     assert others.max() < 1e-9  # nothing between the lines
     # Schroeder phases keep the crest factor low: peak / rms well under sqrt(2 N) ~ 7.6
@@ -54,10 +54,67 @@ def test_multisine_round_trips_and_names_bad_parameters() -> None:
         (dict(freqs_hz=(0.2, 0.2)), "names a line twice"),
         (dict(freqs_hz=(-1.0,)), r"freqs_hz must be positive \(in Hz\)"),
         (dict(period_s=0.0), r"period_s must be positive \(in s\)"),
+        (dict(spectrum="pink"), "spectrum must be 'flat' or 'logarithmic', got 'pink'"),
+        (dict(sweep="up"), "sweep must be 'rising' or 'falling', got 'up'"),
     ):
         params = dict(amplitude_deg=5.0, freqs_hz=LINES, period_s=10.0, duration_s=17.0) | kwargs
         with pytest.raises(UsageError, match=message):
             Multisine(**params)
+
+
+def test_flat_schroeder_phases_are_the_classic_ones() -> None:
+    n = len(LINES)
+    k = np.arange(1, n + 1)
+    assert np.allclose(Multisine(5.0, LINES, 10.0, 17.0).phases_rad, -np.pi * k * (k - 1) / n)
+
+
+def test_logarithmic_multisine_has_the_log_chirps_spectrum_and_a_low_crest_factor() -> None:
+    lines = tuple(round(0.1 * k, 3) for k in range(1, 37))  # 0.1 .. 3.6 Hz
+    wave = Multisine(5.0, lines, 10.0, 17.0, spectrum="logarithmic")
+    t = np.arange(0, 10.0, 1 / 2000)
+    x = wave.sample(t)
+    amplitude = np.abs(np.fft.rfft(x)) / (t.size / 2)
+    bins = np.arange(1, 37)
+    measured = amplitude[bins]
+    assert np.allclose(measured, wave.line_amplitudes_deg, rtol=1e-6)
+    # the same power per octave: amplitude * sqrt(f) is constant
+    assert np.allclose(measured * np.sqrt(lines), measured[0] * np.sqrt(lines[0]), rtol=1e-6)
+    assert np.max(np.abs(x)) <= 5.0 and np.max(np.abs(x)) / np.sqrt(np.mean(x**2)) < 2.1
+    # the generalised phases matter: with the flat spectrum's phases the crest factor is higher
+    flat_phases = np.sin(
+        2 * np.pi * np.outer(t / 10.0, bins) + np.asarray(Multisine(1, lines, 10.0, 1).phases_rad)
+    ) @ (measured / measured.max())
+    assert np.max(np.abs(flat_phases)) / np.sqrt(np.mean(flat_phases**2)) > 2.5
+    assert parse_waveform(**wave.to_dict()) == wave
+
+
+def test_a_falling_multisine_sweeps_down_through_its_lines() -> None:
+    """Schroeder phases make the sum a sweep: line k is loudest at the fraction of the period
+    where the cumulative power reaches it; the falling one visits the lines in reverse."""
+    lines = tuple(round(0.1 * k, 3) for k in range(1, 37))
+    rising = Multisine(5.0, lines, 10.0, 10.0, spectrum="logarithmic")
+    falling = Multisine(5.0, lines, 10.0, 10.0, spectrum="logarithmic", sweep="falling")
+    assert np.allclose(falling.phases_rad, -np.asarray(rising.phases_rad))
+    t = np.arange(0, 10.0, 1 / 2000)
+    for wave, rises in ((rising, True), (falling, False)):
+        # the local frequency, one over the time from a zero crossing to the next but one
+        crossings = t[np.flatnonzero(np.diff(np.signbit(wave.sample(t))))]
+        local_hz = 1.0 / (crossings[2:] - crossings[:-2])
+        assert local_hz.min() < 0.35 and local_hz.max() > 3.0  # the whole band, once
+        # a saw tooth: up (rising) or down (falling) but for the jump back and the edges
+        going_up = np.mean(np.diff(local_hz) > 0)
+        assert going_up > 0.8 if rises else going_up < 0.25, local_hz
+
+
+def test_at_sine_level_has_the_mean_square_of_that_sine() -> None:
+    lines = tuple(round(0.1 * k, 3) for k in range(1, 37))
+    wave = Multisine.at_sine_level(5.0, lines, 10.0, 17.0, spectrum="logarithmic")
+    x = wave.sample(np.arange(0, 10.0, 1 / 2000))
+    assert np.mean(x**2) == pytest.approx(5.0**2 / 2, rel=1e-6)
+    assert wave.sine_level_deg == pytest.approx(5.0)
+    assert wave.amplitude_deg == pytest.approx(
+        5.0 * np.max(np.abs(x)) / np.sqrt(2 * np.mean(x**2)), rel=1e-3
+    )
 
 
 def test_periodic_chirp_whole_cycles_continuity_and_band() -> None:
