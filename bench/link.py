@@ -46,6 +46,9 @@ HEALTH_PERIOD_S = 1.0
 RECONNECT_PERIOD_S = 0.25
 READ_SIZE = 4096
 MAX_TIME_SCALE = 10.0
+# ... and the slowest: the link's timeouts are host time (a reply within a second, telemetry
+# every 2 ms of OBC time), and at 0.01 a test already streams hundreds of late setpoints
+MIN_TIME_SCALE = 0.1
 # Free-running a lockstep OBC (record, monitor, the UI while idle): a grant lets it run this far
 # past the latest telemetry received (95 ms, under the 100 ms watchdog) ...
 FREE_RUN_GRANT_TICKS = 190
@@ -64,6 +67,22 @@ LOCKSTEP_REGRANT_S = 0.1
 # one frame decoded from a read, as protocol.StreamDecoder.feed_frames_at gives it: (seq,
 # msg_type, message or None if malformed, stream offset of its first byte, payload length)
 DecodedFrame = tuple[int, int, Any, int, int]
+
+
+def time_scale_problem(time_scale: float) -> str | None:
+    """Why an emulator at ``time_scale`` OBC seconds per host second cannot be run in real
+    time (the reason, to follow "speed X is"), or None."""
+    if time_scale > MAX_TIME_SCALE:
+        return (
+            "beyond what a real-time link can keep fed (the OBC watchdog is 100 ms of OBC "
+            f"time); use at most {MAX_TIME_SCALE:g}, or --lockstep"
+        )
+    if not time_scale >= MIN_TIME_SCALE:
+        return (
+            "too slow for the link's timeouts, which are host time (a reply within 1 s, "
+            f"telemetry every 2 ms of OBC time): use at least {MIN_TIME_SCALE:g}"
+        )
+    return None
 
 
 class Sink(Protocol):
@@ -251,12 +270,8 @@ class Link:
         self.reconnect_enabled = reconnect
         # OBC seconds per host second, when known (an emulator at --speed X): heartbeats and
         # the setpoint lead are scaled so that the OBC's watchdog (OBC time) stays fed
-        if not 0 < time_scale <= MAX_TIME_SCALE:
-            raise UsageError(
-                f"--speed {time_scale:g} is beyond what a real-time link can keep fed (the "
-                f"OBC watchdog is 100 ms of OBC time); use at most {MAX_TIME_SCALE:g}, or "
-                "--lockstep"
-            )
+        if problem := time_scale_problem(time_scale):
+            raise UsageError(f"--speed {time_scale:g} is {problem}")
         self.time_scale = time_scale
         self.on_event = on_event
         self.encoder = p.FrameEncoder()

@@ -376,6 +376,20 @@ def test_settings_that_cannot_give_a_result_are_refused_before_the_run(args, mes
     assert "Traceback" not in done.stderr and not (tmp_path / "o" / "session.mcap").exists()
 
 
+@pytest.mark.parametrize(
+    "speed, message",
+    [
+        ("20", "--speed 20 is beyond what a real-time link can keep fed"),
+        ("0.01", "--speed 0.01 is too slow for the link's timeouts"),  # it used to stream late
+        ("1e-9", "use at least 0.1"),  # ... or fail as "the OBC stopped streaming"
+    ],
+)
+def test_an_emulator_speed_the_link_cannot_follow_is_refused(speed, message, tmp_path):
+    done = bench("step", "--amplitude-deg", "1", "--speed", speed, "--out", str(tmp_path / "o"))
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+    assert not (tmp_path / "o" / "session.mcap").exists()
+
+
 def test_export_keeps_existing_files_and_never_writes_over_the_session(tmp_path):
     assert (
         bench("step", "--amplitude-deg", "2", "--lockstep", "--out", str(tmp_path)).returncode == 0

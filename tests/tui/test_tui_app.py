@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import signal
 import threading
 import time
@@ -226,6 +227,12 @@ def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path)
         # what F5 does; pilot.press() would wait for the CPU to idle, i.e. for the test to end
         app.action_start()
         await wait_until(pilot, lambda: link.state == p.ObcState.ARMED, "the fin to arm")
+        reference = re.compile(r"ref(erence)?\s+(?P<value>\S+)")
+        await wait_until(
+            pilot,
+            lambda: reference.search(text_of(app, "#live"))["value"][0] in "+-",
+            "the applied reference shown while armed",
+        )
         await pilot.press("f12")
         await wait_until(pilot, lambda: app.running is None, "the test to end")
         assert "stopped" in text_of(app, "#form-message") or "E-STOP" in text_of(
@@ -237,6 +244,12 @@ def test_estop_latches_until_reset_even_during_a_test_and_stop_disarms(tmp_path)
         assert app.estop_latched and link.estop_latched
         assert link.state == p.ObcState.ESTOP
         await wait_until(pilot, lambda: app.query_one("#state").has_class("state-estop"), "badge")
+        # the OBC still reports its last reference, but the fin is free: none is shown
+        await wait_until(
+            pilot,
+            lambda: reference.search(text_of(app, "#live"))["value"] in ("\N{EN DASH}", "not"),
+            "no reference shown after the E-STOP",
+        )
         entry = json.loads((tmp_path / "results.json").read_text())["tests"][-1]
         assert entry["kind"] == "sine" and entry["passed"] is False and "error" in entry
 

@@ -109,7 +109,11 @@ def test_connect_screen_failure_stays_with_the_reason_then_the_emulator_connects
         lockstep.value = False  # in real time, a speed the link cannot keep fed ...
         await type_into(pilot, app, "#speed", "1e9")  # ... is refused at once, by its field
         await pilot.press("enter")
-        await wait_until(pilot, lambda: "speed: at most 10" in flat(app, "#connect-status"), "")
+        await wait_until(pilot, lambda: "use at most 10" in flat(app, "#connect-status"), "")
+        assert app.screen is screen
+        await type_into(pilot, app, "#speed", "1e-9")  # ... as is one it cannot wait for
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: "use at least 0.1" in flat(app, "#connect-status"), "")
         assert app.screen is screen
         lockstep.value = was_lockstep
         await type_into(pilot, app, "#speed", "1")

@@ -20,7 +20,7 @@ from textual.widgets import Button, Footer, Input, Label, OptionList, RadioSet, 
 from textual.widgets.option_list import Option
 
 from bench.canport import PORT_PREFIX, parse_can_spec
-from bench.link import MAX_TIME_SCALE
+from bench.link import time_scale_problem
 from bench.runner import SessionOptions
 from bench.serialports import serial_ports
 from bench.tui.messages import ConnectRequested
@@ -191,11 +191,10 @@ class ConnectScreen(Screen[None]):
             if not (math.isfinite(speed) and speed > 0):
                 raise ValueError(f"speed: must be a finite number > 0, got {text!r}")
             lockstep = self.query_one("#lockstep", Tick).value
-            if speed > MAX_TIME_SCALE and not lockstep:  # said now, not after a start-up
-                raise ValueError(
-                    f"speed: at most {MAX_TIME_SCALE:g} in real time (the OBC's 100 ms watchdog "
-                    f"must stay fed), got {speed:g}; tick lockstep to run as fast as it can"
-                )
+            problem = time_scale_problem(speed)
+            if problem and not lockstep:  # said now, not after a start-up
+                problem = problem.replace("--lockstep", "tick lockstep")
+                raise ValueError(f"speed: {text} is {problem}")
             params_text = self.query_one("#params", Input).value.strip()
             params = Path(params_text) if params_text else None
             if params is not None and not params.is_file():

@@ -135,9 +135,12 @@ class LivePanel(TextPanel):
             self.update("waiting for telemetry…", layout=False)
             return
         flags = ", ".join(sample.flag_names) or NO_VALUE
+        # the OBC reports its last reference whatever its state, but only an armed loop applies
+        # it: after an E-STOP or a DISARM the fin is free, and a reference would mislead
+        armed = sample.state == p.ObcState.ARMED
         if compact:
             text = Text(no_wrap=True, overflow="ellipsis")
-            text.append(f"ref {sample.ref_deg:+.2f}", REF_STYLE)
+            text.append(f"ref {sample.ref_deg:+.2f}" if armed else f"ref {NO_VALUE}", REF_STYLE)
             text.append(" ")
             text.append(f"pot {sample.pot_deg:+.2f}", FIN_STYLE)
             text.append(" ")
@@ -151,10 +154,19 @@ class LivePanel(TextPanel):
             return
         rows: list[tuple[str, str | Text]] = [
             ("OBC time", f"{sample.t_s:10.3f} s"),
-            ("reference", Text(f"{sample.ref_deg:+10.3f} deg", REF_STYLE)),
+            (
+                "reference",
+                Text(
+                    f"{sample.ref_deg:+10.3f} deg" if armed else f"{'not applied':>14}",
+                    REF_STYLE,
+                ),
+            ),
             ("fin (pot)", Text(f"{sample.pot_deg:+10.3f} deg", FIN_STYLE)),
             ("fin (encoder)", Text(f"{sample.encoder_fin_deg:+10.3f} deg", ENC_STYLE)),
-            ("error", f"{sample.ref_deg - sample.pot_deg:+10.3f} deg"),
+            (
+                "error",
+                f"{sample.ref_deg - sample.pot_deg:+10.3f} deg" if armed else f"{NO_VALUE:>10}",
+            ),
             ("load", f"{sample.load_nm:+10.3f} N m"),
             ("output", f"{sample.u_v:+10.3f} V"),
             ("current", f"{sample.current_a:+10.3f} A"),
