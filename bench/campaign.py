@@ -96,7 +96,13 @@ from bench.results import (
     Tracking,
 )
 from bench.runner import BenchSession, run_waveform
-from bench.setpoints import MAX_DURATION_S, Waveform, check_limits, parse_waveform
+from bench.setpoints import (
+    MAX_DURATION_S,
+    Waveform,
+    amplitude_problem,
+    check_limits,
+    parse_waveform,
+)
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 TEST_KINDS = ("square", "sine", "step", "sweep", "staircase", "chirp", "ramp", "custom")
@@ -393,6 +399,8 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             sweep[key] = number_type(value)
         if not sweep["amplitude_deg"] > 0:
             raise _KeyProblem("amplitude_deg", f"must be > 0 deg; got {sweep['amplitude_deg']!r}")
+        if problem := amplitude_problem(sweep["amplitude_deg"]):
+            raise _KeyProblem("amplitude_deg", problem)
         if sweep["cycles"] < 1:
             raise _KeyProblem("cycles", f"must be >= 1; got {sweep['cycles']}")
         amplitudes = waveform_params.get("amplitudes_deg")
@@ -462,10 +470,24 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
         line=line,
         sweep=sweep,
     )
-    if kind in MOVING_KINDS and waveform_params.get("amplitude_deg") == 0:
-        raise _KeyProblem(
-            "amplitude_deg", f"must not be 0: a {kind} test measures the fin's response to a move"
-        )
+    if kind in MOVING_KINDS:
+        amplitude = waveform_params.get("amplitude_deg")
+        if amplitude == 0:
+            raise _KeyProblem(
+                "amplitude_deg",
+                f"must not be 0: a {kind} test measures the fin's response to a move",
+            )
+        if isinstance(amplitude, int | float) and (problem := amplitude_problem(amplitude)):
+            raise _KeyProblem("amplitude_deg", problem)
+    if kind == "sine" and isinstance(cycles := waveform_params.get("cycles"), int | float):
+        # the analysis measures whole cycles after the settle cycles it discards
+        if cycles < math.ceil(settings.settle_cycles) + 1:
+            raise _KeyProblem(
+                "cycles",
+                f"{cycles:g} cycle(s) leave no whole cycle to measure after the "
+                f"{settings.settle_cycles:g} settle cycle(s) the analysis discards "
+                f"(settle_cycles); give at least {math.ceil(settings.settle_cycles) + 1}",
+            )
     if kind != "sweep":
         try:
             # the same limits the streamer applies, checked when the file is read

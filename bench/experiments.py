@@ -31,7 +31,14 @@ from bench.results import (
     SweepResult,
 )
 from bench.runner import BenchSession, WaveformRun, gains_of, run_waveform
-from bench.setpoints import Multisine, PeriodicChirp, Sine, Waveform, check_limits
+from bench.setpoints import (
+    Multisine,
+    PeriodicChirp,
+    Sine,
+    Waveform,
+    amplitude_problem,
+    check_limits,
+)
 from bench.streaming import MAX_SETPOINT_RATE_DEG_S
 
 MAX_SWEEP_POINTS = 1000  # frequencies in one sweep (the paper's has 30)
@@ -673,6 +680,8 @@ def check_amplitudes(values: Sequence[Any], shown: Any = None) -> list[float]:
             raise UsageError(
                 f"amplitudes: every amplitude must be finite and > 0 deg; got {value!r}"
             )
+        if problem := amplitude_problem(value):
+            raise UsageError(f"amplitudes: {problem}")
         out.append(float(value))
     if len(set(out)) != len(out):
         raise UsageError(f"amplitudes: an amplitude is given twice in {shown!r}")

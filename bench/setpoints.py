@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 import protocol as p
 from bench.errors import ProfileFormatError, SetpointLimitError, UsageError
 from bench.inputs import MAX_PROFILE_BYTES, too_large
+from protocol.messages import MDEG_PER_DEG, deg_to_mdeg
 
 __all__ = [
     "Chirp",
@@ -55,6 +56,21 @@ FloatArray = NDArray[np.float64]
 #: Slack on every limit comparison (deg, deg/s), so that float rounding of a waveform that
 #: touches the limit exactly (offset 3.3 + amplitude 6.7) does not trip it.
 LIMIT_TOL = 1e-9
+
+#: The setpoint's resolution on the wire (SETPOINT ``ref_mdeg``), deg.
+SETPOINT_RESOLUTION_DEG = 1.0 / MDEG_PER_DEG
+
+
+def amplitude_problem(amplitude_deg: float) -> str | None:
+    """Why a test of this amplitude (deg, nonzero) could not move the fin, or None: one whose
+    peak rounds to 0 on the wire's millidegree grid streams a constant."""
+    if deg_to_mdeg(abs(amplitude_deg)) == 0:
+        return (
+            f"{amplitude_deg:g} deg rounds to 0 on the wire, whose setpoints are whole "
+            f"millidegrees ({SETPOINT_RESOLUTION_DEG:g} deg): the fin would not move"
+        )
+    return None
+
 
 #: Times up to this far outside ``[0, duration_s]`` are clamped instead of refused (s).
 TIME_TOL_S = 1e-9

@@ -368,6 +368,11 @@ def test_exclusive_options_across_the_command_are_refused(args, message, tmp_pat
         (("sine", "--amplitude-deg", "0", "--freq-hz", "1"), "amplitude_deg: must not be 0"),
         (("sweep", "--freqs", "1,2", "--amplitude-deg", "0"), "amplitude_deg: must be > 0 deg"),
         (("step", "--amplitude-deg", "5", "--junit", "."), "--junit: . is a directory"),
+        # a peak that rounds to 0 mdeg streamed a constant, then failed in the analysis
+        (("sine", "--amplitude-deg", "1e-300", "--freq-hz", "1"), "1e-300 deg rounds to 0 on"),
+        (("sweep", "--freqs", "1,2", "--amplitudes", "1,0.0004"), "0.0004 deg rounds to 0"),
+        # one cycle is the settle cycle the analysis discards: it streamed, then failed
+        (("sine", "--amplitude-deg", "5", "--freq-hz", "1", "--cycles", "1"), "give at least 2"),
     ],
 )
 def test_settings_that_cannot_give_a_result_are_refused_before_the_run(args, message, tmp_path):

@@ -76,6 +76,8 @@ def test_a_valid_form_gives_the_test_the_cli_would_run():
         ({"freq": "0.001", "cycles": "10"}, "cycles", "more than 3600 s"),
         ({"waveform": "step", "hold": "0"}, "hold", "must be > 0 s"),
         ({"waveform": "triangle"}, "waveform", "pick one of"),
+        ({"amplitude": "1e-300"}, "amplitude", "1e-300 deg rounds to 0 on the wire"),
+        ({"waveform": "sine", "cycles": "1"}, "cycles", "give at least 2"),
     ],
 )
 def test_invalid_entries_name_the_field_and_why(changes, field, message):
