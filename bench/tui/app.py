@@ -47,7 +47,7 @@ from bench.tui.messages import (
     SessionOpened,
     StartRequested,
 )
-from bench.tui.operations import TestBook
+from bench.tui.operations import StopRequest, TestBook
 from bench.tui.runs import RunsMixin
 from bench.tui.screens.connect import ConnectScreen
 from bench.tui.screens.console import ConsoleScreen
@@ -163,7 +163,7 @@ class BenchApp(RunsMixin, App[int]):
         self.open_error = ""  # why the session did not open
         self.running: Any = None  # a TestRequest, SweepRequest or CampaignRequest
         self.campaign: Campaign | None = None  # the campaign file loaded
-        self._stop = threading.Event()  # the running test's progress callback stops it
+        self._stop = StopRequest()  # the running test's progress callback stops it
         self._opened = threading.Event()  # no open worker is running (opened or failed)
         self._opened.set()
         self._close_lock = threading.Lock()
@@ -303,6 +303,11 @@ class BenchApp(RunsMixin, App[int]):
                 return ""
             try:
                 if self.owns_session:
+                    link = session.link
+                    if self._stop.is_set() and link is not None and link.running:
+                        # the test ends with why the console closed, not as "the session was
+                        # closed" (which would be read as an operator's Stop)
+                        link.stop(self._stop.reason)
                     session.close()
                     return session.close_error
                 if session.link is not None and session.link.running:
@@ -686,7 +691,10 @@ class BenchApp(RunsMixin, App[int]):
         """The quit path for SIGHUP (the terminal window closed) and SIGTERM: the test that
         is running is stopped and kept in results.json as stopped, the fin brought to rest and
         disarmed, the recording completed; without it the process died with the test unsaid."""
-        self.view.log_event(f"{signal.Signals(signum).name}: closing the session", "yellow")
+        name = signal.Signals(signum).name
+        self.view.log_event(f"{name}: closing the session", "yellow")
+        why = "the terminal closed" if signum == signal.SIGHUP else "the process was told to end"
+        self._stop.request(f"stopped: {why} ({name})")  # not an operator's Stop
         driver = getattr(self, "_driver", None)
         if signum == signal.SIGHUP and driver is not None:
             # the terminal is gone: nothing more is drawn (a redraw blocked on its dead output
@@ -701,7 +709,7 @@ class BenchApp(RunsMixin, App[int]):
         if self._shutting_down:
             return
         self._shutting_down = True
-        self._stop.set()
+        self._stop.request("stopped: the operator quit the console")
         self.view.say("closing the session: the fin returns to rest and is disarmed…")
         if self.session is None and self._opened.is_set():
             self.exit(0, 0)

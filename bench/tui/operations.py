@@ -475,22 +475,41 @@ Progress = Callable[[str, float, str], None]  # (label, fraction, detail)
 OnPoint = Callable[[str, float, dict[str, Any]], None]  # (controller, freq_hz, responses)
 
 
-def _stopper(stop: threading.Event, progress: Progress | None) -> Progress:
+class StopRequest(threading.Event):
+    """The running test's Stop, set from any thread, with why it was asked for (the test's
+    error in results.json and the session's test_end): the first reason given stands."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reason = STOPPED
+
+    def request(self, reason: str = STOPPED) -> None:
+        if not self.is_set():
+            self.reason = reason
+        self.set()
+
+    def clear(self) -> None:
+        self.reason = STOPPED
+        super().clear()
+
+
+def _stopper(stop: StopRequest, progress: Progress | None) -> Progress:
     def on_progress(label: str, fraction: float, detail: str) -> None:
         if stop.is_set():
-            raise TestStopped(STOPPED)
+            raise TestStopped(stop.reason)
         if progress is not None:
             progress(label, fraction, detail)
 
     return on_progress
 
 
-def _stopped_entries(entries: list[TestResult]) -> list[TestResult]:
-    """The operator's Stop or E-STOP: whichever error reached the runner first, say so."""
+def _stopped_entries(entries: list[TestResult], reason: str) -> list[TestResult]:
+    """The Stop (the operator's, E-STOP, or the console closing: ``reason``): whichever error
+    reached the runner first, say so."""
     return [
         entry
-        if entry.error is None or entry.error.startswith(STOPPED)
-        else replace(entry, error=f"{STOPPED}: {entry.error}")
+        if entry.error is None or entry.error.startswith((reason, "stopped"))
+        else replace(entry, error=f"{reason}: {entry.error}")
         for entry in entries
     ]
 
@@ -498,7 +517,7 @@ def _stopped_entries(entries: list[TestResult]) -> list[TestResult]:
 def _run_specs(
     session: BenchSession,
     campaign: Campaign,
-    stop: threading.Event,
+    stop: StopRequest,
     progress: Progress | None,
     on_point: OnPoint | None,
     on_entry: Callable[[list[TestResult]], None] | None = None,
@@ -546,7 +565,7 @@ def _run_specs(
                 break
     if stop.is_set() and any(entry.error is not None for entry in entries):
         status = "stopped"
-        entries = _stopped_entries(entries)
+        entries = _stopped_entries(entries, stop.reason)
     return status, entries
 
 
@@ -597,7 +616,7 @@ def run_request(
     session: BenchSession,
     book: TestBook,
     request: TestRequest,
-    stop: threading.Event,
+    stop: StopRequest,
     progress: Callable[[float], None] | None = None,
 ) -> TestOutcome:
     """Run one test (blocking: call it from a worker thread) and rewrite results.json.
@@ -619,7 +638,7 @@ def run_sweep_request(
     session: BenchSession,
     book: TestBook,
     request: SweepRequest,
-    stop: threading.Event,
+    stop: StopRequest,
     progress: Progress | None = None,
     on_point: OnPoint | None = None,
 ) -> TestOutcome:
@@ -661,7 +680,7 @@ def run_campaign_file(
     session: BenchSession,
     book: TestBook,
     campaign: Campaign,
-    stop: threading.Event,
+    stop: StopRequest,
     progress: Progress | None = None,
     on_entry: Callable[[list[TestResult]], None] | None = None,
     on_point: OnPoint | None = None,

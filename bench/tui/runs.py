@@ -37,6 +37,7 @@ from bench.tui.messages import (
 )
 from bench.tui.operations import (
     CampaignOutcome,
+    StopRequest,
     SweepRequest,
     TestBook,
     TestOutcome,
@@ -85,7 +86,7 @@ class RunsMixin:
         book: TestBook
         running: Any
         view: ConsoleScreen
-        _stop: threading.Event
+        _stop: StopRequest
         _shutting_down: bool
         campaign: Campaign | None
 

@@ -418,5 +418,10 @@ def test_the_terminal_closing_mid_test_ends_as_quit_does_keeping_the_test(tmp_pa
     app = run_app(tmp_path, scenario)
     assert app.return_code == 128 + signal.SIGHUP
     (test,) = json.loads((tmp_path / "results.json").read_text())["tests"]
-    assert test["passed"] is False and "stopped by the operator" in test["error"]
-    assert read_session(tmp_path / "session.mcap").complete
+    # said as what happened: nobody pressed Stop
+    assert test["passed"] is False and "the terminal closed (SIGHUP)" in test["error"]
+    session = read_session(tmp_path / "session.mcap")
+    assert session.complete
+    (end,) = [e for e in session.events() if e.kind == "test_end"]
+    assert end.fields["status"] == "stopped", end.fields
+    assert end.fields["reason"] == "stopped: the terminal closed (SIGHUP)", end.fields
