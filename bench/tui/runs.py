@@ -5,7 +5,6 @@ owns the session, the safety keys and the run state this reads."""
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
