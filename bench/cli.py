@@ -674,7 +674,11 @@ def run_and_write(
 def _print_outcome(results: ResultsDocument, out_dir: Path) -> int:
     table = Table("test", "controller", "result", "limits")
     for entry in results.tests:
-        controller = entry.controller or ", ".join(entry.controllers or {})
+        amplitude_map = entry.amplitude_map
+        controllers = entry.controllers or (
+            amplitude_map.sweeps[0].controllers if amplitude_map and amplitude_map.sweeps else {}
+        )
+        controller = entry.controller or ", ".join(controllers)
         failed = [item.limit for item in entry.limits if not item.passed]
         faults = [f"{f.code} at tick {f.tick}" for f in entry.run.faults] if entry.run else []
         verdict = "[green]pass[/]" if entry.passed else "[red]FAIL[/]"

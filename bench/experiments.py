@@ -163,6 +163,12 @@ def parse_freqs(text: str) -> list[float]:
                     f"{text!r} gives {count:.3g} frequencies, more than the "
                     f"{MAX_SWEEP_POINTS} a sweep may have"
                 )
+            if count == 1 and stop > start:  # a typing slip far more often than one point
+                raise UsageError(
+                    f"{text!r} gives one frequency, {start:g} Hz: the step {step:g} Hz is "
+                    f"larger than the span {start:g} to {stop:g} Hz (give START:START:STEP or "
+                    "a single frequency for one point)"
+                )
             return [round(start + k * step, 9) for k in range(count)]
         freqs = [float(part) for part in text.split(",") if part.strip()]
     except ValueError as error:

@@ -184,6 +184,8 @@ class SetpointStream:
         self.last_apply_tick: int | None = None
         self.last_ref_mdeg = 0
         self.max_lead_ticks = 0
+        # [first tick, tick after the last setpoint's hold) of the waveform streamed last
+        self.waveform_ticks: tuple[int, int] | None = None
 
     @property
     def sample_rate_hz(self) -> float:
@@ -392,6 +394,8 @@ class SetpointStream:
         offsets, ref_mdeg = sample_waveform(waveform, 0, self.ticks_per_sample, self.tick_rate_hz)
         start_tick = self.next_start_tick()
         apply_ticks = offsets + start_tick
+        # the waveform's own span, known even if the test is stopped before it ends
+        self.waveform_ticks = (start_tick, int(apply_ticks[-1]) + self.ticks_per_sample)
         late_before = 0 if then_rest else late_setpoints(link)
         self.send(apply_ticks.tolist(), ref_mdeg.tolist(), progress=progress)
         end_tick = int(apply_ticks[-1]) + self.ticks_per_sample

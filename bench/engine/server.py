@@ -589,6 +589,8 @@ class Engine:
                 fields["reason"] = reason
             if rest is not None:
                 fields["rest"] = {"settled": rest.settled, "fin_deg": _finite(rest.fin_deg)}
+            if stream.waveform_ticks is not None:  # the test itself, without lead-in and rest
+                fields["waveform_ticks"] = list(stream.waveform_ticks)
             self.record_event("test_end", order.name, **fields)
         raw, hosts = capture.rows.columns()
         return RunResult(report, streamed, raw, hosts, tuple(link.faults[faults_before:]), rest)

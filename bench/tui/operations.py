@@ -260,7 +260,7 @@ def parse_request(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_
             )
         if amplitude < 0 and kind != "step":
             raise FormError(
-                "amplitude", f"amplitude: the {kind} swings +-amplitude, give it >= 0 deg"
+                "amplitude", f"amplitude: the {kind} swings +-amplitude, give it > 0 deg"
             )
     base = TestRequest(kind, controller, amplitude, profile=profile)
     if kind == "step":

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
+import numpy as np
+
 from bench.analysis import AnalysisSettings
 from bench.experiments import analyse_sine, analyse_square, analyse_step
 from bench.results import TestResult
@@ -91,7 +93,8 @@ def load_replay(path: str | Path, *, recording_now: bool = False) -> ReplayData:
             start, waveform = open_runs.pop(event.text)
             kind = str(waveform.get("kind", ""))
             params = {k: v for k, v in waveform.items() if k != "kind"}
-            runs.append(RecordedRun(event.text, kind, params, start, t_s))
+            start, end = _waveform_span(tel, start, t_s, event.fields.get("waveform_ticks"))
+            runs.append(RecordedRun(event.text, kind, params, start, end))
     max_current = session.scaling.max_current_a if session.scaling else DEFAULT_MAX_CURRENT_A
     return ReplayData(
         Path(path),
@@ -103,6 +106,26 @@ def load_replay(path: str | Path, *, recording_now: bool = False) -> ReplayData:
         session.damage,
         recording_now,
     )
+
+
+def _waveform_span(
+    tel: TelemetryArrays, start_s: float, end_s: float, ticks: Any
+) -> tuple[float, float]:
+    """The span of a test's waveform, on the OBC clock: the telemetry from its first tick to
+    the tick after its last setpoint's hold, within the test's events (which also hold the
+    lead-in and the return to rest, which the live analysis never sees: a step analysed with
+    its return to rest took the return's edge). Sessions recorded before test_end carried
+    ``waveform_ticks``, or a test stopped before its waveform began: the events' span."""
+    if not (isinstance(ticks, list) and len(ticks) == 2 and all(type(v) is int for v in ticks)):
+        return start_s, end_s
+    within = np.flatnonzero((tel.t_s >= start_s) & (tel.t_s <= end_s))
+    ticks_in = tel.tick[within]
+    first = within[ticks_in >= ticks[0]]
+    if first.size == 0:
+        return start_s, end_s
+    after = within[ticks_in >= ticks[1]]
+    stop = float(tel.t_s[after[0]]) if after.size else end_s
+    return float(tel.t_s[first[0]]), stop
 
 
 @dataclass(frozen=True)

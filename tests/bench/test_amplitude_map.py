@@ -147,11 +147,14 @@ def mapped_run(tmp_path_factory) -> Path:
         str(out),
     )
     assert done.returncode == 0, done.stdout + done.stderr
+    (out / "stdout.txt").write_text(done.stdout)
     return out
 
 
 @pytest.mark.e2e
 def test_amplitude_map_end_to_end(mapped_run, tmp_path) -> None:
+    # the summary table names the controllers swept (its column was empty for a map)
+    assert re.search(r"│ sweep\s+│ pid, mpid\s+│ pass", (mapped_run / "stdout.txt").read_text())
     data = json.loads((mapped_run / "results.json").read_text())
     jsonschema.validate(data, json.loads(SCHEMA_PATH.read_text()))
     ResultsDocument.from_json(data)  # and it reads back

@@ -365,6 +365,7 @@ def test_exclusive_options_across_the_command_are_refused(args, message, tmp_pat
         (("record", "--duration-s", "inf"), "--duration-s: must be a finite number > 0, got inf"),
         (("square", "--amplitude-deg", "5", "--freq-hz", "1", "--cycles", "0"), "integer >= 1"),
         (("sweep", "--freqs", "1,2,1"), "1 Hz is given twice in '1,2,1'"),
+        (("sweep", "--freqs", "0.5:1.5:5"), "the step 5 Hz is larger than the span 0.5 to 1.5"),
         (("sine", "--amplitude-deg", "0", "--freq-hz", "1"), "amplitude_deg: must not be 0"),
         (("sweep", "--freqs", "1,2", "--amplitude-deg", "0"), "amplitude_deg: must be > 0 deg"),
         (("step", "--amplitude-deg", "5", "--junit", "."), "--junit: . is a directory"),

@@ -67,7 +67,7 @@ def test_a_valid_form_gives_the_test_the_cli_would_run():
         ({"amplitude": "abc"}, "amplitude", "'abc' is not a number"),
         ({"amplitude": ""}, "amplitude", "enter a number"),
         ({"amplitude": "nan"}, "amplitude", "must be finite"),
-        ({"amplitude": "-3"}, "amplitude", "give it >= 0 deg"),
+        ({"amplitude": "-3"}, "amplitude", "give it > 0 deg"),
         ({"freq": "0"}, "freq", "must be > 0 Hz"),
         ({"freq": "300", "waveform": "sine", "amplitude": "0.2"}, "freq", "Nyquist"),
         ({"freq": "20", "waveform": "sine"}, "freq", "rate limit 500.0 deg/s"),
