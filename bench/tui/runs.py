@@ -179,10 +179,18 @@ class RunsMixin:
         def point(controller: str, freq_hz: float, responses: dict[str, Any]) -> None:
             self.post_message(SweepPoint(controller, freq_hz, dict(responses)))
 
+        # one bar for the whole sweep: each controller's run is its share (a bar restarting
+        # at the second controller read as the sweep starting over)
+        labels: list[str] = []
+
+        def progress(label: str, fraction: float, detail: str) -> None:
+            if label not in labels:
+                labels.append(label)
+            share = len(request.controllers)
+            self._progress(label, (min(labels.index(label), share - 1) + fraction) / share, detail)
+
         try:
-            outcome = run_sweep_request(
-                session, self.book, request, self._stop, self._progress, point
-            )
+            outcome = run_sweep_request(session, self.book, request, self._stop, progress, point)
         except Exception as error:
             outcome = TestOutcome("failed", "sweep", f"unexpected error: {error!r}")
         self.post_message(RunDone(outcome))

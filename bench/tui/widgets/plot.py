@@ -297,7 +297,16 @@ class BodePlot(Widget):
     def _build(self, width: int, height: int) -> list[Strip]:
         cols = width - AXIS_WIDTH
         if cols < 8 or height < 5:
-            return [Strip([Segment("(too small for the Bode view)"[:width], self._axis)])]
+            return [
+                Strip(
+                    [
+                        Segment(
+                            "(too small for the Bode view: F10 twice zooms the tabs)"[:width],
+                            self._axis,
+                        )
+                    ]
+                )
+            ]
         if not self.points:
             note = "no sweep point yet: the Bode view fills in as each frequency is analysed"
             return [Strip([Segment(note[:width], self._axis)])]
