@@ -405,7 +405,7 @@ def run_sweep(
     cycles: int,
     settings: AnalysisSettings,
     progress: Callable[[float, str], None] | None = None,
-    on_point: Callable[[float, dict[str, analysis.SineResponse]], None] | None = None,
+    on_point: Callable[[float, dict[str, Any]], None] | None = None,
     on_partial: Callable[[SweepRun], None] | None = None,
     method: str = "stepped",
 ) -> SweepRun:
@@ -414,10 +414,11 @@ def run_sweep(
     ``on_point(freq_hz, responses)`` is called as each stepped frequency's analysis is done
     (the terminal UI's Bode view fills in with it), ``responses`` as ``analyse_sine`` returns
     them; ``on_partial(sweep_so_far)`` then too, with the frequencies done (the CLI keeps them
-    in results.json, should the sweep not finish; a fault keeps them too); a broadband run's
-    points come with its result only."""
+    in results.json, should the sweep not finish; a fault keeps them too). A broadband run's
+    points all come once its record is analysed, ``responses`` then its ``SweepPoint`` per
+    signal (the same ``mag_db``, ``phase_deg`` and ``rate_limited``)."""
     if method != "stepped":
-        return run_broadband_sweep(
+        broadband = run_broadband_sweep(
             session,
             config,
             freqs_hz,
@@ -426,6 +427,11 @@ def run_sweep(
             offset_deg=offset_deg,
             progress=progress,
         )
+        points = broadband.broadband_points or {}
+        if on_point is not None and "fin" in points:
+            for i, fin in enumerate(points["fin"]):
+                on_point(fin.freq_hz, {name: signal[i] for name, signal in points.items()})
+        return broadband
     link = session.link
     assert link is not None and link.ident is not None
     ticks_before = link.obc_ticks_elapsed

@@ -28,7 +28,7 @@ from bench.campaign import (
     validate_gains,
 )
 from bench.errors import BenchError, CommandRefusedError, FormError, InvalidSetting, TestStopped
-from bench.experiments import parse_freqs
+from bench.experiments import SWEEP_METHODS, parse_freqs
 from bench.results import ResultsDocument, TestResult
 from bench.runner import BenchSession
 from bench.setpoints import MAX_DURATION_S
@@ -87,6 +87,7 @@ _SWEEP_KEYS = {
     "amplitude_deg": "sweep-amplitude",
     "cycles": "sweep-cycles",
     "settle_cycles": "sweep-settle",
+    "method": "sweep-method",
 }
 # CONFIG's fields (a NAK BAD_CONFIG's detail is the index) -> the controller form's field
 _CONFIG_FIELDS = {
@@ -315,6 +316,7 @@ class SweepRequest:
     controllers: tuple[str, ...]
     profile: str
     spec: TestSpec
+    method: str = "stepped"  # or chirp, multisine: one broadband record per controller
 
     @property
     def kind(self) -> str:
@@ -327,9 +329,14 @@ class SweepRequest:
 
     def describe(self) -> str:
         rate = "" if self.profile == "standard" else f", {self.profile}"
+        how = (
+            f"{self.cycles}+{self.settle_cycles} cycles"
+            if self.method == "stepped"
+            else f"by {self.method}"
+        )
         return (
             f"sweep {self.freqs_text} Hz ({len(self.freqs_hz)} points), {self.amplitude_deg:g} "
-            f"deg, {self.cycles}+{self.settle_cycles} cycles, {'+'.join(self.controllers)}{rate}"
+            f"deg, {how}, {'+'.join(self.controllers)}{rate}"
         )
 
     def named(self, name: str) -> TestSpec:
@@ -356,6 +363,9 @@ def parse_sweep(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_DE
     profile = values.get("sweep-profile", "standard") or "standard"
     if profile not in PROFILE_NAMES:
         raise FormError("sweep-profile", f"profile: pick one of {', '.join(PROFILE_NAMES)}")
+    method = values.get("sweep-method") or "stepped"
+    if method not in SWEEP_METHODS:
+        raise FormError("sweep-method", f"method: pick one of {', '.join(SWEEP_METHODS)}")
     raw = {
         "name": "sweep",
         "kind": "sweep",
@@ -365,6 +375,7 @@ def parse_sweep(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_DE
         "settle_cycles": settle,
         "controllers": list(controllers),
         "profile": profile,
+        "method": method,
     }
     try:
         spec = parse_test(raw)
@@ -380,6 +391,7 @@ def parse_sweep(values: Mapping[str, str], fin_limit_deg: float = p.FIN_LIMIT_DE
         controllers,
         profile,
         spec,
+        method,
     )
 
 

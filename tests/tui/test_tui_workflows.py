@@ -235,6 +235,35 @@ def test_a_sweep_fills_the_bode_view_point_by_point_for_both_controllers(tmp_pat
     run(tmp_path, scenario, BIG)
 
 
+def test_a_broadband_sweep_from_the_console(tmp_path):
+    """The sweep form's method: a multisine, one record per controller (bench sweep
+    --method multisine), its lines drawn in the Bode view once each record is analysed."""
+
+    async def scenario(app: BenchApp, pilot: Pilot[Any]) -> None:
+        await pilot.press("f3")
+        await type_into(pilot, app, "#sweep-freqs", "1,2")
+        await type_into(pilot, app, "#sweep-amplitude", "3")
+        await click(pilot, "#sweep-controllers-both")
+        await click(pilot, "#sweep-method-multisine")
+        app.action_start()
+        await wait_until(
+            pilot, lambda: app.running is None and bool(app.book.entries), "the sweep", 120.0
+        )
+        bode = app.screen.query_one("#bode", BodePlot)
+        assert sorted((pt.controller, pt.freq_hz) for pt in bode.points) == [
+            ("mpid", 1.0), ("mpid", 2.0), ("pid", 1.0), ("pid", 2.0)
+        ]  # fmt: skip
+        assert "pass" in text_of(app, "#sweep-message"), text_of(app, "#sweep-message")
+        (test,) = json.loads((tmp_path / "results.json").read_text())["tests"]
+        assert test["sweep"]["method"] == "multisine"
+        for controller in ("pid", "mpid"):
+            points = test["controllers"][controller]["fin"]["points"]
+            assert [pt["freq_hz"] for pt in points] == [1.0, 2.0]
+            assert all(pt["coherence"] > 0.9 for pt in points)
+
+    run(tmp_path, scenario, BIG)
+
+
 CAMPAIGN = """
 name = "ui"
 description = "a short campaign for the UI test"

@@ -22,6 +22,7 @@ from bench.tui.operations import (
     FEEDBACKS,
     PROFILE_NAMES,
     SWEEP_CONTROLLERS,
+    SWEEP_METHODS,
     WAVEFORM_FIELDS,
     WAVEFORMS,
     field_problem,
@@ -217,6 +218,9 @@ class SweepForm(FieldCheck):
             yield Label("rate", classes="form-label")
             yield radio_set("sweep-profile", PROFILE_NAMES, PROFILE_LABELS)
         with Row(classes="form-row"):
+            yield Label("method", classes="form-label")
+            yield radio_set("sweep-method", SWEEP_METHODS)  # stepped: the paper's
+        with Row(classes="form-row"):
             yield Button("Start F5", id="sweep-start", variant="success", compact=True)
             yield ProgressLine(id="sweep-progress", classes="progress")
             yield Static("", id="sweep-point")
@@ -235,6 +239,7 @@ class SweepForm(FieldCheck):
         out = {name: self.query_one(f"#{name}", Input).value for name in names}
         out["sweep-controllers"] = pressed(self, "sweep-controllers", SWEEP_CONTROLLERS)
         out["sweep-profile"] = pressed(self, "sweep-profile", PROFILE_NAMES)
+        out["sweep-method"] = pressed(self, "sweep-method", SWEEP_METHODS)
         return out
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
