@@ -254,6 +254,9 @@ def test_a_broadband_sweep_from_the_console(tmp_path):
             ("mpid", 1.0), ("mpid", 2.0), ("pid", 1.0), ("pid", 2.0)
         ]  # fmt: skip
         assert "pass" in text_of(app, "#sweep-message"), text_of(app, "#sweep-message")
+        await wait_until(  # listed in the Results tab, a row per controller
+            pilot, lambda: app.screen.query_one("#results-sweeps", DataTable).row_count == 2, ""
+        )
         (test,) = json.loads((tmp_path / "results.json").read_text())["tests"]
         assert test["sweep"]["method"] == "multisine"
         for controller in ("pid", "mpid"):

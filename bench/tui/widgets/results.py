@@ -9,6 +9,7 @@ from rich.table import Table
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import VerticalScroll
+from textual.css.query import NoMatches
 from textual.widgets import DataTable, Static
 
 from bench.analysis import SineResponse, StepMetrics
@@ -131,12 +132,18 @@ class ResultsView(VerticalScroll):
     def show_tables(self, tables: tuple[Any, ...]) -> None:
         """``tables`` as ``summary.results_tables`` returns them."""
         step_header, step_rows, sweep_header, sweep_rows, limit_header, limit_rows = tables
-        for selector, header, rows in (
-            ("#results-steps", step_header, step_rows),
-            ("#results-sweeps", sweep_header, sweep_rows),
-            ("#results-limits", limit_header, limit_rows),
-        ):
-            table = self.query_one(selector, DataTable)
+        try:
+            shown = [
+                (self.query_one(selector, DataTable), header, rows)
+                for selector, header, rows in (
+                    ("#results-steps", step_header, step_rows),
+                    ("#results-sweeps", sweep_header, sweep_rows),
+                    ("#results-limits", limit_header, limit_rows),
+                )
+            ]
+        except NoMatches:  # built in a worker, arriving as the app closes: its tables are gone
+            return
+        for table, header, rows in shown:
             table.clear(columns=True)
             table.add_columns(*header)
             for row in rows:
