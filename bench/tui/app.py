@@ -16,6 +16,7 @@ footer, the help (F1) and the command palette (Ctrl+P).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
 import signal
 import threading
@@ -307,7 +308,8 @@ class BenchApp(RunsMixin, App[int]):
                     if self._stop.is_set() and link is not None and link.running:
                         # the test ends with why the console closed, not as "the session was
                         # closed" (which would be read as an operator's Stop)
-                        link.stop(self._stop.reason)
+                        with contextlib.suppress(BenchError, OSError):  # the close still runs
+                            link.stop(self._stop.reason)
                     session.close()
                     return session.close_error
                 if session.link is not None and session.link.running:
