@@ -481,12 +481,13 @@ def _parse_test(raw: Mapping[str, Any], index: int, line: int) -> TestSpec:
             raise _KeyProblem("amplitude_deg", problem)
     if kind == "sine" and isinstance(cycles := waveform_params.get("cycles"), int | float):
         # the analysis measures whole cycles after the settle cycles it discards
-        if cycles < math.ceil(settings.settle_cycles) + 1:
+        needed = math.ceil(settings.settle_cycles) + 1
+        if cycles < needed:
             raise _KeyProblem(
                 "cycles",
                 f"{cycles:g} cycle(s) leave no whole cycle to measure after the "
                 f"{settings.settle_cycles:g} settle cycle(s) the analysis discards "
-                f"(settle_cycles); give at least {math.ceil(settings.settle_cycles) + 1}",
+                f"(settle_cycles); give at least {needed}",
             )
     if kind != "sweep":
         try:

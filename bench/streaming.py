@@ -143,6 +143,11 @@ class StopRequest:
     def requested(self) -> bool:
         return self._event.is_set()
 
+    def clear(self) -> None:
+        """Ready for the next test (the console keeps one for its session)."""
+        self.reason, self.estop = "", False
+        self._event.clear()
+
 
 def sample_waveform(
     waveform: Waveform, start_tick: int, ticks_per_sample: int, tick_rate_hz: int
@@ -394,11 +399,10 @@ class SetpointStream:
         offsets, ref_mdeg = sample_waveform(waveform, 0, self.ticks_per_sample, self.tick_rate_hz)
         start_tick = self.next_start_tick()
         apply_ticks = offsets + start_tick
-        # the waveform's own span, known even if the test is stopped before it ends
-        self.waveform_ticks = (start_tick, int(apply_ticks[-1]) + self.ticks_per_sample)
+        end_tick = int(apply_ticks[-1]) + self.ticks_per_sample
+        self.waveform_ticks = (start_tick, end_tick)  # known even if the test is stopped
         late_before = 0 if then_rest else late_setpoints(link)
         self.send(apply_ticks.tolist(), ref_mdeg.tolist(), progress=progress)
-        end_tick = int(apply_ticks[-1]) + self.ticks_per_sample
         if then_rest:
             late = -1
         else:

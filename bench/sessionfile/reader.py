@@ -61,7 +61,7 @@ from bench.sessionfile.model import (
     TopicInfo,
 )
 from bench.sessionfile.rawstream import RawStream, merge_tx, rebuild_rx
-from bench.sessionfile.scan import DamagedRegion, MessageRun, Scanner, orphaned
+from bench.sessionfile.scan import DamagedRegion, MessageRun, Scanner, with_orphans
 from bench.sessionfile.summary import (
     TALLY_RECORD,
     Hole,
@@ -144,9 +144,7 @@ class Session:
         self.truncated = scanner.truncated
         self.truncated_at = scanner.truncated_at
         self.damaged: tuple[DamagedRegion, ...] = tuple(scanner.damaged)
-        self.damage = scanner.damage
-        if orphans and self.damage:  # their channels' records were in what was lost
-            self.damage += f"; {orphaned(orphans)}"
+        self.damage = with_orphans(scanner.damage, orphans)
         self.damage_offset = scanner.damage_offset
         self.library = scanner.header.library if scanner.header else ""
         self.orphan_messages = orphans

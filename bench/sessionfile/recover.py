@@ -15,7 +15,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from bench.errors import UsageError
 from bench.inputs import output_refusal
 from bench.sessionfile.metadata import metadata_strings
-from bench.sessionfile.scan import DamagedRegion, MessageRun, Scanner, orphaned
+from bench.sessionfile.scan import DamagedRegion, MessageRun, Scanner, with_orphans
 
 __all__ = ["RecoverReport", "recover_session"]
 
@@ -127,9 +127,7 @@ def recover_session(
             if not started:
                 _start_like(writer, scanner.header)
             total = sum(counts.values())
-            damage = scanner.damage
-            if orphans and damage:  # their channels' records were in what was lost
-                damage += f"; {orphaned(orphans)}"
+            damage = with_orphans(scanner.damage, orphans)  # their channels' records were lost
             writer.add_metadata(
                 "recovery",
                 metadata_strings(

@@ -48,7 +48,7 @@ from bench.errors import SessionFileError
 if TYPE_CHECKING:
     from mcap.summary import Summary
 
-__all__ = ["MCAP_MAGIC", "DamagedRegion", "MessageRun", "Scanner", "orphaned", "run_dtype"]
+__all__ = ["MCAP_MAGIC", "DamagedRegion", "MessageRun", "Scanner", "run_dtype", "with_orphans"]
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 _RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
@@ -249,10 +249,13 @@ class DamagedRegion:
         }
 
 
-def orphaned(count: int) -> str:
-    """The damage report's words for ``count`` messages left out for want of their channel:
-    the records that defined it were in what was lost (the reader's and recovery's)."""
-    return f"{count} messages left out: the records defining their channels were lost"
+def with_orphans(damage: str | None, count: int) -> str | None:
+    """The damage report with, if any were, the ``count`` messages left out for want of their
+    channel added: the records that defined it were in what was lost (the reader's and
+    recovery's)."""
+    if not (count and damage):
+        return damage
+    return f"{damage}; {count} messages left out: the records defining their channels were lost"
 
 
 class Scanner:

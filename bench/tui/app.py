@@ -37,6 +37,7 @@ from bench.campaign import Campaign
 from bench.engine.client import RemoteLink
 from bench.errors import BenchError, ExitCode
 from bench.runner import BenchSession, SessionOptions
+from bench.streaming import StopRequest
 from bench.tui.live import TraceBuffer
 from bench.tui.messages import (
     CommandDone,
@@ -48,7 +49,7 @@ from bench.tui.messages import (
     SessionOpened,
     StartRequested,
 )
-from bench.tui.operations import StopRequest, TestBook
+from bench.tui.operations import STOPPED, TestBook
 from bench.tui.runs import RunsMixin
 from bench.tui.screens.connect import ConnectScreen
 from bench.tui.screens.console import ConsoleScreen
@@ -305,7 +306,7 @@ class BenchApp(RunsMixin, App[int]):
             try:
                 if self.owns_session:
                     link = session.link
-                    if self._stop.is_set() and link is not None and link.running:
+                    if self._stop.requested and link is not None and link.running:
                         # the test ends with why the console closed, not as "the session was
                         # closed" (which would be read as an operator's Stop)
                         with contextlib.suppress(BenchError, OSError):  # the close still runs
@@ -565,7 +566,7 @@ class BenchApp(RunsMixin, App[int]):
         driver.process_message = process_message
 
     def _estop_from_input_thread(self) -> None:
-        self._stop.set()
+        self._stop.stop(STOPPED)
         link = self.link
         if link is None:
             return  # the action says there is no link
@@ -586,7 +587,7 @@ class BenchApp(RunsMixin, App[int]):
         """ESTOP to the engine now (it writes the frame at once), unless the input thread sent
         it as the key was read; the ACK is awaited in a worker and shown when it comes."""
         self.estop_pending = True
-        self._stop.set()
+        self._stop.stop(STOPPED)
         with self._hotline_lock:
             sent = self._hotline_calls.pop(0) if self._hotline_calls else None
         link = self.link
@@ -639,7 +640,7 @@ class BenchApp(RunsMixin, App[int]):
             else:
                 self.view.say("nothing to stop: no test running, fin disarmed")
             return
-        self._stop.set()
+        self._stop.stop(STOPPED)
         self.view.say("stopping: the fin returns to rest, then DISARM")
         self._command_now("Stop", lambda: link.send_stop(operator="Stop pressed"))
 
@@ -696,7 +697,7 @@ class BenchApp(RunsMixin, App[int]):
         name = signal.Signals(signum).name
         self.view.log_event(f"{name}: closing the session", "yellow")
         why = "the terminal closed" if signum == signal.SIGHUP else "the process was told to end"
-        self._stop.request(f"stopped: {why} ({name})")  # not an operator's Stop
+        self._stop.stop(f"stopped: {why} ({name})")  # not an operator's Stop
         driver = getattr(self, "_driver", None)
         if signum == signal.SIGHUP and driver is not None:
             # the terminal is gone: nothing more is drawn (a redraw blocked on its dead output
@@ -711,7 +712,7 @@ class BenchApp(RunsMixin, App[int]):
         if self._shutting_down:
             return
         self._shutting_down = True
-        self._stop.request("stopped: the operator quit the console")
+        self._stop.stop("stopped: the operator quit the console")
         self.view.say("closing the session: the fin returns to rest and is disarmed…")
         if self.session is None and self._opened.is_set():
             self.exit(0, 0)

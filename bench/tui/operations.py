@@ -8,7 +8,6 @@ Imports no textual: the app calls these from its thread workers.
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,6 +31,7 @@ from bench.experiments import SWEEP_METHODS, parse_freqs
 from bench.results import ResultsDocument, TestResult
 from bench.runner import BenchSession
 from bench.setpoints import MAX_DURATION_S
+from bench.streaming import StopRequest
 
 WAVEFORMS = ("square", "sine", "step", "chirp", "csv")
 CONTROLLERS = ("pid", "mpid")
@@ -487,28 +487,10 @@ Progress = Callable[[str, float, str], None]  # (label, fraction, detail)
 OnPoint = Callable[[str, float, dict[str, Any]], None]  # (controller, freq_hz, responses)
 
 
-class StopRequest(threading.Event):
-    """The running test's Stop, set from any thread, with why it was asked for (the test's
-    error in results.json and the session's test_end): the first reason given stands."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.reason = STOPPED
-
-    def request(self, reason: str = STOPPED) -> None:
-        if not self.is_set():
-            self.reason = reason
-        self.set()
-
-    def clear(self) -> None:
-        self.reason = STOPPED
-        super().clear()
-
-
 def _stopper(stop: StopRequest, progress: Progress | None) -> Progress:
     def on_progress(label: str, fraction: float, detail: str) -> None:
-        if stop.is_set():
-            raise TestStopped(stop.reason)
+        if stop.requested:
+            raise TestStopped(stop.reason or STOPPED)
         if progress is not None:
             progress(label, fraction, detail)
 
@@ -555,7 +537,7 @@ def _run_specs(
     except CampaignAborted as error:  # the link failed
         entries, status = error.entries, "failed"
     except (BenchError, ValueError, OSError) as error:  # TestStopped, or stopped mid-command
-        status = "stopped" if stop.is_set() else "failed"
+        status = "stopped" if stop.requested else "failed"
         entries = list(done)
         started = {(e.name, e.controller) for e in entries}
         for spec in campaign.tests:  # the test that was cut short, as failed with the error
@@ -575,9 +557,9 @@ def _run_specs(
                     )
                 )
                 break
-    if stop.is_set() and any(entry.error is not None for entry in entries):
+    if stop.requested and any(entry.error is not None for entry in entries):
         status = "stopped"
-        entries = _stopped_entries(entries, stop.reason)
+        entries = _stopped_entries(entries, stop.reason or STOPPED)
     return status, entries
 
 

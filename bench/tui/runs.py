@@ -18,6 +18,7 @@ from bench.campaign import Campaign, campaign_duration_s, load_campaign
 from bench.errors import BenchError, CommandRefusedError, FormError
 from bench.results import TestResult
 from bench.runner import BenchSession
+from bench.streaming import StopRequest
 from bench.tui.messages import (
     ApplyRequested,
     CampaignDone,
@@ -36,7 +37,6 @@ from bench.tui.messages import (
 )
 from bench.tui.operations import (
     CampaignOutcome,
-    StopRequest,
     SweepRequest,
     TestBook,
     TestOutcome,

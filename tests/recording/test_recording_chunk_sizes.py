@@ -37,6 +37,7 @@ def test_a_chunk_claiming_an_absurd_size_is_skipped(
     complete = read_session(standard_session.path).telemetry_frames()
     got = session.telemetry_frames()
     assert 0 < len(got) < len(complete) and got[-1] == complete[-1]
-    assert all(frame in complete for frame in got)
+    remaining = iter(complete)  # in order, none twice: the intact file's minus the lost
+    assert all(frame in remaining for frame in got)
     info = session_info(path)
     assert not info["truncated"] and not info["complete"]

@@ -71,7 +71,8 @@ def test_a_damaged_chunk_is_skipped_and_named(tmp_path: Path, standard_session: 
     complete = read_session(standard_session.path).telemetry_frames()
     got = session.telemetry_frames()
     assert 0 < len(got) < len(complete) and got[-1] == complete[-1]
-    assert all(frame in complete for frame in got)
+    remaining = iter(complete)  # in order, none twice: the intact file's minus the lost
+    assert all(frame in remaining for frame in got)
     assert session.metadata["session"]["campaign"] == "test"
     info = session_info(path)
     assert not info["truncated"] and info["damage"] == session.damage

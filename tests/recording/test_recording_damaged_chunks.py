@@ -73,14 +73,12 @@ def damaged_copy(source: Path, target: Path, start: int, stop: int, cut: int | N
 # CRC does not match), or its record length (outside every CRC: the record's end is lost)
 DAMAGE = {
     "data": lambda index: (index.chunk_start_offset + 200, index.chunk_start_offset + 400),
-    "crc": lambda index: (index.chunk_start_offset + index.chunk_length // 2,) * 2,
+    "crc": lambda index: (
+        index.chunk_start_offset + index.chunk_length // 2,
+        index.chunk_start_offset + index.chunk_length // 2 + 1,
+    ),
     "length": lambda index: (index.chunk_start_offset + 1, index.chunk_start_offset + 9),
 }
-
-
-def _damage(index: ChunkIndex, kind: str) -> tuple[int, int]:
-    start, stop = DAMAGE[kind](index)
-    return start, stop if stop > start else stop + 1
 
 
 @pytest.mark.parametrize("kind", sorted(DAMAGE))
@@ -92,7 +90,7 @@ def test_a_damaged_middle_chunk_of_a_complete_file_is_skipped_and_named(
     assert len(chunks) > 3
     lost = chunks[1]
     lost_messages = chunk_messages(intact, lost)
-    path = damaged_copy(intact, tmp_path / "damaged.mcap", *_damage(lost, kind))
+    path = damaged_copy(intact, tmp_path / "damaged.mcap", *DAMAGE[kind](lost))
 
     session = read_session(path)
     whole = read_session(intact)
@@ -162,7 +160,7 @@ def test_a_damaged_first_chunk_keeps_the_channels_from_the_summary(
     summary, instead of being left out as messages of no channel."""
     intact = standard_session.path
     first = chunk_indexes(intact)[0]
-    path = damaged_copy(intact, tmp_path / "first.mcap", *_damage(first, "data"))
+    path = damaged_copy(intact, tmp_path / "first.mcap", *DAMAGE["data"](first))
     session = read_session(path)
     assert not session.truncated and session.orphan_messages == 0
     assert [r.start for r in session.damaged] == [first.chunk_start_offset]
@@ -200,7 +198,7 @@ def test_a_truncated_file_with_a_damaged_middle_chunk(
     chunks = chunk_indexes(intact)
     lost = chunks[1]
     cut = chunks[4].chunk_start_offset + chunks[4].chunk_length // 2
-    path = damaged_copy(intact, tmp_path / "cut.mcap", *_damage(lost, kind), cut=cut)
+    path = damaged_copy(intact, tmp_path / "cut.mcap", *DAMAGE[kind](lost), cut=cut)
 
     session = read_session(path)
     # chunks 0, 2 and 3 are read: what the cut file alone gives, but the damaged chunk's rows

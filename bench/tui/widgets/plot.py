@@ -257,6 +257,10 @@ def _fitting_limit(
     return nice_limit(float(np.nanmax(np.abs(inside), initial=0.0)))
 
 
+#: What a Bode view too small to draw says (at 80x24 F10 twice gives the tabs the screen).
+BODE_TOO_SMALL = "(too small for the Bode view: F10 twice zooms the tabs)"
+
+
 class BodePlot(Widget):
     """Magnitude (dB) over phase (deg) against a log frequency axis, one glyph per controller,
     hollow where the motor was rate-limited; -3 dB and -90 deg marked. Fills in point by point
@@ -297,16 +301,7 @@ class BodePlot(Widget):
     def _build(self, width: int, height: int) -> list[Strip]:
         cols = width - AXIS_WIDTH
         if cols < 8 or height < 5:
-            return [
-                Strip(
-                    [
-                        Segment(
-                            "(too small for the Bode view: F10 twice zooms the tabs)"[:width],
-                            self._axis,
-                        )
-                    ]
-                )
-            ]
+            return [Strip([Segment(BODE_TOO_SMALL[:width], self._axis)])]
         if not self.points:
             note = "no sweep point yet: the Bode view fills in as each frequency is analysed"
             return [Strip([Segment(note[:width], self._axis)])]
